@@ -1,0 +1,3 @@
+# The lanes of the road around the ego at one instant.
+std_msgs/Header header
+Lane[] lanes

@@ -1,0 +1,3 @@
+# The traffic signs perceived at one instant.
+std_msgs/Header header
+TrafficSign[] signs

@@ -1,0 +1,48 @@
+"""`scene-decider <subcommand>`: the offline tool (data collection, training, evaluation, reports).
+
+Each subcommand lives in its own module with a ``main(argv: list[str] | None) -> int`` function
+and is imported only when it is run, so ``scene-decider --help`` stays fast.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: subcommand -> (module with main(argv), one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "collect": ("sumo_bridge.collect", "collect an offline dataset in SUMO with the random-lane-change rule agent"),
+    "train": ("scene_decider.training.cli", "train clipped double-Q policies offline on a dataset"),
+    "evaluate": ("scene_decider.evaluation.cli", "evaluate agents on the fixed-seed evaluation protocol"),
+    "experiment": ("scene_decider.evaluation.experiment", "architectures x seeds x hyperparameters on Ray"),
+    "report": ("scene_decider.evaluation.report", "turn result tables into docs/results.md and plots"),
+    "export-onnx": ("scene_decider.export", "export a saved policy to ONNX and check it against PyTorch"),
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    width = max(len(name) for name in SUBCOMMANDS)
+    epilog = "subcommands:\n" + "\n".join(
+        f"  {name:<{width}}  {help_}" for name, (_, help_) in SUBCOMMANDS.items()
+    ) + "\n\nRun 'scene-decider <subcommand> --help' for the options of one subcommand."
+    parser = argparse.ArgumentParser(
+        prog="scene-decider",
+        description="Offline tool of scene_decider: collect, train, evaluate, report.",
+        epilog=epilog,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("subcommand", choices=sorted(SUBCOMMANDS), metavar="subcommand")
+    parser.add_argument("args", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    ns = _parser().parse_args(argv[:1] if argv and not argv[0].startswith("-") else argv)
+    module_name, _ = SUBCOMMANDS[ns.subcommand]
+    module = importlib.import_module(module_name)
+    return int(module.main(argv[1:]) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,235 @@
+"""On-disk offline dataset: ragged object lists as flat arrays plus offsets, compressed shards.
+
+A dataset is a directory::
+
+    manifest.json            scenario, seeds, package versions, counts, feature names
+    shard-00000.npz ...      np.savez_compressed, each holding whole episodes
+
+Each shard stores S states and T transitions (T = S - number of episodes):
+
+    veh        float32 [Nv, 4]   vehicle feature rows of all states (features.VEHICLE_FEATURES)
+    veh_ptr    int64   [S + 1]   rows of state i are veh[veh_ptr[i]:veh_ptr[i+1]]
+    lane       float32 [Nl, 4]   lane feature rows (features.LANE_FEATURES)
+    lane_ptr   int64   [S + 1]
+    static     float32 [S, 3]    static features
+    state      int64   [T]       index (within the shard) of s_t
+    next_state int64   [T]       index of s_{t+1}
+    action     int64   [T]       0 keep, 1 left, 2 right (the requested action)
+    speed_reward float32 [T]     1 - |v - v_des| / v_des after the action (method.md); the trainer
+                                 subtracts the lane-change penalty p_lc for action != 0
+    executed   bool    [T]       the requested lane change was executed (False for keep/refused)
+    terminal   bool    [T]       s_{t+1} is terminal (a collision); time-limit ends are not terminal
+    episode    int64   [T]       global episode number (seed offset) of the transition
+
+Shards are written atomically (temporary file, then rename) so an interrupted collection never
+leaves a half shard; a collector resumes by skipping the episodes already present.
+:func:`load_dataset` concatenates the shards into one :class:`OfflineDataset` whose minibatches are
+gathered by index with numpy, without a Python loop per transition.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from scene_decider.features import LANE_FEATURES, STATIC_FEATURES, VEHICLE_FEATURES, SceneFeatures
+
+FORMAT_VERSION = 1
+SHARD_KEYS = ("veh", "veh_ptr", "lane", "lane_ptr", "static", "state", "next_state", "action",
+              "speed_reward", "executed", "terminal", "episode")
+
+
+class DatasetError(ValueError):
+    """A dataset directory or shard is missing, corrupt or inconsistent; the message names the file."""
+
+
+@dataclass
+class Episode:
+    """One collected episode: states s_0..s_T and the T transitions between them."""
+
+    episode: int  # global episode number (the scenario seed is derived from it)
+    states: list[SceneFeatures]
+    actions: list[int]
+    speed_rewards: list[float]
+    executed: list[bool]
+    terminated: bool = False  # the last state is terminal (collision)
+
+    def __post_init__(self) -> None:
+        t = len(self.actions)
+        if len(self.states) != t + 1 or len(self.speed_rewards) != t or len(self.executed) != t:
+            raise ValueError("an episode needs len(states) == len(actions) + 1 and one reward per action")
+
+
+def pack_episodes(episodes: Sequence[Episode]) -> dict[str, np.ndarray]:
+    """Flatten episodes into the arrays of one shard."""
+    veh, lane, static, veh_len, lane_len = [], [], [], [], []
+    state, next_state, action, reward, executed, terminal, episode_ids = [], [], [], [], [], [], []
+    base = 0
+    for ep in episodes:
+        for f in ep.states:
+            veh.append(f.vehicles)
+            lane.append(f.lanes)
+            static.append(f.static)
+            veh_len.append(len(f.vehicles))
+            lane_len.append(len(f.lanes))
+        t = len(ep.actions)
+        state.append(base + np.arange(t))
+        next_state.append(base + 1 + np.arange(t))
+        action.extend(ep.actions)
+        reward.extend(ep.speed_rewards)
+        executed.extend(ep.executed)
+        term = np.zeros(t, dtype=bool)
+        if ep.terminated and t:
+            term[-1] = True
+        terminal.append(term)
+        episode_ids.append(np.full(t, ep.episode, dtype=np.int64))
+        base += len(ep.states)
+    cat = lambda xs, dt, w=None: (np.concatenate(xs).astype(dt) if xs else np.zeros((0,) if w is None else (0, w), dt))
+    return {
+        "veh": cat(veh, np.float32, len(VEHICLE_FEATURES)).reshape(-1, len(VEHICLE_FEATURES)),
+        "veh_ptr": np.concatenate([[0], np.cumsum(veh_len)]).astype(np.int64),
+        "lane": cat(lane, np.float32, len(LANE_FEATURES)).reshape(-1, len(LANE_FEATURES)),
+        "lane_ptr": np.concatenate([[0], np.cumsum(lane_len)]).astype(np.int64),
+        "static": np.array(static, dtype=np.float32).reshape(-1, len(STATIC_FEATURES)),
+        "state": cat(state, np.int64),
+        "next_state": cat(next_state, np.int64),
+        "action": np.array(action, dtype=np.int64),
+        "speed_reward": np.array(reward, dtype=np.float32),
+        "executed": np.array(executed, dtype=bool),
+        "terminal": cat(terminal, bool),
+        "episode": cat(episode_ids, np.int64),
+    }
+
+
+def write_shard(path: str | Path, episodes: Sequence[Episode]) -> Path:
+    """Write episodes to ``path`` (an .npz) atomically; returns the path."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(tmp, **pack_episodes(episodes))
+    os.replace(tmp, path)
+    return path
+
+
+def read_shard(path: str | Path) -> dict[str, np.ndarray]:
+    """Read and check one shard (no pickle: ``allow_pickle=False``)."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in SHARD_KEYS}
+    except KeyError as exc:
+        raise DatasetError(f"{path}: missing array {exc}") from exc
+    except Exception as exc:  # zipfile.BadZipFile, OSError, ValueError
+        raise DatasetError(f"{path}: cannot read shard: {exc}") from exc
+    s = len(arrays["static"])
+    if len(arrays["veh_ptr"]) != s + 1 or len(arrays["lane_ptr"]) != s + 1 \
+            or arrays["veh_ptr"][-1] != len(arrays["veh"]) or arrays["lane_ptr"][-1] != len(arrays["lane"]):
+        raise DatasetError(f"{path}: offsets do not match the feature rows")
+    t = len(arrays["action"])
+    if any(len(arrays[k]) != t for k in ("state", "next_state", "speed_reward", "executed", "terminal", "episode")):
+        raise DatasetError(f"{path}: transition arrays have different lengths")
+    if t and (arrays["next_state"].max() >= s or arrays["state"].min() < 0):
+        raise DatasetError(f"{path}: state index out of range")
+    return arrays
+
+
+def write_manifest(directory: str | Path, manifest: dict) -> None:
+    """Write manifest.json atomically."""
+    directory = Path(directory)
+    tmp = directory / "manifest.json.tmp"
+    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True))
+    os.replace(tmp, directory / "manifest.json")
+
+
+def read_manifest(directory: str | Path) -> dict:
+    path = Path(directory) / "manifest.json"
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise DatasetError(f"{path}: no manifest (not a dataset directory?)") from exc
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{path}: invalid JSON: {exc}") from exc
+
+
+@dataclass
+class OfflineDataset:
+    """All shards of a dataset concatenated; state indices are global."""
+
+    veh: np.ndarray
+    veh_ptr: np.ndarray
+    lane: np.ndarray
+    lane_ptr: np.ndarray
+    static: np.ndarray
+    state: np.ndarray
+    next_state: np.ndarray
+    action: np.ndarray
+    speed_reward: np.ndarray
+    executed: np.ndarray
+    terminal: np.ndarray
+    episode: np.ndarray
+    manifest: dict
+
+    @property
+    def num_transitions(self) -> int:
+        return len(self.action)
+
+    @property
+    def num_states(self) -> int:
+        return len(self.static)
+
+    def reward(self, lane_change_penalty: float) -> np.ndarray:
+        """r = speed_reward - p_lc * [action != keep] (method.md, Task)."""
+        return self.speed_reward - np.float32(lane_change_penalty) * (self.action != 0)
+
+    def gather_states(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Flat rows of the states ``idx``: (veh rows, veh counts, lane rows, lane counts, static)."""
+        idx = np.asarray(idx, dtype=np.int64)
+        veh, veh_n = _gather_ragged(self.veh, self.veh_ptr, idx)
+        lane, lane_n = _gather_ragged(self.lane, self.lane_ptr, idx)
+        return veh, veh_n, lane, lane_n, self.static[idx]
+
+
+def _gather_ragged(rows: np.ndarray, ptr: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of the ragged segments ``idx`` concatenated, and the segment lengths (vectorized)."""
+    start, counts = ptr[idx], ptr[idx + 1] - ptr[idx]
+    total = int(counts.sum())
+    offsets = np.repeat(start - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+    return rows[np.arange(total) + offsets], counts
+
+
+def shard_paths(directory: str | Path) -> list[Path]:
+    return sorted(Path(directory).glob("shard-*.npz"))
+
+
+def load_dataset(directory: str | Path) -> OfflineDataset:
+    """Load every shard of a dataset directory (raises DatasetError naming the bad file)."""
+    directory = Path(directory)
+    manifest = read_manifest(directory)
+    paths = shard_paths(directory)
+    if not paths:
+        raise DatasetError(f"{directory}: no shard-*.npz files")
+    parts = [read_shard(p) for p in paths]
+    out: dict[str, np.ndarray] = {}
+    s_base, v_base, l_base = 0, 0, 0
+    cols = {k: [] for k in SHARD_KEYS}
+    for a in parts:
+        cols["veh"].append(a["veh"])
+        cols["lane"].append(a["lane"])
+        cols["static"].append(a["static"])
+        cols["veh_ptr"].append(a["veh_ptr"][:-1] + v_base)
+        cols["lane_ptr"].append(a["lane_ptr"][:-1] + l_base)
+        cols["state"].append(a["state"] + s_base)
+        cols["next_state"].append(a["next_state"] + s_base)
+        for k in ("action", "speed_reward", "executed", "terminal", "episode"):
+            cols[k].append(a[k])
+        s_base += len(a["static"])
+        v_base += len(a["veh"])
+        l_base += len(a["lane"])
+    for k, xs in cols.items():
+        out[k] = np.concatenate(xs)
+    out["veh_ptr"] = np.concatenate([out["veh_ptr"], [v_base]])
+    out["lane_ptr"] = np.concatenate([out["lane_ptr"], [l_base]])
+    return OfflineDataset(manifest=manifest, **out)
