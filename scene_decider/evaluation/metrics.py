@@ -1,0 +1,105 @@
+"""Per-episode metrics of the evaluation (method.md, Evaluation), computed from per-decision records.
+
+One :class:`DecisionRecord` is written per decision (every 2 s); :func:`episode_metrics` turns an
+episode's records into one :class:`EpisodeMetrics` row of the results table:
+
+mean_speed [m/s]            mean of the ego speeds of the decisions (each the ego's mean speed over
+                            its 2 s decision interval where the environment reports it, else the
+                            speed at the decision instant); the paper's metric
+lane_change_requests        decisions whose action (as proposed by the agent) was LEFT or RIGHT
+lane_changes                lane changes the ego actually executed (for the rule-based LC2013
+                            controller these are SUMO's own changes)
+refused_lane_changes        requests not executed, for any reason (safety gate, SUMO's safety
+                            module, no lane there): lane_change_requests - executed requested changes
+gate_rejections             requests the offline safety gate (scene_decider.safety.rss) turned into
+                            KEEP; part of refused_lane_changes. 0 and ``gate_applied = False`` when the
+                            gate was not used
+collisions                  decisions during which the ego was in a collision
+fast_lane_share [0, 1]      share of decisions the ego spent on a fast lane (Fast Lanes); NaN for a
+                            scenario without fast lanes
+duration_s [s]              simulated time covered, decisions x 2 s
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Sequence
+
+from scene_decider.evaluation.protocol import DECISION_PERIOD_S
+
+KEEP = 0
+
+
+@dataclass(frozen=True)
+class DecisionRecord:
+    """What happened at one decision (one environment step of 2 s)."""
+
+    speed: float  # [m/s] ego speed over this decision interval (mean if known)
+    requested: int  # action the agent proposed: 0 keep, 1 left, 2 right
+    executed: bool  # the ego changed lanes during this interval (requested or, for LC2013, by SUMO)
+    collision: bool = False  # the ego was in a collision during this interval
+    on_fast_lane: bool | None = None  # None where the scenario has no fast lanes
+    gate_rejected: bool = False  # the offline safety gate turned the request into KEEP
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.speed) or self.speed < 0:
+            raise ValueError(f"DecisionRecord.speed must be finite and >= 0, got {self.speed!r}")
+        if self.requested not in (0, 1, 2):
+            raise ValueError(f"DecisionRecord.requested must be 0, 1 or 2, got {self.requested!r}")
+        if self.gate_rejected and self.requested == KEEP:
+            raise ValueError("DecisionRecord: gate_rejected needs a lane-change request")
+
+
+@dataclass(frozen=True)
+class EpisodeMetrics:
+    """One row of metrics for one episode (see the module docstring for the definitions)."""
+
+    steps: int
+    duration_s: float
+    mean_speed: float
+    lane_change_requests: int
+    lane_changes: int
+    refused_lane_changes: int
+    gate_rejections: int
+    gate_applied: bool
+    collisions: int
+    fast_lane_share: float
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+METRIC_COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(EpisodeMetrics))
+
+
+def episode_metrics(records: Sequence[DecisionRecord], gate_applied: bool) -> EpisodeMetrics:
+    """Aggregate an episode's decision records; raises ValueError for an empty episode."""
+    if not records:
+        raise ValueError("episode_metrics needs at least one decision record")
+    n = len(records)
+    requests = [r for r in records if r.requested != KEEP]
+    # a request counts as executed when the ego changed lanes in that interval; LC2013's own changes
+    # (requested == KEEP, executed == True) are lane changes but not answered requests
+    refused = sum(1 for r in requests if not r.executed)
+    fast = [r.on_fast_lane for r in records]
+    if all(f is None for f in fast):
+        share = math.nan
+    elif any(f is None for f in fast):
+        raise ValueError("on_fast_lane must be given for every decision of an episode or for none")
+    else:
+        share = sum(bool(f) for f in fast) / n
+    rejections = sum(1 for r in records if r.gate_rejected)
+    if rejections and not gate_applied:
+        raise ValueError("gate rejections recorded although gate_applied is False")
+    return EpisodeMetrics(
+        steps=n,
+        duration_s=n * DECISION_PERIOD_S,
+        mean_speed=sum(r.speed for r in records) / n,
+        lane_change_requests=len(requests),
+        lane_changes=sum(1 for r in records if r.executed),
+        refused_lane_changes=refused,
+        gate_rejections=rejections,
+        gate_applied=gate_applied,
+        collisions=sum(1 for r in records if r.collision),
+        fast_lane_share=share,
+    )

@@ -1,0 +1,180 @@
+"""The tidy results table (one row per agent x episode) and its manifest.
+
+A results directory holds::
+
+    results.csv      one row per (agent, training run, scenario): RESULT_COLUMNS
+    manifest.json    protocol, agents with their training budgets, machine, wall time, command,
+                     git commit, package versions, and whether the protocol was the full one
+    partial.jsonl    rows appended while an evaluation runs (resume skips rows already there);
+                     removed once results.csv is written
+
+Columns (units in SI):
+
+agent            display label of the curve, e.g. "Deep Scene-Sets"
+group            curve key used by the report to select comparisons, e.g. "deep_scene_sets"
+agent_kind       "policy", "lc2013", "keep" or "random"
+training_run     identity of one trained network (policy directory name); the report takes the
+                 std over training runs of one group; "-" for agents that are not trained
+policy_path      saved policy directory ("" for rule-based agents)
+training_steps   optimization steps of the policy (0 for rule-based agents; -1 unknown)
+training_seed    seed of the training run (-1 for rule-based agents / unknown)
+scenario         "highway" or "fast_lanes"
+n_vehicles       traffic level
+scenario_index   k within the traffic level
+seed             the scenario's a-priori fixed seed (protocol.scenario_seed)
+episode_steps    decisions the protocol asked for (an episode ends earlier only on a collision)
++ the metrics of scene_decider.evaluation.metrics.METRIC_COLUMNS
+wall_s [s]       wall time of the episode
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+from pathlib import Path
+from typing import Iterable
+
+import pandas as pd
+
+from scene_decider.evaluation.metrics import METRIC_COLUMNS
+
+IDENTITY_COLUMNS: tuple[str, ...] = (
+    "agent", "group", "agent_kind", "training_run", "policy_path", "training_steps", "training_seed",
+    "scenario", "n_vehicles", "scenario_index", "seed", "episode_steps",
+)
+RESULT_COLUMNS: tuple[str, ...] = IDENTITY_COLUMNS + METRIC_COLUMNS + ("wall_s",)
+ROW_KEY: tuple[str, ...] = ("agent", "training_run", "scenario", "n_vehicles", "scenario_index")
+
+RESULTS_FILE = "results.csv"
+MANIFEST_FILE = "manifest.json"
+PARTIAL_FILE = "partial.jsonl"
+
+
+class ResultsError(ValueError):
+    """A results table or manifest is missing or malformed; the message names the file and column."""
+
+
+def check_table(df: pd.DataFrame, source: str = "results table") -> pd.DataFrame:
+    """Raise ResultsError unless ``df`` has every RESULT_COLUMN and no duplicate rows of ROW_KEY."""
+    missing = [c for c in RESULT_COLUMNS if c not in df.columns]
+    if missing:
+        raise ResultsError(f"{source}: missing columns {missing}")
+    dup = df.duplicated(list(ROW_KEY))
+    if dup.any():
+        raise ResultsError(f"{source}: {int(dup.sum())} duplicate rows of {list(ROW_KEY)}, "
+                           f"e.g. {df.loc[dup, list(ROW_KEY)].iloc[0].tolist()}")
+    if df["mean_speed"].isna().any():
+        raise ResultsError(f"{source}: column mean_speed has missing values")
+    return df
+
+
+def read_table(path: str | Path) -> pd.DataFrame:
+    """Read a results table: a results directory, a .csv or a .parquet file."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / RESULTS_FILE
+    try:
+        df = pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path, keep_default_na=False,
+                                                                                    na_values=["", "nan", "NaN"])
+    except FileNotFoundError as exc:
+        raise ResultsError(f"{path}: no such results table") from exc
+    except Exception as exc:
+        raise ResultsError(f"{path}: cannot read results table: {exc}") from exc
+    for col in ("policy_path", "training_run", "agent", "group"):
+        if col in df.columns:
+            df[col] = df[col].fillna("").astype(str)
+    return check_table(df, str(path))
+
+
+def write_table(df: pd.DataFrame, path: str | Path) -> Path:
+    """Write atomically as CSV (or Parquet when ``path`` ends in .parquet), rows sorted by ROW_KEY."""
+    path = Path(path)
+    df = check_table(df[list(RESULT_COLUMNS)], str(path)).sort_values(list(ROW_KEY)).reset_index(drop=True)
+    tmp = path.with_name(path.name + ".tmp")
+    if path.suffix == ".parquet":
+        df.to_parquet(tmp, index=False)
+    else:
+        df.to_csv(tmp, index=False, float_format="%.6g")
+    os.replace(tmp, path)
+    return path
+
+
+def read_partial(directory: str | Path) -> list[dict]:
+    """Rows appended so far by an interrupted evaluation (a torn last line is ignored)."""
+    path = Path(directory) / PARTIAL_FILE
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue  # the process was killed while writing this line
+    return rows
+
+
+def append_partial(directory: str | Path, rows: Iterable[dict]) -> None:
+    with open(Path(directory) / PARTIAL_FILE, "a") as fh:
+        for row in rows:
+            fh.write(json.dumps(row) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def write_manifest(directory: str | Path, manifest: dict) -> Path:
+    path = Path(directory) / MANIFEST_FILE
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True, default=str) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def read_manifest(directory: str | Path) -> dict:
+    path = Path(directory)
+    path = path / MANIFEST_FILE if path.is_dir() else path.with_name(MANIFEST_FILE)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        return {}
+    except json.JSONDecodeError as exc:
+        raise ResultsError(f"{path}: invalid JSON: {exc}") from exc
+
+
+def machine_description() -> dict:
+    """The machine a run used: CPU model, cores, OS, Python (for the budget of every number)."""
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "hostname": platform.node()}
+
+
+def git_commit(repo: str | Path | None = None) -> str:
+    repo = Path(repo) if repo else Path(__file__).resolve().parents[2]
+    try:
+        out = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True,
+                             timeout=10)
+        dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10)
+        return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "") if out.returncode == 0 else ""
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+def package_versions(names: Iterable[str] = ("torch", "torch_geometric", "libsumo", "gymnasium", "ray",
+                                             "numpy", "pandas", "scipy", "matplotlib")) -> dict[str, str]:
+    from importlib import metadata
+
+    out = {}
+    for name in names:
+        try:
+            out[name] = metadata.version(name.replace("_", "-"))
+        except metadata.PackageNotFoundError:
+            out[name] = ""
+    return out

@@ -1,0 +1,116 @@
+"""The report builds docs-style Markdown, figures and Welch t-tests from a small results table."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats
+
+from scene_decider.evaluation import report
+from scene_decider.evaluation.metrics import METRIC_COLUMNS
+from scene_decider.evaluation.protocol import EvaluationProtocol, scenario_seed
+from scene_decider.evaluation.results import RESULT_COLUMNS, ResultsError, write_manifest, write_table
+
+
+def _rows(group, scenario, runs, base_speed, rng, ns=(30, 60, 90), k=4, share=None):
+    rows = []
+    for run in runs:
+        offset = rng.normal(0, 0.1) if run != "-" else 0.0
+        for n in ns:
+            for i in range(k):
+                m = dict.fromkeys(METRIC_COLUMNS, 0)
+                m.update(steps=10, duration_s=20.0, mean_speed=base_speed - 0.02 * n + offset + rng.normal(0, 0.05),
+                         gate_applied=False, fast_lane_share=(share if share is not None else math.nan))
+                rows.append({"agent": report.label(group), "group": group,
+                             "agent_kind": "policy" if run != "-" else group, "training_run": run,
+                             "policy_path": f"/p/{run}" if run != "-" else "", "training_steps": 1000 if run != "-" else 0,
+                             "training_seed": 0, "scenario": scenario, "n_vehicles": n, "scenario_index": i,
+                             "seed": scenario_seed(n, i), "episode_steps": 10, "wall_s": 0.1, **m})
+    return rows
+
+
+@pytest.fixture
+def tables(tmp_path):
+    rng = np.random.default_rng(0)
+    fl = (_rows("deep_scene_sets", "fast_lanes", ["a", "b", "c"], 10.0, rng, share=0.4)
+          + _rows("lc2013", "fast_lanes", ["-"], 8.0, rng, share=0.02)
+          + _rows("keep", "fast_lanes", ["-"], 7.0, rng, share=0.0))
+    hw = (_rows("graph_q_all_close", "highway", ["g1"], 9.0, rng)
+          + _rows("deepsets", "highway", ["d1"], 9.0, rng)
+          + _rows("lc2013", "highway", ["-"], 8.5, rng))
+    out = []
+    for name, rows, scen in (("fl", fl, "fast_lanes"), ("hw", hw, "highway")):
+        d = tmp_path / name
+        d.mkdir()
+        write_table(pd.DataFrame(rows), d / "results.csv")
+        proto = EvaluationProtocol(scenario=scen).reduced(vehicle_counts=(30, 60, 90), scenarios_per_count=4,
+                                                          episode_steps=10)
+        write_manifest(d, {"protocol": proto.to_dict(), "wall_s": 12.0, "command": "scene-decider evaluate ...",
+                           "machine": {"cpu": "test cpu", "cores": 2},
+                           "agents": [{"agent": "x", "group": "deep_scene_sets", "agent_kind": "policy",
+                                       "training_run": "a", "spec": "deep_scene_sets=/p/a",
+                                       "training": {"steps": 1000, "seed": 0, "wall_s": 36.0}}]})
+        out.append(d)
+    return out
+
+
+def test_report_builds_page_and_figures(tables, tmp_path):
+    out_md, figs = tmp_path / "docs" / "results.md", tmp_path / "docs" / "figures"
+    rc = report.main([str(t) for t in tables] + ["--out", str(out_md), "--figures", str(figs)])
+    assert rc == 0
+    text = out_md.read_text()
+    for comp in ("fast_lanes_architectures", "highway_architectures"):
+        assert (figs / f"{comp}.png").stat().st_size > 1000
+    assert (figs / "fast_lane_share.png").exists()
+    for comp in ("fast_lanes_ablation", "fast_lanes_inputs", "highway_edges"):  # < 2 of their groups present
+        assert not (figs / f"{comp}.png").exists()
+    assert "REDUCED protocol" in text and "scene-decider evaluate --scenario fast_lanes" in text
+    assert "Not evaluated" in text and "Deep Scene-Sets (multiple rho)" in text
+    assert "](figures/fast_lanes_architectures.png)" in text
+    # the page's t-test equals SciPy's on the same samples: 3 training runs vs 4 episodes (1 run) -> episodes
+    df = pd.concat([pd.read_csv(t / "results.csv") for t in tables])
+    a = df[(df.group == "deep_scene_sets") & (df.n_vehicles == 90)]["mean_speed"]
+    b = df[(df.group == "lc2013") & (df.n_vehicles == 90) & (df.scenario == "fast_lanes")]["mean_speed"]
+    p = stats.ttest_ind(a, b, equal_var=False).pvalue
+    assert f"| {report._fmt_p(p)} | agrees |" in text
+    # fast-lane share of the learned agent, computed from the table
+    assert f"{100 * df[df.group == 'deep_scene_sets'].fast_lane_share.mean():.1f} %" in text
+
+
+def test_curve_std_is_over_training_runs_when_there_are_several(tables):
+    inputs = report.load_inputs(tables)
+    st = report.curve_stats(inputs.table, "fast_lanes", "deep_scene_sets").set_index("n_vehicles")
+    df = inputs.table
+    sub = df[(df.group == "deep_scene_sets") & (df.n_vehicles == 60)]
+    run_means = sub.groupby("training_run")["mean_speed"].mean()
+    assert st.loc[60, "std_over"] == "training runs" and st.loc[60, "runs"] == 3
+    assert st.loc[60, "mean"] == pytest.approx(run_means.mean())
+    assert st.loc[60, "std"] == pytest.approx(run_means.std(ddof=1))
+    one = report.curve_stats(df, "fast_lanes", "lc2013").set_index("n_vehicles")
+    assert one.loc[60, "std_over"] == "scenarios" and one.loc[60, "episodes"] == 4
+
+
+def test_welch_verdicts():
+    r = report.WelchResult(90, 2.0, 1.0, 5, 5, 3.0, 0.01, "episodes")
+    assert report.verdict(r) == "agrees"
+    assert report.verdict(report.WelchResult(90, 1.0, 2.0, 5, 5, -3.0, 0.01, "episodes")) == "disagrees"
+    assert report.verdict(report.WelchResult(90, 1.0, 2.0, 5, 5, -1.0, 0.4, "episodes")).startswith(
+        "not significant (opposite")
+    assert report.verdict(None).startswith("not evaluated")
+
+
+def test_bad_tables_give_clear_errors(tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    pd.DataFrame({"agent": ["x"], "mean_speed": [1.0]}).to_csv(bad, index=False)
+    assert report.main([str(bad), "--out", str(tmp_path / "r.md")]) == 2
+    assert "missing columns" in capsys.readouterr().err
+    with pytest.raises(ResultsError, match="no such results table"):
+        report.load_inputs([tmp_path / "nothing.csv"])
+
+
+def test_overlapping_tables_are_rejected(tables):
+    with pytest.raises(ResultsError, match="overlap"):
+        report.load_inputs([tables[0], tables[0] / "results.csv"])
