@@ -1,0 +1,135 @@
+"""Typed configuration of every network; expresses method.md's whole random-search space.
+
+``ModelConfig.paper(arch)`` gives the sizes of the paper's architecture table; ``sample_config``
+draws one configuration from the random-search space (method.md, Learning).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from scene_decider.graphs import GraphConfig
+
+ARCHS = ("deepsets", "gcn", "scene_sets", "scene_graphs", "vbin", "social_cnn")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes of one Q-network. Tuples list hidden/output widths layer by layer (all ReLU)."""
+
+    arch: str = "scene_sets"  # one of ARCHS
+    vehicle_features: int = 4  # 3: (dr, dv, dl) DeepSet-Q Highway features; 4: + length
+    phi: tuple[int, ...] = (20, 80, 80)  # per-object encoder (scene_*: per object type)
+    shared_last: bool = True  # scene_sets/scene_graphs: last encoder layer shared by all object types
+    rho: tuple[int, ...] = (80, 80)  # after the sum; () = no rho network
+    multi_rho: bool = False  # scene_sets: one rho per object type, outputs concatenated
+    gcn: tuple[int, ...] = (80,)  # GCN layer widths (gcn, scene_graphs)
+    head: tuple[int, ...] = (100, 100)  # Q head hidden layers, then Linear(3)
+    closest_lanes: bool = False  # deepsets: add own/left/right lane features (12) to x_static
+    graph: GraphConfig = field(default_factory=GraphConfig)
+    # Social-CNN
+    grid_cells: int = 80  # longitudinal cells over [-d_max, d_max]
+    grid_lanes: int = 5  # relative lanes -2..2
+    cnn_filters: tuple[int, ...] = (16, 32)
+    cnn_kernels: tuple[tuple[int, int], ...] = ((3, 1), (3, 1))
+    cnn_strides: tuple[tuple[int, int], ...] = ((2, 1), (2, 1))
+
+    def __post_init__(self) -> None:
+        if self.arch not in ARCHS:
+            raise ValueError(f"ModelConfig.arch must be one of {ARCHS}, got {self.arch!r}")
+        if self.vehicle_features not in (3, 4):
+            raise ValueError("ModelConfig.vehicle_features must be 3 or 4")
+        if not self.phi or any(d <= 0 for d in self.phi + self.rho + self.gcn + self.head):
+            raise ValueError("ModelConfig: layer widths must be positive and phi non-empty")
+        if self.arch in ("gcn", "scene_graphs") and not self.gcn:
+            raise ValueError(f"ModelConfig: {self.arch} needs at least one GCN layer")
+        if self.arch in ("scene_sets", "scene_graphs") and self.shared_last and len(self.phi) == 1 \
+                and self.vehicle_features != 4:
+            raise ValueError("ModelConfig: a shared single encoder layer needs equal vehicle/lane widths (4)")
+        if self.arch == "social_cnn" and not (len(self.cnn_filters) == len(self.cnn_kernels) == len(self.cnn_strides)):
+            raise ValueError("ModelConfig: cnn_filters, cnn_kernels and cnn_strides need equal lengths")
+        if self.arch in ("gcn", "scene_graphs") and self.graph.lane_nodes != (self.arch == "scene_graphs"):
+            object.__setattr__(self, "graph", dataclasses.replace(self.graph, lane_nodes=self.arch == "scene_graphs"))
+
+    @property
+    def uses_lanes(self) -> bool:
+        return self.arch in ("scene_sets", "scene_graphs") or (self.arch == "deepsets" and self.closest_lanes)
+
+    @property
+    def uses_graph(self) -> bool:
+        return self.arch in ("gcn", "scene_graphs")
+
+    @classmethod
+    def paper(cls, arch: str, **overrides) -> "ModelConfig":
+        """The paper's sizes (method.md, Networks) for ``arch``; keywords override fields."""
+        base = {
+            "deepsets": dict(phi=(20, 80), rho=(80, 80)),
+            "gcn": dict(phi=(20, 80), rho=(), gcn=(80,)),
+            "scene_sets": dict(phi=(20, 80, 80), rho=(80, 80)),
+            "scene_graphs": dict(phi=(20, 80, 80), rho=(), gcn=(80,)),
+            "vbin": dict(phi=(20, 80), rho=(80, 20), head=(200, 100)),
+            "social_cnn": dict(phi=(20, 80), rho=()),
+        }[arch]
+        base.update(overrides)
+        return cls(arch=arch, **base)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ModelConfig":
+        """Inverse of to_dict (JSON lists back to tuples); unknown keys raise ValueError."""
+        d = dict(d)
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"ModelConfig: unknown field(s) {sorted(unknown)}")
+        graph = d.pop("graph", {}) or {}
+        gnames = {f.name for f in dataclasses.fields(GraphConfig)}
+        if set(graph) - gnames:
+            raise ValueError(f"GraphConfig: unknown field(s) {sorted(set(graph) - gnames)}")
+        for k in ("phi", "rho", "gcn", "head", "cnn_filters"):
+            if k in d:
+                d[k] = tuple(int(x) for x in d[k])
+        for k in ("cnn_kernels", "cnn_strides"):
+            if k in d:
+                d[k] = tuple(tuple(int(y) for y in x) for x in d[k])
+        return cls(graph=GraphConfig(**graph), **d)
+
+
+def sample_config(arch: str, rng: np.random.Generator, vehicle_features: int = 4) -> ModelConfig:
+    """One draw from method.md's random-search space for ``arch``."""
+    def layers(counts, dims):
+        return tuple([int(rng.choice(dims))] * int(rng.choice(counts)))
+
+    c = ModelConfig.paper(arch, vehicle_features=vehicle_features)
+    phi = layers((1, 2, 3), (5, 20, 80, 100))
+    rho = layers((1, 2, 3), (5, 20, 100))
+    if arch == "deepsets":
+        return dataclasses.replace(c, phi=phi, rho=rho)
+    if arch == "gcn":
+        g = dataclasses.replace(c.graph, edge_weights=bool(rng.integers(2)))
+        return dataclasses.replace(c, phi=phi, gcn=layers((1, 2, 3), (20, 80)), graph=g)
+    if arch == "scene_sets":
+        phi = phi if len(phi) > 1 else phi * 2
+        return dataclasses.replace(c, phi=phi, rho=rho[:-1] + (int(rng.choice((20, 80))),),
+                                   shared_last=bool(rng.integers(2)))
+    if arch == "scene_graphs":
+        phi = phi if len(phi) > 1 else phi * 2
+        use_rho = bool(rng.integers(2))
+        return dataclasses.replace(c, phi=phi, gcn=layers((1, 2, 3), (20, 80)),
+                                   rho=(rho[:-1] + (int(rng.choice((20, 80))),)) if use_rho else (),
+                                   shared_last=bool(rng.integers(2)))
+    if arch == "vbin":
+        return dataclasses.replace(c, phi=(20, int(rng.choice((20, 80)))),
+                                   rho=(int(rng.choice((20, 80, 160, 200))), 20),
+                                   head=(int(rng.choice((100, 200))), 100))
+    if arch == "social_cnn":
+        n = int(rng.choice((2, 3)))
+        kernels = tuple((int(rng.choice((7, 3, 2))), int(rng.choice((2, 1)))) for _ in range(n))
+        strides = tuple((2, 1) for _ in range(n))
+        filters = tuple(int(rng.choice((8, 16, 32))) for _ in range(n))
+        return dataclasses.replace(c, phi=phi, cnn_filters=filters, cnn_kernels=kernels, cnn_strides=strides)
+    raise ValueError(arch)

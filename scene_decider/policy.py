@@ -1,0 +1,163 @@
+"""Saved policies: safetensors weights + a JSON config; ``load(path)`` gives a callable Policy.
+
+A policy directory holds::
+
+    policy.json          format/version, model config (models.ModelConfig), feature config
+                         (features.FeatureConfig), number of stacked Q-networks, free metadata
+    policy.safetensors   the online Q-networks' weights (no pickle: loading runs no code)
+
+``Policy(scene) -> (action, q_values)`` computes the features with
+:func:`scene_decider.features.scene_features` (the code that built the training data), so what the
+decider sees online is what the network saw offline. The Q-values are the mean of the two online
+Q-networks of clipped double Q; the action is their argmax (0 keep, 1 left, 2 right).
+``Policy.q_values(list of SceneFeatures)`` is the batched entry point for fast evaluation.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from scene_decider.features import FeatureConfig, SceneFeatures, scene_features
+from scene_decider.scene import Scene
+
+FORMAT = "scene_decider.policy"
+VERSION = 1
+CONFIG_FILE = "policy.json"
+WEIGHTS_FILE = "policy.safetensors"
+
+
+class PolicyError(ValueError):
+    """A policy file is missing, corrupt or does not match its config; the message names the file."""
+
+
+def _paths(path: str | Path) -> tuple[Path, Path]:
+    path = Path(path)
+    directory = path.parent if path.name in (CONFIG_FILE, WEIGHTS_FILE) else path
+    return directory / CONFIG_FILE, directory / WEIGHTS_FILE
+
+
+def save(path: str | Path, model: nn.Module, model_config, feature_config: FeatureConfig = FeatureConfig(),
+         metadata: dict | None = None) -> Path:
+    """Write ``model`` (built by ``models.build_model(model_config, n)``) to the directory ``path``.
+
+    Files are written atomically (temporary name, then rename). Returns the directory.
+    """
+    from safetensors.torch import save_file
+
+    cfg_path, w_path = _paths(path)
+    cfg_path.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().contiguous().clone() for k, v in model.state_dict().items()}
+    n = _num_nets(state)
+    doc = {"format": FORMAT, "version": VERSION, "model": model_config.to_dict(),
+           "features": dataclasses.asdict(feature_config), "num_nets": n, "q_reduction": "mean",
+           "metadata": metadata or {}}
+    tmp_w = w_path.with_name(w_path.name + ".tmp")
+    save_file(state, str(tmp_w), metadata={"format": FORMAT})
+    os.replace(tmp_w, w_path)
+    tmp_c = cfg_path.with_name(cfg_path.name + ".tmp")
+    tmp_c.write_text(json.dumps(doc, indent=2, sort_keys=True))
+    os.replace(tmp_c, cfg_path)
+    return cfg_path.parent
+
+
+def _num_nets(state: dict) -> int:
+    sizes = {v.shape[0] for k, v in state.items() if v.dim() >= 1 and not k.startswith("convs")}
+    if len(sizes) != 1:
+        raise PolicyError(f"cannot tell the number of stacked nets from parameter shapes {sorted(sizes)}")
+    return sizes.pop()
+
+
+class Policy:
+    """A loaded policy: call it with a Scene, or ``q_values`` with feature arrays."""
+
+    def __init__(self, model: nn.Module, model_config, feature_config: FeatureConfig, metadata: dict,
+                 source: str = "<memory>") -> None:
+        self.model = model.eval()
+        self.model_config = model_config
+        self.feature_config = feature_config
+        self.metadata = metadata
+        self.source = source
+
+    @torch.inference_mode()
+    def q_values(self, features: Sequence[SceneFeatures]) -> np.ndarray:
+        """Q-values [B, 3] (float32) of B states given as SceneFeatures."""
+        from scene_decider.models import prepare_features
+
+        if len(features) == 0:
+            return np.zeros((0, 3), np.float32)
+        x = prepare_features(list(features), self.model_config, self.feature_config)
+        return self.model(x).mean(0).numpy()
+
+    def act(self, features: Sequence[SceneFeatures]) -> tuple[np.ndarray, np.ndarray]:
+        """Greedy actions [B] (int64) and Q-values [B, 3] of B states."""
+        q = self.q_values(features)
+        return q.argmax(1).astype(np.int64), q
+
+    def features(self, scene: Scene) -> SceneFeatures:
+        return scene_features(scene, self.feature_config)
+
+    def __call__(self, scene: Scene) -> tuple[int, np.ndarray]:
+        """(action, q_values[3]) for one scene: 0 keep, 1 left, 2 right."""
+        a, q = self.act([self.features(scene)])
+        return int(a[0]), q[0]
+
+    def __repr__(self) -> str:
+        return f"Policy(arch={self.model_config.arch!r}, source={self.source!r})"
+
+
+def load(path: str | Path) -> Policy:
+    """Load a policy directory (or its policy.json); raises PolicyError naming the bad file."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    from scene_decider.models import ModelConfig, build_model
+
+    cfg_path, w_path = _paths(path)
+    try:
+        doc = json.loads(cfg_path.read_text())
+    except FileNotFoundError as exc:
+        raise PolicyError(f"{cfg_path}: policy config not found") from exc
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise PolicyError(f"{cfg_path}: not valid JSON: {exc}") from exc
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise PolicyError(f"{cfg_path}: not a scene_decider policy (format field {doc.get('format') if isinstance(doc, dict) else None!r})")
+    if doc.get("version") != VERSION:
+        raise PolicyError(f"{cfg_path}: policy format version {doc.get('version')!r}, this code reads {VERSION}")
+    try:
+        model_config = ModelConfig.from_dict(doc["model"])
+        fnames = {f.name for f in dataclasses.fields(FeatureConfig)}
+        if set(doc["features"]) - fnames:
+            raise ValueError(f"unknown feature field(s) {sorted(set(doc['features']) - fnames)}")
+        feature_config = FeatureConfig(**doc["features"])
+        n = int(doc["num_nets"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise PolicyError(f"{cfg_path}: invalid config: {exc!r}") from exc
+    try:
+        state = load_file(str(w_path))
+    except FileNotFoundError as exc:
+        raise PolicyError(f"{w_path}: policy weights not found") from exc
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise PolicyError(f"{w_path}: cannot read safetensors weights: {exc}") from exc
+    torch.manual_seed(0)  # initial values are overwritten; keeps the caller's RNG use predictable
+    model = build_model(model_config, n)
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    if missing or unexpected:
+        raise PolicyError(f"{w_path}: weights do not match the config in {cfg_path.name} "
+                          f"(missing {missing[:5]}, unexpected {unexpected[:5]})")
+    for k, v in expected.items():
+        if tuple(state[k].shape) != tuple(v.shape) or state[k].dtype != v.dtype:
+            raise PolicyError(f"{w_path}: tensor {k} has shape {tuple(state[k].shape)} {state[k].dtype}, "
+                              f"the config in {cfg_path.name} needs {tuple(v.shape)} {v.dtype}")
+        if not torch.isfinite(state[k]).all():
+            raise PolicyError(f"{w_path}: tensor {k} holds NaN or inf")
+    model.load_state_dict(state)
+    return Policy(model, model_config, feature_config, doc.get("metadata", {}), str(cfg_path.parent))
