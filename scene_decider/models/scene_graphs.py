@@ -24,8 +24,7 @@ class DeepSceneGraphsQ(nn.Module):
         self.head = QHead(n, d + 3, config.head)
 
     def forward(self, x: ModelInput) -> torch.Tensor:
-        hv, hl = self.enc(x.veh, x.lane)
-        h = self.gcn(torch.cat([hv, hl], 1), x.edge_src, x.edge_dst, x.edge_w)
+        h = self.gcn(self.enc(x.veh, x.lane), x.edge_src, x.edge_dst, x.edge_w)
         h = segment_sum(h, torch.cat([x.veh_seg, x.lane_seg]), x.num_states)
         if self.rho is not None:
             h = self.rho(h)

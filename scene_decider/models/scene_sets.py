@@ -35,16 +35,15 @@ class TypeEncoders(nn.Module):
             self.lane_last = StackedLinear(n, last_in_l, config.phi[-1])
         self.out_dim = config.phi[-1]
 
-    def forward(self, veh: torch.Tensor, lane: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, veh: torch.Tensor, lane: torch.Tensor) -> torch.Tensor:
+        """Embeddings [n, Nv + Nl, d] of the vehicle rows followed by the lane rows."""
         hv, hl = self.veh_body(veh), self.lane_body(lane)
         if hv.dim() == 2:  # one-layer encoders: the body is empty and returns the raw rows
             hv = hv.unsqueeze(0).expand(self._n(), -1, -1)
             hl = hl.unsqueeze(0).expand(self._n(), -1, -1)
-        if self.shared_last:
-            nv = hv.shape[1]
-            h = torch.relu_(self.last(torch.cat([hv, hl], 1)))
-            return h[:, :nv], h[:, nv:]
-        return torch.relu_(self.veh_last(hv)), torch.relu_(self.lane_last(hl))
+        if self.shared_last:  # one matmul with the one shared parameter set for all object types
+            return torch.relu_(self.last(torch.cat([hv, hl], 1)))
+        return torch.cat([torch.relu_(self.veh_last(hv)), torch.relu_(self.lane_last(hl))], 1)
 
     def _n(self) -> int:
         return (self.last if self.shared_last else self.veh_last).n
@@ -66,15 +65,16 @@ class DeepSceneSetsQ(nn.Module):
         self.head = QHead(n, out + 3, config.head)
 
     def forward(self, x: ModelInput) -> torch.Tensor:
-        hv, hl = self.enc(x.veh, x.lane)
+        h = self.enc(x.veh, x.lane)
         b = x.num_states
-        if self.multi_rho:
-            pv, pl = segment_sum(hv, x.veh_seg, b), segment_sum(hl, x.lane_seg, b)
+        if self.multi_rho:  # vehicles pooled into segments 0..B-1, lanes into B..2B-1
+            p = segment_sum(h, torch.cat([x.veh_seg, x.lane_seg + b]), 2 * b)
+            pv, pl = p[:, :b], p[:, b:]
             if self.rho_veh is not None:
                 pv, pl = self.rho_veh(pv), self.rho_lane(pl)
             h = torch.cat([pv, pl], 2)
         else:
-            h = segment_sum(torch.cat([hv, hl], 1), torch.cat([x.veh_seg, x.lane_seg]), b)
+            h = segment_sum(h, torch.cat([x.veh_seg, x.lane_seg]), b)
             if self.rho is not None:
                 h = self.rho(h)
         return self.head(with_static(h, x.static))
