@@ -1,0 +1,157 @@
+"""Networks: permutation invariance per object type, GCN layer vs dense and PyG, shared last layer,
+stacked nets independent, config round trip and the random-search space."""
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from scene_decider.features import SceneFeatures
+from scene_decider.graphs import GraphConfig
+from scene_decider.models import ARCHS, ModelConfig, build_model, prepare, prepare_features, sample_config
+from scene_decider.models.layers import StackedGCNConv
+
+
+def random_scene(rng, k=12, n_lanes=4):
+    veh = np.c_[rng.uniform(-1, 1, k), rng.normal(0, .3, k), rng.integers(-2, 3, k), rng.uniform(.2, 1.4, k)].astype(np.float32)
+    lanes = np.c_[rng.uniform(0, .2, n_lanes), rng.uniform(0, 1, n_lanes), rng.integers(0, 2, n_lanes),
+                  np.arange(n_lanes) - 1].astype(np.float32)
+    return SceneFeatures(veh, lanes, rng.uniform(0, 1, 3).astype(np.float32))
+
+
+CONFIGS = [ModelConfig.paper(a) for a in ARCHS] + [
+    ModelConfig.paper("scene_sets", multi_rho=True), ModelConfig.paper("scene_sets", shared_last=False),
+    ModelConfig.paper("deepsets", closest_lanes=True),
+    ModelConfig.paper("gcn", graph=GraphConfig(edges="close_agent", edge_weights=True), vehicle_features=3),
+    ModelConfig.paper("scene_graphs", rho=(80,), graph=GraphConfig(lane_edges="on_lane+agent+adjacent")),
+]
+
+
+@pytest.mark.parametrize("cfg", CONFIGS, ids=lambda c: c.arch + ("-mr" if c.multi_rho else "")
+                         + ("-ns" if not c.shared_last else "") + ("-cl" if c.closest_lanes else ""))
+def test_permutation_invariance_within_each_object_type(cfg):
+    rng = np.random.default_rng(0)
+    torch.manual_seed(0)
+    model = build_model(cfg, 2).eval()
+    scenes = [random_scene(rng, k=int(rng.integers(0, 15))) for _ in range(6)]
+    perm_scenes = []
+    for f in scenes:
+        pv, pl = rng.permutation(len(f.vehicles)), rng.permutation(len(f.lanes))
+        perm_scenes.append(SceneFeatures(f.vehicles[pv], f.lanes[pl], f.static))
+    with torch.no_grad():
+        q = model(prepare_features(scenes, cfg))
+        qp = model(prepare_features(perm_scenes, cfg))
+        # the result for a state does not depend on the other states of the batch
+        q_single = torch.cat([model(prepare_features([f], cfg)) for f in scenes], 1)
+    assert q.shape == (2, 6, 3)
+    torch.testing.assert_close(q, qp, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(q, q_single, rtol=1e-5, atol=1e-5)
+    # and the network does look at the objects
+    moved = [SceneFeatures(f.vehicles + 0.3, f.lanes, f.static) for f in scenes]
+    if cfg.arch != "vbin":  # vbin sees the 6 neighbours only; moving all of them may keep some slots
+        with torch.no_grad():
+            assert not torch.allclose(q, model(prepare_features(moved, cfg)))
+
+
+def _graph_batch(seed=4):
+    rng = np.random.default_rng(seed)
+    scenes = [random_scene(rng, k=int(rng.integers(0, 15))) for _ in range(5)]
+    cfg = ModelConfig.paper("gcn", graph=GraphConfig(edges="all_close", edge_weights=True))
+    return cfg, prepare_features(scenes, cfg)
+
+
+def test_gcn_layer_equals_dense_reference_and_pyg():
+    from torch_geometric.nn import GCNConv
+
+    cfg, x = _graph_batch()
+    torch.manual_seed(0)
+    layer = StackedGCNConv(2, 4, 80)
+    with torch.no_grad():
+        layer.bias.normal_()
+    h = torch.randn(2, x.veh.shape[0], 4, dtype=torch.float32)
+    n = h.shape[1]
+    a_hat = torch.zeros(n, n)
+    a_hat[x.edge_dst, x.edge_src] = x.edge_w
+    out = layer(h, x.edge_src, x.edge_dst, x.edge_w)
+    for k in range(2):
+        dense = a_hat @ h[k] @ layer.weight[k] + layer.bias[k]
+        torch.testing.assert_close(out[k], dense, rtol=1e-5, atol=1e-5)
+        # PyG with the precomputed normalization
+        conv = GCNConv(4, 80, normalize=False, add_self_loops=False)
+        conv.lin.weight.data = layer.weight[k].T.detach().clone()
+        conv.bias.data = layer.bias[k, 0].detach().clone()
+        ei = torch.stack([x.edge_src, x.edge_dst])
+        torch.testing.assert_close(out[k], conv(h[k], ei, x.edge_w), rtol=1e-5, atol=1e-5)
+        # PyG normalizing the raw graph itself (normalize=True) gives the same layer
+        conv_n = GCNConv(4, 80, normalize=True, add_self_loops=True)
+        conv_n.lin.weight.data, conv_n.bias.data = conv.lin.weight.data, conv.bias.data
+        keep = x.edge_src != x.edge_dst
+        # recover A from A_hat: A_ij = A_hat_ij * sqrt(d_i d_j), d from the self-loop entry 1/d_i
+        d = 1.0 / torch.diagonal(a_hat)
+        raw_w = x.edge_w * torch.sqrt(d[x.edge_src] * d[x.edge_dst])
+        out_n = conv_n(h[k], ei[:, keep], raw_w[keep])
+        torch.testing.assert_close(out[k], out_n, rtol=1e-4, atol=1e-5)
+
+
+def test_shared_last_layer_is_one_parameter_set():
+    cfg = ModelConfig.paper("scene_sets")
+    m = build_model(cfg, 2)
+    names = [n for n, _ in m.named_parameters() if n.startswith("enc.")]
+    assert "enc.last.weight" in names and not any("veh_last" in n or "lane_last" in n for n in names)
+    assert m.enc.last.weight.shape == (2, 80, 80)
+    # the gradient of the shared weight collects contributions of both object types
+    f = random_scene(np.random.default_rng(1))
+    for only in ("veh", "lane"):
+        fv = SceneFeatures(f.vehicles if only == "veh" else f.vehicles[:0], f.lanes if only == "lane" else f.lanes[:0], f.static)
+        m.zero_grad()
+        m(prepare_features([fv], cfg)).sum().backward()
+        assert m.enc.last.weight.grad.abs().sum() > 0
+    ns = build_model(dataclasses.replace(cfg, shared_last=False), 2)
+    assert ns.enc.veh_last.weight is not ns.enc.lane_last.weight
+    n_shared = sum(p.numel() for p in m.parameters())
+    n_sep = sum(p.numel() for p in ns.parameters())
+    assert n_sep - n_shared == m.enc.last.weight.numel() + m.enc.last.bias.numel()
+
+
+@pytest.mark.parametrize("arch", ARCHS)
+def test_stacked_nets_are_independent(arch):
+    cfg = ModelConfig.paper(arch)
+    torch.manual_seed(0)
+    m = build_model(cfg, 2)
+    x = prepare_features([random_scene(np.random.default_rng(2))], cfg)
+    m(x)[0].sum().backward()
+    for name, p in m.named_parameters():
+        g = p.grad
+        if name.startswith("convs"):  # grouped conv: net k owns output channels [k*f, (k+1)*f)
+            g = g.view(2, -1)
+        assert g[1].abs().max() == 0, name
+    assert any(p.grad[0].abs().max() > 0 for n, p in m.named_parameters() if not n.startswith("convs"))
+
+
+def test_config_round_trip_and_search_space():
+    rng = np.random.default_rng(0)
+    for arch in ARCHS:
+        for _ in range(5):
+            c = sample_config(arch, rng)
+            assert ModelConfig.from_dict(c.to_dict()) == c
+            x = prepare_features([random_scene(rng)], c)
+            assert build_model(c, 2)(x).shape == (2, 1, 3)
+    with pytest.raises(ValueError, match="arch"):
+        ModelConfig(arch="transformer")
+    with pytest.raises(ValueError, match="unknown"):
+        ModelConfig.from_dict({"arch": "gcn", "depth": 3})
+
+
+def test_prepare_groups_are_views_of_one_pass():
+    rng = np.random.default_rng(5)
+    scenes = [random_scene(rng, k=int(rng.integers(0, 10))) for _ in range(8)]
+    for arch in ARCHS:
+        cfg = ModelConfig.paper(arch)
+        torch.manual_seed(0)
+        m = build_model(cfg, 2)
+        veh = np.concatenate([f.vehicles for f in scenes]); lane = np.concatenate([f.lanes for f in scenes])
+        p = prepare(veh, [len(f.vehicles) for f in scenes], lane, [len(f.lanes) for f in scenes],
+                    np.stack([f.static for f in scenes]), cfg, group_size=4)
+        with torch.no_grad():
+            for k in range(2):
+                torch.testing.assert_close(m(p.batch(k)), m(prepare_features(scenes[4 * k:4 * k + 4], cfg)))
