@@ -1,0 +1,409 @@
+"""`scene-decider experiment`: network variants x seeds x hyperparameter configurations on Ray Tune.
+
+Every trial trains one network offline with the clipped double-Q trainer
+(:func:`scene_decider.training.Trainer`), saves its policy, and (unless ``--no-eval``) evaluates it on
+the evaluation protocol with :mod:`scene_decider.evaluation.runner`. Trials run on a local Ray
+(``ray.init(num_cpus=...)``) by default, or on an existing cluster with ``--address`` (then
+``--storage`` must be a filesystem all nodes share).
+
+Configurations (``--configs``):
+
+- ``search`` (default): random search, ``--samples`` (20, method.md) draws per variant from method.md's
+  space (:func:`scene_decider.models.config.sample_config`, with the variant's defining fields forced,
+  see :mod:`.groups`), each trained with every seed of ``--seeds``; draws are seeded by
+  ``--search-seed`` and the variant name, so the trial list is the same every time the command runs.
+- ``paper``: the paper's sizes (method.md, Networks) only.
+- ``best:<experiment dir>``: the best configuration per variant of a finished search (highest mean
+  evaluation speed, averaged over its seeds), e.g. trained with ten seeds for the paper's
+  mean/std over 10 training runs.
+
+On disk, under ``<storage>/<name>/``::
+
+    experiment.json      the command's configuration and the full trial list
+    (Ray Tune state)     experiment_state-*.json, tuner.pkl, one folder per trial
+    runs/<trial>/        checkpoint.pt (the trainer's resumable checkpoint), policy/, eval/ (results
+                         table + manifest of the trial's evaluation), trial.json (done marker)
+    trials.csv           one row per finished trial: variant, sample, seed, config, loss, wall time,
+                         evaluation mean speed
+    results_all.csv      the evaluation rows of every finished trial (results table format)
+    results.csv + manifest.json   the rows of each variant's best configuration (all its seeds):
+                         the input of ``scene-decider report``
+
+Resuming: running the same command again restores the Tune experiment
+(``Tuner.restore(..., resume_errored=True)``): finished trials are not run again, trials that were
+running when the experiment was interrupted (Ctrl-C, a lost node) restart from their trainer
+checkpoint, errored trials are retried. A command whose trial list differs from the stored one is
+refused (choose a new ``--name``).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import shlex
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+log = logging.getLogger(__name__)
+
+#: the variants of the paper's figures, per scenario
+PAPER_VARIANTS: dict[str, tuple[str, ...]] = {
+    "highway": ("graph_q_all_close", "graph_q_agent_only", "deepsets", "vbin", "social_cnn"),
+    "fast_lanes": ("deep_scene_sets", "deep_scene_sets_separate", "deep_scene_sets_multi_rho",
+                   "deep_scene_graphs", "deepsets", "deepsets_closest_lanes"),
+}
+EXPERIMENT_FILE = "experiment.json"
+TRIAL_DONE = "trial.json"
+
+
+class ExperimentError(ValueError):
+    """The experiment's configuration is invalid or clashes with what is stored on disk."""
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """What ``scene-decider experiment`` runs; see the module docstring."""
+
+    dataset: str  # offline dataset directory (scene_decider.dataset)
+    scenario: str  # "highway" or "fast_lanes" (evaluation environment, default features)
+    variants: tuple[str, ...]  # groups of scene_decider.evaluation.groups.VARIANTS
+    seeds: tuple[int, ...] = (0,)  # training seeds of every configuration
+    configs: str = "search"  # "search", "paper" or "best:<experiment dir>"
+    samples: int = 20  # random-search draws per variant
+    search_seed: int = 0
+    vehicle_features: int | None = None  # 3 (Highway) or 4 (Fast Lanes); None: by scenario
+    train: dict = field(default_factory=dict)  # TrainConfig fields other than model and seed
+    evaluation: dict | None = None  # EvaluationProtocol.to_dict() of each trial's evaluation; None: none
+    name: str = "experiment"
+    storage: str = "experiments"  # Tune storage_path (absolute after resolve())
+    report_every: int = 5_000  # [steps] between progress reports to Tune
+
+    def resolve(self) -> "ExperimentConfig":
+        return dataclasses.replace(self, dataset=str(Path(self.dataset).resolve()),
+                                   storage=str(Path(self.storage).resolve()))
+
+    @property
+    def path(self) -> Path:
+        return Path(self.storage) / self.name
+
+
+def _variant_rng(search_seed: int, variant: str):
+    import numpy as np
+
+    digest = int.from_bytes(hashlib.sha256(variant.encode()).digest()[:8], "little")
+    return np.random.default_rng([search_seed, digest])
+
+
+def model_configs(cfg: ExperimentConfig, variant: str) -> list[dict]:
+    """The model configurations (ModelConfig.to_dict()) of one variant under ``cfg.configs``."""
+    from scene_decider.evaluation.groups import VARIANTS, apply_variant
+    from scene_decider.models.config import ModelConfig, sample_config
+
+    if variant not in VARIANTS:
+        raise ExperimentError(f"unknown variant {variant!r}; choose from {sorted(VARIANTS)}")
+    arch = VARIANTS[variant][0]
+    vf = cfg.vehicle_features or (3 if cfg.scenario == "highway" else 4)
+    if cfg.configs == "paper":
+        return [apply_variant(variant, ModelConfig.paper(arch, vehicle_features=vf)).to_dict()]
+    if cfg.configs == "search":
+        rng = _variant_rng(cfg.search_seed, variant)
+        out = []
+        for _ in range(cfg.samples):
+            out.append(apply_variant(variant, sample_config(arch, rng, vehicle_features=vf)).to_dict())
+        return out
+    if cfg.configs.startswith("best:"):
+        return [best_configs(Path(cfg.configs[5:]))[variant]]
+    raise ExperimentError(f"--configs must be 'search', 'paper' or 'best:<dir>', got {cfg.configs!r}")
+
+
+def trial_list(cfg: ExperimentConfig) -> list[dict]:
+    """Every trial of the experiment, in a fixed order (one dict per trial, JSON-serializable)."""
+    from scene_decider.models.config import ModelConfig
+    from scene_decider.training.config import TrainConfig
+
+    trials = []
+    for variant in cfg.variants:
+        for c, model in enumerate(model_configs(cfg, variant)):
+            for seed in cfg.seeds:
+                tc = TrainConfig(model=ModelConfig.from_dict(model), seed=seed, **cfg.train)
+                trials.append({"name": f"{variant}-c{c:02d}-seed{seed}", "variant": variant, "sample": c,
+                               "seed": seed, "train_config": tc.to_dict()})
+    names = [t["name"] for t in trials]
+    if len(set(names)) != len(names):
+        raise ExperimentError("duplicate trials: a variant or seed is listed twice")
+    return trials
+
+
+def best_configs(experiment_dir: Path) -> dict[str, dict]:
+    """variant -> model config of its best sample in a finished experiment (mean eval speed over seeds)."""
+    import pandas as pd
+
+    path = Path(experiment_dir) / "trials.csv"
+    if not path.exists():
+        raise ExperimentError(f"{path}: no trials table (has the search experiment finished?)")
+    df = pd.read_csv(path)
+    if "eval_mean_speed" not in df or df["eval_mean_speed"].isna().all():
+        raise ExperimentError(f"{path}: the trials were not evaluated (column eval_mean_speed), "
+                              "so no best configuration can be chosen")
+    out = {}
+    for variant, part in df.groupby("variant"):
+        score = part.groupby("sample")["eval_mean_speed"].mean()
+        best = int(score.idxmax())
+        out[str(variant)] = json.loads(part[part["sample"] == best]["model_config"].iloc[0])
+    return out
+
+
+# -------------------------------------------------------------------------------------- the trial
+
+
+def run_trial(config: dict) -> None:
+    """Ray Tune trainable: train one network (resuming its checkpoint), save it, evaluate it, report."""
+    from ray import tune
+
+    from scene_decider.dataset import load_dataset
+    from scene_decider.evaluation.results import machine_description
+    from scene_decider.training.config import TrainConfig
+    from scene_decider.training.trainer import Trainer
+
+    t, exp = config["trial"], config["experiment"]
+    out = Path(exp["storage"]) / exp["name"] / "runs" / t["name"]
+    out.mkdir(parents=True, exist_ok=True)
+    state_path = out / "trial_state.json"
+    state = json.loads(state_path.read_text()) if state_path.exists() else {"train_wall_s": 0.0, "attempts": 0}
+    state["attempts"] += 1
+    state_path.write_text(json.dumps(state))
+    tc = TrainConfig.from_dict(t["train_config"])
+    trainer = Trainer(load_dataset(exp["dataset"]), tc, out, resume=True)
+    report_every = max(1, int(exp.get("report_every", 5000)))
+    while trainer.step < tc.steps:
+        m = trainer.train(steps=min(tc.steps, (trainer.step // report_every + 1) * report_every), progress=False)
+        state["train_wall_s"] += m["wall_time_s"]
+        state_path.write_text(json.dumps(state))
+        if trainer.step < tc.steps:
+            tune.report({"step": trainer.step, "loss": m["final_loss"], "mean_q": m["final_mean_q"]})
+    machine = machine_description()
+    policy_dir = trainer.save_policy(out / "policy", {
+        "group": t["variant"], "experiment": exp["name"], "trial": t["name"], "sample": t["sample"],
+        "train_wall_s": state["train_wall_s"], "machine": f"{machine['cpu']}, {machine['cores']} cores",
+        "dataset_path": exp["dataset"]})
+    last = trainer.history[-1] if trainer.history else {}
+    metrics = {"step": trainer.step, "loss": last.get("loss"), "mean_q": last.get("mean_q"),
+               "train_wall_s": state["train_wall_s"], "attempts": state["attempts"]}
+    if exp.get("evaluation"):
+        from scene_decider.evaluation.protocol import EvaluationProtocol
+        from scene_decider.evaluation.runner import AgentSpec, evaluate
+
+        proto = EvaluationProtocol.from_dict(exp["evaluation"])
+        agent = AgentSpec.policy(str(policy_dir), group=t["variant"], training_run=t["name"])
+        df = evaluate([agent], proto, out / "eval", workers=1, progress=False)
+        metrics["eval_mean_speed"] = float(df["mean_speed"].mean())
+        top = df[df["n_vehicles"] == df["n_vehicles"].max()]
+        metrics["eval_mean_speed_top_n"] = float(top["mean_speed"].mean())
+    (out / TRIAL_DONE).write_text(json.dumps({**t, "metrics": metrics}, indent=2, default=str))
+    tune.report({**metrics, "done": True})
+
+
+# ------------------------------------------------------------------------------------- the driver
+
+
+def _init_ray(address: str | None, num_cpus: int | None) -> None:
+    import ray
+
+    if ray.is_initialized():
+        return
+    if address:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    else:
+        # "local": always start a private Ray for this command, never join one found on the machine
+        ray.init(address="local", num_cpus=num_cpus or os.cpu_count(), include_dashboard=False,
+                 log_to_driver=False)
+
+
+def run_experiment(cfg: ExperimentConfig, address: str | None = None, num_cpus: int | None = None,
+                   cpus_per_trial: float = 1.0, max_concurrent: int | None = None, verbose: int = 1):
+    """Run (or resume) the experiment; returns the path of its results table (or trials table)."""
+    from ray import tune
+
+    cfg = cfg.resolve()
+    if not Path(cfg.dataset).is_dir():
+        raise ExperimentError(f"--dataset {cfg.dataset}: not a directory")
+    trials = json.loads(json.dumps(trial_list(cfg)))  # tuples -> lists, as stored on disk
+    path = cfg.path
+    spec = {"config": dataclasses.asdict(cfg), "trials": trials}
+    spec_path = path / EXPERIMENT_FILE
+    if spec_path.exists():
+        stored = json.loads(spec_path.read_text())
+        if stored["trials"] != trials or stored["config"]["evaluation"] != json.loads(json.dumps(cfg.evaluation)):
+            raise ExperimentError(
+                f"{spec_path}: an experiment named {cfg.name!r} with a different trial list or evaluation "
+                "exists; rerun the same command to resume it, or choose another --name")
+    else:
+        path.mkdir(parents=True, exist_ok=True)
+        spec_path.write_text(json.dumps(spec, indent=2))
+    t0 = time.time()
+    _init_ray(address, num_cpus)
+    exp = {"dataset": cfg.dataset, "storage": cfg.storage, "name": cfg.name, "evaluation": cfg.evaluation,
+           "report_every": cfg.report_every}
+    trainable = tune.with_resources(run_trial, {"cpu": cpus_per_trial})
+    if tune.Tuner.can_restore(str(path)):
+        log.info("resuming experiment %s", path)
+        tuner = tune.Tuner.restore(str(path), trainable, resume_errored=True)
+    else:
+        tuner = tune.Tuner(
+            trainable,
+            param_space={"trial": tune.grid_search(trials), "experiment": exp},
+            tune_config=tune.TuneConfig(trial_name_creator=_trial_name, trial_dirname_creator=_trial_name,
+                                        max_concurrent_trials=max_concurrent),
+            run_config=tune.RunConfig(storage_path=cfg.storage, name=cfg.name, verbose=verbose,
+                                      failure_config=tune.FailureConfig(max_failures=1)))
+    grid = tuner.fit()
+    wall = time.time() - t0
+    errors = [str(e) for e in grid.errors]
+    return collect(cfg, trials, wall, errors)
+
+
+def _trial_name(trial) -> str:
+    return trial.config["trial"]["name"]
+
+
+def collect(cfg: ExperimentConfig, trials: Sequence[dict], wall_s: float, errors: Sequence[str] = ()) -> Path:
+    """Write trials.csv, results_all.csv and (best configuration per variant) results.csv + manifest."""
+    import pandas as pd
+
+    from scene_decider.evaluation.results import (RESULTS_FILE, git_commit, machine_description,
+                                                  package_versions, read_table, write_manifest, write_table)
+
+    path = cfg.path
+    rows, evals = [], []
+    for t in trials:
+        done = path / "runs" / t["name"] / TRIAL_DONE
+        if not done.exists():
+            continue
+        info = json.loads(done.read_text())
+        m = info["metrics"]
+        rows.append({"trial": t["name"], "variant": t["variant"], "sample": t["sample"], "seed": t["seed"],
+                     "steps": m.get("step"), "loss": m.get("loss"), "mean_q": m.get("mean_q"),
+                     "train_wall_s": m.get("train_wall_s"), "attempts": m.get("attempts"),
+                     "eval_mean_speed": m.get("eval_mean_speed"),
+                     "eval_mean_speed_top_n": m.get("eval_mean_speed_top_n"),
+                     "model_config": json.dumps(t["train_config"]["model"], sort_keys=True)})
+        ev = path / "runs" / t["name"] / "eval" / RESULTS_FILE
+        if ev.exists():
+            evals.append(read_table(ev))
+    table = pd.DataFrame(rows)
+    table.to_csv(path / "trials.csv", index=False)
+    manifest = {"kind": "experiment", "experiment": dataclasses.asdict(cfg), "wall_s": wall_s,
+                "trials_total": len(trials), "trials_finished": len(rows), "errors": list(errors),
+                "machine": machine_description(), "git_commit": git_commit(), "versions": package_versions(),
+                "command": "scene-decider experiment " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+                if sys.argv[1:2] == ["experiment"] else "run_experiment(...)"}
+    if cfg.evaluation:
+        from scene_decider.evaluation.protocol import EvaluationProtocol
+
+        manifest["protocol"] = EvaluationProtocol.from_dict(cfg.evaluation).to_dict()
+    if not evals:
+        write_manifest(path, manifest)
+        return path / "trials.csv"
+    all_rows = pd.concat(evals, ignore_index=True)
+    write_table(all_rows, path / "results_all.csv")
+    best = {}
+    for variant, part in table.dropna(subset=["eval_mean_speed"]).groupby("variant"):
+        best[variant] = int(part.groupby("sample")["eval_mean_speed"].mean().idxmax())
+    keep = table[[best.get(v) == s for v, s in zip(table["variant"], table["sample"])]]["trial"]
+    chosen = all_rows[all_rows["training_run"].isin(set(keep))]
+    write_table(chosen, path / RESULTS_FILE)
+    manifest["best_sample"] = best
+    manifest["agents"] = [
+        {"agent": r.variant, "group": r.variant, "agent_kind": "policy", "training_run": r.trial,
+         "spec": f"{r.variant}={path / 'runs' / r.trial / 'policy'}",
+         "training": {"steps": int(r.steps), "seed": int(r.seed), "wall_s": r.train_wall_s,
+                      "dataset": cfg.dataset, "machine": machine_description()["cpu"]}}
+        for r in table[table["trial"].isin(set(keep))].itertuples()]
+    write_manifest(path, manifest)
+    return path / RESULTS_FILE
+
+
+# ------------------------------------------------------------------------------------------ CLI
+
+
+def _int_list(text: str) -> tuple[int, ...]:
+    out: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if ".." in part:
+            a, b = part.split("..")
+            out.extend(range(int(a), int(b) + 1))
+        elif part:
+            out.append(int(part))
+    return tuple(out)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from scene_decider.evaluation.cli import add_protocol_arguments
+
+    p = argparse.ArgumentParser(prog="scene-decider experiment", description=__doc__.split("\n\n")[0],
+                                epilog="See docs/evaluation.md for the paper-size experiment commands.")
+    p.add_argument("--dataset", required=True, help="offline dataset directory (scene-decider collect)")
+    p.add_argument("--scenario", choices=("highway", "fast_lanes"),
+                   help="evaluation scenario (default: the dataset manifest's scenario)")
+    p.add_argument("--variants", default=None,
+                   help="comma-separated network variants (default: the paper's for the scenario); "
+                        "see scene_decider/evaluation/groups.py")
+    p.add_argument("--seeds", default="0", help="training seeds, e.g. 0..9 or 0,1,2 (default: %(default)s)")
+    p.add_argument("--configs", default="search", help="search | paper | best:<experiment dir> (default: %(default)s)")
+    p.add_argument("--samples", type=int, default=20, help="random-search draws per variant (default: %(default)s)")
+    p.add_argument("--search-seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=1_250_000, help="optimization steps per trial (default: %(default)s)")
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--gamma", type=float, default=0.99)
+    p.add_argument("--lane-change-penalty", type=float, default=0.05)
+    p.add_argument("--checkpoint-every", type=int, default=25_000)
+    p.add_argument("--no-eval", action="store_true", help="train only (no evaluation of each trial)")
+    add_protocol_arguments(p)
+    p.add_argument("--name", default=None, help="experiment name (default: <scenario>-<configs>)")
+    p.add_argument("--storage", default="experiments", help="results root, shared by all nodes (default: %(default)s)")
+    p.add_argument("--address", default=None, help="existing Ray cluster (e.g. ray://head:10001 or auto); "
+                                                   "default: start a local Ray")
+    p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray (default: all)")
+    p.add_argument("--cpus-per-trial", type=float, default=1.0)
+    p.add_argument("--max-concurrent", type=int, default=None)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from scene_decider.dataset import DatasetError, read_manifest
+    from scene_decider.evaluation.cli import protocol_from_args
+
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        scenario = args.scenario or read_manifest(args.dataset).get("scenario")
+        if scenario not in PAPER_VARIANTS:
+            raise ExperimentError(f"--scenario is needed (the dataset manifest says {scenario!r})")
+        variants = tuple(v.strip() for v in args.variants.split(",")) if args.variants else PAPER_VARIANTS[scenario]
+        evaluation = None if args.no_eval else protocol_from_args(args, scenario).to_dict()
+        cfg = ExperimentConfig(
+            dataset=args.dataset, scenario=scenario, variants=variants, seeds=_int_list(args.seeds),
+            configs=args.configs, samples=args.samples, search_seed=args.search_seed,
+            train={"steps": args.steps, "batch_size": args.batch_size, "lr": args.lr, "gamma": args.gamma,
+                   "lane_change_penalty": args.lane_change_penalty, "checkpoint_every": args.checkpoint_every},
+            evaluation=evaluation, name=args.name or f"{scenario}-{args.configs.split(':')[0]}",
+            storage=args.storage)
+        out = run_experiment(cfg, address=args.address, num_cpus=args.num_cpus,
+                             cpus_per_trial=args.cpus_per_trial, max_concurrent=args.max_concurrent)
+    except (ExperimentError, DatasetError, ValueError) as exc:
+        print(f"scene-decider experiment: {exc}", file=sys.stderr)
+        return 2
+    print(f"experiment results: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,134 @@
+"""`scene-decider experiment`: fixed trial lists, a tiny experiment on a local Ray, resume after Ctrl-C."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from scene_decider.dataset import Episode, write_manifest, write_shard
+from scene_decider.evaluation import experiment
+from scene_decider.evaluation.groups import VARIANTS, group_of
+from scene_decider.features import SceneFeatures
+from scene_decider.models.config import ModelConfig
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def tiny_dataset(path: Path, scenario: str = "highway", episodes: int = 2, length: int = 40) -> Path:
+    """Random scenes in the dataset format (the experiment machinery, not learning, is under test)."""
+    rng = np.random.default_rng(0)
+    eps = []
+    for e in range(episodes):
+        states = []
+        for _ in range(length + 1):
+            k = int(rng.integers(0, 10))
+            veh = np.c_[rng.uniform(-1, 1, k), rng.normal(0, .3, k), rng.integers(-2, 3, k), rng.uniform(.2, 1.4, k)]
+            veh = veh[np.lexsort((veh[:, 2], veh[:, 0]))].astype(np.float32)
+            lanes = np.c_[np.zeros(3), np.ones(3), np.ones(3), np.arange(3) - 1].astype(np.float32)
+            states.append(SceneFeatures(veh, lanes, rng.uniform(0, 1, 3).astype(np.float32)))
+        eps.append(Episode(e, states, [int(a) for a in rng.integers(0, 3, length)],
+                           [float(r) for r in rng.uniform(0, 1, length)], [True] * length))
+    path.mkdir(parents=True)
+    write_shard(path / "shard-00000.npz", eps)
+    write_manifest(path, {"scenario": scenario})
+    return path
+
+
+def _cfg(tmp_path, **kw) -> experiment.ExperimentConfig:
+    base = dict(dataset=str(tmp_path / "data"), scenario="fast_lanes",
+                variants=("deep_scene_sets", "deep_scene_sets_separate"), seeds=(0, 1), samples=20,
+                storage=str(tmp_path / "exp"))
+    base.update(kw)
+    return experiment.ExperimentConfig(**base)
+
+
+def test_trial_list_is_fixed_and_covers_variants_x_samples_x_seeds(tmp_path):
+    cfg = _cfg(tmp_path)
+    trials = experiment.trial_list(cfg)
+    assert trials == experiment.trial_list(cfg)  # the same command always gives the same trials
+    assert len(trials) == 2 * 20 * 2
+    for t in trials:
+        model = ModelConfig.from_dict(t["train_config"]["model"])
+        assert group_of(model) == t["variant"]  # the variant's defining field is forced on every sample
+        assert model.vehicle_features == 4
+        assert t["train_config"]["seed"] == t["seed"]
+    models = {json.dumps(t["train_config"]["model"], sort_keys=True) for t in trials
+              if t["variant"] == "deep_scene_sets"}
+    assert len(models) > 5  # random search: the draws differ
+    other = experiment.trial_list(_cfg(tmp_path, search_seed=1))
+    assert [t["train_config"] for t in other] != [t["train_config"] for t in trials]
+    paper = experiment.trial_list(_cfg(tmp_path, configs="paper", scenario="highway",
+                                       variants=("graph_q_all_close", "graph_q_agent_only"), seeds=(0,)))
+    assert [t["name"] for t in paper] == ["graph_q_all_close-c00-seed0", "graph_q_agent_only-c00-seed0"]
+    assert ModelConfig.from_dict(paper[1]["train_config"]["model"]).graph.edges == "close_agent"
+    assert ModelConfig.from_dict(paper[0]["train_config"]["model"]).vehicle_features == 3
+
+
+def test_every_paper_variant_maps_back_to_its_group():
+    for variant, (arch, _, _) in VARIANTS.items():
+        from scene_decider.evaluation.groups import apply_variant
+
+        assert group_of(apply_variant(variant, ModelConfig.paper(arch))) == variant
+    with pytest.raises(ValueError, match="unknown network variant"):
+        apply_variant("nope", ModelConfig.paper("gcn"))
+
+
+def _done(exp_dir: Path) -> dict[str, dict]:
+    return {p.parent.name: json.loads(p.read_text()) for p in exp_dir.glob("runs/*/trial.json")}
+
+
+def _command(tmp_path, data) -> list[str]:
+    return [sys.executable, "-m", "scene_decider.cli", "experiment", "--dataset", str(data),
+            "--variants", "deepsets,vbin", "--configs", "paper", "--seeds", "0,1", "--steps", "400",
+            "--checkpoint-every", "100", "--no-eval", "--num-cpus", "2", "--max-concurrent", "1",
+            "--storage", str(tmp_path / "exp"), "--name", "tiny"]
+
+
+@pytest.mark.timeout(300)
+def test_tiny_experiment_runs_on_local_ray_and_resumes_after_interrupt(tmp_path):
+    data = tiny_dataset(tmp_path / "data")
+    exp_dir = tmp_path / "exp" / "tiny"
+    env = dict(os.environ, PYTHONUNBUFFERED="1", RAY_DEDUP_LOGS="0")
+    cmd = _command(tmp_path, data)
+    # 1) start, interrupt with Ctrl-C (SIGINT) once the first trial has finished
+    log1 = open(tmp_path / "run1.log", "w")
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log1, stderr=subprocess.STDOUT, start_new_session=True)
+    deadline = time.time() + 150
+    while time.time() < deadline and not _done(exp_dir) and proc.poll() is None:
+        time.sleep(0.1)
+    assert _done(exp_dir), (tmp_path / "run1.log").read_text()[-3000:]
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=60)
+    before = _done(exp_dir)
+    assert 1 <= len(before) < 4, "the experiment should have been interrupted part-way"
+    # 2) the same command continues where it stopped
+    out = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=150)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    after = _done(exp_dir)
+    assert sorted(after) == sorted(t["name"] for t in json.loads((exp_dir / "experiment.json").read_text())["trials"])
+    for name, info in before.items():  # finished trials were not run again
+        assert after[name]["metrics"]["attempts"] == 1 == info["metrics"]["attempts"]
+    trials = pd.read_csv(exp_dir / "trials.csv")
+    assert len(trials) == 4 and set(trials["variant"]) == {"deepsets", "vbin"} and (trials["steps"] == 400).all()
+    for name in after:  # every trial saved a loadable policy of its variant
+        from scene_decider.policy import load
+
+        pol = load(exp_dir / "runs" / name / "policy")
+        assert group_of(pol.model_config) == after[name]["variant"]
+    # 3) once more: nothing is redone
+    mtimes = {p: p.stat().st_mtime_ns for p in exp_dir.glob("runs/*/trial.json")}
+    out = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=150)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert {p: p.stat().st_mtime_ns for p in exp_dir.glob("runs/*/trial.json")} == mtimes
+    # 4) a different trial list under the same name is refused, not mixed in
+    bad = subprocess.run(cmd[:-1] + ["tiny"] + ["--seeds", "0"], cwd=REPO, env=env, capture_output=True, text=True,
+                         timeout=150)
+    assert bad.returncode == 2 and "different trial list" in bad.stderr
