@@ -1,0 +1,6 @@
+"""Safety checks of lane-change proposals (pure Python, no rclpy): see :mod:`scene_decider.safety.rss`."""
+from scene_decider.safety.rss import (GateResult, LongitudinalDynamics, Proposal, Reason, RssParams,
+                                      gate_decision, safe_longitudinal_distance)
+
+__all__ = ["GateResult", "LongitudinalDynamics", "Proposal", "Reason", "RssParams", "gate_decision",
+           "safe_longitudinal_distance"]
