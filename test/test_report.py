@@ -28,7 +28,7 @@ def _rows(group, scenario, runs, base_speed, rng, ns=(30, 60, 90), k=4, share=No
                              "agent_kind": "policy" if run != "-" else group, "training_run": run,
                              "policy_path": f"/p/{run}" if run != "-" else "", "training_steps": 1000 if run != "-" else 0,
                              "training_seed": 0, "scenario": scenario, "n_vehicles": n, "scenario_index": i,
-                             "seed": scenario_seed(n, i), "episode_steps": 10, "wall_s": 0.1, **m})
+                             "seed": scenario_seed(n, i), "episode_steps": 10, "gate_mode": "off", "wall_s": 0.1, **m})
     return rows
 
 

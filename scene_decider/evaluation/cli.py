@@ -71,8 +71,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lc2013 | keep | random | PATH | GROUP=PATH (repeatable)")
     p.add_argument("--out", required=True, help="results directory (results.csv, manifest.json)")
     p.add_argument("--workers", type=int, default=2, help="parallel worker processes (default: %(default)s)")
-    p.add_argument("--no-gate", action="store_true",
-                   help="do not apply the offline safety gate (scene_decider.safety.rss) to requests")
+    p.add_argument("--gate", choices=("shadow", "enforce", "off"), default="shadow",
+                   help="offline safety gate (scene_decider.safety.rss) on lane-change requests: 'shadow' counts "
+                        "the ones it would reject and passes them on (the paper's setting: SUMO's safety check "
+                        "alone refuses), 'enforce' turns them into KEEP (the closed loop), 'off' (default: %(default)s)")
+    p.add_argument("--gate-params", default=None,
+                   help="safety_gate parameter YAML (default: config/safety_gate.param.yaml, as the node uses)")
     p.add_argument("--nice", type=int, default=0, help="niceness of the worker processes")
     add_protocol_arguments(p)
     return p
@@ -85,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         protocol = protocol_from_args(args, args.scenario)
         agents = [AgentSpec.parse(a) for a in args.agents]
-        df = evaluate(agents, protocol, args.out, workers=args.workers, gate=not args.no_gate, nice=args.nice,
+        df = evaluate(agents, protocol, args.out, workers=args.workers, gate=args.gate, gate_params_path=args.gate_params, nice=args.nice,
                       command=["scene-decider", "evaluate", *(argv if argv is not None else sys.argv[2:])])
     except (ProtocolError, ValueError) as exc:
         print(f"scene-decider evaluate: {exc}", file=sys.stderr)

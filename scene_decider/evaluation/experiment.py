@@ -319,8 +319,10 @@ def collect(cfg: ExperimentConfig, trials: Sequence[dict], wall_s: float, errors
     chosen = all_rows[all_rows["training_run"].isin(set(keep))]
     write_table(chosen, path / RESULTS_FILE)
     manifest["best_sample"] = best
+    from scene_decider.evaluation.report import GROUP_LABELS
+
     manifest["agents"] = [
-        {"agent": r.variant, "group": r.variant, "agent_kind": "policy", "training_run": r.trial,
+        {"agent": GROUP_LABELS.get(r.variant, r.variant), "group": r.variant, "agent_kind": "policy", "training_run": r.trial,
          "spec": f"{r.variant}={path / 'runs' / r.trial / 'policy'}",
          "training": {"steps": int(r.steps), "seed": int(r.seed), "wall_s": r.train_wall_s,
                       "dataset": cfg.dataset, "machine": machine_description()["cpu"]}}

@@ -266,6 +266,16 @@ def _fmt(x: float, digits: int = 2) -> str:
     return f"{x:.{digits}f}"
 
 
+def _fmt_duration(seconds) -> str:
+    if not isinstance(seconds, (int, float)) or math.isnan(seconds):
+        return "?"
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.2f} h"
+
+
 def _fmt_p(p: float) -> str:
     if math.isnan(p):
         return "-"
@@ -325,7 +335,7 @@ def _budget_section(inputs: ReportInputs) -> list[str]:
         mdesc = f"{machine.get('cpu', '?')}, {machine.get('cores', '?')} cores" if machine else "unknown"
         wall = manifest.get("wall_s")
         rows.append([f"`{src}`", _protocol_line(manifest), str(len(df)),
-                     f"{wall:.0f} s" if isinstance(wall, (int, float)) else "?", mdesc,
+                     _fmt_duration(wall), mdesc,
                      f"`{manifest.get('command', '?')}`"])
     lines += ["Evaluation runs:", ""]
     lines += _md_table(["table", "protocol", "episodes", "wall time", "machine", "command"], rows)
@@ -345,8 +355,7 @@ def _budget_section(inputs: ReportInputs) -> list[str]:
                 "-" if agent.get("agent_kind") != "policy" else (f"{steps:,}" if isinstance(steps, int) and steps >= 0 else "?"),
                 "-" if agent.get("agent_kind") != "policy" else str(tr.get("seed", agent.get("training_seed", "?"))),
                 "-" if agent.get("agent_kind") != "policy" else str(tr.get("dataset", "?")),
-                "-" if agent.get("agent_kind") != "policy" else (
-                    f"{tr['wall_s'] / 3600:.2f} h" if isinstance(tr.get("wall_s"), (int, float)) else "?"),
+                "-" if agent.get("agent_kind") != "policy" else _fmt_duration(tr.get("wall_s")),
                 "-" if agent.get("agent_kind") != "policy" else str(tr.get("machine", "?")),
             ])
     if arows:

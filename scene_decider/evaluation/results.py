@@ -23,6 +23,8 @@ n_vehicles       traffic level
 scenario_index   k within the traffic level
 seed             the scenario's a-priori fixed seed (protocol.scenario_seed)
 episode_steps    decisions the protocol asked for (an episode ends earlier only on a collision)
+gate_mode        offline safety gate: "shadow" (rejections counted, proposals passed on),
+                 "enforce" (rejected changes become KEEP) or "off" (not applied)
 + the metrics of scene_decider.evaluation.metrics.METRIC_COLUMNS
 wall_s [s]       wall time of the episode
 """
@@ -41,7 +43,7 @@ from scene_decider.evaluation.metrics import METRIC_COLUMNS
 
 IDENTITY_COLUMNS: tuple[str, ...] = (
     "agent", "group", "agent_kind", "training_run", "policy_path", "training_steps", "training_seed",
-    "scenario", "n_vehicles", "scenario_index", "seed", "episode_steps",
+    "scenario", "n_vehicles", "scenario_index", "seed", "episode_steps", "gate_mode",
 )
 RESULT_COLUMNS: tuple[str, ...] = IDENTITY_COLUMNS + METRIC_COLUMNS + ("wall_s",)
 ROW_KEY: tuple[str, ...] = ("agent", "training_run", "scenario", "n_vehicles", "scenario_index")

@@ -1,0 +1,393 @@
+"""Run agents on the evaluation protocol in parallel worker processes -> tidy results table + manifest.
+
+Each (agent, scenario) pair is one task: a worker process resets the SUMO environment
+(``SceneDecider/Highway-v0`` or ``SceneDecider/FastLanes-v0``) with the scenario's a-priori fixed seed
+and traffic level, drives ``protocol.episode_steps`` decisions, and returns one row of
+:mod:`.metrics`. libsumo holds one simulation per process, so parallelism is by processes (spawned;
+each keeps its environment and loaded policies between tasks). Finished rows are appended to
+``<out>/partial.jsonl`` at once, so an interrupted evaluation resumes where it stopped.
+
+Per decision:
+
+1. the agent proposes an action for the current Scene (a policy: argmax of its Q-values);
+2. the offline safety gate (:func:`scene_decider.safety.rss.gate_decision`, the check the
+   ``safety_gate`` node runs) checks a proposed lane change. ``gate="shadow"`` (default) only counts
+   the changes it would reject and passes the proposal on unchanged, so agents are evaluated as in
+   the paper (SUMO's safety module alone refuses unsafe changes); ``gate="enforce"`` turns a rejected
+   change into KEEP, as in the closed loop; ``gate="off"`` skips it (``gate_applied = False``). The
+   rule-based LC2013 controller's changes are SUMO's own and are never gated;
+3. the environment applies the action (SUMO refuses a change it finds impossible) and simulates 2 s.
+
+The ego's speed of a decision interval is its distance driven along the road (the Scene's
+odometer ``ego.s``) divided by the 2 s, so ``mean_speed`` is the time-averaged speed of the episode.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shlex
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Sequence
+
+import pandas as pd
+
+from scene_decider.evaluation.metrics import DecisionRecord, episode_metrics
+from scene_decider.evaluation.protocol import DECISION_PERIOD_S, EvaluationProtocol, ScenarioSpec
+from scene_decider.evaluation.results import (RESULT_COLUMNS, RESULTS_FILE, ROW_KEY, git_commit,
+                                              machine_description, package_versions, read_partial,
+                                              append_partial, write_manifest, write_table, PARTIAL_FILE)
+
+log = logging.getLogger(__name__)
+
+RULE_AGENTS = {"lc2013": "rule_based", "keep": "keep_lane", "random": "random"}  # ours -> sumo_bridge.agents
+RULE_LABELS = {"lc2013": "rule-based (SUMO LC2013)", "keep": "keep lane", "random": "random"}
+GATE_MODES = ("shadow", "enforce", "off")
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """Which agent to evaluate and how its rows are labelled."""
+
+    kind: str  # "policy", "lc2013", "keep" or "random"
+    path: str = ""  # policy directory (kind == "policy")
+    group: str = ""  # report curve; for a policy read from its model config when empty
+    label: str = ""  # display name; default from the group
+    training_run: str = "-"  # for a policy: its directory name unless given
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("policy", *RULE_AGENTS):
+            raise ValueError(f"agent kind must be 'policy' or one of {sorted(RULE_AGENTS)}, got {self.kind!r}")
+        if self.kind == "policy" and not self.path:
+            raise ValueError("a policy agent needs a path")
+
+    @classmethod
+    def parse(cls, text: str) -> "AgentSpec":
+        """``lc2013`` | ``keep`` | ``random`` | ``PATH`` | ``GROUP=PATH``."""
+        text = text.strip()
+        if text in RULE_AGENTS:
+            return cls(text, group=text, label=RULE_LABELS[text])
+        group, sep, path = text.partition("=")
+        if not sep:
+            group, path = "", text
+        if not Path(path).exists():
+            raise ValueError(f"--agent {text!r}: not lc2013/keep/random and no policy at {path}")
+        return cls.policy(path, group=group or None)
+
+    @classmethod
+    def policy(cls, path: str, group: str | None = None, training_run: str | None = None,
+               label: str | None = None) -> "AgentSpec":
+        return cls("policy", str(path), group or "", label or "", training_run or "-")
+
+    @property
+    def spec(self) -> str:
+        """The ``--agent`` text that recreates this agent."""
+        return self.kind if self.kind != "policy" else (f"{self.group}={self.path}" if self.group else self.path)
+
+
+def resolve_agent(agent: AgentSpec) -> tuple[AgentSpec, dict]:
+    """Fill group/label/training_run of a policy from its files; returns (spec, training budget)."""
+    if agent.kind != "policy":
+        return agent, {}
+    from scene_decider.evaluation.groups import group_of
+    from scene_decider.evaluation.report import GROUP_LABELS
+    from scene_decider.policy import load
+
+    pol = load(agent.path)  # raises PolicyError naming the bad file
+    meta = pol.metadata or {}
+    group = agent.group or meta.get("group") or group_of(pol.model_config)
+    path = Path(agent.path)
+    run = agent.training_run if agent.training_run != "-" else (
+        path.parent.name if path.name == "policy" else path.name)
+    tc = meta.get("train_config", {}) or {}
+    metrics = {}
+    for cand in (path / "metrics.json", path.parent / "metrics.json"):  # trainer's summary next to the policy
+        if cand.is_file():
+            try:
+                metrics = json.loads(cand.read_text())
+            except json.JSONDecodeError:
+                pass
+            break
+    wall = next((v for v in (meta.get("train_wall_s"), meta.get("wall_time_s"), meta.get("training_wall_s"),
+                             metrics.get("wall_time_s")) if isinstance(v, (int, float))), None)
+    training = {"steps": int(meta.get("steps", tc.get("steps", -1))), "seed": int(tc.get("seed", -1)),
+                "dataset": meta.get("dataset_path") or meta.get("dataset") or "?", "wall_s": wall,
+                "machine": meta.get("machine", "?"), "arch": pol.model_config.arch,
+                "lane_change_penalty": tc.get("lane_change_penalty"), "gamma": tc.get("gamma")}
+    return replace(agent, group=group, label=agent.label or GROUP_LABELS.get(group, group),
+                   training_run=run), training
+
+
+# ----------------------------------------------------------------------------------- worker side
+
+_ENVS: dict = {}
+_POLICIES: dict = {}
+
+
+def _env(scenario: str):
+    if scenario not in _ENVS:
+        import gymnasium
+
+        import sumo_bridge  # noqa: F401  registers the environments
+        from scene_decider.evaluation.protocol import ENV_IDS
+
+        for other in list(_ENVS):  # libsumo: one simulation per process
+            _ENVS.pop(other).close()
+        _ENVS[scenario] = gymnasium.make(ENV_IDS[scenario]).unwrapped
+    return _ENVS[scenario]
+
+
+class _PolicyAgent:
+    ego_lane_changes = "agent"
+
+    def __init__(self, path: str) -> None:
+        from scene_decider.policy import load
+
+        self.policy = load(path)
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def act(self, scene, info) -> int:
+        action, _ = self.policy(scene)
+        return int(action)
+
+
+def _agent(spec: AgentSpec):
+    if spec.kind == "policy":
+        if spec.path not in _POLICIES:
+            import torch
+
+            torch.set_num_threads(1)
+            _POLICIES[spec.path] = _PolicyAgent(spec.path)
+        return _POLICIES[spec.path]
+    from sumo_bridge.agents import make_agent
+
+    return make_agent(RULE_AGENTS[spec.kind])
+
+
+def _base_lanes(scenario: str) -> int | None:
+    """Lanes of the ring without the fast lanes (an ego above them is on a fast lane); None: no fast lanes."""
+    from sumo_bridge.scenarios import get_scenario
+
+    spec = get_scenario(scenario)
+    return spec.base_lanes if spec.fast_lanes else None
+
+
+DEFAULT_GATE_PARAMS = Path(__file__).resolve().parents[2] / "config" / "safety_gate.param.yaml"
+
+
+def gate_params(path: str | Path | None = None):
+    """RssParams from the safety_gate node's parameter file (the deployed gate's values).
+
+    ``path`` None: ``config/safety_gate.param.yaml`` of the source tree if present, else the
+    RssParams defaults (ad-rss-lib reference values). Raises ValueError naming the file and key.
+    """
+    import yaml
+
+    from scene_decider.safety.rss import LongitudinalDynamics, RssParams
+
+    if path is None:
+        if not DEFAULT_GATE_PARAMS.is_file():
+            return RssParams()
+        path = DEFAULT_GATE_PARAMS
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+        params = next(iter(doc.values()))["ros__parameters"]
+    except (OSError, yaml.YAMLError, AttributeError, KeyError, StopIteration, TypeError) as exc:
+        raise ValueError(f"{path}: not a ROS parameter file with '/**: ros__parameters:' ({exc})") from exc
+    rss = dict(params.get("rss", {}))
+    try:
+        kw = {k: LongitudinalDynamics(**rss.pop(k)) for k in ("ego", "other") if k in rss}
+        kw.update(rss)
+        kw.update({k: params[k] for k in ("max_input_age", "max_proposal_age", "min_time_between_changes",
+                                          "min_distance_to_lane_end") if k in params})
+        out = RssParams(**kw)
+        out.validate()
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: invalid safety-gate parameter: {exc}") from exc
+    return out
+
+
+_GATE_PARAMS: dict = {}
+
+
+def _gate(params_path: str | None = None):
+    """(gate_decision, Proposal, params) or None when the safety module is not available."""
+    try:
+        from scene_decider.safety.rss import Proposal, gate_decision
+    except ImportError:
+        return None
+    if params_path not in _GATE_PARAMS:
+        _GATE_PARAMS[params_path] = gate_params(params_path)
+    return gate_decision, Proposal, _GATE_PARAMS[params_path]
+
+
+def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: int, gate: str = "shadow",
+                env=None, agent=None, gate_params_path: str | None = None) -> dict:
+    """One episode of one agent on one scenario; returns the row (identity columns + metrics).
+
+    ``env`` (a SceneDecider environment, unwrapped) and ``agent`` (``reset(seed)``, ``act(scene, info)``,
+    ``ego_lane_changes``) default to this process's cached ones for the scenario and ``agent_spec``.
+    """
+    from scene_decider.scene import Action
+
+    if gate not in GATE_MODES:
+        raise ValueError(f"gate must be one of {GATE_MODES}, got {gate!r}")
+    t0 = time.perf_counter()
+    env = env if env is not None else _env(scenario.scenario)
+    agent = agent if agent is not None else _agent(agent_spec)
+    # the random agent draws from its own stream seeded by the scenario seed (reproducible per episode)
+    agent.reset(scenario.seed)
+    sumo_drives = agent.ego_lane_changes == "sumo"
+    gate_fns = None if (gate == "off" or sumo_drives) else _gate(gate_params_path)
+    base_lanes = _base_lanes(scenario.scenario)
+    options = {"n_vehicles": scenario.n_vehicles, "episode_length": episode_steps,
+               "ego_lane_changes": agent.ego_lane_changes}
+    scene, info = env.reset(seed=scenario.seed, options=options)
+    records = []
+    last_change = None
+    for _ in range(episode_steps):
+        proposed = int(agent.act(scene, info))
+        action, rejected = proposed, False
+        if gate_fns is not None and proposed != Action.KEEP:
+            gate_decision, proposal_cls, params = gate_fns
+            res = gate_decision(scene, proposal_cls(Action(proposed), scene.stamp), scene.stamp, params,
+                                last_change_stamp=last_change)
+            if res.approved:
+                last_change = scene.stamp
+            else:
+                rejected = True
+                if gate == "enforce":
+                    action = int(Action.KEEP)
+        s0 = scene.ego.s
+        scene, _, terminated, truncated, info = env.step(action)
+        speed = max(0.0, (scene.ego.s - s0) / DECISION_PERIOD_S)
+        on_fast = None if base_lanes is None else bool(scene.ego.lane_index >= base_lanes)
+        records.append(DecisionRecord(speed=speed, requested=proposed, executed=bool(info["executed"]),
+                                      collision=bool(info["collision"]), on_fast_lane=on_fast,
+                                      gate_rejected=rejected))
+        if terminated or truncated:
+            break
+    m = episode_metrics(records, gate_applied=gate_fns is not None)
+    return {"agent": agent_spec.label or agent_spec.group, "group": agent_spec.group, "agent_kind": agent_spec.kind,
+            "training_run": agent_spec.training_run, "policy_path": agent_spec.path,
+            "scenario": scenario.scenario, "n_vehicles": scenario.n_vehicles, "scenario_index": scenario.index,
+            "seed": scenario.seed, "episode_steps": episode_steps, "gate_mode": gate if gate_fns else "off",
+            **m.as_dict(), "wall_s": time.perf_counter() - t0}
+
+
+def _task(args) -> dict:
+    agent_spec, scenario, steps, gate, params_path = args
+    return run_episode(agent_spec, scenario, steps, gate, gate_params_path=params_path)
+
+
+def _init_worker(nice: int) -> None:
+    if nice:
+        os.nice(nice)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+# ----------------------------------------------------------------------------------- driver side
+
+
+def evaluate(agents: Sequence[AgentSpec], protocol: EvaluationProtocol, out_dir: str | Path, workers: int = 2,
+             gate: str = "shadow", nice: int = 0, progress: bool = True,
+             command: Sequence[str] | None = None, gate_params_path: str | None = None) -> pd.DataFrame:
+    """Evaluate every agent on every scenario of ``protocol``; writes and returns the results table.
+
+    Resumes from ``out_dir/partial.jsonl``; a manifest from a different protocol in ``out_dir`` is
+    refused (ValueError) rather than mixed in.
+    """
+    from tqdm import tqdm
+
+    if gate not in GATE_MODES:
+        raise ValueError(f"gate must be one of {GATE_MODES}, got {gate!r}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    resolved = [resolve_agent(a) for a in agents]
+    specs = [s for s, _ in resolved]
+    labels = [(s.label, s.training_run) for s in specs]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"two agents share a label and training run: {labels}; give them distinct GROUP= names")
+    started = json.loads((out / "manifest.json").read_text()) if (out / "manifest.json").exists() else None
+    if started and started.get("protocol", {}).get("scenario") is not None:
+        same = (EvaluationProtocol.from_dict(started["protocol"]) == protocol
+                and started.get("gate") == gate)
+        if not same:
+            raise ValueError(f"{out}: holds an evaluation with a different protocol or gate mode; "
+                             "use another --out directory")
+    done_rows = read_partial(out)
+    if (out / RESULTS_FILE).exists():  # a finished earlier run (partial.jsonl is gone then)
+        done_rows += pd.read_csv(out / RESULTS_FILE, keep_default_na=False, na_values=["", "nan", "NaN"]
+                                 ).to_dict("records")
+    done_rows = list({tuple(r[k] for k in ROW_KEY): r for r in done_rows}.values())
+    done = {tuple(r[k] for k in ROW_KEY) for r in done_rows}
+    params_path = None if gate_params_path is None else str(Path(gate_params_path).resolve())
+    gate_info = None
+    if gate != "off":
+        try:
+            gate_info = {"params_file": params_path or (str(DEFAULT_GATE_PARAMS) if DEFAULT_GATE_PARAMS.is_file()
+                                                        else "RssParams defaults"),
+                         "params": asdict(gate_params(params_path))}
+        except ImportError:
+            gate_info = {"params_file": "scene_decider.safety.rss not available: gate not applied"}
+    tasks = [(spec, sc, protocol.episode_steps, gate, params_path) for spec in specs for sc in protocol.scenarios()
+             if (spec.label or spec.group, spec.training_run, sc.scenario, sc.n_vehicles, sc.index) not in done]
+    manifest = {
+        "kind": "evaluation", "protocol": protocol.to_dict(), "gate": gate, "gate_params": gate_info,
+        "agents": [{**asdict(s), "agent": s.label or s.group, "agent_kind": s.kind, "spec": s.spec, "training": t}
+                   for s, t in resolved],
+        "machine": machine_description(), "workers": workers, "git_commit": git_commit(),
+        "versions": package_versions(),
+        "command": shlex.join(command) if command else "evaluate(...)",
+        "started": (started or {}).get("started", time.strftime("%Y-%m-%dT%H:%M:%S%z")),
+        "wall_s": float((started or {}).get("wall_s", 0.0)),
+    }
+    write_manifest(out, manifest)  # written first, so a resumed run can check its protocol
+    t0 = time.perf_counter()
+    rows = list(done_rows)
+    bar = tqdm(total=len(tasks) + len(done_rows), initial=len(done_rows), disable=not progress, unit="episode",
+               desc=f"evaluate {protocol.scenario}", mininterval=2.0)
+    try:
+        if workers <= 1:
+            for t in tasks:
+                row = _task(t)
+                append_partial(out, [row])
+                rows.append(row)
+                bar.update()
+        else:
+            import multiprocessing as mp
+
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                     initargs=(nice,)) as pool:
+                futures = [pool.submit(_task, t) for t in tasks]
+                for fut in as_completed(futures):
+                    row = fut.result()
+                    append_partial(out, [row])
+                    rows.append(row)
+                    bar.update()
+    finally:
+        bar.close()
+        manifest["wall_s"] += time.perf_counter() - t0
+        write_manifest(out, manifest)
+    df = pd.DataFrame(rows)
+    for c in RESULT_COLUMNS:
+        if c not in df.columns:
+            df[c] = None
+    budgets = {s.training_run: t for s, t in resolved}
+    df["training_steps"] = [budgets.get(r, {}).get("steps", 0) if k == "policy" else 0
+                            for r, k in zip(df["training_run"], df["agent_kind"])]
+    df["training_seed"] = [budgets.get(r, {}).get("seed", -1) if k == "policy" else -1
+                           for r, k in zip(df["training_run"], df["agent_kind"])]
+    write_table(df, out / RESULTS_FILE)
+    manifest["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    manifest["episodes"] = len(df)
+    write_manifest(out, manifest)
+    (out / PARTIAL_FILE).unlink(missing_ok=True)
+    return df
