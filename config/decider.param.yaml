@@ -1,0 +1,13 @@
+# Parameters of the decider lifecycle node (scene_decider/nodes/decider.py; docs/ros.md).
+/**:
+  ros__parameters:
+    policy_path: ""           # policy directory (policy.json + policy.safetensors); "" = shipped deepscene_q_fast_lanes
+    frame_id: "road"          # road frame every input header must carry; "" accepts any (all four equal)
+    sync_tolerance: 0.01      # [s] inputs whose stamps differ by at most this form one scene
+    max_input_age: 0.5        # [s] inputs older than this (node clock) -> KEEP fallback; 0 disables
+    input_timeout: 3.0        # [s] no complete input set for this long -> KEEP fallback + diagnostic
+    max_objects: 1000         # [-] most vehicles + lanes + signs in one scene; more -> KEEP fallback
+    liveliness_lease: 0.1     # [s] DDS liveliness lease of ~/output/proposal (the gate's watchdog); 0 disables
+    diagnostics_period: 1.0   # [s] /diagnostics summary period
+    torch_threads: 1          # [-] policy intra-op threads (1 is fastest for one scene)
+    autostart: true           # configure + activate at start-up (false: drive it with `ros2 lifecycle set`)

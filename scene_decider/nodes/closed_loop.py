@@ -1,0 +1,271 @@
+"""``closed_loop``: the whole product in one command: SUMO bridge -> decider -> safety gate -> SUMO.
+
+Starts ``sumo_bridge``, ``decider`` (on the shipped DeepScene-Q policy by default) and
+``safety_gate`` as three processes talking over DDS (localhost only, a domain of their own), runs a
+Fast Lanes scenario for ``--duration`` simulated seconds in synchronous mode and prints the metrics:
+mean speed, lane changes, time on the fast lanes, gate rejections, decision latency. Then it runs
+the same scenario (same seed, same traffic) with SUMO's rule-based LC2013 controller driving the
+ego, and prints both side by side.
+
+    closed_loop                                     # defaults: fast_lanes, 60 vehicles, seed 0, 1000 s
+    closed_loop --n-vehicles 90 --seed 3 --duration 300 --policy path/to/policy
+    closed_loop --domain-id 42 --keep-logs logs/    # watch it: ROS_DOMAIN_ID=42, topics /sumo_bridge/output/*
+
+Exit status 0 when both runs finished, 1 when a node failed (its log is printed), 2 on bad options.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from scene_decider.ros_env import ros_environment
+
+REPO_CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
+BRIDGE = "/sumo_bridge"
+#: remappings wiring the three nodes together (also used by launch/scene_decider.launch.py)
+INPUTS = ("vehicles", "lanes", "signs", "ego")
+
+
+def config_file(name: str) -> Path:
+    """config/<name> from the source tree, or from the package's share directory in a colcon install."""
+    cand = REPO_CONFIG / name
+    if cand.is_file():
+        return cand
+    from ament_index_python.packages import get_package_share_directory
+
+    return Path(get_package_share_directory("scene_decider")) / "config" / name
+
+
+def input_remaps(node: str) -> list[str]:
+    args = []
+    for t in INPUTS:
+        args += ["-r", f"{node}:~/input/{t}:={BRIDGE}/output/{t}"]
+    return args
+
+
+def node_cmd(module: str, node: str, params_file: Path | None, params: dict, remaps: list[str]) -> list[str]:
+    cmd = [sys.executable, "-m", module, "--ros-args"]
+    if params_file is not None:
+        cmd += ["--params-file", str(params_file)]
+    for k, v in params.items():
+        cmd += ["-p", f"{k}:={v}"]
+    return cmd + remaps
+
+
+def _start(cmd: list[str], env: dict, log: Path | None) -> subprocess.Popen:
+    out = open(log, "w") if log is not None else None  # noqa: SIM115 - closed in _stop
+    proc = subprocess.Popen(cmd, env=env, stdout=out if out else None, stderr=subprocess.STDOUT if out else None,
+                            text=True, start_new_session=True)
+    proc.log_handle = out  # type: ignore[attr-defined]
+    proc.log_path = log  # type: ignore[attr-defined]
+    return proc
+
+
+def _stop(proc: subprocess.Popen | None) -> None:
+    if proc is None:
+        return
+    for sig, wait in ((signal.SIGINT, 10.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+        if proc.poll() is not None:
+            break
+        try:
+            os.killpg(proc.pid, sig)
+            proc.wait(timeout=wait)
+        except (subprocess.TimeoutExpired, ProcessLookupError, PermissionError):
+            continue
+    if getattr(proc, "log_handle", None):
+        proc.log_handle.close()
+
+
+def _tail(path: Path | None, n: int = 40) -> str:
+    if path is None or not path.exists():
+        return ""
+    return "\n".join(path.read_text(errors="replace").splitlines()[-n:])
+
+
+class NodeFailed(RuntimeError):
+    pass
+
+
+def run_bridge(args, env: dict, logs: Path, controller: str, metrics_file: Path, peers: list) -> dict:
+    """Run the bridge until it finishes ``args.duration``; returns its metrics."""
+    params = {"scenario": args.scenario, "n_vehicles": args.n_vehicles, "seed": args.seed, "mode": args.mode,
+              "controller": controller, "duration": float(args.duration), "metrics_file": str(metrics_file),
+              "wait_for_subscribers": 2 if controller == "external" else 0, "wait_timeout": args.startup_timeout,
+              "markers": "true"}
+    remaps = [] if controller == "rule_based" else ["-r", f"sumo_bridge:~/input/command:=/safety_gate/output/command"]
+    log = logs / f"sumo_bridge_{controller}.log"
+    bridge = _start(node_cmd("sumo_bridge.node", "sumo_bridge", config_file("sumo_bridge.param.yaml"), params,
+                             remaps), env, log)
+    try:
+        deadline = time.monotonic() + args.timeout
+        last_report = time.monotonic()
+        while bridge.poll() is None:
+            if time.monotonic() > deadline:
+                raise NodeFailed(f"sumo_bridge did not finish within {args.timeout} s\n{_tail(log)}")
+            for name, proc in peers:
+                if proc.poll() is not None:
+                    raise NodeFailed(f"{name} exited with {proc.returncode}\n{_tail(proc.log_path)}")
+            if time.monotonic() - last_report > 10.0:
+                last_report = time.monotonic()
+                print(f"[closed_loop]   ... {controller} run still going ({_progress(log)})", flush=True)
+            time.sleep(0.1)
+        if bridge.returncode != 0 or not metrics_file.exists():
+            raise NodeFailed(f"sumo_bridge exited with {bridge.returncode}\n{_tail(log)}")
+        return json.loads(metrics_file.read_text())
+    finally:
+        _stop(bridge)
+
+
+def _progress(log: Path) -> str:
+    lines = [ln for ln in log.read_text(errors="replace").splitlines() if "progress" in ln] if log.exists() else []
+    return lines[-1].split("]: ")[-1] if lines else "starting"
+
+
+def _fmt(v, spec: str) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    return format(v, spec)
+
+
+def print_table(learned: dict, rule: dict, policy: str) -> None:
+    rows = [
+        ("mean speed [m/s]", "mean_speed_mps", ".3f"),
+        ("time on fast lanes [%]", "fast_lane_share", ".1%"),
+        ("lane changes", "lane_changes", "d"),
+        ("proposed lane changes", "proposed_changes", "d"),
+        ("approved by the gate", "approved_changes", "d"),
+        ("gate rejections", "gate_rejections", "d"),
+        ("refused by SUMO after approval", "sumo_refused", "d"),
+        ("watchdog / fallback KEEPs", None, ""),
+        ("decisions", "decisions", "d"),
+        ("decision latency p50 [ms]", "latency_p50_ms", ".2f"),
+        ("decision latency p99 [ms]", "latency_p99_ms", ".2f"),
+        ("ego collisions", "ego_collisions", "d"),
+    ]
+    print()
+    print(f"{'':34}{'DeepScene-Q + gate':>22}{'rule-based (LC2013)':>22}")
+    for label, key, spec in rows:
+        if key is None:
+            a = f"{learned['watchdog_keeps']} / {learned['fallback_keeps']}"
+            b = "-"
+        else:
+            a = _fmt(learned.get(key), spec)
+            b = _fmt(rule.get(key), spec) if key not in ("proposed_changes", "approved_changes", "gate_rejections",
+                                                         "sumo_refused", "latency_p50_ms", "latency_p99_ms") else "-"
+        print(f"{label:34}{a:>22}{b:>22}")
+    if learned.get("gate_rejections_by_reason"):
+        print(f"{'  rejections by reason':34}{json.dumps(learned['gate_rejections_by_reason'])}")
+    if learned.get("decider_latency_p50_ms") is not None:
+        print(f"{'decider compute p50 / p99 [ms]':34}"
+              f"{_fmt(learned['decider_latency_p50_ms'], '.3f') + ' / ' + _fmt(learned['decider_latency_p99_ms'], '.3f'):>22}")
+    print(f"\nscenario {learned['scenario']}, {learned['n_vehicles']} vehicles, seed {learned['seed']}, "
+          f"{learned['sim_time_s']:.0f} s simulated per run; policy {policy}")
+    print("decision latency: wall time from the bridge publishing the object lists to the gate's command "
+          "arriving (3 processes over DDS)")
+
+
+def _decider_latency(log: Path) -> tuple[float | None, float | None]:
+    """The last latency summary the decider logged at shutdown."""
+    p50 = p99 = None
+    if log.exists():
+        for ln in log.read_text(errors="replace").splitlines():
+            if "decision latency p50" in ln:
+                try:
+                    part = ln.split("decision latency p50 ")[1]
+                    p50 = float(part.split(" ms")[0])
+                    p99 = float(part.split("p99 ")[1].split(" ms")[0])
+                except (IndexError, ValueError):
+                    pass
+    return p50, p99
+
+
+def parse_args(argv):
+    from scene_decider.nodes.decider import DEFAULT_POLICY, shipped_policy
+
+    p = argparse.ArgumentParser(prog="closed_loop", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", default="fast_lanes", choices=("fast_lanes", "highway"))
+    p.add_argument("--n-vehicles", type=int, default=60, help="traffic vehicles (default 60)")
+    p.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
+    p.add_argument("--duration", type=float, default=1000.0, help="simulated seconds per run (default 1000)")
+    p.add_argument("--policy", default=str(shipped_policy(DEFAULT_POLICY)),
+                   help=f"policy directory (default: the shipped {DEFAULT_POLICY})")
+    p.add_argument("--mode", default="sync", choices=("sync", "realtime"),
+                   help="sync: as fast as the nodes answer (default); realtime: wall-clock pacing")
+    p.add_argument("--no-baseline", action="store_true", help="skip the rule-based comparison run")
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free-looking one)")
+    p.add_argument("--keep-logs", type=Path, default=None, help="write node logs here (default: a temp dir)")
+    p.add_argument("--json", type=Path, default=None, help="also write both runs' metrics to this JSON file")
+    p.add_argument("--startup-timeout", type=float, default=120.0, help="[s] for the nodes to come up")
+    p.add_argument("--timeout", type=float, default=900.0, help="[s] wall-time limit of one run")
+    args = p.parse_args(argv)
+    if args.duration <= 0 or args.n_vehicles < 0:
+        p.error("--duration must be > 0 and --n-vehicles >= 0")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    from scene_decider.nodes.decider import load_checked_policy
+
+    t0 = time.monotonic()
+    try:
+        pol = load_checked_policy(args.policy)
+    except ValueError as exc:
+        print(f"closed_loop: {exc}", file=sys.stderr)
+        return 2
+    domain = args.domain_id if args.domain_id is not None else 1 + (os.getpid() * 7919) % 100
+    logs = args.keep_logs or Path(tempfile.mkdtemp(prefix="closed_loop-"))
+    logs.mkdir(parents=True, exist_ok=True)
+    env = ros_environment(domain)
+    env.setdefault("ROS_LOG_DIR", str(logs / "ros"))
+    print(f"[closed_loop] ROS_DOMAIN_ID={domain}, logs in {logs}", flush=True)
+    print(f"[closed_loop] policy {args.policy} ({pol!r})", flush=True)
+    del pol
+    decider = gate = None
+    try:
+        decider = _start(node_cmd("scene_decider.nodes.decider", "decider", config_file("decider.param.yaml"),
+                                  {"policy_path": args.policy, "use_sim_time": "true", "autostart": "true"},
+                                  input_remaps("decider")), env, logs / "decider.log")
+        gate = _start(node_cmd("scene_decider.nodes.safety_gate", "safety_gate",
+                               config_file("safety_gate.param.yaml"), {"use_sim_time": "true"},
+                               input_remaps("safety_gate") + ["-r", "safety_gate:~/input/proposal:=/decider/output/proposal"]),
+                      env, logs / "safety_gate.log")
+        print(f"[closed_loop] run 1/2: {args.scenario}, {args.n_vehicles} vehicles, seed {args.seed}, "
+              f"{args.duration:.0f} s simulated, learned policy through the safety gate ({args.mode} mode)", flush=True)
+        learned = run_bridge(args, env, logs, "external", logs / "metrics_learned.json",
+                             [("decider", decider), ("safety_gate", gate)])
+    except NodeFailed as exc:
+        print(f"[closed_loop] error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        _stop(decider)
+        _stop(gate)
+    learned["decider_latency_p50_ms"], learned["decider_latency_p99_ms"] = _decider_latency(logs / "decider.log")
+    rule: dict = {}
+    if not args.no_baseline:
+        print("[closed_loop] run 2/2: the same scenario, SUMO's rule-based controller (LC2013) drives the ego",
+              flush=True)
+        try:
+            rule = run_bridge(args, env, logs, "rule_based", logs / "metrics_rule_based.json", [])
+        except NodeFailed as exc:
+            print(f"[closed_loop] error: {exc}", file=sys.stderr)
+            return 1
+    print_table(learned, rule, args.policy)
+    print(f"[closed_loop] done in {time.monotonic() - t0:.1f} s wall time")
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"learned": learned, "rule_based": rule}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

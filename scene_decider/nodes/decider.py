@@ -1,0 +1,311 @@
+"""The ``decider`` lifecycle node: object lists in, lane-change proposal (with Q-values) out.
+
+Lifecycle (ros2/demos lifecycle_py): ``configure`` reads the parameters and loads and checks the
+policy (a missing or corrupt model file fails the transition with a message naming the file);
+``activate`` starts deciding and publishing; ``deactivate`` stops; ``cleanup`` drops the policy
+and the ROS entities. With ``autostart`` the node configures and activates itself at start-up.
+
+Topics (private, remap them to your perception stack; see docs/ros.md):
+    ~/input/vehicles  scene_decider_msgs/VehicleArray      sensor-data QoS
+    ~/input/lanes     scene_decider_msgs/LaneArray         sensor-data QoS
+    ~/input/signs     scene_decider_msgs/TrafficSignArray  sensor-data QoS
+    ~/input/ego       scene_decider_msgs/EgoState          sensor-data QoS
+    ~/output/proposal scene_decider_msgs/LaneChangeCommand reliable, depth 10, liveliness lease
+    /diagnostics      diagnostic_msgs/DiagnosticArray
+
+Every set of the four inputs with matching stamps (:mod:`scene_decider.nodes.sync`) is converted
+to a Scene by :mod:`scene_decider.nodes.convert` and given to the policy (which computes the
+features with the training code) at once; the proposal carries the input stamp. A set that is
+malformed, stale (older than ``max_input_age``) or not newer than the previous one, a policy
+error, or no complete set for ``input_timeout`` yields a KEEP proposal with
+``reason = REASON_DECIDER_FALLBACK``, a warning in the log and a WARN diagnostic.
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from scene_decider_msgs.msg import LaneChangeCommand
+
+from scene_decider.nodes import common
+from scene_decider.nodes.convert import (INPUT_TYPES, InputError, command_msg, ns_to_seconds, ns_to_stamp, scene_from_messages)
+from scene_decider.nodes.sync import TOPICS, MatchedSet, SceneSynchronizer
+from scene_decider.scene import EgoState as SceneEgo
+from scene_decider.scene import Lane as SceneLane
+from scene_decider.scene import Scene
+
+#: the policy the decider loads when ``policy_path`` is empty
+DEFAULT_POLICY = "deepscene_q_fast_lanes"
+FALLBACK_KINDS = ("invalid_input", "stale_input", "reordered_input", "missing_input", "policy_error")
+
+
+def shipped_policy(name: str = DEFAULT_POLICY) -> Path:
+    """Directory of a policy shipped in ``scene_decider/policies/``."""
+    return Path(__file__).resolve().parent.parent / "policies" / name
+
+
+def probe_scene() -> Scene:
+    """A plain three-lane scene used to check a freshly loaded policy."""
+    return Scene(stamp=0.0, ego=SceneEgo(s=0.0, lane_index=1, speed=8.0, desired_speed=10.0),
+                 lanes=tuple(SceneLane(index=i, passable=True) for i in range(3)))
+
+
+def load_checked_policy(path: str | Path):
+    """``scene_decider.policy.load(path)`` plus a probe call; raises ValueError naming the file."""
+    from scene_decider import policy as policy_mod
+
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"policy {path}: no such file or directory")
+    pol = policy_mod.load(path)  # PolicyError (a ValueError) names the bad file
+    action, q = pol(probe_scene())
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape != (3,) or not np.all(np.isfinite(q)) or int(action) not in (0, 1, 2):
+        raise ValueError(f"policy {path}: probe scene gave action {action!r} and Q-values {q.tolist()} "
+                         f"(need 3 finite values and an action in 0..2)")
+    return pol
+
+
+def softmax_confidence(q: np.ndarray, action: int) -> float:
+    z = np.exp(q - np.max(q))
+    return float(z[action] / z.sum())
+
+
+class Decider(LifecycleNode):
+    """Lifecycle node wrapping a loaded :class:`scene_decider.policy.Policy`."""
+
+    def __init__(self, node_name: str = "decider", **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        d = lambda *a, **k: common.declare(self, *a, **k)  # noqa: E731
+        d("policy_path", "", "policy directory (policy.json + policy.safetensors); empty: the shipped "
+                             f"{DEFAULT_POLICY}", read_only=True)
+        d("frame_id", "road", "road frame every input header must carry; empty accepts any (all four equal)",
+          read_only=True)
+        d("sync_tolerance", 0.01, "[s] inputs whose stamps differ by at most this form one scene",
+          min_value=0.0, max_value=1.0)
+        d("max_input_age", 0.5, "[s] inputs older than this (vs. the node clock) -> KEEP fallback; 0 disables",
+          min_value=0.0, max_value=3600.0)
+        d("input_timeout", 3.0, "[s] no complete input set for this long -> KEEP fallback + diagnostic",
+          min_value=0.05, max_value=3600.0)
+        d("max_objects", 1000, "most vehicles + lanes + signs accepted in one scene", min_value=1,
+          max_value=1_000_000)
+        d("liveliness_lease", 0.1, "[s] AUTOMATIC liveliness lease of ~/output/proposal (the gate's "
+                                   "watchdog); 0 disables", min_value=0.0, max_value=60.0, read_only=True)
+        d("diagnostics_period", 1.0, "[s] period of the /diagnostics summary", min_value=0.05, max_value=60.0,
+          read_only=True)
+        d("torch_threads", 1, "intra-op threads of the policy (1 is fastest for one scene)", min_value=1,
+          max_value=256, read_only=True)
+        d("autostart", False, "configure and activate at start-up", read_only=True)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._policy = None
+        self._active = False
+        self._entities: list = []
+        self._pub = None
+        self._diag_pub = None
+        self._sync = None
+        self._reset_stats()
+
+    # ------------------------------------------------------------------ parameters
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for p in params:
+            if p.name in ("sync_tolerance", "max_input_age", "input_timeout") and not math.isfinite(p.value):
+                return SetParametersResult(successful=False, reason=f"{p.name} must be finite")
+        return SetParametersResult(successful=True)
+
+    def _param(self, name: str):
+        return self.get_parameter(name).value
+
+    def _reset_stats(self) -> None:
+        self.rates = {t: common.RateMeter() for t in TOPICS}
+        self.latency = common.LatencyStats()
+        self.decisions = 0
+        self.fallbacks = {k: 0 for k in FALLBACK_KINDS}
+        self.last_fallback = ""
+        self._last_diag_ns = 0
+        self._fallbacks_reported = 0
+        self._last_complete_ns = None
+        self._last_missing_report_ns = 0
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        path = self._param("policy_path") or str(shipped_policy())
+        try:
+            import torch
+
+            torch.set_num_threads(int(self._param("torch_threads")))
+            self._policy = load_checked_policy(path)
+        except Exception as exc:  # noqa: BLE001 - any failure to load is a configure failure
+            self.get_logger().error(f"configure failed: cannot load policy {path}: {exc}")
+            self._policy = None
+            return TransitionCallbackReturn.FAILURE
+        self._sync = SceneSynchronizer(tolerance_ns=int(self._param("sync_tolerance") * 1e9))
+        self._reset_stats()
+        lease = float(self._param("liveliness_lease"))
+        self._pub = self.create_lifecycle_publisher(LaneChangeCommand, "~/output/proposal", common.command_qos(lease))
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        for topic, msg_type in INPUT_TYPES.items():
+            self._entities.append(self.create_subscription(
+                msg_type, f"~/input/{topic}", lambda msg, topic=topic: self._on_input(topic, msg),
+                common.INPUT_SUB_QOS))
+        self._entities.append(self.create_timer(float(self._param("diagnostics_period")), self._publish_diagnostics))
+        self._entities.append(self.create_timer(0.05, self._check_missing))
+        self.get_logger().info(f"configured: policy {self._policy.source} ({self._policy!r})")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = True
+        self._last_complete_ns = self._now_ns()
+        self.get_logger().info("active: deciding")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        self.get_logger().info("inactive")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._destroy_entities()
+        self._policy = None
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        self._destroy_entities()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _destroy_entities(self) -> None:
+        for ent in self._entities:
+            if hasattr(ent, "cancel"):
+                ent.cancel()
+                self.destroy_timer(ent)
+            else:
+                self.destroy_subscription(ent)
+        self._entities.clear()
+        if self._pub is not None:
+            self.destroy_lifecycle_publisher(self._pub)
+            self._pub = None
+        if self._diag_pub is not None:
+            self.destroy_publisher(self._diag_pub)
+            self._diag_pub = None
+
+    # ------------------------------------------------------------------ deciding
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _on_input(self, topic: str, msg) -> None:
+        now = self._now_ns()
+        self.rates[topic].tick(now)
+        if not self._active:
+            return
+        matched = self._sync.add(topic, msg, now)
+        if matched is not None:
+            self._last_complete_ns = now
+            self._decide(matched)
+
+    def _decide(self, m: MatchedSet) -> None:
+        t0 = time.perf_counter()
+        stamp = m.messages.vehicles.header.stamp
+        if m.reordered:
+            return self._fallback("reordered_input", stamp,
+                                  f"input stamp {ns_to_seconds(m.stamp_ns):.9f} s is not newer than the previous "
+                                  f"scene's {ns_to_seconds(m.previous_ns):.9f} s")
+        max_age = float(self._param("max_input_age"))
+        age = (self._now_ns() - m.stamp_ns) / 1e9
+        if max_age > 0 and age > max_age:
+            return self._fallback("stale_input", stamp, f"inputs are {age:.3f} s old (max_input_age {max_age} s)")
+        try:
+            scene = scene_from_messages(*m.messages, frame_id=self._param("frame_id") or None,
+                                        max_objects=int(self._param("max_objects")))
+        except InputError as exc:
+            return self._fallback("invalid_input", stamp, f"invalid input: {exc}")
+        try:
+            action, q = self._policy(scene)
+            q = np.asarray(q, dtype=np.float64)
+            if q.shape != (3,) or not np.all(np.isfinite(q)) or int(action) not in (0, 1, 2):
+                raise ValueError(f"policy returned action {action!r}, Q-values {q.tolist()}")
+        except Exception as exc:  # noqa: BLE001 - a policy failure must not stop the node
+            return self._fallback("policy_error", stamp, f"policy error: {exc}")
+        action = int(action)
+        self._pub.publish(command_msg(action, stamp, self.get_fully_qualified_name(), q_values=q,
+                                      confidence=softmax_confidence(q, action),
+                                      frame_id=m.messages.vehicles.header.frame_id))
+        self.decisions += 1
+        self.latency.add(time.perf_counter() - t0)
+
+    def _fallback(self, kind: str, stamp, text: str) -> None:
+        self.fallbacks[kind] += 1
+        self.last_fallback = f"{kind}: {text}"
+        self._pub.publish(command_msg(LaneChangeCommand.KEEP, stamp, self.get_fully_qualified_name(),
+                                      reason=LaneChangeCommand.REASON_DECIDER_FALLBACK, reason_text=text,
+                                      frame_id=self._param("frame_id") or ""))
+        self.get_logger().warning(f"KEEP fallback ({kind}): {text}", throttle_duration_sec=1.0)
+        if self._now_ns() - self._last_diag_ns > 50_000_000:  # at most 20 immediate reports per second
+            self._publish_diagnostics()
+
+    def _check_missing(self) -> None:
+        if not self._active or self._last_complete_ns is None:
+            return
+        now = self._now_ns()
+        timeout_ns = int(float(self._param("input_timeout")) * 1e9)
+        if now - self._last_complete_ns > timeout_ns and now - self._last_missing_report_ns > timeout_ns:
+            self._last_missing_report_ns = now
+            missing = self._sync.missing(now, timeout_ns)
+            detail = f"missing {', '.join(missing)}" if missing else "stamps of the inputs do not match"
+            self._fallback("missing_input", ns_to_stamp(now),
+                           f"no complete input set for {(now - self._last_complete_ns) / 1e9:.2f} s ({detail})")
+
+    def destroy_node(self):
+        if self.decisions or any(self.fallbacks.values()):
+            self.get_logger().info(
+                f"decision latency p50 {self.latency.percentile(50) * 1e3:.3f} ms, p99 "
+                f"{self.latency.percentile(99) * 1e3:.3f} ms over {self.decisions} decisions; fallbacks "
+                f"{dict(self.fallbacks)}")
+        return super().destroy_node()
+
+    # ------------------------------------------------------------------ diagnostics
+    def _publish_diagnostics(self) -> None:
+        if self._diag_pub is None:
+            return
+        now = self._now_ns()
+        self._last_diag_ns = now
+        total_fallbacks = sum(self.fallbacks.values())
+        recent_fallback = total_fallbacks > self._fallbacks_reported  # any since the last report
+        self._fallbacks_reported = total_fallbacks
+        if not self._active:
+            level, message = DiagnosticStatus.WARN, "inactive"
+        elif recent_fallback:
+            level, message = DiagnosticStatus.WARN, self.last_fallback
+        else:
+            level, message = DiagnosticStatus.OK, "deciding"
+        values: dict[str, object] = {"policy": self._policy.source if self._policy else "",
+                                     "decisions": self.decisions}
+        for t in TOPICS:
+            values[f"rate {t} [Hz]"] = f"{self.rates[t].rate(now):.2f}"
+        values.update({f"decision latency {k}": v for k, v in self.latency.summary_ms().items()})
+        values["fallbacks"] = sum(self.fallbacks.values())
+        values.update({f"fallbacks {k}": v for k, v in self.fallbacks.items()})
+        values["last fallback"] = self.last_fallback
+        status = common.diagnostic_status(f"{self.get_fully_qualified_name()}: decision", level, message, values)
+        self._diag_pub.publish(common.diagnostic_array(self, [status]))
+
+
+def main(args=None) -> int:
+    def after_init(node: Decider) -> None:
+        if node.get_parameter("autostart").value:
+            if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                node.get_logger().error("autostart: configure failed, staying unconfigured")
+                return
+            node.trigger_activate()
+
+    return common.run(lambda: Decider(), args, after_init)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

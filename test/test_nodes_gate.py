@@ -1,0 +1,157 @@
+"""safety_gate (and decider -> gate) as real processes over real DDS, own ROS_DOMAIN_ID, localhost only."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import signal
+import time
+
+import pytest
+from scene_decider_msgs.msg import LaneChangeCommand as Cmd
+
+from node_harness import (STARTUP_TIMEOUT, RosPeer, car, make_policy, node_command, remaps, simple_scene, start,
+                          stamp_of, stop)
+from scene_decider.nodes import common
+from scene_decider.nodes.convert import command_msg, seconds_to_stamp
+from scene_decider.nodes.closed_loop import config_file
+from scene_decider.scene import Lane
+
+PROPOSALS = "/test/proposal"
+COMMANDS = "/safety_gate/output/command"
+
+
+def gate_cmd(*extra_params: tuple[str, object], proposal: str = PROPOSALS) -> list[str]:
+    cmd = node_command("scene_decider.nodes.safety_gate", "--params-file", str(config_file("safety_gate.param.yaml")),
+                       *remaps("safety_gate", proposal=proposal))
+    for k, v in extra_params:
+        cmd += ["-p", f"{k}:={v}"]
+    return cmd
+
+
+def test_gate_rejects_unsafe_proposals_with_the_right_reason(ros_env, ros_context, tmp_path):
+    """The test plays the decider: it publishes object lists and a proposal for them."""
+    gate = start(gate_cmd(("min_time_between_changes", 0.0)), ros_env, tmp_path / "gate.log")
+    t = RosPeer(ros_context)
+    proposals = t.node.create_publisher(Cmd, PROPOSALS, common.command_qos(0.1))
+    commands = t.listen(COMMANDS)
+    try:
+        t.wait_matched((gate,), outputs=(COMMANDS,))
+        t.wait_for("the gate's proposal subscription", lambda: proposals.get_subscription_count() > 0,
+                   STARTUP_TIMEOUT, (gate,))
+
+        def ask(scene, action=Cmd.LEFT, proposal_stamp=None, mutate=None) -> Cmd:
+            n = len(commands)
+            t.publish_scene(scene, mutate=mutate)
+            stamp = seconds_to_stamp(scene.stamp if proposal_stamp is None else proposal_stamp)
+            proposals.publish(command_msg(action, stamp, "/test", q_values=[0.0, 1.0, 0.0], confidence=0.6))
+            t.wait_for("the gate's command", lambda: len(commands) > n, 30.0, (gate,))
+            return commands[-1]
+
+        # first (the newest object lists so far, but 3 s old): stale input
+        cmd = ask(simple_scene(t.now() - 3.0))
+        assert (cmd.action, cmd.reason) == (Cmd.KEEP, Cmd.REASON_STALE_INPUT), cmd.reason_text
+
+        free = ask(simple_scene(t.now(), vehicles=(car("far", 160.0, 2), car("back", 40.0, 2))))
+        assert (free.approved, free.action, free.reason) == (True, Cmd.LEFT, Cmd.REASON_NONE), free.reason_text
+        assert free.proposed_action == Cmd.LEFT and list(free.q_values) == [0.0, 1.0, 0.0]
+
+        cases = [
+            # (scene, proposal action, expected reason, text fragment)
+            (simple_scene(t.now(), vehicles=(car("lead", 106.0, 2),)), Cmd.LEFT, Cmd.REASON_UNSAFE_LEADER, "lead"),
+            (simple_scene(t.now(), vehicles=(car("follow", 94.0, 2, speed=12.0),)), Cmd.LEFT,
+             Cmd.REASON_UNSAFE_FOLLOWER, "follow"),
+            (simple_scene(t.now(), vehicles=(car("side", 100.5, 0),)), Cmd.RIGHT, Cmd.REASON_UNSAFE_LEADER, "side"),
+            (simple_scene(t.now(), ego_lane=2), Cmd.LEFT, Cmd.REASON_NO_TARGET_LANE, "no lane 3"),
+            (dataclasses.replace(simple_scene(t.now()), lanes=(Lane(0, True), Lane(1, True),
+                                                               Lane(2, False, distance_to_start=50.0))),
+             Cmd.LEFT, Cmd.REASON_LANE_NOT_PASSABLE, "starts in 50.0 m"),
+            (simple_scene(t.now(), in_progress=True), Cmd.LEFT, Cmd.REASON_CHANGE_IN_PROGRESS, "changing lanes"),
+        ]
+        for scene, action, reason, fragment in cases:
+            scene = dataclasses.replace(scene, stamp=t.now())
+            cmd = ask(scene, action)
+            assert (cmd.approved, cmd.action, cmd.reason) == (False, Cmd.KEEP, reason), cmd.reason_text
+            assert cmd.proposed_action == action and fragment in cmd.reason_text
+            assert stamp_of(cmd) == pytest.approx(scene.stamp, abs=1e-9)
+
+        now = t.now()
+        cmd = ask(simple_scene(now), proposal_stamp=now - 2.0)
+        assert (cmd.action, cmd.reason) == (Cmd.KEEP, Cmd.REASON_STALE_PROPOSAL), cmd.reason_text
+
+        def nan_speed(m):
+            m["vehicles"].vehicles[0].speed = math.nan
+        cmd = ask(simple_scene(t.now(), vehicles=(car("bad", 150.0, 2),)), mutate=nan_speed)
+        assert (cmd.action, cmd.reason) == (Cmd.KEEP, Cmd.REASON_INVALID_INPUT) and "speed" in cmd.reason_text
+
+        cmd = ask(simple_scene(t.now()), action=Cmd.KEEP)  # KEEP always passes
+        assert (cmd.approved, cmd.action, cmd.reason) == (True, Cmd.KEEP, Cmd.REASON_NONE)
+
+        # object lists with no proposal at all: the per-scene watchdog answers KEEP
+        n = len(commands)
+        scene = simple_scene(t.now())
+        t.publish_scene(scene)
+        t.wait_for("the watchdog's KEEP", lambda: len(commands) > n, 30.0, (gate,))
+        cmd = commands[-1]
+        assert (cmd.action, cmd.approved, cmd.reason) == (Cmd.KEEP, False, Cmd.REASON_WATCHDOG)
+        assert stamp_of(cmd) == pytest.approx(scene.stamp, abs=1e-9) and "0.200 s" in cmd.reason_text
+        assert gate.poll() is None
+    finally:
+        t.close()
+        stop(gate)
+
+
+def test_decider_to_gate_chain_and_watchdog_after_killing_the_decider(ros_env, ros_context, tmp_path):
+    policy = make_policy(tmp_path / "left_policy", action=Cmd.LEFT)
+    decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
+                                 params={"autostart": "true", "policy_path": str(policy)}),
+                    ros_env, tmp_path / "decider.log")
+    gate = start(gate_cmd(("min_time_between_changes", 0.0), proposal="/decider/output/proposal"), ros_env,
+                 tmp_path / "gate.log")
+    t = RosPeer(ros_context)
+    commands = t.listen(COMMANDS)
+    procs = (decider, gate)
+    try:
+        t.wait_matched(procs, outputs=(COMMANDS, "/decider/output/proposal"))
+        t.wait_for("decider and gate on every input", lambda: all(p.get_subscription_count() >= 2
+                                                                  for p in t.inputs.values()), STARTUP_TIMEOUT, procs)
+
+        def decide(scene) -> Cmd:
+            n = len(commands)
+            t.publish_scene(scene)
+            t.wait_for("a command", lambda: len(commands) > n, 30.0, procs)
+            return commands[-1]
+
+        # the decider always proposes LEFT; the gate lets it through only when the left lane is free
+        cmd = decide(simple_scene(t.now()))
+        assert (cmd.approved, cmd.action, cmd.proposed_action) == (True, Cmd.LEFT, Cmd.LEFT), cmd.reason_text
+        assert cmd.source == "/safety_gate" and len(cmd.q_values) == 3
+        # the test makes LEFT unsafe: a car on the left lane just ahead of the ego
+        cmd = decide(simple_scene(t.now(), vehicles=(car("blocker", 103.0, 2),)))
+        assert (cmd.approved, cmd.action, cmd.proposed_action, cmd.reason) == \
+            (False, Cmd.KEEP, Cmd.LEFT, Cmd.REASON_UNSAFE_LEADER), cmd.reason_text
+        assert "blocker" in cmd.reason_text
+
+        # kill -9 the decider: the gate notices the lost liveliness and commands KEEP by itself
+        n = len(commands)
+        t_kill = time.time()
+        os.killpg(decider.pid, signal.SIGKILL)
+        decider.wait(timeout=10)
+        t.wait_for("the watchdog's KEEP", lambda: any(c.reason == Cmd.REASON_WATCHDOG for c in commands[n:]), 30.0,
+                   (gate,))
+        keep = next(c for c in commands[n:] if c.reason == Cmd.REASON_WATCHDOG)
+        assert (keep.action, keep.approved) == (Cmd.KEEP, False) and "liveliness" in keep.reason_text
+        # stamped with the gate's own clock when it decided: within 200 ms of the kill
+        assert 0.0 < stamp_of(keep) - t_kill <= 0.2, f"watchdog KEEP {stamp_of(keep) - t_kill:.3f} s after the kill"
+        # new object lists while the decider is dead are answered with KEEP at once
+        scene = simple_scene(t.now())
+        n = len(commands)
+        t.publish_scene(scene)
+        t.wait_for("KEEP for new object lists", lambda: len(commands) > n, 30.0, (gate,))
+        assert (commands[-1].action, commands[-1].reason) == (Cmd.KEEP, Cmd.REASON_WATCHDOG)
+        assert stamp_of(commands[-1]) == pytest.approx(scene.stamp, abs=1e-9)
+        assert gate.poll() is None
+    finally:
+        t.close()
+        stop(decider)
+        stop(gate)
