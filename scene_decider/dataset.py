@@ -201,7 +201,8 @@ def _gather_ragged(rows: np.ndarray, ptr: np.ndarray, idx: np.ndarray) -> tuple[
 
 
 def shard_paths(directory: str | Path) -> list[Path]:
-    return sorted(Path(directory).glob("shard-*.npz"))
+    """The complete shards of a dataset (not the ``*.tmp.npz`` of a shard still being written)."""
+    return sorted(p for p in Path(directory).glob("shard-*.npz") if not p.name.endswith(".tmp.npz"))
 
 
 def load_dataset(directory: str | Path) -> OfflineDataset:

@@ -1,0 +1,493 @@
+"""`SumoSimulation`: one ring-road scenario in SUMO (libsumo, or TraCI over TCP for comparison).
+
+This is the one place that talks to SUMO. The Gymnasium environment (:mod:`sumo_bridge.env`), the
+data collector and the ROS bridge node (``sumo_bridge/node.py``) all drive it; it imports no rclpy.
+
+Typical use::
+
+    sim = SumoSimulation("fast_lanes")
+    sim.reset(seed=7, n_vehicles=60)        # a-priori placement from the seed, then 20 s warm-up
+    result = sim.step(Action.LEFT)           # one decision: request, then 4 x 0.5 s
+    scene = sim.scene()                      # scene_decider.scene.Scene at the current time
+    sim.close()
+
+Lower-level calls for a node that runs its own clock: :meth:`request_lane_change` (applies a
+change now if SUMO says it is possible), :meth:`advance` (n sim steps), :meth:`scene`,
+:attr:`time`, :attr:`ego_speed`, :meth:`lane_change_possible`, :meth:`set_sumo_lane_changes`
+(let SUMO's LC2013 drive the ego: the rule-based controller), :attr:`ego_collided`.
+
+Conventions (docs/architecture.md): lane index 0 is the rightmost lane; ``Action.LEFT`` targets
+index + 1, ``Action.RIGHT`` index - 1. Scene positions are vehicle centres; the ring is unwrapped
+so ``vehicle.s - scene.ego.s`` is the signed distance along the ring and ``ego.s`` is the ego's
+odometer (ring position of its departure plus the distance driven along the road).
+
+SUMO settings (method.md, platform-notes.md): ``--step-length 0.5 --lanechange.duration 2
+--time-to-teleport -1 --collision.action warn --seed <from the scenario seed>``. The ego has lane
+change mode 768 (no own lane changes, TraCI requests respect the gaps of others); the traffic uses
+LC2013 with SUMO's default mode. libsumo holds one simulation per process: a second
+``SumoSimulation`` on libsumo takes it over and the first one then refuses every call.
+"""
+from __future__ import annotations
+
+import atexit
+import math
+import shutil
+import tempfile
+import warnings
+import weakref
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from scene_decider.scene import Action, EgoState, Lane, Scene, SignKind, TrafficSign, Vehicle
+from sumo_bridge.scenarios import (EDGES, EGO_ID, Placement, ScenarioSpec, build_scenario, get_scenario,
+                                   sample_placement, sumo_binary, vehicles_xml)
+
+# TraCI variable ids (traci.constants is a pure-Python module shared by libsumo and TraCI)
+from traci.constants import (CMD_GET_VEHICLE_VARIABLE, VAR_LANE_INDEX, VAR_LANEPOSITION, VAR_ROAD_ID,  # noqa: E402
+                             VAR_SPEED)
+
+CONTEXT_VARS = (VAR_ROAD_ID, VAR_LANEPOSITION, VAR_LANE_INDEX, VAR_SPEED)
+
+LANE_CHANGE_MODE_AGENT = 768  # no autonomous changes; TraCI requests respect others' gaps
+LANE_CHANGE_MODE_SUMO = 1621  # SUMO's default: LC2013 decides (rule-based controller)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """SUMO settings and the agent's sensor (SI units)."""
+
+    step_length: float = 0.5  # [s] SUMO step
+    decision_steps: int = 4  # sim steps per decision (2 s)
+    lane_change_duration: float = 2.0  # [s] a lane change is a 2 s manoeuvre
+    warmup: float = 20.0  # [s] after the standstill start, before the first decision
+    sensor_range: float = 80.0  # [m] along the ring, both directions (d_max)
+    context_radius: float = 100.0  # [m] Euclidean pre-filter of SUMO's context subscription (>= range)
+    backend: str = "libsumo"  # "libsumo" or "traci" (TCP, for the benchmark baseline)
+    cache_dir: str | None = None  # scenario build cache (default: scenarios.default_cache_dir())
+    extra_args: tuple[str, ...] = ()  # appended to the SUMO command line
+
+    def __post_init__(self) -> None:
+        if self.backend not in ("libsumo", "traci"):
+            raise ValueError(f"SimConfig.backend must be 'libsumo' or 'traci', got {self.backend!r}")
+        if self.context_radius < self.sensor_range:
+            raise ValueError("SimConfig.context_radius must be >= sensor_range")
+        if self.step_length <= 0 or self.decision_steps < 1 or self.warmup < 0:
+            raise ValueError("SimConfig: step_length > 0, decision_steps >= 1, warmup >= 0 required")
+
+    @property
+    def decision_interval(self) -> float:
+        """[s] time between two decisions."""
+        return self.step_length * self.decision_steps
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one decision did."""
+
+    requested: Action  # the action asked for (KEEP when SUMO drives the ego)
+    executed: bool  # a lane change started in this decision period
+    refused: bool  # a change was requested but SUMO's check said it is not possible (lane kept)
+    lane_change: int  # +1 left, -1 right, 0: the ego's lane change in this period
+    ego_speed: float  # [m/s] at the end of the period
+    ego_collision: bool  # the ego was part of a collision in this period
+    time: float  # [s] simulation time at the end of the period
+
+
+class SimulationClosedError(RuntimeError):
+    """The simulation was closed (or another SumoSimulation took over this process's libsumo)."""
+
+
+_LIBSUMO_OWNER: weakref.ReferenceType | None = None
+_LIBSUMO_STARTED = False
+
+
+def _close_libsumo_at_exit() -> None:
+    global _LIBSUMO_STARTED
+    if _LIBSUMO_STARTED:
+        try:
+            import libsumo
+
+            libsumo.close()
+        except Exception:
+            pass
+        _LIBSUMO_STARTED = False
+
+
+atexit.register(_close_libsumo_at_exit)
+
+
+@dataclass
+class _VehicleInfo:
+    vehicle_class: Any
+    length: float
+    width: float
+
+
+@dataclass
+class _EgoTrack:
+    ring: float = 0.0  # [m] centre ring position at the last update
+    laps: int = 0
+    lane_change_dir: int = 0
+    collided: bool = False
+
+
+class SumoSimulation:
+    """One scenario in SUMO with the ego ``"ego"``; see the module docstring."""
+
+    def __init__(self, scenario: str | ScenarioSpec = "highway", config: SimConfig = SimConfig()) -> None:
+        self.spec = get_scenario(scenario) if isinstance(scenario, str) else scenario
+        self.config = config
+        self.files = build_scenario(self.spec, config.cache_dir)
+        self._tmp = Path(tempfile.mkdtemp(prefix="sumo_bridge-"))
+        self._finalizer = weakref.finalize(self, shutil.rmtree, str(self._tmp), True)
+        self._api: Any = None  # the libsumo module or a traci Connection
+        self._traci_label: str | None = None
+        self._closed = False
+        self._displaced = False
+        self.placement: Placement | None = None
+        self._info: dict[str, _VehicleInfo] = {}
+        self._ego = _EgoTrack()
+        self._offsets = {e: k * self.spec.edge_length for k, e in enumerate(EDGES)}
+        # (section, sign distance before its start, before its end) of every fast lane
+        self._fast = tuple((f, _sign_distance(self.spec, f.lane_index, f.start, SignKind.LANE_STARTS),
+                            _sign_distance(self.spec, f.lane_index, f.end, SignKind.LANE_ENDS))
+                           for f in self.spec.fast_lanes)
+        self._sumo_drives_ego = False
+        self._scene_cache: tuple[float, bool, Scene] | None = None
+        self.collisions = 0  # vehicles in collisions since reset (counted per step)
+
+    # ---------------------------------------------------------------- lifecycle
+
+    def _sumo_args(self, route_file: Path, sumo_seed: int) -> list[str]:
+        c = self.config
+        return ["-n", str(self.files.net), "-r", f"{self.files.routes},{route_file}",
+                "--step-length", str(c.step_length), "--lanechange.duration", str(c.lane_change_duration),
+                "--time-to-teleport", "-1", "--collision.action", "warn", "--seed", str(sumo_seed),
+                "--begin", "0", "--no-step-log", "true", "--no-warnings", "true",
+                "--duration-log.disable", "true", "--xml-validation", "never", *c.extra_args]
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise SimulationClosedError("this SumoSimulation is closed")
+        if self._displaced:
+            raise SimulationClosedError("another SumoSimulation took over this process's libsumo "
+                                        "(libsumo runs one simulation per process)")
+
+    def reset(self, seed: int | None = None, n_vehicles: int | None = None,
+              placement: Placement | None = None, warmup: float | None = None) -> Placement:
+        """Start a new episode and return its placement.
+
+        ``seed`` fixes positions, driver types, ``n`` (if ``n_vehicles`` is None: drawn from the
+        scenario's training range) and SUMO's random seed; ``placement`` (e.g. hand-placed
+        vehicles for a test) overrides the sampling. All vehicles are inserted at t = 0 and the
+        simulation then runs ``warmup`` seconds (default ``config.warmup``) with the ego keeping
+        its lane (or driven by LC2013 if :meth:`set_sumo_lane_changes` is on).
+        """
+        global _LIBSUMO_OWNER, _LIBSUMO_STARTED
+        if self._closed:
+            raise SimulationClosedError("this SumoSimulation is closed")
+        self.placement = placement if placement is not None else sample_placement(self.spec, seed, n_vehicles)
+        route_file = self._tmp / "vehicles.rou.xml"
+        route_file.write_text(vehicles_xml(self.spec, self.placement))
+        args = self._sumo_args(route_file, self.placement.sumo_seed)
+        if self.config.backend == "libsumo":
+            import libsumo
+
+            owner = _LIBSUMO_OWNER() if _LIBSUMO_OWNER is not None else None
+            if owner is not None and owner is not self and not owner._closed:
+                warnings.warn("a second SumoSimulation takes over libsumo; the first one is now unusable",
+                              RuntimeWarning, stacklevel=2)
+                owner._displaced = True
+            _LIBSUMO_OWNER = weakref.ref(self)
+            self._displaced = False
+            if _LIBSUMO_STARTED:
+                libsumo.load(args)
+            else:
+                libsumo.start([sumo_binary(), *args])
+                _LIBSUMO_STARTED = True
+            self._api = libsumo
+        else:
+            import traci
+
+            if self._api is None:
+                self._traci_label = f"sumo_bridge-{id(self)}"
+                traci.start([sumo_binary(), *args], label=self._traci_label)
+                self._api = traci.getConnection(self._traci_label)
+            else:
+                self._api.load(args)
+        self._info = {v.id: _VehicleInfo(v.params.vehicle_class, v.params.length, v.params.width)
+                      for v in self.placement.vehicles}
+        self._ego = _EgoTrack(ring=self.placement.ego.position)
+        self._scene_cache = None
+        self.collisions = 0
+        api = self._api
+        api.simulationStep()  # inserts every vehicle (depart = 0) at its departure position
+        if EGO_ID not in api.vehicle.getIDList():
+            raise RuntimeError(f"SUMO did not insert the ego (placement seed {self.placement.seed})")
+        api.vehicle.setLaneChangeMode(EGO_ID, LANE_CHANGE_MODE_SUMO if self._sumo_drives_ego
+                                      else LANE_CHANGE_MODE_AGENT)
+        api.vehicle.subscribeContext(EGO_ID, CMD_GET_VEHICLE_VARIABLE, self.config.context_radius,
+                                     list(CONTEXT_VARS))
+        self._update_ego()
+        steps = round((self.config.warmup if warmup is None else warmup) / self.config.step_length)
+        if steps:
+            self.advance(steps)
+        self._ego.collided = False
+        self.collisions = 0
+        return self.placement
+
+    def close(self) -> None:
+        """End the simulation (libsumo stays loaded for the process; TraCI's connection closes)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._api is not None and self.config.backend == "traci":
+            try:
+                self._api.close()
+            except Exception:
+                pass
+        self._api = None
+        self._finalizer()
+
+    def __enter__(self) -> "SumoSimulation":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- stepping
+
+    @property
+    def api(self) -> Any:
+        """The libsumo module or the TraCI connection (for callers that need more of SUMO)."""
+        self._check_open()
+        if self._api is None:
+            raise RuntimeError("call reset() first")
+        return self._api
+
+    @property
+    def time(self) -> float:
+        """[s] current simulation time."""
+        return float(self.api.simulation.getTime())
+
+    @property
+    def ego_speed(self) -> float:
+        """[m/s] the ego's current speed."""
+        return float(self.api.vehicle.getSpeed(EGO_ID))
+
+    @property
+    def ego_lane_index(self) -> int:
+        return int(self.api.vehicle.getLaneIndex(EGO_ID))
+
+    @property
+    def desired_speed(self) -> float:
+        """[m/s] the ego's desired speed (its maxSpeed, 10 m/s in method.md)."""
+        if self.placement is None:
+            raise RuntimeError("call reset() first")
+        return self.placement.ego.params.max_speed
+
+    @property
+    def ego_collided(self) -> bool:
+        """The ego was part of a collision during the last :meth:`advance` (or :meth:`step`)."""
+        return self._ego.collided
+
+    def advance(self, steps: int = 1) -> None:
+        """Run ``steps`` SUMO steps (0.5 s each), recording collisions in every step."""
+        api = self.api
+        sim = api.simulation
+        self._ego.collided = False
+        for i in range(steps):
+            api.simulationStep()
+            if sim.getCollidingVehiclesNumber():
+                ids = sim.getCollidingVehiclesIDList()
+                self.collisions += len(ids)
+                if EGO_ID in ids:
+                    self._ego.collided = True
+            if i % 16 == 15:  # keep the odometer's wrap detection within half a ring
+                self._update_ego()
+        self._update_ego()
+        self._scene_cache = None
+
+    def _update_ego(self) -> None:
+        v = self._api.vehicle
+        ring = (self._offsets[v.getRoadID(EGO_ID)] + v.getLanePosition(EGO_ID)
+                - self._info[EGO_ID].length / 2.0) % self.spec.ring_length
+        if ring < self._ego.ring - self.spec.ring_length / 2.0:
+            self._ego.laps += 1
+        elif ring > self._ego.ring + self.spec.ring_length / 2.0:
+            self._ego.laps -= 1
+        self._ego.ring = ring
+
+    def lane_change_possible(self, direction: int) -> bool:
+        """SUMO's verdict (``couldChangeLane``) on a change now: +1 left, -1 right.
+
+        False where no lane exists, while a change is in progress, and in the step after a
+        vehicle's insertion or the end of a change (SUMO has not evaluated the situation yet).
+        """
+        if direction not in (1, -1):
+            raise ValueError(f"direction must be +1 (left) or -1 (right), got {direction!r}")
+        return bool(self.api.vehicle.couldChangeLane(EGO_ID, direction))
+
+    def request_lane_change(self, action: Action | int) -> bool:
+        """Apply ``action`` now if SUMO says it is possible; returns whether the change was started.
+
+        KEEP returns False. A refused request leaves no pending request in SUMO (it is only sent
+        after ``couldChangeLane`` agreed, with a duration of one step). While SUMO drives the ego
+        (:meth:`set_sumo_lane_changes`), requests are ignored and False is returned.
+        """
+        action = Action(int(action))
+        if action == Action.KEEP or self._sumo_drives_ego:
+            return False
+        direction = 1 if action == Action.LEFT else -1
+        if not self.lane_change_possible(direction):
+            return False
+        v = self.api.vehicle
+        v.changeLane(EGO_ID, v.getLaneIndex(EGO_ID) + direction, self.config.step_length)
+        self._ego.lane_change_dir = direction
+        self._scene_cache = None
+        return True
+
+    def step(self, action: Action | int = Action.KEEP) -> StepResult:
+        """One decision: apply ``action`` (if possible), then run ``decision_steps`` SUMO steps."""
+        action = Action(int(action))
+        if action not in (Action.KEEP, Action.LEFT, Action.RIGHT):
+            raise ValueError(f"unknown action {action!r}")
+        lane_before = self.ego_lane_index
+        started = self.request_lane_change(action)
+        self.advance(self.config.decision_steps)
+        lane_after = self.ego_lane_index
+        change = (lane_after > lane_before) - (lane_after < lane_before)
+        if self._sumo_drives_ego:
+            requested = Action.KEEP
+            executed = change != 0
+            refused = False
+        else:
+            requested = action
+            want = 0 if action == Action.KEEP else (1 if action == Action.LEFT else -1)
+            executed = started and change == want
+            refused = action != Action.KEEP and not executed
+            if started and not executed:  # SUMO dropped it in the step after the check (rare)
+                self._ego.lane_change_dir = 0
+        return StepResult(requested, executed, refused, change, self.ego_speed, self._ego.collided, self.time)
+
+    def set_sumo_lane_changes(self, enabled: bool) -> None:
+        """Let SUMO's LC2013 change the ego's lanes (rule-based controller) or not (agent control).
+
+        Takes effect now if a simulation is running and is kept across resets.
+        """
+        self._sumo_drives_ego = bool(enabled)
+        if self._api is not None and not self._closed and not self._displaced:
+            self._api.vehicle.setLaneChangeMode(EGO_ID, LANE_CHANGE_MODE_SUMO if enabled
+                                                else LANE_CHANGE_MODE_AGENT)
+
+    @property
+    def sumo_drives_ego(self) -> bool:
+        return self._sumo_drives_ego
+
+    # ---------------------------------------------------------------- observation
+
+    def ring_distance(self, a: float, b: float) -> float:
+        """Signed distance [m] from ring position ``a`` to ``b`` along the driving direction, in [-L/2, L/2)."""
+        half = self.spec.ring_length / 2.0
+        return (b - a + half) % self.spec.ring_length - half
+
+    def scene(self, with_xy: bool = False) -> Scene:
+        """The Scene the agent sees now (cached until the simulation moves).
+
+        * vehicles: every vehicle whose centre is within ``sensor_range`` along the ring (ahead or
+          behind, any lane); ``s`` = ego.s + signed ring distance; ``x``/``y`` (map frame, centre)
+          only if ``with_xy``.
+        * lanes: the base lanes (always passable, no known start or end) and a fast lane once the
+          ego's front has passed the sign announcing its start (200 m before: ``passable`` False
+          and ``distance_to_start`` until it begins); its ``distance_to_end`` is known from the end
+          sign on (200 m before the end). Lane distances are measured from the ego's front bumper.
+        * signs: the scenario's signs up to ``sensor_range`` ahead of the ego's centre.
+        * ego: odometer ``s``, lane, speed, desired speed, a lane change in progress.
+        """
+        api = self.api
+        t = float(api.simulation.getTime())
+        if self._scene_cache is not None and self._scene_cache[0] == t and self._scene_cache[1] == with_xy:
+            return self._scene_cache[2]
+        ring_len = self.spec.ring_length
+        half = ring_len / 2.0
+        d_max = self.config.sensor_range
+        offsets = self._offsets
+        info = self._info
+        results = api.vehicle.getContextSubscriptionResults(EGO_ID)
+        ego_r = results[EGO_ID]
+        ego_info = info[EGO_ID]
+        ego_front = offsets[ego_r[VAR_ROAD_ID]] + ego_r[VAR_LANEPOSITION]
+        ego_ring = (ego_front - ego_info.length / 2.0) % ring_len
+        ego_s = ego_ring + self._ego.laps * ring_len
+        # the odometer is updated after every advance(); guard against a wrap since then
+        if ego_ring < self._ego.ring - half:
+            ego_s += ring_len
+        elif ego_ring > self._ego.ring + half:
+            ego_s -= ring_len
+        ego_lane = ego_r[VAR_LANE_INDEX]
+        vehicles = []
+        for vid, r in results.items():
+            if vid == EGO_ID:
+                continue
+            vi = info[vid]
+            ring = offsets[r[VAR_ROAD_ID]] + r[VAR_LANEPOSITION] - vi.length / 2.0
+            ds = (ring - ego_ring + half) % ring_len - half
+            if -d_max <= ds <= d_max:
+                x = y = None
+                if with_xy:
+                    x, y = self._centre_xy(vid, vi.length)
+                vehicles.append(Vehicle(vid, vi.vehicle_class, ego_s + ds, r[VAR_LANE_INDEX], r[VAR_SPEED],
+                                        vi.length, vi.width, x, y))
+        lanes = self._lanes(ego_front % ring_len)
+        signs = []
+        for sign in self.spec.signs:
+            ahead = (sign.position - ego_ring) % ring_len
+            if ahead <= d_max:
+                signs.append(TrafficSign(sign.id, SignKind(sign.kind), ego_s + ahead, sign.lane_index,
+                                         sign.distance))
+        lat = api.vehicle.getLateralLanePosition(EGO_ID)
+        lat_speed = api.vehicle.getLateralSpeed(EGO_ID)
+        in_progress = abs(lat) > 1e-6  # off the lane's centre: mid-manoeuvre (0 again when it ends)
+        direction = 0
+        if in_progress:
+            direction = 1 if lat_speed > 0 else (-1 if lat_speed < 0 else self._ego.lane_change_dir)
+        ego = EgoState(s=ego_s, lane_index=ego_lane, speed=ego_r[VAR_SPEED],
+                       desired_speed=self.placement.ego.params.max_speed, length=ego_info.length,
+                       width=ego_info.width, lane_change_in_progress=in_progress,
+                       lane_change_direction=direction)
+        scene = Scene(stamp=t, ego=ego, vehicles=tuple(vehicles), lanes=lanes, signs=tuple(signs))
+        self._scene_cache = (t, with_xy, scene)
+        return scene
+
+    def _lanes(self, front: float) -> tuple[Lane, ...]:
+        """Lanes at the ego's front ring position ``front`` (see :meth:`scene`)."""
+        spec = self.spec
+        limit = spec.speed_limit
+        lanes = [Lane(i, True, 0.0, None, limit) for i in range(spec.base_lanes)]
+        ring_len = spec.ring_length
+        for section, start_sign, end_sign in self._fast:
+            past_start = (front - section.start) % ring_len
+            if past_start < section.length:
+                to_end = section.length - past_start
+                lanes.append(Lane(section.lane_index, True, 0.0, to_end if to_end <= end_sign else None, limit))
+            else:
+                to_start = (section.start - front) % ring_len
+                if to_start <= start_sign:
+                    lanes.append(Lane(section.lane_index, False, to_start, None, limit))
+        return tuple(lanes)
+
+    def _centre_xy(self, vid: str, length: float) -> tuple[float, float]:
+        v = self._api.vehicle
+        fx, fy = v.getPosition(vid)
+        heading = math.radians(v.getAngle(vid))  # navigational: 0 = north, clockwise
+        return fx - 0.5 * length * math.sin(heading), fy - 0.5 * length * math.cos(heading)
+
+
+def _sign_distance(spec: ScenarioSpec, lane_index: int, point: float, kind: SignKind) -> float:
+    """[m] how far before ring position ``point`` the sign of ``kind`` for that lane stands (0: no sign)."""
+    for sign in spec.signs:
+        gap = (sign.position + sign.distance - point) % spec.ring_length
+        if sign.kind == kind and sign.lane_index == lane_index and min(gap, spec.ring_length - gap) < 1e-6:
+            return sign.distance
+    return 0.0
