@@ -247,3 +247,31 @@ def dense_adjacency(g: GraphArrays, state: int) -> np.ndarray:
     sl = slice(g.edge_ptr[state], g.edge_ptr[state + 1])
     a[g.dst[sl], g.src[sl]] = g.raw_weight[sl]
     return a
+
+
+def gather_graphs(g: GraphArrays, idx: np.ndarray) -> GraphArrays:
+    """The graphs of states ``idx`` (any order, repeats allowed) from precomputed graphs."""
+    idx = np.asarray(idx, np.int64)
+    start, counts = g.edge_ptr[idx], g.edge_ptr[idx + 1] - g.edge_ptr[idx]
+    total = int(counts.sum())
+    offsets = np.repeat(start - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+    rows = np.arange(total, dtype=np.int64) + offsets
+    return GraphArrays(g.num_nodes[idx], np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+                       g.src[rows], g.dst[rows], g.weight[rows], g.raw_weight[rows])
+
+
+def build_graphs_chunked(veh: np.ndarray, veh_ptr: np.ndarray, lane: np.ndarray, lane_ptr: np.ndarray,
+                         config: GraphConfig, d_max: float, chunk: int = 50_000) -> GraphArrays:
+    """build_graphs over all states of a flat store (rows + pointers), ``chunk`` states at a time."""
+    s = len(veh_ptr) - 1
+    parts = []
+    for a in range(0, s, chunk):
+        b = min(a + chunk, s)
+        parts.append(build_graphs(veh[veh_ptr[a]:veh_ptr[b]], np.diff(veh_ptr[a:b + 1]),
+                                  lane[lane_ptr[a]:lane_ptr[b]], np.diff(lane_ptr[a:b + 1]), config, d_max))
+    if not parts:
+        return build_graphs(veh[:0], np.zeros(0, np.int64), lane[:0], np.zeros(0, np.int64), config, d_max)
+    counts = np.concatenate([np.diff(p.edge_ptr) for p in parts])
+    return GraphArrays(np.concatenate([p.num_nodes for p in parts]),
+                       np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+                       *(np.concatenate([getattr(p, f) for p in parts]) for f in ("src", "dst", "weight", "raw_weight")))

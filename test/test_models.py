@@ -72,7 +72,15 @@ def test_gcn_layer_equals_dense_reference_and_pyg():
     n = h.shape[1]
     a_hat = torch.zeros(n, n)
     a_hat[x.edge_dst, x.edge_src] = x.edge_w
-    out = layer(h, x.edge_src, x.edge_dst, x.edge_w)
+    out = layer(h, x.adjacency())
+    torch.testing.assert_close(out, layer.forward_edges(h, x.edge_src, x.edge_dst, x.edge_w), rtol=1e-5, atol=1e-5)
+    # A_hat is symmetric (the sparse backward relies on it) and gradients equal the dense reference
+    torch.testing.assert_close(a_hat, a_hat.T)
+    hg = h.clone().requires_grad_(True)
+    (layer(hg, x.adjacency()) ** 2).sum().backward()
+    hd = h.clone().requires_grad_(True)
+    ((torch.matmul(a_hat, torch.bmm(hd, layer.weight)) + layer.bias) ** 2).sum().backward()
+    torch.testing.assert_close(hg.grad, hd.grad, rtol=1e-4, atol=1e-4)
     for k in range(2):
         dense = a_hat @ h[k] @ layer.weight[k] + layer.bias[k]
         torch.testing.assert_close(out[k], dense, rtol=1e-5, atol=1e-5)

@@ -10,7 +10,7 @@ from torch import nn
 
 from scene_decider.models.config import ModelConfig
 from scene_decider.models.inputs import ModelInput
-from scene_decider.models.layers import QHead, StackedGCNConv, StackedMLP, segment_sum, with_static
+from scene_decider.models.layers import QHead, StackedGCNConv, StackedMLP, segment_sum_node_major, with_static
 
 
 class GCNStack(nn.Module):
@@ -22,15 +22,20 @@ class GCNStack(nn.Module):
         self.layers = nn.ModuleList(StackedGCNConv(n, a, b) for a, b in zip(widths[:-1], widths[1:]))
         self.out_dim = widths[-1]
 
-    def forward(self, h, src, dst, w):
-        for layer in self.layers:
-            h = torch.relu_(layer(h, src, dst, w))
+    def forward(self, h, adj):
+        """h [n, N, fin] -> node-major [N, n * out_dim] (ReLU after every layer)."""
+        n, nodes, _ = h.shape
+        for i, layer in enumerate(self.layers):
+            if i:
+                h = h.view(nodes, n, -1).transpose(0, 1)
+            h = torch.relu_(layer.forward_node_major(h, adj))
         return h
 
 
 class GraphQ(nn.Module):
     def __init__(self, config: ModelConfig, n: int = 2) -> None:
         super().__init__()
+        self.n = n
         self.phi = StackedMLP(n, config.vehicle_features, config.phi)
         self.gcn = GCNStack(n, self.phi.out_dim, config.gcn)
         self.rho = StackedMLP(n, self.gcn.out_dim, config.rho) if config.rho else None
@@ -38,8 +43,8 @@ class GraphQ(nn.Module):
         self.head = QHead(n, d + 3, config.head)
 
     def forward(self, x: ModelInput) -> torch.Tensor:
-        h = self.gcn(self.phi(x.veh), x.edge_src, x.edge_dst, x.edge_w)
-        h = segment_sum(h, x.veh_seg, x.num_states)
+        h = self.gcn(self.phi(x.veh), x.adjacency())
+        h = segment_sum_node_major(h, x.veh_seg, x.num_states, self.n)
         if self.rho is not None:
             h = self.rho(h)
         return self.head(with_static(h, x.static))

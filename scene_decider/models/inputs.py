@@ -11,15 +11,17 @@ in a group's tensors (object -> state, edge -> node, grid cell) is local to the 
 """
 from __future__ import annotations
 
+import warnings
 from typing import NamedTuple
 
 import numpy as np
 import torch
 
 from scene_decider.features import FeatureConfig
-from scene_decider.graphs import build_graphs, neighbour_nodes, _segment_ids, _local_index
+from scene_decider.graphs import GraphArrays, build_graphs, neighbour_nodes, _segment_ids, _local_index
 from scene_decider.models.config import ModelConfig
 
+warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
 VBIN_SLOTS = 6  # leader/follower on right (-1), own (0), left (+1) lane (graphs.neighbour_nodes order)
 VBIN_FEATURES = 2  # (dr, dv) per slot; a missing leader is (1, 0), a missing follower (-1, 0)
 CLOSEST_LANE_OFFSETS = (-1, 0, 1)
@@ -38,10 +40,16 @@ class ModelInput(NamedTuple):
     edge_w: torch.Tensor  # float32 [E] normalized adjacency entries (self-loops included)
     extra: torch.Tensor  # float32 [B, ...]: VBIN slots [B, 6, 2] or closest lanes [B, 12]
     cell: torch.Tensor  # int64 [Nv] Social-CNN flat grid index (state, cell, lane)
+    adj_crow: torch.Tensor  # int64 [N + 1] CSR row pointers of A_hat (rows = edge_dst, edges sorted)
 
     @property
     def num_states(self) -> int:
         return self.static.shape[0]
+
+    def adjacency(self) -> torch.Tensor:
+        """A_hat [N, N] of the batch as a sparse CSR tensor (A_hat[dst, src] = edge_w)."""
+        n = len(self.adj_crow) - 1
+        return torch.sparse_csr_tensor(self.adj_crow, self.edge_src, self.edge_w, (n, n), check_invariants=False)
 
 
 class Prepared(NamedTuple):
@@ -57,9 +65,11 @@ class Prepared(NamedTuple):
     edge_w: torch.Tensor
     extra: torch.Tensor
     cell: torch.Tensor
+    adj_crow: torch.Tensor  # CSR row pointers of all groups, group k at [crow_ptr[k], crow_ptr[k+1])
     veh_ptr: np.ndarray  # [G+1]
     lane_ptr: np.ndarray
     edge_ptr: np.ndarray
+    crow_ptr: np.ndarray
     group_size: int
 
     @property
@@ -73,8 +83,10 @@ class Prepared(NamedTuple):
         ln = slice(int(self.lane_ptr[k]), int(self.lane_ptr[k + 1]))
         e = slice(int(self.edge_ptr[k]), int(self.edge_ptr[k + 1]))
         st = slice(k * g, (k + 1) * g)
+        cr = slice(int(self.crow_ptr[k]), int(self.crow_ptr[k + 1]))
         return ModelInput(self.static[st], self.veh[v], self.veh_seg[v], self.lane[ln], self.lane_seg[ln],
-                          self.edge_src[e], self.edge_dst[e], self.edge_w[e], self.extra[st], self.cell[v])
+                          self.edge_src[e], self.edge_dst[e], self.edge_w[e], self.extra[st], self.cell[v],
+                          self.adj_crow[cr])
 
 
 def _group_ptr(counts: np.ndarray, group_size: int) -> np.ndarray:
@@ -84,10 +96,11 @@ def _group_ptr(counts: np.ndarray, group_size: int) -> np.ndarray:
 
 def prepare(veh: np.ndarray, veh_n: np.ndarray, lane: np.ndarray, lane_n: np.ndarray, static: np.ndarray,
             config: ModelConfig, features: FeatureConfig = FeatureConfig(),
-            group_size: int | None = None) -> Prepared:
+            group_size: int | None = None, graphs: GraphArrays | None = None) -> Prepared:
     """Tensors for S states given as flat rows + counts (``OfflineDataset.gather_states`` output).
 
     ``group_size`` (default S) must divide S; the result holds S / group_size minibatches.
+    ``graphs``: the states' graphs if precomputed (``graphs.gather_graphs``), else built here.
     """
     veh = np.asarray(veh, np.float32).reshape(-1, 4)
     lane = np.asarray(lane, np.float32).reshape(-1, 4)
@@ -111,11 +124,15 @@ def prepare(veh: np.ndarray, veh_n: np.ndarray, lane: np.ndarray, lane_n: np.nda
     edge_src = edge_dst = empty_i
     edge_w = empty_f
     edge_counts = np.zeros(s, np.int64)
+    crow = np.zeros(0, np.int64)
+    crow_counts = np.zeros(s // g, np.int64)
     extra = np.zeros((s, 0), np.float32)
     cell = empty_i
 
     if config.uses_graph:
-        gr = build_graphs(veh, veh_n, lane, lane_n, config.graph, features.d_max)
+        gr = graphs if graphs is not None else build_graphs(veh, veh_n, lane, lane_n, config.graph, features.d_max)
+        if len(gr.num_nodes) != s:
+            raise ValueError(f"prepare: {len(gr.num_nodes)} precomputed graphs for {s} states")
         # node rows: agent (0, 0, 0, ego_length / length_scale) then the vehicles, per state
         nv = veh_n + 1
         local = _local_index(nv)
@@ -132,13 +149,33 @@ def prepare(veh: np.ndarray, veh_n: np.ndarray, lane: np.ndarray, lane_n: np.nda
         n_veh_group = np.diff(vgp)[grp]
         eseg = _segment_ids(np.diff(gr.edge_ptr))
 
-        def to_batch(local_idx):
-            is_veh = local_idx < nv[eseg]
-            return np.where(is_veh, v_base[eseg] + local_idx,
-                            n_veh_group[eseg] + l_base[eseg] + local_idx - nv[eseg])
+        e_vbase = v_base[eseg]
+        if config.graph.lane_nodes:
+            e_nv = nv[eseg]
+            e_lbase = n_veh_group[eseg] + l_base[eseg] - e_nv
+
+            def to_batch(local_idx):
+                return np.where(local_idx < e_nv, e_vbase + local_idx, e_lbase + local_idx)
+        else:
+            def to_batch(local_idx):
+                return e_vbase + local_idx
 
         edge_src, edge_dst, edge_w = to_batch(gr.src), to_batch(gr.dst), gr.weight
         edge_counts = np.diff(gr.edge_ptr)
+        egrp = grp[eseg]
+        if config.graph.lane_nodes:
+            # CSR needs each group's edges sorted by (dst, src); lane nodes sit after the vehicle nodes
+            nmax = int(np.diff(vgp).max() + np.diff(lgp).max()) + 1
+            order = np.argsort((egrp * nmax + edge_dst) * nmax + edge_src, kind="stable")
+            edge_src, edge_dst, edge_w = edge_src[order], edge_dst[order], edge_w[order]
+        # (without lane nodes the graphs' (state, dst, src) order is already the batch's CSR order)
+        n_group = np.diff(vgp) + np.diff(lgp)
+        node_base = np.concatenate([[0], np.cumsum(n_group)[:-1]]).astype(np.int64)
+        per_node = np.bincount(node_base[egrp] + edge_dst, minlength=int(n_group.sum()))
+        edge_base = np.concatenate([[0], np.cumsum(np.bincount(egrp, minlength=len(n_group)))[:-1]])
+        within = np.cumsum(per_node) - np.repeat(edge_base, n_group)
+        crow = np.insert(within, node_base, 0).astype(np.int64)
+        crow_counts = n_group + 1
 
     if config.arch == "vbin":
         nv = veh_n + 1
@@ -174,8 +211,9 @@ def prepare(veh: np.ndarray, veh_n: np.ndarray, lane: np.ndarray, lane_n: np.nda
     return Prepared(t(np.ascontiguousarray(static)), t(np.ascontiguousarray(out_veh)), t(out_veh_seg),
                     t(np.ascontiguousarray(out_lane)), t(out_lane_seg), t(np.asarray(edge_src, np.int64)),
                     t(np.asarray(edge_dst, np.int64)), t(np.asarray(edge_w, np.float32)),
-                    t(np.ascontiguousarray(extra)), t(np.asarray(cell, np.int64)),
-                    _group_ptr(veh_counts, g), _group_ptr(lane_counts, g), _group_ptr(edge_counts, g), g)
+                    t(np.ascontiguousarray(extra)), t(np.asarray(cell, np.int64)), t(crow),
+                    _group_ptr(veh_counts, g), _group_ptr(lane_counts, g), _group_ptr(edge_counts, g),
+                    np.concatenate([[0], np.cumsum(crow_counts)]).astype(np.int64), g)
 
 
 def prepare_features(features_list, config: ModelConfig, features: FeatureConfig = FeatureConfig()) -> ModelInput:

@@ -67,9 +67,33 @@ def segment_sum(x: torch.Tensor, seg: torch.Tensor, num_segments: int) -> torch.
     return out.index_add_(1, seg, x)
 
 
+def segment_sum_node_major(x: torch.Tensor, seg: torch.Tensor, num_segments: int, n: int) -> torch.Tensor:
+    """Sum rows of a node-major x [N, n * d] by segment -> net-major [n, num_segments, d]."""
+    out = x.new_zeros(num_segments, x.shape[1]).index_add_(0, seg, x)
+    return out.view(num_segments, n, -1).transpose(0, 1)
+
+
 def with_static(h: torch.Tensor, static: torch.Tensor) -> torch.Tensor:
     """Concatenate the per-state static input [B, s] to every net's features h [n, B, d]."""
     return torch.cat([h, static.unsqueeze(0).expand(h.shape[0], -1, -1)], dim=2)
+
+
+class _SymmetricSpMM(torch.autograd.Function):
+    """Y = A X for a symmetric sparse A (so dL/dX = A dL/dY, no transpose needed)."""
+
+    @staticmethod
+    def forward(ctx, a, x):
+        ctx.a = a
+        return a @ x
+
+    @staticmethod
+    def backward(ctx, g):
+        return None, ctx.a @ g
+
+
+def symmetric_spmm(a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """A @ x for the (always symmetric) normalized adjacency A_hat as CSR; differentiable in x."""
+    return _SymmetricSpMM.apply(a, x)
 
 
 class StackedGCNConv(nn.Module):
@@ -77,6 +101,9 @@ class StackedGCNConv(nn.Module):
 
     Equals ``torch_geometric.nn.GCNConv(normalize=False, add_self_loops=False)`` fed the normalized
     edge weights (and GCNConv(normalize=True) fed the raw graph); the activation is applied outside.
+    ``adj`` is the batch's A_hat as a sparse CSR tensor (``ModelInput.adjacency()``); the n nets'
+    H W share one sparse matmul ([N, n * d]). A_hat is symmetric (graphs.py builds undirected edges
+    with symmetric weights), which the backward pass uses.
     """
 
     def __init__(self, n: int, fin: int, fout: int) -> None:
@@ -85,8 +112,22 @@ class StackedGCNConv(nn.Module):
         self.weight = nn.Parameter(torch.empty(n, fin, fout).uniform_(-bound, bound))
         self.bias = nn.Parameter(torch.zeros(n, 1, fout))
 
-    def forward(self, h: torch.Tensor, src: torch.Tensor, dst: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    def forward(self, h: torch.Tensor, adj: torch.Tensor) -> torch.Tensor:
+        """h [n, N, fin] (net-major) -> A_hat (h W) + b as [n, N, fout]."""
+        n, nodes, _ = h.shape
+        return self.forward_node_major(h, adj).view(nodes, n, -1).transpose(0, 1)
+
+    def forward_node_major(self, h: torch.Tensor, adj: torch.Tensor) -> torch.Tensor:
+        """Same layer, output node-major [N, n * fout] (net k in columns k*fout..), no transposes after
+        the sparse matmul; the pooling of GCNStack reads this layout directly."""
+        n, nodes, _ = h.shape
+        hw = torch.bmm(h, self.weight)  # [n, N, d]
+        d = hw.shape[2]
+        x = hw.transpose(0, 1).reshape(nodes, n * d)
+        return symmetric_spmm(adj, x) + self.bias.transpose(0, 1).reshape(1, n * d)
+
+    def forward_edges(self, h: torch.Tensor, src: torch.Tensor, dst: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """Reference path on the edge list (gather, scale, scatter-add); same result as forward."""
         hw = torch.bmm(h, self.weight)
         msg = hw.index_select(1, src) * w.view(1, -1, 1)
-        out = hw.new_zeros(hw.shape).index_add_(1, dst, msg)
-        return out + self.bias
+        return hw.new_zeros(hw.shape).index_add_(1, dst, msg) + self.bias

@@ -70,6 +70,12 @@ class Trainer:
         self._action = torch.from_numpy(dataset.action.astype(np.int64))
         self._chunk_id = None
         self._chunk = None
+        self._graphs = None
+        if config.model.uses_graph:  # every state's graph, built and normalized once (vectorized)
+            from scene_decider.graphs import build_graphs_chunked
+
+            self._graphs = build_graphs_chunked(dataset.veh, dataset.veh_ptr, dataset.lane, dataset.lane_ptr,
+                                                config.model.graph, self.features.d_max)
         self.history: list[dict] = []
         if resume and self.out_dir is not None and (self.out_dir / CHECKPOINT).exists():
             self.load_checkpoint(self.out_dir / CHECKPOINT)
@@ -83,11 +89,18 @@ class Trainer:
     def _prepare_chunk(self, c: int):
         idx = self.chunk_indices(c).ravel()
         b = self.config.batch_size
-        s = prepare(*self.ds.gather_states(self.ds.state[idx]), self.config.model, self.features, b)
-        s2 = prepare(*self.ds.gather_states(self.ds.next_state[idx]), self.config.model, self.features, b)
+        s = self._prepare_states(self.ds.state[idx])
+        s2 = self._prepare_states(self.ds.next_state[idx])
         t = torch.from_numpy(idx)
         shape = (self.config.chunk_steps, b)
         return s, s2, self._action[t].view(shape), self._reward[t].view(shape), self._discount[t].view(shape)
+
+    def _prepare_states(self, states: np.ndarray):
+        from scene_decider.graphs import gather_graphs
+
+        g = gather_graphs(self._graphs, states) if self._graphs is not None else None
+        return prepare(*self.ds.gather_states(states), self.config.model, self.features,
+                       self.config.batch_size, graphs=g)
 
     def batch(self, step: int):
         c, k = divmod(step, self.config.chunk_steps)
