@@ -45,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--edge-weights", action="store_true", help="inverse-distance edge weights")
     p.add_argument("--model-json", default=None,
                    help="JSON object of ModelConfig fields overriding the paper's sizes, e.g. '{\"rho\": [20]}'")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="stop each run after this wall time with a checkpoint and a policy (resume later)")
     p.add_argument("--nice", type=int, default=0, help="niceness of the worker processes")
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -93,9 +95,10 @@ def main(argv: list[str] | None = None) -> int:
     (out / "command.json").write_text(json.dumps({"argv": sys.argv if argv is None else ["scene-decider", "train"] + list(argv),
                                                   "model": model.to_dict()}, indent=2))
     results = train_many(ns.dataset, configs, out_dirs, workers=ns.workers, progress=not ns.no_progress,
-                         nice=ns.nice)
+                         nice=ns.nice, max_seconds=None if ns.max_minutes is None else 60.0 * ns.max_minutes)
     for s, m in zip(ns.seeds, results):
-        print(f"seed {s}: {m['steps']} steps, {m['steps_per_s']:.0f} steps/s, loss {m['final_loss']}, "
+        stop = " (stopped by --max-minutes)" if m.get("stopped_by_time_limit") else ""
+        print(f"seed {s}: {m['steps']}/{m['target_steps']} steps{stop}, {m['steps_per_s']:.0f} steps/s, loss {m['final_loss']}, "
               f"mean Q {m['final_mean_q']}, policy {m.get('policy_path')}")
     return 0
 

@@ -19,26 +19,28 @@ MALLOC_TUNABLES = "glibc.malloc.mmap_threshold=33554432:glibc.malloc.trim_thresh
 
 
 def _run(args) -> dict:
-    dataset, config, out_dir, progress, position = args
+    dataset, config, out_dir, progress, position, max_seconds = args
     import torch
 
     from scene_decider.training.trainer import train
 
     torch.set_num_threads(config.threads)
-    m = train(dataset, config, out_dir, progress=progress, position=position)
+    m = train(dataset, config, out_dir, progress=progress, position=position, max_seconds=max_seconds)
     m.pop("trainer", None)
     return m
 
 
 def train_many(dataset: str | Path, configs: Sequence[TrainConfig], out_dirs: Sequence[str | Path],
-               workers: int = 2, progress: bool = True, nice: int = 0) -> list[dict]:
+               workers: int = 2, progress: bool = True, nice: int = 0,
+               max_seconds: float | None = None) -> list[dict]:
     """Train ``configs`` (one output directory each), ``workers`` processes at a time.
 
-    Runs resume from their ``out_dir/checkpoint.pt`` when present. Returns each run's metrics in order.
+    Runs resume from their ``out_dir/checkpoint.pt`` when present; ``max_seconds`` bounds each run's
+    wall time (it stops with a checkpoint). Returns each run's metrics in order.
     """
     if len(configs) != len(out_dirs):
         raise ValueError("train_many: one output directory per config")
-    jobs = [(str(dataset), c, str(o), progress, i % max(workers, 1)) for i, (c, o) in enumerate(zip(configs, out_dirs))]
+    jobs = [(str(dataset), c, str(o), progress, i % max(workers, 1), max_seconds) for i, (c, o) in enumerate(zip(configs, out_dirs))]
     if workers <= 1:
         return [_run(j) for j in jobs]
     os.environ.setdefault("GLIBC_TUNABLES", MALLOC_TUNABLES)  # inherited by the spawned workers

@@ -126,8 +126,14 @@ class Trainer:
         return loss.detach(), q.detach()
 
     # ---- loop ---------------------------------------------------------------------------------
-    def train(self, steps: int | None = None, progress: bool = True, position: int = 0) -> dict:
-        """Train until ``steps`` (default config.steps); checkpoints, logs; returns metrics."""
+    def train(self, steps: int | None = None, progress: bool = True, position: int = 0,
+              max_seconds: float | None = None) -> dict:
+        """Train until ``steps`` (default config.steps); checkpoints, logs; returns metrics.
+
+        ``max_seconds`` stops earlier after that much wall time (checkpointed; a later call resumes).
+        Because the learning rate is constant and minibatches depend only on (seed, step), a run
+        stopped at step k equals the first k steps of the full run.
+        """
         from tqdm import tqdm
 
         total = self.config.steps if steps is None else steps
@@ -145,7 +151,11 @@ class Trainer:
         loss_acc = torch.zeros(())
         n_acc = 0
         loss = q = None
+        stopped_early = False
         while self.step < total:
+            if max_seconds is not None and self.step % 100 == 0 and time.perf_counter() - t0 > max_seconds:
+                stopped_early = True
+                break
             loss, q = self.update(*self.batch(self.step))
             loss_acc += loss
             n_acc += 1
@@ -165,11 +175,14 @@ class Trainer:
                 n_acc = 0
             if self.out_dir is not None and (self.step % cfg.checkpoint_every == 0 or self.step == total):
                 self.save_checkpoint(self.out_dir / CHECKPOINT)
+        if stopped_early and self.out_dir is not None:
+            self.save_checkpoint(self.out_dir / CHECKPOINT)
         bar.close()
         if writer is not None:
             writer.close()
         wall = time.perf_counter() - t0
-        return {"steps": self.step, "steps_this_call": self.step - start_step, "wall_time_s": wall,
+        return {"steps": self.step, "target_steps": total, "stopped_by_time_limit": stopped_early,
+                "steps_this_call": self.step - start_step, "wall_time_s": wall,
                 "steps_per_s": (self.step - start_step) / wall if wall > 0 else 0.0,
                 "final_loss": self.history[-1]["loss"] if self.history else None,
                 "final_mean_q": self.history[-1]["mean_q"] if self.history else None}
@@ -218,14 +231,15 @@ class Trainer:
 
 
 def train(dataset: str | Path | OfflineDataset, config: TrainConfig, out_dir: str | Path | None = None,
-          progress: bool = True, resume: bool = True, position: int = 0, metadata: dict | None = None) -> dict:
+          progress: bool = True, resume: bool = True, position: int = 0, metadata: dict | None = None,
+          max_seconds: float | None = None) -> dict:
     """Train one run; with ``out_dir`` checkpoints there and saves the policy to ``out_dir/policy``.
 
     Returns the metrics (steps, wall time, steps/s, final loss and mean Q, policy path, history).
     """
     ds = load_dataset(dataset) if not isinstance(dataset, OfflineDataset) else dataset
     tr = Trainer(ds, config, out_dir, resume=resume)
-    metrics = tr.train(progress=progress, position=position)
+    metrics = tr.train(progress=progress, position=position, max_seconds=max_seconds)
     metrics["history"] = tr.history
     if out_dir is not None:
         meta = {"dataset_path": str(dataset) if not isinstance(dataset, OfflineDataset) else None}
