@@ -88,7 +88,7 @@ def _done(exp_dir: Path) -> dict[str, dict]:
 def _command(tmp_path, data) -> list[str]:
     return [sys.executable, "-m", "scene_decider.cli", "experiment", "--dataset", str(data),
             "--variants", "deepsets,vbin", "--configs", "paper", "--seeds", "0,1", "--steps", "400",
-            "--checkpoint-every", "100", "--no-eval", "--num-cpus", "2", "--max-concurrent", "1",
+            "--checkpoint-every", "100", "--n", "30", "--scenarios", "2", "--episode-steps", "3", "--num-cpus", "2", "--max-concurrent", "1",
             "--storage", str(tmp_path / "exp"), "--name", "tiny"]
 
 
@@ -123,6 +123,14 @@ def test_tiny_experiment_runs_on_local_ray_and_resumes_after_interrupt(tmp_path)
 
         pol = load(exp_dir / "runs" / name / "policy")
         assert group_of(pol.model_config) == after[name]["variant"]
+    # each trial evaluated its policy on the (reduced) protocol; results.csv feeds the report
+    res = pd.read_csv(exp_dir / "results.csv")
+    assert len(res) == 4 * 2 and set(res["training_run"]) == set(after) and (res["steps"] == 3).all()
+    assert trials["eval_mean_speed"].notna().all()
+    from scene_decider.evaluation import report
+
+    assert report.main([str(exp_dir), "--out", str(tmp_path / "r.md"), "--figures", str(tmp_path / "f")]) == 0
+    assert "REDUCED protocol" in (tmp_path / "r.md").read_text()
     # 3) once more: nothing is redone
     mtimes = {p: p.stat().st_mtime_ns for p in exp_dir.glob("runs/*/trial.json")}
     out = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=150)

@@ -6,10 +6,10 @@ For every traffic level n = 30, 35, ..., 90 vehicles the protocol holds 20 scena
     seed(n, k) = EVAL_SEED_BASE + 100 * n + k          (k = 0 .. 19)
 
 so every agent — a saved policy, the rule-based LC2013 controller, keep-lane, random — meets exactly
-the same initial positions and driver types. The seeds start at 1,000,000 to stay clear of the
-training data, whose episode seeds count up from 0 (500,000 transitions are a few thousand
-episodes). The same formula is used for Highway and Fast Lanes (different scenarios, so sharing
-seeds between them is harmless).
+the same initial positions and driver types. The seeds lie in [903,000, 909,100): clear of the
+training data, whose episode seeds count up from ``scene-decider collect``'s base seed (1,000,000 by
+default, or 0; 500,000 transitions are a few thousand episodes). The same formula is used for
+Highway and Fast Lanes (different scenarios, so sharing seeds between them is harmless).
 
 Episode length (the paper does not give one): ``episode_steps = 150`` decisions of 2 s, i.e. 300 s of
 simulated driving after the environment's own warm-up. At the agent's desired 10 m/s that is three
@@ -20,7 +20,7 @@ cores. Episodes end early only on a collision (if the environment terminates on 
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from typing import Iterator
 
 #: scenario name -> Gymnasium environment id (registered on ``import sumo_bridge``)
@@ -35,8 +35,8 @@ PAPER_VEHICLE_COUNTS: tuple[int, ...] = tuple(range(30, 95, 5))
 PAPER_SCENARIOS_PER_COUNT = 20
 #: documented choice (see the module docstring): 150 decisions x 2 s = 300 s per episode
 DEFAULT_EPISODE_STEPS = 150
-#: first evaluation seed; training collection counts episode seeds up from 0
-EVAL_SEED_BASE = 1_000_000
+#: first evaluation seed; training collection counts episode seeds up from 0 or 1,000,000
+EVAL_SEED_BASE = 900_000
 #: k must stay below this so seeds of different n never collide
 MAX_SCENARIOS_PER_COUNT = 100
 DECISION_PERIOD_S = 2.0  # [s] one action every 2 s (4 SUMO steps of 0.5 s)

@@ -1,0 +1,220 @@
+"""Evaluation protocol: fixed seeds shared by every agent, metrics of a scripted episode, runner + CLI."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from scene_decider.evaluation import cli, protocol
+from scene_decider.evaluation.metrics import DecisionRecord, episode_metrics
+from scene_decider.evaluation.protocol import EvaluationProtocol, ProtocolError, ScenarioSpec, scenario_seed
+from scene_decider.evaluation.runner import AgentSpec, evaluate, run_episode
+from scene_decider.scene import EgoState, Lane, Scene, Vehicle, VehicleClass
+
+# ------------------------------------------------------------------------------------ protocol
+
+
+def test_full_protocol_is_the_papers():
+    p = EvaluationProtocol("highway")
+    assert p.vehicle_counts == (30, 35, 40, 45, 50, 55, 60, 65, 70, 75, 80, 85, 90)
+    assert p.is_full and len(p) == 13 * 20 == len(list(p.scenarios()))
+    seeds = [s.seed for s in p.scenarios()]
+    assert len(set(seeds)) == len(seeds)  # every scenario its own seed
+    from sumo_bridge.collect import DEFAULT_BASE_SEED
+
+    # clear of the training data's episode seeds (collect: base seed + episode, base 1,000,000 or 0)
+    assert 100_000 < min(seeds) and max(seeds) < DEFAULT_BASE_SEED
+    assert p.episode_duration_s == 150 * 2.0
+
+
+def test_seeds_are_fixed_a_priori_and_independent_of_agent_and_reduction():
+    p = EvaluationProtocol("fast_lanes")
+    first = [(s.n_vehicles, s.index, s.seed) for s in p.scenarios()]
+    assert first == [(s.n_vehicles, s.index, s.seed) for s in EvaluationProtocol("fast_lanes").scenarios()]
+    assert scenario_seed(90, 19) == 909_019  # the documented formula, not a draw
+    small = p.reduced(vehicle_counts=(30, 90), scenarios_per_count=3, episode_steps=10)
+    assert not small.is_full
+    assert {(s.n_vehicles, s.index): s.seed for s in small.scenarios()}.items() <= \
+        {(n, k): sd for n, k, sd in first}.items()
+    with pytest.raises(ProtocolError, match="scenario must be"):
+        EvaluationProtocol("city")
+    with pytest.raises(ProtocolError, match="scenarios_per_count"):
+        p.reduced(scenarios_per_count=0)
+    with pytest.raises(ProtocolError, match="duplicates"):
+        p.reduced(vehicle_counts=(30, 30))
+    assert EvaluationProtocol.from_dict(small.to_dict()) == small
+
+
+def test_cli_protocol_options():
+    args = cli.build_parser().parse_args(["--scenario", "highway", "--agent", "keep", "--out", "x", "--quick"])
+    p = cli.protocol_from_args(args, "highway")
+    assert (p.vehicle_counts, p.scenarios_per_count, p.episode_steps) == ((30, 60, 90), 2, 20)
+    args = cli.build_parser().parse_args(["--scenario", "highway", "--agent", "keep", "--out", "x",
+                                          "--n", "30:50:10", "--episode-steps", "7"])
+    p = cli.protocol_from_args(args, "highway")
+    assert (p.vehicle_counts, p.scenarios_per_count, p.episode_steps) == ((30, 40, 50), 20, 7)
+    args = cli.build_parser().parse_args(["--scenario", "fast_lanes", "--agent", "keep", "--out", "x"])
+    assert cli.protocol_from_args(args, "fast_lanes").is_full
+
+
+# ------------------------------------------------------------------------- scripted episode
+
+
+def _scene(t, s, lane, vehicles=()):
+    lanes = tuple(Lane(i, True) for i in range(4))
+    return Scene(stamp=20.0 + 2.0 * t, ego=EgoState(s=s, lane_index=lane, speed=8.0, desired_speed=10.0),
+                 vehicles=tuple(vehicles), lanes=lanes)
+
+
+class ScriptedEnv:
+    """Fast Lanes stand-in: odometer, lanes, SUMO's verdicts and a collision follow a fixed script."""
+
+    # per decision: (odometer after [m], lane change SUMO would allow for a request, collision)
+    SCRIPT = [(20.0, True, False), (38.0, True, False), (54.0, False, False), (70.0, True, True)]
+
+    def __init__(self, blocker_at_t2=False):
+        self.blocker = blocker_at_t2
+        self.resets, self.actions = [], []
+
+    def reset(self, seed=None, options=None):
+        self.resets.append((seed, dict(options)))
+        self.t, self.s, self.lane = 0, 0.0, 2
+        return _scene(0, 0.0, 2), {}
+
+    def step(self, action):
+        self.actions.append(int(action))
+        s_after, allowed, collision = self.SCRIPT[self.t]
+        executed = action != 0 and allowed
+        if executed:
+            self.lane += 1 if action == 1 else -1
+        self.t, self.s = self.t + 1, s_after
+        vehicles = ()
+        if self.blocker and self.t == 2:  # a car right beside the ego on the lane to its right
+            vehicles = (Vehicle("x", VehicleClass.CAR, s_after, self.lane - 1, 8.0, 4.5),)
+        info = {"executed": executed, "collision": collision, "requested": int(action)}
+        return _scene(self.t, s_after, self.lane, vehicles), 0.0, collision, self.t >= 4, info
+
+
+class ScriptedAgent:
+    ego_lane_changes = "agent"
+    ACTIONS = [1, 0, 2, 2]  # left, keep, right (refused by SUMO / the gate), right
+
+    def reset(self, seed=None):
+        self.t = 0
+
+    def act(self, scene, info):
+        self.t += 1
+        return self.ACTIONS[self.t - 1]
+
+
+def test_metrics_of_hand_built_records():
+    recs = [DecisionRecord(10.0, 1, True, on_fast_lane=True), DecisionRecord(9.0, 0, False, on_fast_lane=True),
+            DecisionRecord(8.0, 2, False, on_fast_lane=True, gate_rejected=True),
+            DecisionRecord(7.0, 0, True, collision=True, on_fast_lane=False)]  # an LC2013-style own change
+    m = episode_metrics(recs, gate_applied=True)
+    assert (m.steps, m.duration_s, m.mean_speed) == (4, 8.0, 8.5)
+    assert (m.lane_change_requests, m.lane_changes, m.refused_lane_changes, m.gate_rejections) == (2, 2, 1, 1)
+    assert (m.collisions, m.fast_lane_share) == (1, 0.75)
+    assert math.isnan(episode_metrics([DecisionRecord(1.0, 0, False)], False).fast_lane_share)
+    with pytest.raises(ValueError, match="gate_applied"):
+        episode_metrics(recs, gate_applied=False)
+    with pytest.raises(ValueError, match="speed"):
+        DecisionRecord(float("nan"), 0, False)
+    with pytest.raises(ValueError, match="at least one"):
+        episode_metrics([], True)
+
+
+@pytest.mark.parametrize("gate", ["shadow", "enforce", "off"])
+def test_scripted_episode_metrics_equal_hand_computed(gate):
+    env = ScriptedEnv(blocker_at_t2=True)
+    sc = ScenarioSpec("fast_lanes", 60, 3, scenario_seed(60, 3))
+    row = run_episode(AgentSpec("keep", group="scripted"), sc, 4, gate=gate, env=env, agent=ScriptedAgent())
+    assert env.resets == [(906_003, {"n_vehicles": 60, "episode_length": 4, "ego_lane_changes": "agent"})]
+    # speeds from the odometer: 20/2, 18/2, 16/2, 16/2 m/s
+    assert row["mean_speed"] == pytest.approx((10 + 9 + 8 + 8) / 4)
+    assert row["steps"] == 4 and row["duration_s"] == 8.0
+    assert row["lane_change_requests"] == 3  # left, right, right
+    assert row["lane_changes"] == 2  # left at t0, right at t3; the right at t2 was refused
+    assert row["refused_lane_changes"] == 1
+    assert row["collisions"] == 1
+    assert row["fast_lane_share"] == pytest.approx(3 / 4)  # lane 3 after t0, t1, t2; lane 2 after t3
+    if gate == "off":
+        assert (row["gate_applied"], row["gate_rejections"], row["gate_mode"]) == (False, 0, "off")
+    else:  # the car beside the ego at t2 makes the RSS gate reject the request to change right
+        assert (row["gate_applied"], row["gate_rejections"], row["gate_mode"]) == (True, 1, gate)
+    # enforce turns the rejected request into KEEP before it reaches the simulation
+    assert env.actions == ([1, 0, 0, 2] if gate == "enforce" else [1, 0, 2, 2])
+
+
+def test_every_agent_gets_the_same_scenarios():
+    envs = {}
+    for kind in ("keep", "random"):
+        envs[kind] = ScriptedEnv()
+        for sc in EvaluationProtocol("fast_lanes").reduced((30, 90), 3, 4).scenarios():
+            run_episode(AgentSpec(kind), sc, 4, gate="off", env=envs[kind], agent=ScriptedAgent())
+    keep = [(seed, o["n_vehicles"]) for seed, o in envs["keep"].resets]
+    assert keep == [(seed, o["n_vehicles"]) for seed, o in envs["random"].resets]
+    assert keep == [(scenario_seed(n, k), n) for n in (30, 90) for k in range(3)]
+
+
+# ----------------------------------------------------------------------- SUMO end to end
+
+
+def _tiny_policy(tmp_path):
+    """A Deep Sets policy trained for a few steps on random data (only the plumbing is under test)."""
+    from test_experiment import tiny_dataset
+
+    from scene_decider.models import ModelConfig
+    from scene_decider.training import TrainConfig, train
+
+    data = tiny_dataset(tmp_path / "data", scenario="highway")
+    cfg = TrainConfig(model=ModelConfig.paper("deepsets", vehicle_features=3), steps=20, checkpoint_every=20)
+    return train(data, cfg, tmp_path / "run", progress=False)["policy_path"]
+
+
+@pytest.mark.timeout(240)
+def test_cli_evaluates_agents_in_sumo_and_resumes(tmp_path, capsys):
+    policy = _tiny_policy(tmp_path)
+    out = tmp_path / "results"
+    argv = ["--scenario", "highway", "--agent", "keep", "--agent", "random", "--agent", f"deepsets={policy}",
+            "--n", "30,45", "--scenarios", "2", "--episode-steps", "6", "--workers", "2", "--out", str(out)]
+    assert cli.main(argv) == 0
+    assert "REDUCED protocol" in capsys.readouterr().out
+    df = pd.read_csv(out / "results.csv")
+    assert len(df) == 3 * 2 * 2 and not (out / "partial.jsonl").exists()
+    seeds = df.pivot_table(index=["n_vehicles", "scenario_index"], columns="group", values="seed")
+    assert (seeds.nunique(axis=1) == 1).all()  # identical scenarios for every agent
+    assert set(seeds["keep"]) == {scenario_seed(n, k) for n in (30, 45) for k in range(2)}
+    assert (df["steps"] == 6).all() and df["fast_lane_share"].isna().all()  # Highway has no fast lanes
+    keep = df[df.group == "keep"]
+    assert (keep["lane_change_requests"] == 0).all() and (keep["lane_changes"] == 0).all()
+    assert (df["mean_speed"] > 0).all() and (df["mean_speed"] <= 10.5).all()
+    pol = df[df.group == "deepsets"]
+    assert (pol["agent_kind"] == "policy").all() and (pol["training_steps"] == 20).all()
+    assert (pol["training_run"] == "run").all()
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["protocol"]["is_full"] is False and manifest["episodes"] == 12
+    assert {a["spec"] for a in manifest["agents"]} == {"keep", "random", f"deepsets={policy}"}
+    # resume: an interrupted run keeps the rows it had (partial.jsonl) and computes only the rest
+    kept = df[df.n_vehicles == 30]
+    (out / "results.csv").unlink()
+    with open(out / "partial.jsonl", "w") as fh:
+        for r in kept.to_dict("records"):
+            fh.write(json.dumps(r) + "\n")
+        fh.write('{"torn line')  # killed while writing
+    assert cli.main(argv) == 0
+    again = pd.read_csv(out / "results.csv")
+    key = ["group", "n_vehicles", "scenario_index"]
+    merged = again.merge(df, on=key, suffixes=("", "_first"))
+    assert len(again) == 12
+    old = merged[merged.n_vehicles == 30]
+    assert (old["wall_s"] == old["wall_s_first"]).all()  # reused, not rerun
+    new = merged[merged.n_vehicles == 45]
+    # SUMO episodes are reproducible from their seed: the recomputed rows equal the first run's
+    assert np.allclose(new["mean_speed"], new["mean_speed_first"])
+    assert (new["lane_changes"] == new["lane_changes_first"]).all()
+    # a different protocol in the same directory is refused
+    assert cli.main(argv[:-4] + ["--episode-steps", "7", "--out", str(out)]) == 2
