@@ -69,3 +69,19 @@ def test_load_errors(tmp_path):
     (d2 / "policy.json").unlink()
     with pytest.raises(policy_mod.PolicyError, match="policy.json"):
         policy_mod.load(d2)
+
+
+@pytest.mark.parametrize("arch", ARCHS)
+def test_onnx_export_matches_pytorch(tmp_path, arch):
+    from scene_decider.export import _example_features, check_onnx, export_onnx
+
+    cfg = ModelConfig.paper(arch)
+    torch.manual_seed(2)
+    d = policy_mod.save(tmp_path / "p", build_model(cfg, 2), cfg)
+    pol = policy_mod.load(d)
+    path = export_onnx(pol, tmp_path / "p.onnx")
+    # other scenes and batch sizes than the export example (dynamic axes), incl. a scene without vehicles
+    scenes = [scene_features(make_scene(s, n=s % 9)) for s in range(7)]
+    assert check_onnx(pol, path, scenes) < 1e-5
+    assert check_onnx(pol, path, scenes[:1]) < 1e-5
+    assert check_onnx(pol, path, _example_features(4, seed=9)) < 1e-5

@@ -61,15 +61,32 @@ class QHead(nn.Module):
         return self.mlp(x)
 
 
+def _one_hot(seg: torch.Tensor, num_segments, dtype) -> torch.Tensor:
+    return (seg.unsqueeze(0) == torch.arange(num_segments, device=seg.device).unsqueeze(1)).to(dtype)
+
+
+def scatter_rows(x: torch.Tensor, index: torch.Tensor, num_rows, dim: int) -> torch.Tensor:
+    """Sum the slices of x along ``dim`` (0 or 1) into ``num_rows`` rows by ``index``.
+
+    ``index_add_`` in training and inference; a one-hot matmul while exporting to ONNX (the ONNX
+    exporter's index_add drops duplicate indices).
+    """
+    if torch.onnx.is_in_onnx_export():
+        p = _one_hot(index, num_rows, x.dtype)
+        return torch.matmul(p, x)  # dim 1 of [n, N, d] or dim 0 of [N, d]
+    shape = list(x.shape)
+    shape[dim] = num_rows
+    return x.new_zeros(shape).index_add_(dim, index, x)
+
+
 def segment_sum(x: torch.Tensor, seg: torch.Tensor, num_segments: int) -> torch.Tensor:
     """Sum rows of x [n, N, d] by segment id seg [N] -> [n, num_segments, d] (empty segments are 0)."""
-    out = x.new_zeros(x.shape[0], num_segments, x.shape[2])
-    return out.index_add_(1, seg, x)
+    return scatter_rows(x, seg, num_segments, 1)
 
 
 def segment_sum_node_major(x: torch.Tensor, seg: torch.Tensor, num_segments: int, n: int) -> torch.Tensor:
     """Sum rows of a node-major x [N, n * d] by segment -> net-major [n, num_segments, d]."""
-    out = x.new_zeros(num_segments, x.shape[1]).index_add_(0, seg, x)
+    out = scatter_rows(x, seg, num_segments, 0)
     return out.view(num_segments, n, -1).transpose(0, 1)
 
 
@@ -82,7 +99,7 @@ class _SymmetricSpMM(torch.autograd.Function):
     """Y = A X for a symmetric sparse A (so dL/dX = A dL/dY, no transpose needed)."""
 
     @staticmethod
-    def forward(ctx, a, x):
+    def forward(ctx, a, x):  # noqa: D102
         ctx.a = a
         return a @ x
 
@@ -93,6 +110,8 @@ class _SymmetricSpMM(torch.autograd.Function):
 
 def symmetric_spmm(a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """A @ x for the (always symmetric) normalized adjacency A_hat as CSR; differentiable in x."""
+    if not (torch.is_grad_enabled() and x.requires_grad):
+        return a @ x  # inference / export (a dense A_hat works too)
     return _SymmetricSpMM.apply(a, x)
 
 
