@@ -114,3 +114,30 @@ def test_bad_tables_give_clear_errors(tmp_path, capsys):
 def test_overlapping_tables_are_rejected(tables):
     with pytest.raises(ResultsError, match="overlap"):
         report.load_inputs([tables[0], tables[0] / "results.csv"])
+
+
+def test_model_card_gets_only_its_evaluation_section(tables, tmp_path):
+    card_dir = tmp_path / "pol"
+    card_dir.mkdir()
+    card = card_dir / "MODEL_CARD.md"
+    head = "# Model card\n\n## Training\n\nsteps: as trained\n\n## Evaluation summary\n\n(reserved)\n"
+    tail = "\n## Limitations\n\nhand-written text\n"
+    card.write_text(head + tail)
+    # point the learned rows of one run at this policy directory
+    fl = pd.read_csv(tables[0] / "results.csv")
+    fl.loc[fl.training_run == "a", "policy_path"] = str(card_dir)
+    write_table(fl, tables[0] / "results.csv")
+    argv = [str(t) for t in tables] + ["--out", str(tmp_path / "docs" / "results.md"), "--figures",
+                                       str(tmp_path / "docs" / "f"), "--model-card", str(card_dir)]
+    assert report.main(argv) == 0
+    text = card.read_text()
+    assert text.startswith("# Model card\n\n## Training\n\nsteps: as trained\n\n## Evaluation summary\n")
+    assert text.endswith(tail) and "(reserved)" not in text
+    assert report.CARD_BEGIN in text and "REDUCED" in text.upper()
+    mine = fl[fl.training_run == "a"]
+    assert f"{mine[mine.n_vehicles == 90].mean_speed.mean():.2f} ±" in text
+    assert "../docs/results.md" in text
+    assert report.main(argv) == 0  # idempotent: the marked block is replaced in place
+    assert card.read_text().count(report.CARD_BEGIN) == 1 and card.read_text().endswith(tail)
+    (card_dir / "MODEL_CARD.md").write_text("# card without the section\n")
+    assert report.main(argv) == 2
