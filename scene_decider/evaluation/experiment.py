@@ -348,6 +348,7 @@ def _int_list(text: str) -> tuple[int, ...]:
 
 def build_parser() -> argparse.ArgumentParser:
     from scene_decider.evaluation.cli import add_protocol_arguments
+    from scene_decider.training.config import TrainConfig
 
     p = argparse.ArgumentParser(prog="scene-decider experiment", description=__doc__.split("\n\n")[0],
                                 epilog="See docs/evaluation.md for the paper-size experiment commands.")
@@ -361,12 +362,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--configs", default="search", help="search | paper | best:<experiment dir> (default: %(default)s)")
     p.add_argument("--samples", type=int, default=20, help="random-search draws per variant (default: %(default)s)")
     p.add_argument("--search-seed", type=int, default=0)
-    p.add_argument("--steps", type=int, default=1_250_000, help="optimization steps per trial (default: %(default)s)")
-    p.add_argument("--batch-size", type=int, default=64)
-    p.add_argument("--lr", type=float, default=1e-4)
-    p.add_argument("--gamma", type=float, default=0.99)
-    p.add_argument("--lane-change-penalty", type=float, default=0.05)
-    p.add_argument("--checkpoint-every", type=int, default=25_000)
+    d = TrainConfig()  # the trainer's defaults (method.md, Learning)
+    p.add_argument("--steps", type=int, default=d.steps, help="optimization steps per trial (default: %(default)s)")
+    p.add_argument("--batch-size", type=int, default=d.batch_size, help="(default: %(default)s)")
+    p.add_argument("--lr", type=float, default=d.lr, help="(default: %(default)s)")
+    p.add_argument("--gamma", type=float, default=d.gamma, help="(default: %(default)s)")
+    p.add_argument("--lane-change-penalty", type=float, default=d.lane_change_penalty, help="(default: %(default)s)")
+    p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every, help="(default: %(default)s)")
     p.add_argument("--no-eval", action="store_true", help="train only (no evaluation of each trial)")
     add_protocol_arguments(p)
     p.add_argument("--name", default=None, help="experiment name (default: <scenario>-<configs>)")
