@@ -396,6 +396,22 @@ def build_report(inputs: ReportInputs, out_md: Path, figures_dir: Path, command:
     lines += _budget_section(inputs)
 
     n_top = {s: int(part["n_vehicles"].max()) for s, part in df.groupby("scenario")}
+    scenario_titles = {"highway": "Highway", "fast_lanes": "Fast Lanes"}
+    for scen in sorted(n_top):
+        present = list(dict.fromkeys(df.loc[df["scenario"] == scen, "group"]))
+        learned = [g for g in GROUP_LABELS if g in present and g not in ("lc2013", "keep", "random")]
+        order = learned + [g for g in present if g not in learned]
+        overview = Comparison(f"overview_{scen}", f"{scenario_titles.get(scen, scen)}: all evaluated agents", scen,
+                              tuple(order), "")
+        fig = figures_dir / f"{overview.key}.png"
+        drawn = plot_comparison(df, overview, fig, subtitle)
+        stats_by = {g: curve_stats(df, scen, g).set_index("n_vehicles") for g in drawn}
+        ns = sorted(set().union(*[set(st.index) for st in stats_by.values()]))
+        rows = [[str(nv)] + [(f"{stats_by[g].loc[nv, 'mean']:.2f} ± {stats_by[g].loc[nv, 'std']:.2f}"
+                              if nv in stats_by[g].index else "-") for g in drawn] for nv in ns]
+        lines += [f"## {overview.title}", "", f"![{overview.title}]({rel(fig)})", "",
+                  "Mean speed [m/s], mean ± std (over training runs where a group has several, else over "
+                  "scenarios):", ""] + _md_table(["n"] + [label(g, df) for g in drawn], rows) + [""]
     summary_rows = []
     missing = []
     for comp in COMPARISONS:
@@ -479,14 +495,16 @@ def build_report(inputs: ReportInputs, out_md: Path, figures_dir: Path, command:
              .agg(episodes=("mean_speed", "size"), speed=("mean_speed", "mean"),
                   req=("lane_change_requests", "mean"), lc=("lane_changes", "mean"),
                   refused=("refused_lane_changes", "mean"), gate=("gate_rejections", "mean"),
-                  gate_applied=("gate_applied", "all"), coll=("collisions", "sum"), steps=("steps", "mean"))
+                  gate_applied=("gate_applied", "all"), gate_mode=("gate_mode", "first"),
+                  coll=("collisions", "sum"), steps=("steps", "mean"))
              .reset_index())
     lines += ["## All agents: per-episode metrics (means over all traffic levels)", ""]
     rows = [[r.scenario, label(r.group, df), str(r.episodes), f"{r.speed:.2f}", f"{r.req:.1f}", f"{r.lc:.1f}",
-             f"{r.refused:.1f}", (f"{r.gate:.1f}" if r.gate_applied else "gate not applied"), str(int(r.coll)),
+             f"{r.refused:.1f}", (f"{r.gate:.1f} ({r.gate_mode})" if r.gate_applied else "gate not applied"),
+             str(int(r.coll)),
              f"{r.steps:.0f}"] for r in agg.itertuples()]
     lines += _md_table(["scenario", "agent", "episodes", "mean speed [m/s]", "lane-change requests",
-                        "lane changes", "refused", "safety-gate rejections", "collisions (total)",
+                        "lane changes", "refused", "safety-gate rejections (gate mode)", "collisions (total)",
                         "decisions per episode"], rows) + [""]
 
     if summary_rows:
