@@ -20,7 +20,7 @@ from rclpy.qos import qos_profile_sensor_data
 from scene_decider_msgs.msg import LaneChangeCommand
 
 from scene_decider.nodes import common
-from scene_decider.nodes.convert import INPUT_TYPES, scene_to_messages, seconds_to_stamp
+from scene_decider.nodes.convert import INPUT_TYPES, scene_to_messages, seconds_to_stamp, stamp_to_seconds
 from scene_decider.scene import EgoState, Lane, Scene, Vehicle, VehicleClass
 
 #: the input topics the tests publish on; nodes are remapped onto them
@@ -138,6 +138,31 @@ class RosPeer:
         for topic in outputs:
             self.wait_for(f"a publisher on {topic}", lambda t=topic: self.node.count_publishers(t) > 0, timeout, procs)
 
+    def prime(self, answers: list, procs=(), timeout: float = STARTUP_TIMEOUT, make_scene=None) -> None:
+        """Publish fresh scenes every 0.25 s until one is answered on ``answers``.
+
+        Matching is seen from both ends at slightly different times: a subscriber that already
+        counts for our publisher may not yet accept its data. Priming makes the first real check
+        independent of that.
+        """
+        make_scene = make_scene or (lambda: simple_scene(self.now()))
+        deadline = time.monotonic() + timeout
+        while True:
+            n = len(answers)
+            self.publish_scene(make_scene())
+            end = time.monotonic() + 0.25
+            while time.monotonic() < end and len(answers) == n:
+                self.executor.spin_once(timeout_sec=0.01)
+            if len(answers) > n:
+                # let answers to earlier primes drain before the test proper starts
+                self.spin(0.2)
+                return
+            for p in procs:
+                if p.poll() is not None:
+                    raise AssertionError(f"process {p.args} exited with {p.returncode}:\n{log_text(p)[-3000:]}")
+            if time.monotonic() > deadline:
+                raise AssertionError(f"no answer to input within {timeout} s")
+
     def publish_scene(self, scene: Scene, *, order=("vehicles", "lanes", "signs", "ego"), mutate=None) -> None:
         msgs = scene_to_messages(scene)._asdict()
         if mutate is not None:
@@ -154,7 +179,7 @@ class RosPeer:
 
 
 def stamp_of(msg) -> float:
-    return msg.header.stamp.sec + msg.header.stamp.nanosec / 1e9
+    return stamp_to_seconds(msg.header.stamp)
 
 
 __all__ = ["INPUT_TOPICS", "STARTUP_TIMEOUT", "RosPeer", "car", "log_text", "node_command", "remaps",

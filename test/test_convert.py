@@ -186,5 +186,8 @@ def test_sync_tolerance():
     sync = SceneSynchronizer(tolerance_ns=1_000_000)
     for t in ("vehicles", "lanes", "signs", "ego"):
         assert sync.add(t, a[t], 0) is None
-    assert sync.missing(now_ns=10, timeout_ns=100) == []
-    assert sync.missing(now_ns=1000, timeout_ns=100) == ["vehicles", "lanes", "signs", "ego"]
+    assert sync.missing_since(None) == []
+    assert sync.missing_since(0) == ["vehicles", "lanes", "signs", "ego"]
+    sync.add("lanes", a["lanes"], 5)
+    assert sync.missing_since(0) == ["vehicles", "signs", "ego"]
+    assert SceneSynchronizer().missing_since(None) == ["vehicles", "lanes", "signs", "ego"]

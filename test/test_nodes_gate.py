@@ -13,7 +13,7 @@ from scene_decider_msgs.msg import LaneChangeCommand as Cmd
 from node_harness import (STARTUP_TIMEOUT, RosPeer, car, make_policy, node_command, remaps, simple_scene, start,
                           stamp_of, stop)
 from scene_decider.nodes import common
-from scene_decider.nodes.convert import command_msg, seconds_to_stamp
+from scene_decider.nodes.convert import command_msg, seconds_to_stamp, stamp_to_seconds
 from scene_decider.nodes.closed_loop import config_file
 from scene_decider.scene import Lane
 
@@ -40,16 +40,30 @@ def test_gate_rejects_unsafe_proposals_with_the_right_reason(ros_env, ros_contex
         t.wait_for("the gate's proposal subscription", lambda: proposals.get_subscription_count() > 0,
                    STARTUP_TIMEOUT, (gate,))
 
-        def ask(scene, action=Cmd.LEFT, proposal_stamp=None, mutate=None) -> Cmd:
-            n = len(commands)
+        def answer_for(stamp: float, timeout: float = 30.0) -> Cmd | None:
+            def find():
+                return next((c for c in commands if stamp_of(c) == stamp), None)
+            try:
+                t.wait_for(f"the gate's command for {stamp}", lambda: find() is not None, timeout, (gate,))
+            except AssertionError:
+                if timeout >= 30.0:
+                    raise
+                return None
+            return find()
+
+        def ask(scene, action=Cmd.LEFT, proposal_stamp=None, mutate=None, timeout: float = 30.0) -> Cmd | None:
             t.publish_scene(scene, mutate=mutate)
             stamp = seconds_to_stamp(scene.stamp if proposal_stamp is None else proposal_stamp)
             proposals.publish(command_msg(action, stamp, "/test", q_values=[0.0, 1.0, 0.0], confidence=0.6))
-            t.wait_for("the gate's command", lambda: len(commands) > n, 30.0, (gate,))
-            return commands[-1]
+            return answer_for(stamp_to_seconds(stamp), timeout)
 
-        # first (the newest object lists so far, but 3 s old): stale input
-        cmd = ask(simple_scene(t.now() - 3.0))
+        # first (and until DDS has matched both ways): the newest object lists, but 3 s old -> stale input
+        deadline = time.monotonic() + STARTUP_TIMEOUT
+        while True:
+            cmd = ask(simple_scene(t.now() - 3.0), timeout=0.5)
+            if cmd is not None and cmd.reason != Cmd.REASON_WATCHDOG:  # the proposal itself was answered
+                break
+            assert time.monotonic() < deadline, "the gate never answered a proposal"
         assert (cmd.action, cmd.reason) == (Cmd.KEEP, Cmd.REASON_STALE_INPUT), cmd.reason_text
 
         free = ask(simple_scene(t.now(), vehicles=(car("far", 160.0, 2), car("back", 40.0, 2))))
@@ -88,11 +102,9 @@ def test_gate_rejects_unsafe_proposals_with_the_right_reason(ros_env, ros_contex
         assert (cmd.approved, cmd.action, cmd.reason) == (True, Cmd.KEEP, Cmd.REASON_NONE)
 
         # object lists with no proposal at all: the per-scene watchdog answers KEEP
-        n = len(commands)
         scene = simple_scene(t.now())
         t.publish_scene(scene)
-        t.wait_for("the watchdog's KEEP", lambda: len(commands) > n, 30.0, (gate,))
-        cmd = commands[-1]
+        cmd = answer_for(stamp_to_seconds(seconds_to_stamp(scene.stamp)))
         assert (cmd.action, cmd.approved, cmd.reason) == (Cmd.KEEP, False, Cmd.REASON_WATCHDOG)
         assert stamp_of(cmd) == pytest.approx(scene.stamp, abs=1e-9) and "0.200 s" in cmd.reason_text
         assert gate.poll() is None
@@ -115,6 +127,7 @@ def test_decider_to_gate_chain_and_watchdog_after_killing_the_decider(ros_env, r
         t.wait_matched(procs, outputs=(COMMANDS, "/decider/output/proposal"))
         t.wait_for("decider and gate on every input", lambda: all(p.get_subscription_count() >= 2
                                                                   for p in t.inputs.values()), STARTUP_TIMEOUT, procs)
+        t.prime(commands, procs)
 
         def decide(scene) -> Cmd:
             n = len(commands)

@@ -131,6 +131,7 @@ class Decider(LifecycleNode):
         self._last_diag_ns = 0
         self._fallbacks_reported = 0
         self._last_complete_ns = None
+        self._last_matched_ns = None
         self._last_missing_report_ns = 0
 
     # ------------------------------------------------------------------ lifecycle
@@ -206,7 +207,7 @@ class Decider(LifecycleNode):
             return
         matched = self._sync.add(topic, msg, now)
         if matched is not None:
-            self._last_complete_ns = now
+            self._last_complete_ns = self._last_matched_ns = now
             self._decide(matched)
 
     def _decide(self, m: MatchedSet) -> None:
@@ -256,8 +257,9 @@ class Decider(LifecycleNode):
         timeout_ns = int(float(self._param("input_timeout")) * 1e9)
         if now - self._last_complete_ns > timeout_ns and now - self._last_missing_report_ns > timeout_ns:
             self._last_missing_report_ns = now
-            missing = self._sync.missing(now, timeout_ns)
-            detail = f"missing {', '.join(missing)}" if missing else "stamps of the inputs do not match"
+            missing = self._sync.missing_since(self._last_matched_ns)
+            detail = (f"missing {', '.join(missing)}" if missing
+                      else "messages arrived but their stamps do not match within sync_tolerance")
             self._fallback("missing_input", ns_to_stamp(now),
                            f"no complete input set for {(now - self._last_complete_ns) / 1e9:.2f} s ({detail})")
 

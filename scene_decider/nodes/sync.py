@@ -70,6 +70,7 @@ class SceneSynchronizer:
         msgs = SceneMessages(*(chosen[t][1] for t in TOPICS))
         return MatchedSet(msgs, set_stamp, receive_ns, reordered, previous)
 
-    def missing(self, now_ns: int, timeout_ns: int) -> list[str]:
-        """Topics with no message in the last ``timeout_ns`` (or never)."""
-        return [t for t, seen in self.last_seen_ns.items() if seen is None or now_ns - seen > timeout_ns]
+    def missing_since(self, since_ns: int | None) -> list[str]:
+        """Topics with no message received after ``since_ns`` (all received ever when None)."""
+        return [t for t, seen in self.last_seen_ns.items()
+                if seen is None or (since_ns is not None and seen <= since_ns)]

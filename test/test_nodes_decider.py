@@ -1,0 +1,223 @@
+"""The decider as a real process over real DDS: bad input never crashes it and yields KEEP + a diagnostic;
+a missing or corrupt model file fails configure with a message naming the file."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
+from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from scene_decider_msgs.msg import LaneChangeCommand as Cmd
+from scene_decider_msgs.msg import Vehicle
+
+from node_harness import (STARTUP_TIMEOUT, RosPeer, car, log_text, make_policy, node_command, remaps, simple_scene,
+                          start, stamp_of, stop)
+from scene_decider.nodes.convert import seconds_to_stamp, stamp_to_seconds
+from scene_decider.scene import Lane
+
+PROPOSAL = "/decider/output/proposal"
+
+
+def _set_vehicles(n: int):
+    def mutate(m):
+        m["vehicles"].vehicles = [Vehicle(id=f"x{i}", vehicle_class=1, s=float(i % 160), lane_index=i % 3, speed=5.0,
+                                          length=4.0, width=1.8) for i in range(n)]
+    return mutate
+
+
+def _field(topic: str, index: int | None, name: str, value):
+    def mutate(m):
+        obj = m[topic]
+        if index is not None:
+            obj = getattr(obj, topic)[index]
+        setattr(obj, name, value)
+    return mutate
+
+
+def _empty(m):
+    m["vehicles"].vehicles, m["lanes"].lanes, m["signs"].signs = [], [], []
+
+
+def _frame(m):
+    for msg in m.values():
+        msg.header.frame_id = "map"
+
+
+BAD_INPUTS = [
+    # (name, mutate, expected text in reason_text)
+    ("nan speed", _field("vehicles", 0, "speed", math.nan), "vehicles[0].speed must be finite"),
+    ("inf position", _field("vehicles", 1, "s", math.inf), "vehicles[1].s must be finite"),
+    ("nan ego speed", _field("ego", None, "speed", math.nan), "ego.speed must be finite"),
+    ("inf lane end", _field("lanes", 2, "distance_to_end", -math.inf), "lanes[2].distance_to_end"),
+    ("negative length", _field("vehicles", 0, "length", -4.5), "vehicles[0].length must be > 0"),
+    ("unknown class", _field("vehicles", 1, "vehicle_class", 42), "vehicles[1].vehicle_class 42 is unknown"),
+    ("wrong frame", _frame, "frame_id is 'map', expected 'road'"),
+    ("empty lists", _empty, "ego.lane_index 1 is not in lanes"),
+    ("2,000 objects", _set_vehicles(2_000), "exceed the limit of 1000"),
+]
+
+
+def test_bad_input_never_crashes_the_decider_and_yields_keep_plus_diagnostic(ros_env, ros_context, tmp_path):
+    policy = make_policy(tmp_path / "left_policy", action=Cmd.LEFT)
+    decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
+                                 params={"autostart": "true", "policy_path": str(policy), "input_timeout": 1.0}),
+                    ros_env, tmp_path / "decider.log")
+    t = RosPeer(ros_context)
+    proposals = t.listen(PROPOSAL)
+    try:
+        t.wait_matched((decider,), outputs=(PROPOSAL,))
+        # stale stamps first (each newer than the one before, all 2 s older than the clock)
+        t.prime(proposals, (decider,), make_scene=lambda: simple_scene(t.now() - 2.0))
+        stale = [p for p in proposals if "max_input_age" in p.reason_text]
+        assert stale and all((p.action, p.reason) == (Cmd.KEEP, Cmd.REASON_DECIDER_FALLBACK) for p in stale)
+        assert "s old (max_input_age 0.5 s)" in stale[-1].reason_text
+
+        def proposal_for(stamp: float) -> Cmd:
+            t.wait_for(f"a proposal for {stamp}", lambda: any(stamp_of(p) == stamp for p in proposals), 30.0,
+                       (decider,))
+            return next(p for p in proposals if stamp_of(p) == stamp)
+
+        def send(mutate=None, stamp=None, order=("vehicles", "lanes", "signs", "ego")) -> Cmd:
+            scene = simple_scene(t.now() if stamp is None else stamp, vehicles=(car("a", 150.0, 0), car("b", 60.0, 2)))
+            scene = dataclasses.replace(scene, lanes=scene.lanes[:2] + (Lane(2, True, distance_to_end=300.0),))
+            t.publish_scene(scene, mutate=mutate, order=order)
+            return proposal_for(stamp_to_seconds(seconds_to_stamp(scene.stamp)))
+
+        def diagnostic_with(text: str) -> DiagnosticStatus:
+            t.wait_for(f"a WARN diagnostic with {text!r}",
+                       lambda: any(d.level == DiagnosticStatus.WARN and text in d.message for d in t.diagnostics),
+                       30.0, (decider,))
+            return next(d for d in t.diagnostics if d.level == DiagnosticStatus.WARN and text in d.message)
+
+        diagnostic_with("stale_input")
+        good = send()
+        assert (good.action, good.reason) == (Cmd.LEFT, Cmd.REASON_NONE), good.reason_text
+        for name, mutate, text in BAD_INPUTS:
+            cmd = send(mutate)
+            assert (cmd.action, cmd.reason) == (Cmd.KEEP, Cmd.REASON_DECIDER_FALLBACK), name
+            assert text in cmd.reason_text, (name, cmd.reason_text)
+            diagnostic_with(text)
+            assert decider.poll() is None, name
+            again = send()  # and the next good input is decided normally
+            assert (again.action, again.reason) == (Cmd.LEFT, Cmd.REASON_NONE), (name, again.reason_text)
+
+        # 10,000 objects (~700 kB): over best-effort sensor QoS a message that large may be dropped in
+        # transit (UDP fragments); either way the decider answers KEEP with a diagnostic and lives on
+        n = len(proposals)
+        for _ in range(5):
+            scene = simple_scene(t.now())
+            t.publish_scene(scene, mutate=_set_vehicles(10_000))
+            end = time.monotonic() + 1.5
+            while time.monotonic() < end and not any("10000 vehicles" in p.reason_text for p in proposals[n:]):
+                t.spin(0.05)
+            if any("10000 vehicles" in p.reason_text for p in proposals[n:]):
+                break
+        big = [p for p in proposals[n:] if p.reason_text and ("10000 vehicles" in p.reason_text
+                                                               or "missing vehicles" in p.reason_text)]
+        assert big and all(p.action == Cmd.KEEP and p.reason == Cmd.REASON_DECIDER_FALLBACK for p in big), \
+            [p.reason_text for p in proposals[n:]]
+        diagnostic_with("10000 vehicles" if "10000 vehicles" in big[0].reason_text else "missing vehicles")
+        assert decider.poll() is None
+        assert send().action == Cmd.LEFT
+
+        # reordered stamps (older than the previous scene)
+        newest = t.now()
+        assert send(stamp=newest).action == Cmd.LEFT
+        older = newest - 0.1
+        cmd = send(stamp=older, order=("ego", "signs", "lanes", "vehicles"))
+        assert (cmd.action, cmd.reason) == (Cmd.KEEP, Cmd.REASON_DECIDER_FALLBACK)
+        assert "is not newer than the previous scene's" in cmd.reason_text
+        diagnostic_with("reordered_input")
+
+        # missing input: only three of the four topics -> KEEP after input_timeout
+        n = len(proposals)
+        scene = simple_scene(t.now())
+        t.publish_scene(scene, order=("vehicles", "lanes", "ego"))
+        t.wait_for("the missing-input fallback", lambda: any("missing signs" in p.reason_text for p in proposals[n:]),
+                   30.0, (decider,))
+        diagnostic_with("missing signs")
+
+        d = t.diagnostics[-1]
+        values = {kv.key: kv.value for kv in d.values}
+        assert int(values["fallbacks invalid_input"]) >= len(BAD_INPUTS)
+        assert int(values["fallbacks reordered_input"]) == 1 and int(values["fallbacks missing_input"]) >= 1
+        assert int(values["decisions"]) >= len(BAD_INPUTS) + 2
+        assert float(values["rate vehicles [Hz]"]) > 0 and values["decision latency p50 [ms]"] != "n/a"
+        assert decider.poll() is None
+    finally:
+        t.close()
+        stop(decider)
+
+
+def _call(t: RosPeer, client, request, proc, timeout=STARTUP_TIMEOUT):
+    t.wait_for(f"service {client.srv_name}", lambda: client.service_is_ready(), timeout, (proc,))
+    future = client.call_async(request)
+    t.wait_for(f"answer of {client.srv_name}", future.done, timeout, (proc,))
+    return future.result()
+
+
+@pytest.mark.parametrize("problem", ["missing", "corrupt_json", "corrupt_weights"])
+def test_missing_or_corrupt_model_fails_configure_naming_the_file(problem, ros_env, ros_context, tmp_path):
+    policy = make_policy(tmp_path / "policy")
+    if problem == "missing":
+        path, bad_file = tmp_path / "no_such_policy", tmp_path / "no_such_policy"
+    elif problem == "corrupt_json":
+        path, bad_file = policy, policy / "policy.json"
+        bad_file.write_text('{"format": "scene_decider.policy", "version": 1, "model": {')
+    else:
+        path, bad_file = policy, policy / "policy.safetensors"
+        bad_file.write_bytes(b"\x00garbage" * 100)
+    decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
+                                 params={"autostart": "false", "policy_path": str(path)}),
+                    ros_env, tmp_path / "decider.log")
+    t = RosPeer(ros_context)
+    try:
+        change = t.node.create_client(ChangeState, "/decider/change_state")
+        get = t.node.create_client(GetState, "/decider/get_state")
+        assert _call(t, get, GetState.Request(), decider).current_state.id == State.PRIMARY_STATE_UNCONFIGURED
+        result = _call(t, change, ChangeState.Request(transition=Transition(id=Transition.TRANSITION_CONFIGURE)),
+                       decider)
+        assert result.success is False
+        assert _call(t, get, GetState.Request(), decider).current_state.id == State.PRIMARY_STATE_UNCONFIGURED
+        t.wait_for("the error in the log", lambda: "configure failed" in log_text(decider), 30.0, (decider,))
+        line = next(ln for ln in log_text(decider).splitlines() if "configure failed" in ln)
+        assert str(bad_file) in line, line
+        assert decider.poll() is None  # the node lives on, unconfigured
+    finally:
+        t.close()
+        stop(decider)
+
+
+def test_configure_and_activate_through_the_lifecycle_services(ros_env, ros_context, tmp_path):
+    policy = make_policy(tmp_path / "policy", action=Cmd.RIGHT)
+    decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
+                                 params={"autostart": "false", "policy_path": str(policy)}),
+                    ros_env, tmp_path / "decider.log")
+    t = RosPeer(ros_context)
+    proposals = t.listen(PROPOSAL)
+    try:
+        change = t.node.create_client(ChangeState, "/decider/change_state")
+        get = t.node.create_client(GetState, "/decider/get_state")
+        for transition, state in ((Transition.TRANSITION_CONFIGURE, State.PRIMARY_STATE_INACTIVE),
+                                  (Transition.TRANSITION_ACTIVATE, State.PRIMARY_STATE_ACTIVE)):
+            assert _call(t, change, ChangeState.Request(transition=Transition(id=transition)), decider).success
+            assert _call(t, get, GetState.Request(), decider).current_state.id == state
+        t.wait_matched((decider,), outputs=(PROPOSAL,))
+        t.prime(proposals, (decider,))
+        assert proposals[-1].action == Cmd.RIGHT and list(proposals[-1].q_values) == [0.0, 0.0, 1.0]
+        assert proposals[-1].confidence == pytest.approx(math.e / (2 + math.e), rel=1e-5)
+        # deactivated: no more proposals
+        assert _call(t, change, ChangeState.Request(transition=Transition(id=Transition.TRANSITION_DEACTIVATE)),
+                     decider).success
+        n = len(proposals)
+        t.publish_scene(simple_scene(t.now()))
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            t.spin(0.05)
+        assert len(proposals) == n
+    finally:
+        t.close()
+        stop(decider)
