@@ -358,10 +358,13 @@ def _budget_section(inputs: ReportInputs) -> list[str]:
                 "-" if agent.get("agent_kind") != "policy" else str(tr.get("dataset", "?")),
                 "-" if agent.get("agent_kind") != "policy" else _fmt_duration(tr.get("wall_s")),
                 "-" if agent.get("agent_kind") != "policy" else str(tr.get("machine", "?")),
+                "-" if agent.get("agent_kind") != "policy" else ", ".join(
+                    f"{k} {tr[k]:g}" if isinstance(tr[k], float) else f"{k} {tr[k]}"
+                    for k in ("lr", "batch_size", "tau", "gamma", "lane_change_penalty") if tr.get(k) is not None) or "?",
             ])
     if arows:
         lines += _md_table(["scenario", "agent", "group", "training run", "training steps", "seed", "dataset",
-                            "training wall time", "training machine"], arows)
+                            "training wall time", "training machine", "hyperparameters"], arows)
     else:
         lines.append("(no manifest lists its agents)")
     lines.append("")

@@ -104,19 +104,26 @@ def resolve_agent(agent: AgentSpec) -> tuple[AgentSpec, dict]:
     run = agent.training_run if agent.training_run != "-" else (
         path.parent.name if path.name == "policy" else path.name)
     tc = meta.get("train_config", {}) or {}
-    metrics = {}
-    for cand in (path / "metrics.json", path.parent / "metrics.json"):  # trainer's summary next to the policy
-        if cand.is_file():
-            try:
-                metrics = json.loads(cand.read_text())
-            except json.JSONDecodeError:
-                pass
-            break
-    wall = next((v for v in (meta.get("train_wall_s"), meta.get("wall_time_s"), meta.get("training_wall_s"),
+    def _json(*candidates: Path) -> dict:
+        for cand in candidates:
+            if cand.is_file():
+                try:
+                    doc = json.loads(cand.read_text())
+                    return doc if isinstance(doc, dict) else {}
+                except json.JSONDecodeError:
+                    return {}
+        return {}
+
+    # the trainer's summary next to the policy (a run directory), or the shipped copies of it
+    metrics = _json(path / "train_metrics.json", path / "metrics.json", path.parent / "metrics.json")
+    wall_doc = _json(path / "train_wall.json")
+    wall = next((v for v in (meta.get("train_wall_s"), wall_doc.get("wall_s"), meta.get("wall_time_s"),
                              metrics.get("wall_time_s")) if isinstance(v, (int, float))), None)
-    training = {"steps": int(meta.get("steps", tc.get("steps", -1))), "seed": int(tc.get("seed", -1)),
+    training = {"steps": int(meta.get("steps", metrics.get("steps", tc.get("steps", -1)))),
+                "seed": int(tc.get("seed", -1)),
                 "dataset": meta.get("dataset_path") or meta.get("dataset") or "?", "wall_s": wall,
-                "machine": meta.get("machine", "?"), "arch": pol.model_config.arch,
+                "machine": meta.get("machine") or wall_doc.get("host") or "?", "arch": pol.model_config.arch,
+                "tau": tc.get("tau"), "lr": tc.get("lr"), "batch_size": tc.get("batch_size"),
                 "lane_change_penalty": tc.get("lane_change_penalty"), "gamma": tc.get("gamma")}
     return replace(agent, group=group, label=agent.label or GROUP_LABELS.get(group, group),
                    training_run=run), training
