@@ -236,13 +236,18 @@ def flops_per_step(dataset: str, arch: str) -> float:
     from scene_decider.models import ModelConfig
     from scene_decider.training import TrainConfig, Trainer
 
+    from scene_decider.models import layers
+
     tr = Trainer(load_dataset(dataset), TrainConfig(model=ModelConfig.paper(arch)))
     total = 0.0
     for i in range(20):
         b = tr.batch(i)
+        layers.SPMM_LOG = []
         with FlopCounterMode(display=False) as fc:
             tr.update(*b)
-        total += fc.get_total_flops()
+        # the counter charges a sparse matmul as dense (2 * rows * cols * k): use 2 * nnz * k
+        total += fc.get_total_flops() - sum(2 * r * c * k - 2 * nnz * k for r, c, nnz, k in layers.SPMM_LOG)
+        layers.SPMM_LOG = None
     return total / 20
 
 

@@ -95,22 +95,35 @@ def with_static(h: torch.Tensor, static: torch.Tensor) -> torch.Tensor:
     return torch.cat([h, static.unsqueeze(0).expand(h.shape[0], -1, -1)], dim=2)
 
 
+#: when a list, every sparse A_hat matmul appends (rows, cols, nnz, dense columns) — bench/train.py
+#: uses it to replace the dense-equivalent FLOPs torch's flop counter assigns to a sparse matmul
+SPMM_LOG: list | None = None
+
+
+def _log_spmm(a: torch.Tensor, x: torch.Tensor) -> None:
+    if SPMM_LOG is not None and a.layout == torch.sparse_csr:
+        SPMM_LOG.append((a.shape[0], a.shape[1], int(a._nnz()), x.shape[1]))
+
+
 class _SymmetricSpMM(torch.autograd.Function):
     """Y = A X for a symmetric sparse A (so dL/dX = A dL/dY, no transpose needed)."""
 
     @staticmethod
     def forward(ctx, a, x):  # noqa: D102
         ctx.a = a
+        _log_spmm(a, x)
         return a @ x
 
     @staticmethod
     def backward(ctx, g):
+        _log_spmm(ctx.a, g)
         return None, ctx.a @ g
 
 
 def symmetric_spmm(a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """A @ x for the (always symmetric) normalized adjacency A_hat as CSR; differentiable in x."""
     if not (torch.is_grad_enabled() and x.requires_grad):
+        _log_spmm(a, x)
         return a @ x  # inference / export (a dense A_hat works too)
     return _SymmetricSpMM.apply(a, x)
 
