@@ -321,11 +321,14 @@ def collect(cfg: ExperimentConfig, trials: Sequence[dict], wall_s: float, errors
     manifest["best_sample"] = best
     from scene_decider.evaluation.report import GROUP_LABELS
 
+    tcs = {t["name"]: t["train_config"] for t in trials}
+
     manifest["agents"] = [
         {"agent": GROUP_LABELS.get(r.variant, r.variant), "group": r.variant, "agent_kind": "policy", "training_run": r.trial,
          "spec": f"{r.variant}={path / 'runs' / r.trial / 'policy'}",
          "training": {"steps": int(r.steps), "seed": int(r.seed), "wall_s": r.train_wall_s,
-                      "dataset": cfg.dataset, "machine": machine_description()["cpu"]}}
+                      "dataset": cfg.dataset, "machine": machine_description()["cpu"],
+                      **{k: tcs[r.trial].get(k) for k in ("lr", "batch_size", "tau", "gamma", "lane_change_penalty")}}}
         for r in table[table["trial"].isin(set(keep))].itertuples()]
     write_manifest(path, manifest)
     return path / RESULTS_FILE
