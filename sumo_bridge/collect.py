@@ -24,6 +24,7 @@ import argparse
 import dataclasses
 import math
 import multiprocessing as mp
+import multiprocessing.util  # noqa: F401  (Finalize)
 import os
 import platform
 import sys
@@ -59,6 +60,7 @@ class CollectConfig:
     episodes_per_shard: int = DEFAULT_EPISODES_PER_SHARD
     warmup: float = 20.0  # [s]
     cache_dir: str | None = None
+    backend: str = "libsumo"  # "traci" only for the benchmark's baseline
 
     def episode_seed(self, episode: int) -> int:
         return self.base_seed + episode
@@ -108,10 +110,12 @@ def _init_worker(config: CollectConfig) -> None:
     from sumo_bridge.env import SceneDeciderEnv
     from sumo_bridge.sim import SimConfig
 
-    sim_config = SimConfig(warmup=config.warmup, cache_dir=config.cache_dir)
+    sim_config = SimConfig(warmup=config.warmup, cache_dir=config.cache_dir, backend=config.backend)
     _WORKER["env"] = SceneDeciderEnv(config.scenario, sim=sim_config)
     _WORKER["agent"] = RandomLaneChangeAgent()
     _WORKER["config"] = config
+    if mp.current_process().name != "MainProcess":  # close SUMO (a TraCI server) when the worker exits
+        mp.util.Finalize(None, _WORKER["env"].close, exitpriority=10)
 
 
 def _collect_shard(args: tuple[int, str]) -> dict:
@@ -179,7 +183,7 @@ def _base_manifest(config: CollectConfig) -> dict:
     from sumo_bridge.sim import SimConfig
 
     spec = get_scenario(config.scenario)
-    sim = dataclasses.asdict(SimConfig(warmup=config.warmup))
+    sim = dataclasses.asdict(SimConfig(warmup=config.warmup, backend=config.backend))
     sim.pop("cache_dir")
     return {
         "format_version": FORMAT_VERSION,

@@ -136,13 +136,18 @@ class SceneDeciderEnv(gymnasium.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, scenario: str = "highway", config: EnvConfig | None = None, render_mode: str | None = None,
+    def __init__(self, scenario: str | None = None, config: EnvConfig | None = None, render_mode: str | None = None,
                  **options: Any) -> None:
+        """``scenario`` ('highway' or 'fast_lanes'; default: the config's, else 'highway'), a full
+        ``config``, and/or single :class:`EnvConfig` fields as keywords (they override ``config``)."""
         if render_mode is not None:
             raise ValueError("SceneDeciderEnv has no render modes (use sumo-gui on the scenario files)")
-        base = config if config is not None else EnvConfig(scenario=scenario)
-        if config is not None and scenario != "highway" and scenario != config.scenario:
+        if config is None:
+            base = EnvConfig(scenario=scenario or "highway")
+        elif scenario is not None and get_scenario(scenario).name != get_scenario(config.scenario).name:
             raise ValueError(f"scenario {scenario!r} conflicts with config.scenario {config.scenario!r}")
+        else:
+            base = config
         if "sim" in options and isinstance(options["sim"], dict):
             options["sim"] = SimConfig(**options["sim"])
         unknown = set(options) - set(_OPTION_KEYS) - {"sim"}
@@ -188,9 +193,11 @@ class SceneDeciderEnv(gymnasium.Env):
         scene = self.sim.scene()
         speed_reward = self._speed_reward(result.ego_speed)
         cfg = self._episode
-        changed = result.requested != Action.KEEP if (cfg.penalize == "requested" and not self.sim.sumo_drives_ego) \
-            else result.executed
-        reward = speed_reward - cfg.lane_change_penalty * float(changed)
+        if cfg.penalize == "requested" and not self.sim.sumo_drives_ego:
+            charged = result.requested != Action.KEEP
+        else:  # only executed changes (always so for LC2013's own changes)
+            charged = result.executed
+        reward = speed_reward - cfg.lane_change_penalty * float(charged)
         info = self._info(scene, speed_reward)
         info.update(requested=int(result.requested), executed=result.executed, refused=result.refused,
                     lane_change=result.lane_change, collision=result.ego_collision)

@@ -294,11 +294,11 @@ class SumoSimulation:
 
     def advance(self, steps: int = 1) -> None:
         """Run ``steps`` SUMO steps (0.5 s each), recording collisions in every step."""
-        api = self.api
-        sim = api.simulation
+        sim = self.api.simulation
+        step = sim.step  # libsumo/TraCI simulation.step(): one step, without the step-listener wrapper
         self._ego.collided = False
         for i in range(steps):
-            api.simulationStep()
+            step()
             if sim.getCollidingVehiclesNumber():
                 ids = sim.getCollidingVehiclesIDList()
                 self.collisions += len(ids)

@@ -16,7 +16,7 @@ from scene_decider.features import scene_features
 from scene_decider.scene import Action, SignKind, VehicleClass
 from sumo_bridge import agents
 from sumo_bridge.driver_types import sample_vehicle
-from sumo_bridge.env import FeatureObservation, SceneDeciderEnv, SceneSpace
+from sumo_bridge.env import EnvConfig, FeatureObservation, SceneDeciderEnv, SceneSpace
 from sumo_bridge.scenarios import PlacedVehicle, Placement
 from sumo_bridge.sim import LANE_CHANGE_MODE_AGENT, LANE_CHANGE_MODE_SUMO, SimConfig, SumoSimulation
 
@@ -255,6 +255,9 @@ def test_reward_info_and_options():
         env.close()
     with pytest.raises(TypeError, match="unknown SceneDeciderEnv options"):
         SceneDeciderEnv("highway", lane_change_penality=0.1)
+    with pytest.raises(ValueError, match="conflicts"):
+        SceneDeciderEnv("highway", config=EnvConfig(scenario="fast_lanes"))
+    assert SceneDeciderEnv(config=EnvConfig(scenario="fast_lanes"), episode_length=7).config.episode_length == 7
 
 
 def test_gymnasium_checker_and_feature_wrapper():
