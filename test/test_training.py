@@ -141,7 +141,16 @@ def test_checkpoint_resume_continues_identically(tmp_path):
         Trainer(ds, other, tmp_path / "part")
 
 
-def test_training_is_seeded_and_learns_something(tmp_path):
+def test_time_limit_stops_with_a_checkpoint(tmp_path):
+    ds = load_dataset(synthetic_dataset(tmp_path / "data"))
+    cfg = TrainConfig(model=ModelConfig.paper("deepsets"), steps=1000, chunk_steps=8, log_every=10)
+    tr = Trainer(ds, cfg, tmp_path / "run")
+    m = tr.train(progress=False, max_seconds=0.0)
+    assert m["stopped_by_time_limit"] and m["steps"] == 0 and m["target_steps"] == 1000
+    assert (tmp_path / "run" / CHECKPOINT).exists()
+
+
+def test_training_is_seeded(tmp_path):
     ds = load_dataset(synthetic_dataset(tmp_path / "data"))
     cfg = TrainConfig(model=ModelConfig.paper("vbin"), steps=30, chunk_steps=8, log_every=10)
     a, b = Trainer(ds, cfg), Trainer(ds, cfg)
