@@ -93,12 +93,12 @@ def log_text(proc: subprocess.Popen) -> str:
 class RosPeer:
     """Publishes inputs, collects LaneChangeCommands and diagnostics."""
 
-    def __init__(self, context, name: str = "test_harness") -> None:
+    def __init__(self, context, name: str = "test_harness", inputs: dict[str, str] = INPUT_TOPICS) -> None:
         self.node = rclpy.create_node(name, context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.inputs = {t: self.node.create_publisher(INPUT_TYPES[t], topic, common.INPUT_PUB_QOS)
-                       for t, topic in INPUT_TOPICS.items()}
+                       for t, topic in inputs.items()}
         self.received: dict[str, list] = {}
         self.diagnostics: list = []
         self._subs = [self.node.create_subscription(DiagnosticArray, "/diagnostics",
@@ -107,7 +107,7 @@ class RosPeer:
     def listen(self, topic: str, qos=None) -> list[LaneChangeCommand]:
         out: list = self.received.setdefault(topic, [])
         self._subs.append(self.node.create_subscription(LaneChangeCommand, topic, out.append,
-                                                        qos or common.command_qos(), ))
+                                                        qos or common.command_qos(depth=1000)))
         return out
 
     def spin(self, seconds: float = 0.05) -> None:

@@ -78,6 +78,9 @@ def parse_args(argv):
     p.add_argument("--wait-for-subscribers", type=int, default=1,
                    help="before starting, wait until every output topic has this many subscribers (default 1)")
     p.add_argument("--wait-timeout", type=float, default=60.0, help="[s] longest such wait (default 60)")
+    p.add_argument("--delay", type=float, default=0.5,
+                   help="[s] pause after the subscribers are found, before the first message (default 0.5): "
+                        "discovery completes at both ends at slightly different times")
     args = p.parse_args(argv)
     if args.rate <= 0:
         p.error("--rate must be > 0")
@@ -134,6 +137,9 @@ def main(argv=None) -> int:
         if args.await_topic:
             while time.monotonic() < deadline and node.count_publishers(args.await_topic) == 0:
                 executor.spin_once(timeout_sec=0.05)
+        end = time.monotonic() + args.delay
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
         group_stamp: int | None = None
 
         def await_answer(stamp_ns: int) -> None:

@@ -99,7 +99,7 @@ def run_bridge(args, env: dict, logs: Path, controller: str, metrics_file: Path,
     params = {"scenario": args.scenario, "n_vehicles": args.n_vehicles, "seed": args.seed, "mode": args.mode,
               "controller": controller, "duration": float(args.duration), "metrics_file": str(metrics_file),
               "wait_for_subscribers": 2 if controller == "external" else 0, "wait_timeout": args.startup_timeout,
-              "markers": "true"}
+              "markers": "true", "realtime_factor": float(args.realtime_factor)}
     remaps = [] if controller == "rule_based" else ["-r", f"sumo_bridge:~/input/command:=/safety_gate/output/command"]
     log = logs / f"sumo_bridge_{controller}.log"
     bridge = _start(node_cmd("sumo_bridge.node", "sumo_bridge", config_file("sumo_bridge.param.yaml"), params,
@@ -200,6 +200,8 @@ def parse_args(argv):
                    help=f"policy directory (default: the shipped {DEFAULT_POLICY})")
     p.add_argument("--mode", default="sync", choices=("sync", "realtime"),
                    help="sync: as fast as the nodes answer (default); realtime: wall-clock pacing")
+    p.add_argument("--realtime-factor", type=float, default=1.0,
+                   help="realtime mode: simulated seconds per wall second (default 1)")
     p.add_argument("--no-baseline", action="store_true", help="skip the rule-based comparison run")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free-looking one)")
     p.add_argument("--keep-logs", type=Path, default=None, help="write node logs here (default: a temp dir)")
@@ -207,8 +209,8 @@ def parse_args(argv):
     p.add_argument("--startup-timeout", type=float, default=120.0, help="[s] for the nodes to come up")
     p.add_argument("--timeout", type=float, default=900.0, help="[s] wall-time limit of one run")
     args = p.parse_args(argv)
-    if args.duration <= 0 or args.n_vehicles < 0:
-        p.error("--duration must be > 0 and --n-vehicles >= 0")
+    if args.duration <= 0 or args.n_vehicles < 0 or args.realtime_factor <= 0:
+        p.error("--duration and --realtime-factor must be > 0, --n-vehicles >= 0")
     return args
 
 

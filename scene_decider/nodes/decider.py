@@ -254,6 +254,11 @@ class Decider(LifecycleNode):
         if not self._active or self._last_complete_ns is None:
             return
         now = self._now_ns()
+        if now == 0:  # use_sim_time and no /clock yet: time has not started
+            return
+        if self._last_complete_ns == 0 or now < self._last_complete_ns:  # clock started, or jumped back (replay)
+            self._last_complete_ns = now
+            return
         timeout_ns = int(float(self._param("input_timeout")) * 1e9)
         if now - self._last_complete_ns > timeout_ns and now - self._last_missing_report_ns > timeout_ns:
             self._last_missing_report_ns = now
