@@ -141,3 +141,22 @@ def test_model_card_gets_only_its_evaluation_section(tables, tmp_path):
     assert card.read_text().count(report.CARD_BEGIN) == 1 and card.read_text().endswith(tail)
     (card_dir / "MODEL_CARD.md").write_text("# card without the section\n")
     assert report.main(argv) == 2
+
+
+def test_model_card_with_reserved_markers(tables, tmp_path):
+    card_dir = tmp_path / "pol2"
+    card_dir.mkdir()
+    card = card_dir / "MODEL_CARD.md"
+    before = "# Card\n\n## Evaluation against the rule-based controller\n<!-- EVALUATION START -->\n"
+    after = "<!-- EVALUATION END -->\n\n## Notes\nkeep me\n"
+    card.write_text(before + "_To be filled._\n" + after)
+    fl = pd.read_csv(tables[0] / "results.csv")
+    fl.loc[fl.training_run == "b", "policy_path"] = str(card_dir)
+    write_table(fl, tables[0] / "results.csv")
+    argv = [str(tables[0]), "--out", str(tmp_path / "r.md"), "--figures", str(tmp_path / "f"),
+            "--model-card", str(card_dir)]
+    for _ in range(2):  # idempotent
+        assert report.main(argv) == 0
+        text = card.read_text()
+        assert text.startswith(before) and text.endswith(after) and "_To be filled._" not in text
+        assert "Mean speed [m/s] per traffic level" in text and report.CARD_BEGIN not in text
