@@ -370,6 +370,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=d.batch_size, help="(default: %(default)s)")
     p.add_argument("--lr", type=float, default=d.lr, help="(default: %(default)s)")
     p.add_argument("--gamma", type=float, default=d.gamma, help="(default: %(default)s)")
+    p.add_argument("--tau", type=float, default=d.tau, help="soft target update rate (default: %(default)s)")
     p.add_argument("--lane-change-penalty", type=float, default=d.lane_change_penalty, help="(default: %(default)s)")
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every, help="(default: %(default)s)")
     p.add_argument("--no-eval", action="store_true", help="train only (no evaluation of each trial)")
@@ -399,7 +400,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = ExperimentConfig(
             dataset=args.dataset, scenario=scenario, variants=variants, seeds=_int_list(args.seeds),
             configs=args.configs, samples=args.samples, search_seed=args.search_seed,
-            train={"steps": args.steps, "batch_size": args.batch_size, "lr": args.lr, "gamma": args.gamma,
+            train={"steps": args.steps, "batch_size": args.batch_size, "lr": args.lr, "gamma": args.gamma, "tau": args.tau,
                    "lane_change_penalty": args.lane_change_penalty, "checkpoint_every": args.checkpoint_every},
             evaluation=evaluation, name=args.name or f"{scenario}-{args.configs.split(':')[0]}",
             storage=args.storage)
