@@ -215,14 +215,18 @@ def run_trial(config: dict) -> None:
 def _init_ray(address: str | None, num_cpus: int | None) -> None:
     import ray
 
+    from scene_decider.training.parallel import MALLOC_TUNABLES
+
     if ray.is_initialized():
         return
+    # workers keep freed memory instead of returning it after every step (~20 %, training-performance.md)
+    runtime_env = {"env_vars": {"GLIBC_TUNABLES": MALLOC_TUNABLES, "OMP_NUM_THREADS": "1"}}
     if address:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
     else:
         # "local": always start a private Ray for this command, never join one found on the machine
         ray.init(address="local", num_cpus=num_cpus or os.cpu_count(), include_dashboard=False,
-                 log_to_driver=False)
+                 log_to_driver=False, runtime_env=runtime_env)
 
 
 def run_experiment(cfg: ExperimentConfig, address: str | None = None, num_cpus: int | None = None,
