@@ -1,0 +1,75 @@
+"""Write MODEL_CARD.md of a shipped policy from its training record (run by train_shipped.sh's user).
+
+    .venv/bin/python scene_decider/policies/make_model_card.py graph_q_highway
+
+Reads policy.json, train_metrics.json, train_wall.json (written by train_shipped.sh) and the dataset
+manifest; keeps an existing evaluation section (between the EVALUATION markers) untouched.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent.parent
+TITLES = {"graph_q_highway": ("Graph-Q (Highway)", "GCN, all-close-vehicle edges, DeepSet-Q vehicle features (dr, dv, dl)"),
+          "deepscene_q_fast_lanes": ("DeepScene-Q (Fast Lanes)", "Deep Scene-Sets, shared last encoder layer, vehicles + lanes")}
+EVAL_START, EVAL_END = "<!-- EVALUATION START -->", "<!-- EVALUATION END -->"
+EVAL_PLACEHOLDER = ("_To be filled by the evaluation (scene_decider/evaluation): mean agent speed vs. number of "
+                    "vehicles against the rule-based LC2013 controller on the fixed-seed protocol._")
+
+
+def main(name: str) -> int:
+    d = HERE / name
+    pol = json.loads((d / "policy.json").read_text())
+    met = json.loads((d / "train_metrics.json").read_text())
+    wall = json.loads((d / "train_wall.json").read_text())
+    tc = met["config"]
+    ds_path = pol["metadata"].get("dataset_path")
+    man = json.loads((REPO / ds_path / "manifest.json").read_text()) if ds_path and (REPO / ds_path / "manifest.json").exists() else {}
+    title, what = TITLES[name]
+    old = (d / "MODEL_CARD.md").read_text() if (d / "MODEL_CARD.md").exists() else ""
+    evaluation = old[old.index(EVAL_START) + len(EVAL_START):old.index(EVAL_END)].strip() if EVAL_START in old else EVAL_PLACEHOLDER
+    m = tc["model"]
+    stopped = met.get("stopped_by_time_limit")
+    card = f"""# {title}
+
+{what}. Files: `policy.json` + `policy.safetensors` (load with `scene_decider.policy.load`),
+`train_checkpoint.pt` (trainer checkpoint to continue training), `train_metrics.json`, `train_wall.json`.
+
+## Data
+- dataset `{ds_path}`: scenario `{man.get('scenario')}`, {sum(s['transitions'] for s in man.get('shards', {}).values()) if man else '?'} transitions,
+  traffic n in {man.get('n_range')}, collected by the `{man.get('agent')}` agent (rule-based driving with
+  random lane changes, SUMO safety module), base seed {man.get('base_seed')}.
+
+## Network
+- arch `{m['arch']}`, vehicle features {m['vehicle_features']}, phi {m['phi']}, rho {m['rho']}, GCN {m['gcn'] if m['arch'] in ('gcn', 'scene_graphs') else '-'},
+  head {m['head']}, shared last layer {m['shared_last'] if m['arch'].startswith('scene') else '-'}, graph edges {m['graph']['edges'] if m['arch'] in ('gcn', 'scene_graphs') else '-'}
+  (edge weights {m['graph']['edge_weights'] if m['arch'] in ('gcn', 'scene_graphs') else '-'}). Q-values = mean of the two online nets.
+
+## Training
+- offline clipped double Q, seed {tc['seed']}, batch {tc['batch_size']}, Adam lr {tc['lr']}, gamma {tc['gamma']},
+  lane-change penalty {tc['lane_change_penalty']}, tau {tc['tau']} (the paper: 1e-4; raised 10x because this
+  budget is about 10x shorter than the paper's 1.25M steps, so the targets can follow).
+- **steps: {met['steps']:,} of the 1,250,000 target**{' (stopped by the wall-time limit of this session)' if stopped else ''};
+  final loss {met['final_loss']:.4f}, final mean Q {met['final_mean_q']:.2f}.
+- wall time {wall['wall_s'] / 60:.1f} min ({met['steps_per_s']:.0f} steps/s) on {wall['host']}, 1 thread, while other jobs
+  (dataset collection, a second training, tests) shared the 2 cores; finished {wall['finished']}.
+- command: `scene_decider/policies/train_shipped.sh {name} <minutes>` (wraps `scene-decider train`, see
+  the script for the exact flags). To finish the 1.25M steps, run it again without a time limit:
+  `nohup nice scene_decider/policies/train_shipped.sh {name} &` — it resumes from
+  `train_checkpoint.pt` (bit-identical continuation) and re-ships the result.
+
+## Evaluation against the rule-based controller
+{EVAL_START}
+{evaluation}
+{EVAL_END}
+"""
+    (d / "MODEL_CARD.md").write_text(card)
+    print(f"wrote {d / 'MODEL_CARD.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1]))
