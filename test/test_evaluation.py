@@ -216,5 +216,16 @@ def test_cli_evaluates_agents_in_sumo_and_resumes(tmp_path, capsys):
     # SUMO episodes are reproducible from their seed: the recomputed rows equal the first run's
     assert np.allclose(new["mean_speed"], new["mean_speed_first"])
     assert (new["lane_changes"] == new["lane_changes_first"]).all()
+    # a policy whose weights changed since has its rows recomputed; the other agents' rows are kept
+    manifest = json.loads((out / "manifest.json").read_text())
+    for a in manifest["agents"]:
+        if a["agent_kind"] == "policy":
+            a["training"]["weights_sha256"] = "0" * 64
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    assert cli.main(argv) == 0
+    third = pd.read_csv(out / "results.csv").merge(again, on=key, suffixes=("", "_before"))
+    assert len(third) == 12
+    same = third["wall_s"] == third["wall_s_before"]
+    assert same[third.group != "deepsets"].all() and not same[third.group == "deepsets"].any()
     # a different protocol in the same directory is refused
     assert cli.main(argv[:-4] + ["--episode-steps", "7", "--out", str(out)]) == 2

@@ -119,7 +119,13 @@ def resolve_agent(agent: AgentSpec) -> tuple[AgentSpec, dict]:
     wall_doc = _json(path / "train_wall.json")
     wall = next((v for v in (meta.get("train_wall_s"), wall_doc.get("wall_s"), meta.get("wall_time_s"),
                              metrics.get("wall_time_s")) if isinstance(v, (int, float))), None)
-    training = {"steps": int(meta.get("steps", metrics.get("steps", tc.get("steps", -1)))),
+    import hashlib
+
+    from scene_decider.policy import WEIGHTS_FILE
+
+    weights = path / WEIGHTS_FILE if path.is_dir() else path.parent / WEIGHTS_FILE
+    training = {"weights_sha256": hashlib.sha256(weights.read_bytes()).hexdigest(),
+                "steps": int(meta.get("steps", metrics.get("steps", tc.get("steps", -1)))),
                 "seed": int(tc.get("seed", -1)),
                 "dataset": meta.get("dataset_path") or meta.get("dataset") or "?", "wall_s": wall,
                 "machine": meta.get("machine") or wall_doc.get("host") or "?", "arch": pol.model_config.arch,
@@ -334,6 +340,14 @@ def evaluate(agents: Sequence[AgentSpec], protocol: EvaluationProtocol, out_dir:
         done_rows += pd.read_csv(out / RESULTS_FILE, keep_default_na=False, na_values=["", "nan", "NaN"]
                                  ).to_dict("records")
     done_rows = list({tuple(r[k] for k in ROW_KEY): r for r in done_rows}.values())
+    # rows of a policy whose weights changed since they were computed are stale: recompute them
+    before = {(a.get("agent"), a.get("training_run")): a for a in (started or {}).get("agents", [])}
+    for s, t in resolved:
+        old = before.get((s.label or s.group, s.training_run), {}).get("training", {}).get("weights_sha256")
+        if old and old != t.get("weights_sha256"):
+            log.warning("%s: weights changed since the last evaluation in %s; its episodes are recomputed",
+                        s.path, out)
+            done_rows = [r for r in done_rows if (r["agent"], r["training_run"]) != (s.label or s.group, s.training_run)]
     done = {tuple(r[k] for k in ROW_KEY) for r in done_rows}
     params_path = None if gate_params_path is None else str(Path(gate_params_path).resolve())
     gate_info = None
@@ -349,13 +363,16 @@ def evaluate(agents: Sequence[AgentSpec], protocol: EvaluationProtocol, out_dir:
     manifest = {
         "kind": "evaluation", "protocol": protocol.to_dict(), "gate": gate, "gate_params": gate_info,
         "agents": [{**asdict(s), "agent": s.label or s.group, "agent_kind": s.kind, "spec": s.spec, "training": t}
-                   for s, t in resolved],
+                   for s, t in resolved],  # + earlier agents whose rows this directory keeps (below)
         "machine": machine_description(), "workers": workers, "git_commit": git_commit(),
         "versions": package_versions(),
         "command": shlex.join(command) if command else "evaluate(...)",
         "started": (started or {}).get("started", time.strftime("%Y-%m-%dT%H:%M:%S%z")),
         "wall_s": float((started or {}).get("wall_s", 0.0)),
     }
+    current = {(a["agent"], a["training_run"]) for a in manifest["agents"]}
+    kept = {(r["agent"], r["training_run"]) for r in done_rows}
+    manifest["agents"] += [a for key, a in before.items() if key not in current and key in kept]
     write_manifest(out, manifest)  # written first, so a resumed run can check its protocol
     t0 = time.perf_counter()
     rows = list(done_rows)
@@ -387,11 +404,12 @@ def evaluate(agents: Sequence[AgentSpec], protocol: EvaluationProtocol, out_dir:
     for c in RESULT_COLUMNS:
         if c not in df.columns:
             df[c] = None
-    budgets = {s.training_run: t for s, t in resolved}
-    df["training_steps"] = [budgets.get(r, {}).get("steps", 0) if k == "policy" else 0
-                            for r, k in zip(df["training_run"], df["agent_kind"])]
-    df["training_seed"] = [budgets.get(r, {}).get("seed", -1) if k == "policy" else -1
-                           for r, k in zip(df["training_run"], df["agent_kind"])]
+    budgets = {(a["agent"], a["training_run"]): a.get("training") or {} for a in manifest["agents"]}
+    keys = list(zip(df["agent"], df["training_run"]))
+    df["training_steps"] = [budgets.get(key, {}).get("steps", -1) if k == "policy" else 0
+                            for key, k in zip(keys, df["agent_kind"])]
+    df["training_seed"] = [budgets.get(key, {}).get("seed", -1) if k == "policy" else -1
+                           for key, k in zip(keys, df["agent_kind"])]
     write_table(df, out / RESULTS_FILE)
     manifest["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     manifest["episodes"] = len(df)
