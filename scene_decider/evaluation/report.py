@@ -396,7 +396,8 @@ def build_report(inputs: ReportInputs, out_md: Path, figures_dir: Path, command:
             scen = m.get("protocol", {}).get("scenario", d["scenario"].iloc[0])
             lines.append(f"> `{full_protocol_command(scen, agents, 'results/' + scen + '_full')}`")
         lines.append("")
-    lines += _budget_section(inputs)
+    head = lines
+    lines = _budget_section(inputs)
 
     n_top = {s: int(part["n_vehicles"].max()) for s, part in df.groupby("scenario")}
     scenario_titles = {"highway": "Highway", "fast_lanes": "Fast Lanes"}
@@ -510,11 +511,15 @@ def build_report(inputs: ReportInputs, out_md: Path, figures_dir: Path, command:
                         "lane changes", "refused", "safety-gate rejections (gate mode)", "collisions (total)",
                         "decisions per episode"], rows) + [""]
 
-    if summary_rows:
-        lines += ["## Agreement with the paper's findings", "",
-                  f"Verdicts from Welch's t-test at the largest traffic level, significance level {SIGNIFICANCE}: "
-                  "'agrees'/'disagrees' need p < 0.05; otherwise the direction of our difference is given.", ""]
-        lines += _md_table(["comparison", "paper's claim", "n", "p", "ours"], summary_rows) + [""]
+    if summary_rows:  # first on the page, after the header
+        head += ["## Agreement with the paper's findings", "",
+                 f"Verdicts from Welch's t-test at the largest traffic level in the tables, significance level "
+                 f"{SIGNIFICANCE}: 'agrees'/'disagrees' need p < 0.05; otherwise the direction of our difference "
+                 "is given. Read them with the budgets below: our networks are trained far less than the "
+                 "paper's where the budget table says so, and a group with one training run is compared over "
+                 "episodes, not over training runs.", ""]
+        head += _md_table(["comparison", "paper's claim", "n", "p", "ours"], summary_rows) + [""]
+    lines = head + lines
     if missing:
         lines += ["## Not evaluated", "",
                   "These comparisons of the paper need trained networks we have not evaluated "
