@@ -207,6 +207,24 @@ def test_configure_and_activate_through_the_lifecycle_services(ros_env, ros_cont
             assert _call(t, get, GetState.Request(), decider).current_state.id == state
         t.wait_matched((decider,), outputs=(PROPOSAL,))
         t.prime(proposals, (decider,))
+        # parameters: described, ranges and read_only enforced
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import DescribeParameters, SetParameters
+
+        describe = t.node.create_client(DescribeParameters, "/decider/describe_parameters")
+        desc = _call(t, describe, DescribeParameters.Request(names=["max_input_age", "policy_path"]), decider)
+        assert "[s]" in desc.descriptors[0].description and desc.descriptors[0].floating_point_range
+        assert desc.descriptors[1].read_only
+        setp = t.node.create_client(SetParameters, "/decider/set_parameters")
+
+        def set_param(name, value):
+            v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value) if isinstance(value, float) \
+                else ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+            return _call(t, setp, SetParameters.Request(parameters=[Parameter(name=name, value=v)]),
+                         decider).results[0]
+        assert not set_param("max_input_age", -1.0).successful
+        assert not set_param("policy_path", "/elsewhere").successful
+        assert set_param("max_input_age", 2.0).successful
         assert proposals[-1].action == Cmd.RIGHT and list(proposals[-1].q_values) == [0.0, 0.0, 1.0]
         assert proposals[-1].confidence == pytest.approx(math.e / (2 + math.e), rel=1e-5)
         # deactivated: no more proposals

@@ -103,13 +103,14 @@ class Decider(LifecycleNode):
         d("torch_threads", 1, "intra-op threads of the policy (1 is fastest for one scene)", min_value=1,
           max_value=256, read_only=True)
         d("autostart", False, "configure and activate at start-up", read_only=True)
+        self._cache: dict[str, object] = {}
+        self._sync = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._policy = None
         self._active = False
         self._entities: list = []
         self._pub = None
         self._diag_pub = None
-        self._sync = None
         self._reset_stats()
 
     # ------------------------------------------------------------------ parameters
@@ -117,10 +118,18 @@ class Decider(LifecycleNode):
         for p in params:
             if p.name in ("sync_tolerance", "max_input_age", "input_timeout") and not math.isfinite(p.value):
                 return SetParametersResult(successful=False, reason=f"{p.name} must be finite")
+        for p in params:  # accepted (ranges and read_only were checked by rclpy before this callback)
+            self._cache[p.name] = p.value
+        if self._sync is not None and any(p.name == "sync_tolerance" for p in params):
+            self._sync.tolerance_ns = int(self._cache["sync_tolerance"] * 1e9)
         return SetParametersResult(successful=True)
 
     def _param(self, name: str):
-        return self.get_parameter(name).value
+        """A parameter's current value (cached: the decision path reads several per scene)."""
+        value = self._cache.get(name)
+        if value is None:
+            value = self._cache[name] = self.get_parameter(name).value
+        return value
 
     def _reset_stats(self) -> None:
         self.rates = {t: common.RateMeter() for t in TOPICS}

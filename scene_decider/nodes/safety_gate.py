@@ -81,6 +81,7 @@ class SafetyGate(Node):
         d("diagnostics_period", 1.0, "[s] period of the /diagnostics summary", min_value=0.05, max_value=60.0,
           read_only=True)
         self.params = self._read_params()
+        self._cache: dict[str, object] = {}
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._sync = SceneSynchronizer(tolerance_ns=int(self.get_parameter("sync_tolerance").value * 1e9))
@@ -132,7 +133,15 @@ class SafetyGate(Node):
             if isinstance(p.value, float) and not math.isfinite(p.value):
                 return SetParametersResult(successful=False, reason=f"{p.name} must be finite")
         self.params = new
+        self._cache.update({p.name: p.value for p in changed})
         return SetParametersResult(successful=True)
+
+    def _p(self, name: str):
+        """A parameter's current value (cached; the hot paths read several per message)."""
+        value = self._cache.get(name)
+        if value is None:
+            value = self._cache[name] = self.get_parameter(name).value
+        return value
 
     # ------------------------------------------------------------------ helpers
     def _now_ns(self) -> int:
@@ -154,7 +163,7 @@ class SafetyGate(Node):
                           approved=result.approved,
                           proposed_action=proposal.action if proposal is not None else LaneChangeCommand.KEEP,
                           reason=int(result.reason), reason_text=result.text,
-                          frame_id=self.get_parameter("frame_id").value)
+                          frame_id=self._p("frame_id"))
         self._cmd_pub.publish(msg)
         self.counts[result.reason.name.lower()] += 1
         if t_received is not None:
@@ -180,8 +189,8 @@ class SafetyGate(Node):
                               f"{ns_to_seconds(m.previous_ns):.9f} s"
             return
         try:
-            self._scene = scene_from_messages(*m.messages, frame_id=self.get_parameter("frame_id").value or None,
-                                              max_objects=int(self.get_parameter("max_objects").value))
+            self._scene = scene_from_messages(*m.messages, frame_id=self._p("frame_id") or None,
+                                              max_objects=int(self._p("max_objects")))
         except InputError as exc:
             self._scene = exc
         self._scene_stamp_ns = m.stamp_ns
@@ -206,7 +215,7 @@ class SafetyGate(Node):
             self.counts["late_proposals"] += 1
             return
         if (self._scene_stamp_ns is None or p_ns > self._scene_stamp_ns + self._sync.tolerance_ns) and \
-                msg.action != LaneChangeCommand.KEEP and self.get_parameter("proposal_wait").value > 0:
+                msg.action != LaneChangeCommand.KEEP and self._p("proposal_wait") > 0:
             self._deferred[p_ns] = (msg, t_recv)  # its object lists have not arrived here yet
             return
         self._evaluate(msg, t_recv)
@@ -251,12 +260,12 @@ class SafetyGate(Node):
 
     def _on_watchdog_timer(self) -> None:
         now = self._now_ns()
-        timeout_ns = int(self.get_parameter("watchdog_timeout").value * 1e9)
+        timeout_ns = int(self._p("watchdog_timeout") * 1e9)
         for s, t_recv in list(self._pending.items()):
             if now - t_recv > timeout_ns:
                 self._watchdog_keep(s, f"no valid proposal within {timeout_ns / 1e9:.3f} s of the object lists "
                                        f"stamped {ns_to_seconds(s):.9f} s")
-        wait_ns = int(self.get_parameter("proposal_wait").value * 1e9)
+        wait_ns = int(self._p("proposal_wait") * 1e9)
         for p_ns, (msg, t_recv) in list(self._deferred.items()):
             if (time.perf_counter() - t_recv) * 1e9 > wait_ns:
                 del self._deferred[p_ns]

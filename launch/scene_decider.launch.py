@@ -1,0 +1,65 @@
+"""Launch the decision module: SUMO bridge (optional), decider, safety gate. Needs a full ROS 2 install.
+
+    ros2 launch scene_decider scene_decider.launch.py
+    ros2 launch scene_decider scene_decider.launch.py mode:=realtime n_vehicles:=90 seed:=3
+    ros2 launch scene_decider scene_decider.launch.py with_bridge:=false use_sim_time:=false \
+        vehicles_topic:=/perception/vehicles lanes_topic:=/perception/lanes \
+        signs_topic:=/perception/signs ego_topic:=/localization/ego command_topic:=/vehicle/lane_change
+
+Parameters come from config/*.param.yaml of the installed package; the arguments below override
+the few that are usually changed. The same wiring as ``closed_loop`` (scene_decider/nodes/closed_loop.py).
+"""
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
+from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
+from launch_ros.substitutions import FindPackageShare
+
+INPUTS = ("vehicles", "lanes", "signs", "ego")
+
+
+def generate_launch_description() -> LaunchDescription:
+    config = PathJoinSubstitution([FindPackageShare("scene_decider"), "config"])
+    arg = LaunchConfiguration
+    use_sim_time = ParameterValue(arg("use_sim_time"), value_type=bool)
+    declared = [
+        DeclareLaunchArgument("with_bridge", default_value="true", description="start the SUMO bridge"),
+        DeclareLaunchArgument("use_sim_time", default_value="true",
+                              description="decider and gate follow /clock (true with the SUMO bridge)"),
+        DeclareLaunchArgument("scenario", default_value="fast_lanes", description="fast_lanes or highway"),
+        DeclareLaunchArgument("n_vehicles", default_value="60", description="traffic vehicles"),
+        DeclareLaunchArgument("seed", default_value="0", description="scenario seed"),
+        DeclareLaunchArgument("mode", default_value="realtime", description="bridge mode: realtime or sync"),
+        DeclareLaunchArgument("policy_path", default_value="",
+                              description="policy directory; empty: the shipped DeepScene-Q Fast Lanes policy"),
+        *[DeclareLaunchArgument(f"{t}_topic", default_value=f"/sumo_bridge/output/{t}",
+                                description=f"{t} input of decider and gate") for t in INPUTS],
+        DeclareLaunchArgument("command_topic", default_value="/safety_gate/output/command",
+                              description="where the gated command goes (the bridge listens here)"),
+    ]
+    inputs = [(f"~/input/{t}", arg(f"{t}_topic")) for t in INPUTS]
+    bridge = Node(
+        package="scene_decider", executable="sumo_bridge", name="sumo_bridge", output="screen",
+        condition=IfCondition(arg("with_bridge")),
+        parameters=[PathJoinSubstitution([config, "sumo_bridge.param.yaml"]),
+                    {"scenario": arg("scenario"),
+                     "n_vehicles": ParameterValue(arg("n_vehicles"), value_type=int),
+                     "seed": ParameterValue(arg("seed"), value_type=int),
+                     "mode": arg("mode")}],
+        remappings=[("~/input/command", arg("command_topic"))],
+    )
+    decider = Node(
+        package="scene_decider", executable="decider", name="decider", output="screen",
+        parameters=[PathJoinSubstitution([config, "decider.param.yaml"]),
+                    {"policy_path": arg("policy_path"), "autostart": True, "use_sim_time": use_sim_time}],
+        remappings=inputs,
+    )
+    gate = Node(
+        package="scene_decider", executable="safety_gate", name="safety_gate", output="screen",
+        parameters=[PathJoinSubstitution([config, "safety_gate.param.yaml"]), {"use_sim_time": use_sim_time}],
+        remappings=[*inputs, ("~/input/proposal", "/decider/output/proposal"),
+                    ("~/output/command", arg("command_topic"))],
+    )
+    return LaunchDescription([*declared, bridge, decider, gate])
