@@ -112,7 +112,7 @@ def test_record_then_replay_twice_gives_identical_decisions(ros_env, ros_context
             t.prime(proposals, (decider,), make_scene=lambda: simple_scene(1e-3 * (1 + len(proposals))))
             proposals.clear()
             t0 = time.monotonic()
-            replay = start(module("scene_decider.nodes.bag_replay", str(bag), "--topics", *INPUTS, "--clock",
+            replay = start(module("scene_decider.nodes.bag_replay", str(bag), "--topics", *INPUTS, "--clock", "stamps",
                                   "--await", PROPOSAL, *pace), ros_env, tmp_path / f"replay_{i}.log")
             try:
                 t.wait_for("the replay to finish", lambda: replay.poll() is not None, 180.0, (decider,))

@@ -4,11 +4,16 @@
     bag_replay bags/run1 --rate 4                         # four times faster
     bag_replay bags/run1 --fast --await /decider/output/proposal   # lossless as fast as the decider goes
     bag_replay bags/run1 --clock --remap /sumo_bridge/output/ego:=/perception/ego
+    bag_replay bags/run1 --fast --clock stamps --await /decider/output/proposal   # a simulation bag
 
 The exact recorded CDR bytes are published (no re-serialization), on the recorded topic names
 (``--remap old:=new`` renames, ``--topics`` selects). ``--clock`` publishes ``/clock`` from the
 recorded log times so nodes run with ``use_sim_time:=true`` see the recorded time, stamps and
-staleness checks included.
+staleness checks included. Log times are the recorder's reception times; when the bag comes from a
+simulation that ran faster than real time, a few milliseconds of recorder lag are seconds of
+simulated time, so ``--clock stamps`` sets the clock from the messages' header stamps instead
+(what the SUMO bridge's own /clock did live): the replay is then independent of the recorder's
+timing.
 
 ``--fast`` drops the pacing; because the decider subscribes with best-effort sensor QoS, bursts
 can overflow its queue, so add ``--await TOPIC``: messages are grouped by their header stamp, and
@@ -70,7 +75,9 @@ def parse_args(argv):
     p.add_argument("--fast", action="store_true", help="no pacing: as fast as possible")
     p.add_argument("--topics", nargs="+", default=None, help="replay only these recorded topics")
     p.add_argument("--remap", nargs="+", default=[], metavar="OLD:=NEW", help="publish OLD on NEW")
-    p.add_argument("--clock", action="store_true", help="publish /clock from the recorded log times")
+    p.add_argument("--clock", nargs="?", const="log", default=None, choices=("log", "stamps"),
+                   help="publish /clock: from the recorded log times ('log', the default of --clock), or from the "
+                        "header stamps ('stamps': before each stamped message, the clock is set to its stamp)")
     p.add_argument("--await", dest="await_topic", default=None, metavar="TOPIC",
                    help="after each group of messages with one header stamp, wait for a LaneChangeCommand "
                         "with that stamp on TOPIC")
@@ -152,12 +159,15 @@ def main(argv=None) -> int:
 
         wall0 = time.monotonic()
         t0 = messages[0][2] if messages else 0
+        clock_ns = 0
         for topic, _, log_time, data in messages:
             if not rclpy.ok():
                 break
-            if args.await_topic:
+            stamp = None
+            if args.await_topic or args.clock == "stamps":
                 msg = deserialize_message(data, classes[topic])
                 stamp = stamp_to_ns(msg.header.stamp) if hasattr(msg, "header") else None
+            if args.await_topic:
                 if stamp is not None and group_stamp is not None and stamp != group_stamp:
                     await_answer(group_stamp)
                 if stamp is not None:
@@ -167,7 +177,10 @@ def main(argv=None) -> int:
                 while time.monotonic() < target:
                     executor.spin_once(timeout_sec=min(0.01, max(0.0, target - time.monotonic())))
             if clock_pub is not None:
-                clock_pub.publish(Clock(clock=ns_to_stamp(log_time)))
+                new_clock = log_time if args.clock == "log" else (stamp if stamp is not None else clock_ns)
+                if new_clock > clock_ns or args.clock == "log":
+                    clock_ns = new_clock
+                    clock_pub.publish(Clock(clock=ns_to_stamp(clock_ns)))
             pubs[topic].publish(data)
             published += 1
         if args.await_topic and group_stamp is not None:
