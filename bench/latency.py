@@ -3,11 +3,13 @@
     .venv/bin/python bench/latency.py                       # shipped DeepScene-Q policy, 500 DDS round trips
     .venv/bin/python bench/latency.py --policy PATH --n 2000 --rate 50
 
-Part 1 (one process): scenes from a real Fast Lanes run in libsumo (60 vehicles), timed per call:
+Part 1 (one process): scenes from a real Fast Lanes run in libsumo (60 vehicles), timed per call,
+back to back (hot caches) and, for the two forward paths, one call every 50 ms as in the node:
     model forward    the network alone on prepared inputs (policy.model(x))
     q_values         input preparation + forward (Policy.q_values of one SceneFeatures)
     policy(scene)    features + preparation + forward (what the decider calls)
     msgs -> Scene    scene_decider.nodes.convert.scene_from_messages (validation included)
+    onnxruntime      the same network exported by scene_decider.export, in ONNX Runtime (1 thread)
 Part 2 (three processes over DDS, localhost, a domain of its own): this script publishes the four
 input messages of a scene stamped now, the ``decider`` and ``safety_gate`` processes answer; timed
 from before the first publish to the arrival of the decider's proposal and of the gate's command
@@ -65,7 +67,7 @@ def sumo_scenes(n_scenes: int, seed: int):
     return scenes
 
 
-def bench_policy(policy_path: str, scenes, repeat: int) -> None:
+def bench_policy(policy_path: str, scenes, repeat: int, paced_n: int = 100) -> None:
     import torch
 
     from scene_decider.models import prepare_features
@@ -102,13 +104,51 @@ def bench_policy(policy_path: str, scenes, repeat: int) -> None:
         t0 = time.perf_counter()
         scene_from_messages(*m)
         times["msgs -> Scene"].append(time.perf_counter() - t0)
+    try:  # the same network in ONNX Runtime (scene_decider.export), for comparison
+        import tempfile
+
+        import onnxruntime as ort
+
+        from scene_decider.export import INPUT_NAMES, export_onnx, onnx_inputs
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path = export_onnx(pol, Path(tmp) / "policy.onnx")
+            opts = ort.SessionOptions()
+            opts.intra_op_num_threads = opts.inter_op_num_threads = 1
+            sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        names = [i.name for i in sess.get_inputs()]
+        feeds = [{k: v.numpy() for k, v in zip(INPUT_NAMES, onnx_inputs(pol, [f])) if k in names} for f in feats]
+        for i in range(50):
+            sess.run(None, feeds[i % k])
+        times["onnxruntime forward"] = []
+        for i in range(repeat):
+            t0 = time.perf_counter()
+            sess.run(None, feeds[i % k])
+            times["onnxruntime forward"].append(time.perf_counter() - t0)
+    except Exception as exc:  # noqa: BLE001 - optional comparison
+        print(f"  (onnxruntime comparison skipped: {exc})")
+    # the same calls one every 1/rate seconds, as in the node: caches and branch predictors go cold
+    paced = {"policy(scene) @20 Hz": []}
+    for i in range(paced_n):
+        time.sleep(0.05)
+        t0 = time.perf_counter()
+        pol(scenes[i % k])
+        paced["policy(scene) @20 Hz"].append(time.perf_counter() - t0)
+    if "onnxruntime forward" in times:
+        paced["onnxruntime fwd @20 Hz"] = []
+        for i in range(paced_n):
+            time.sleep(0.05)
+            t0 = time.perf_counter()
+            sess.run(None, feeds[i % k])
+            paced["onnxruntime fwd @20 Hz"].append(time.perf_counter() - t0)
+    times.update(paced)
     n_veh = np.mean([len(s.vehicles) for s in scenes])
     print(f"policy {pol!r}, torch {torch.__version__}, 1 thread; scenes with {n_veh:.1f} vehicles on average")
     for name, values in times.items():
         print(stats(name, values))
 
 
-def bench_dds(policy_path: str, scenes, n: int, rate: float, domain: int) -> None:
+def bench_dds(policy_path: str, scenes, n: int, rate: float, domain: int, backend: str = "torch") -> None:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from scene_decider_msgs.msg import LaneChangeCommand
@@ -125,6 +165,7 @@ def bench_dds(policy_path: str, scenes, n: int, rate: float, domain: int) -> Non
     procs = [
         subprocess.Popen([sys.executable, "-m", "scene_decider.nodes.decider", "--ros-args", "--params-file",
                           str(config_file("decider.param.yaml")), "-p", f"policy_path:={policy_path}",
+                          "-p", f"backend:={backend}",
                           *remap("decider")], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
                          start_new_session=True),
         subprocess.Popen([sys.executable, "-m", "scene_decider.nodes.safety_gate", "--ros-args", "--params-file",
@@ -147,6 +188,11 @@ def bench_dds(policy_path: str, scenes, n: int, rate: float, domain: int) -> Non
     node.create_subscription(LaneChangeCommand, "/safety_gate/output/command",
                              lambda m: to_command.setdefault(stamp_to_ns(m.header.stamp), time.perf_counter_ns()),
                              common.command_qos(depth=100))
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    diags: dict[str, dict[str, str]] = {}
+    node.create_subscription(DiagnosticArray, "/diagnostics", lambda a: diags.update(
+        {st.name: {kv.key: kv.value for kv in st.values} for st in a.status}), 10)
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not (all(p.get_subscription_count() >= 2 for p in pubs.values())
@@ -166,7 +212,7 @@ def bench_dds(policy_path: str, scenes, n: int, rate: float, domain: int) -> Non
             end = time.monotonic() + period
             while time.monotonic() < end:
                 ex.spin_once(timeout_sec=max(0.0, min(0.002, end - time.monotonic())))
-        end = time.monotonic() + 1.0
+        end = time.monotonic() + 1.5  # the last answers and one more /diagnostics period
         while time.monotonic() < end:
             ex.spin_once(timeout_sec=0.01)
     finally:
@@ -181,11 +227,14 @@ def bench_dds(policy_path: str, scenes, n: int, rate: float, domain: int) -> Non
                 p.kill()
     lat_p = [(to_proposal[s] - t0) / 1e9 for s, t0 in sent.items() if s in to_proposal]
     lat_c = [(to_command[s] - t0) / 1e9 for s, t0 in sent.items() if s in to_command]
-    print(f"{len(sent)} input sets at {rate:g} Hz; answered: {len(lat_p)} proposals, {len(lat_c)} commands")
+    print(f"decider backend {backend}; {len(sent)} input sets at {rate:g} Hz; answered: {len(lat_p)} proposals, {len(lat_c)} commands")
     if lat_p:
         print(stats("inputs -> proposal", lat_p, "ms"))
     if lat_c:
         print(stats("inputs -> command", lat_c, "ms"))
+    for name, values in sorted(diags.items()):  # the nodes' own view (last 1000 decisions)
+        own = {k: v for k, v in values.items() if "latency" in k}
+        print(f"  {name}: " + ", ".join(f"{k} {v}" for k, v in own.items()))
 
 
 def main(argv=None) -> int:
@@ -199,6 +248,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--domain-id", type=int, default=None)
     p.add_argument("--skip-dds", action="store_true")
+    p.add_argument("--backend", nargs="+", default=["torch", "onnxruntime"], choices=("torch", "onnxruntime"),
+                   help="decider backends to measure over DDS (default: both)")
     args = p.parse_args(argv)
     t0 = time.monotonic()
     print(f"machine: {machine()}")
@@ -208,7 +259,8 @@ def main(argv=None) -> int:
     if not args.skip_dds:
         print("== object lists -> decider -> gate, over DDS (3 processes)")
         domain = args.domain_id if args.domain_id is not None else 1 + (os.getpid() * 13) % 100
-        bench_dds(args.policy, scenes, args.n, args.rate, domain)
+        for i, backend in enumerate(args.backend):
+            bench_dds(args.policy, scenes, args.n, args.rate, (domain + i) % 100 + 1, backend)
     print(f"duration {time.monotonic() - t0:.1f} s")
     return 0
 

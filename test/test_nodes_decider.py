@@ -239,3 +239,17 @@ def test_configure_and_activate_through_the_lifecycle_services(ros_env, ros_cont
     finally:
         t.close()
         stop(decider)
+
+
+def test_onnxruntime_backend_matches_torch(tmp_path):
+    """backend:=onnxruntime runs the same network (exported at configure) on the same features."""
+    import numpy as np
+
+    from scene_decider.nodes.decider import OnnxRuntimePolicy, load_checked_policy, probe_scenes
+
+    torch_policy = load_checked_policy(make_policy(tmp_path / "policy", seed=5))
+    ort_policy = OnnxRuntimePolicy(torch_policy)
+    for scene in probe_scenes() + [simple_scene(0.0, vehicles=(car("x", 130.0, 2), car("y", 95.0, 0, speed=3.0)))]:
+        a_t, q_t = torch_policy(scene)
+        a_o, q_o = ort_policy(scene)
+        assert a_o == a_t and np.allclose(q_o, q_t, atol=1e-5), (q_o, q_t)

@@ -73,6 +73,60 @@ def load_checked_policy(path: str | Path):
     return pol
 
 
+class OnnxRuntimePolicy:
+    """A loaded policy whose network runs in ONNX Runtime (``backend:=onnxruntime``).
+
+    Features and input preparation are the policy's own (:func:`scene_decider.export.onnx_inputs`,
+    i.e. ``scene_features`` + ``prepare_features``); only the forward pass moves to ONNX Runtime,
+    exported by :func:`scene_decider.export.export_onnx` at configure time and checked against
+    PyTorch on probe scenes.
+    """
+
+    def __init__(self, policy, threads: int = 1, tolerance: float = 1e-4) -> None:
+        import tempfile
+
+        import onnxruntime as ort
+
+        from scene_decider.export import INPUT_NAMES, export_onnx, onnx_inputs
+
+        self.policy, self._inputs, self._names_all = policy, onnx_inputs, INPUT_NAMES
+        with tempfile.TemporaryDirectory() as tmp:
+            path = export_onnx(policy, Path(tmp) / "policy.onnx")
+            opts = ort.SessionOptions()
+            opts.intra_op_num_threads = opts.inter_op_num_threads = threads
+            self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        self._names = {i.name for i in self.session.get_inputs()}
+        self.source = policy.source
+        for scene in probe_scenes():
+            _, q_ort = self(scene)
+            _, q_torch = policy(scene)
+            err = float(np.abs(np.asarray(q_ort) - np.asarray(q_torch)).max())
+            if not err <= tolerance:
+                raise ValueError(f"policy {policy.source}: ONNX Runtime Q-values differ from PyTorch by {err:.2e} "
+                                 f"(> {tolerance})")
+
+    def __call__(self, scene: Scene):
+        f = self.policy.features(scene)
+        feeds = {k: v.numpy() for k, v in zip(self._names_all, self._inputs(self.policy, [f])) if k in self._names}
+        q = self.session.run(None, feeds)[0][0]
+        return int(np.argmax(q)), q
+
+    def __repr__(self) -> str:
+        return f"OnnxRuntimePolicy({self.policy!r})"
+
+
+def probe_scenes() -> list[Scene]:
+    """The probe scene plus two with traffic, for checking a backend against PyTorch."""
+    from scene_decider.scene import Vehicle, VehicleClass
+
+    base = probe_scene()
+    cars = tuple(Vehicle(f"p{i}", VehicleClass(1 + i % 3), s, lane, speed, 4.5 + 3 * (i % 2))
+                 for i, (s, lane, speed) in enumerate(((25.0, 1, 6.0), (-12.0, 2, 9.5), (40.0, 0, 3.0),
+                                                       (-60.0, 1, 10.0), (5.0, 2, 8.0))))
+    return [base, Scene(stamp=0.0, ego=base.ego, vehicles=cars, lanes=base.lanes),
+            Scene(stamp=0.0, ego=base.ego, vehicles=cars[:2], lanes=base.lanes[:2])]
+
+
 def softmax_confidence(q: np.ndarray, action: int) -> float:
     z = np.exp(q - np.max(q))
     return float(z[action] / z.sum())
@@ -102,6 +156,8 @@ class Decider(LifecycleNode):
           read_only=True)
         d("torch_threads", 1, "intra-op threads of the policy (1 is fastest for one scene)", min_value=1,
           max_value=256, read_only=True)
+        d("backend", "torch", "forward pass: torch (the training code) or onnxruntime (the same network "
+                              "exported to ONNX, checked against torch at configure)", read_only=True)
         d("autostart", False, "configure and activate at start-up", read_only=True)
         self._cache: dict[str, object] = {}
         self._sync = None
@@ -151,6 +207,11 @@ class Decider(LifecycleNode):
 
             torch.set_num_threads(int(self._param("torch_threads")))
             self._policy = load_checked_policy(path)
+            backend = self._param("backend")
+            if backend == "onnxruntime":
+                self._policy = OnnxRuntimePolicy(self._policy, threads=int(self._param("torch_threads")))
+            elif backend != "torch":
+                raise ValueError(f"parameter backend must be 'torch' or 'onnxruntime', got {backend!r}")
         except Exception as exc:  # noqa: BLE001 - any failure to load is a configure failure
             self.get_logger().error(f"configure failed: cannot load policy {path}: {exc}")
             self._policy = None
