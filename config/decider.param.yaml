@@ -10,4 +10,5 @@
     liveliness_lease: 0.1     # [s] DDS liveliness lease of ~/output/proposal (the gate's watchdog); 0 disables
     diagnostics_period: 1.0   # [s] /diagnostics summary period
     torch_threads: 1          # [-] policy intra-op threads (1 is fastest for one scene)
+    backend: "torch"          # forward pass: torch, or onnxruntime (same network exported at configure, checked vs torch)
     autostart: true           # configure + activate at start-up (false: drive it with `ros2 lifecycle set`)

@@ -215,6 +215,14 @@ def parse_args(argv):
 
 
 def main(argv=None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # the nodes were stopped in the finally blocks
+        print("[closed_loop] interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     from scene_decider.nodes.decider import load_checked_policy
 

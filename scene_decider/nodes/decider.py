@@ -13,6 +13,9 @@ Topics (private, remap them to your perception stack; see docs/ros.md):
     ~/output/proposal scene_decider_msgs/LaneChangeCommand reliable, depth 10, liveliness lease
     /diagnostics      diagnostic_msgs/DiagnosticArray
 
+Parameters: see ``config/decider.param.yaml`` and docs/ros.md (``backend:=onnxruntime`` runs the
+forward pass in ONNX Runtime, checked against PyTorch at configure).
+
 Every set of the four inputs with matching stamps (:mod:`scene_decider.nodes.sync`) is converted
 to a Scene by :mod:`scene_decider.nodes.convert` and given to the policy (which computes the
 features with the training code) at once; the proposal carries the input stamp. A set that is
