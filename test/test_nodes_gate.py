@@ -155,6 +155,7 @@ def test_decider_to_gate_chain_and_watchdog_after_killing_the_decider(ros_env, r
         keep = next(c for c in commands[n:] if c.reason == Cmd.REASON_WATCHDOG)
         assert (keep.action, keep.approved) == (Cmd.KEEP, False) and "liveliness" in keep.reason_text
         # stamped with the gate's own clock when it decided: within 200 ms of the kill
+        print(f"watchdog KEEP {1e3 * (stamp_of(keep) - t_kill):.0f} ms after the kill")
         assert 0.0 < stamp_of(keep) - t_kill <= 0.2, f"watchdog KEEP {stamp_of(keep) - t_kill:.3f} s after the kill"
         # new object lists while the decider is dead are answered with KEEP at once
         scene = simple_scene(t.now())
