@@ -135,7 +135,11 @@ def _fmt(v, spec: str) -> str:
     return format(v, spec)
 
 
-def print_table(learned: dict, rule: dict, policy: str) -> None:
+ARCH_NAMES = {"scene_sets": "DeepScene-Q", "scene_graphs": "Deep Scene-Graphs", "gcn": "Graph-Q",
+              "deepsets": "DeepSet-Q", "vbin": "VBIN", "social_cnn": "Social-CNN"}
+
+
+def print_table(learned: dict, rule: dict, policy: str, name: str = "learned policy") -> None:
     rows = [
         ("mean speed [m/s]", "mean_speed_mps", ".3f"),
         ("time on fast lanes [%]", "fast_lane_share", ".1%"),
@@ -151,7 +155,7 @@ def print_table(learned: dict, rule: dict, policy: str) -> None:
         ("ego collisions", "ego_collisions", "d"),
     ]
     print()
-    print(f"{'':34}{'DeepScene-Q + gate':>22}{'rule-based (LC2013)':>22}")
+    print(f"{'':34}{name + ' + gate':>22}{'rule-based (LC2013)':>22}")
     for label, key, spec in rows:
         if key is None:
             a = f"{learned['watchdog_keeps']} / {learned['fallback_keeps']}"
@@ -239,6 +243,7 @@ def _main(argv=None) -> int:
     env.setdefault("ROS_LOG_DIR", str(logs / "ros"))
     print(f"[closed_loop] ROS_DOMAIN_ID={domain}, logs in {logs}", flush=True)
     print(f"[closed_loop] policy {args.policy} ({pol!r})", flush=True)
+    name = ARCH_NAMES.get(pol.model_config.arch, pol.model_config.arch)
     del pol
     decider = gate = None
     try:
@@ -269,7 +274,8 @@ def _main(argv=None) -> int:
         except NodeFailed as exc:
             print(f"[closed_loop] error: {exc}", file=sys.stderr)
             return 1
-    print_table(learned, rule, args.policy)
+    learned["policy"], learned["policy_arch"] = args.policy, name
+    print_table(learned, rule, args.policy, name)
     print(f"[closed_loop] done in {time.monotonic() - t0:.1f} s wall time")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
