@@ -32,6 +32,9 @@ def main(name: str) -> int:
     old = (d / "MODEL_CARD.md").read_text() if (d / "MODEL_CARD.md").exists() else ""
     evaluation = old[old.index(EVAL_START) + len(EVAL_START):old.index(EVAL_END)].strip() if EVAL_START in old else EVAL_PLACEHOLDER
     m = tc["model"]
+    cmd_file = REPO / "runs" / name / "command.json"
+    cmd = json.loads(cmd_file.read_text())["argv"] if cmd_file.exists() else ["(see train_shipped.sh)"]
+    cmd = ["scene-decider"] + cmd[1:] if cmd and cmd[0].endswith("scene-decider") else cmd
     stopped = met.get("stopped_by_time_limit")
     card = f"""# {title}
 
@@ -50,14 +53,14 @@ def main(name: str) -> int:
 
 ## Training
 - offline clipped double Q, seed {tc['seed']}, batch {tc['batch_size']}, Adam lr {tc['lr']}, gamma {tc['gamma']},
-  lane-change penalty {tc['lane_change_penalty']}, tau {tc['tau']} (the paper: 1e-4; raised 10x because this
-  budget is about 10x shorter than the paper's 1.25M steps, so the targets can follow).
+  lane-change penalty {tc['lane_change_penalty']}, tau {tc['tau']} (the paper: 1e-4; raised 10x so that the target networks converge within
+  the budget one session allows, a fraction of the paper's 1.25M steps).
 - **steps: {met['steps']:,} of the 1,250,000 target**{' (stopped by the wall-time limit of this session)' if stopped else ''};
   final loss {met['final_loss']:.4f}, final mean Q {met['final_mean_q']:.2f}.
 - wall time {wall['wall_s'] / 60:.1f} min ({met['steps_per_s']:.0f} steps/s) on {wall['host']}, 1 thread, while other jobs
   (dataset collection, a second training, tests) shared the 2 cores; finished {wall['finished']}.
-- command: `scene_decider/policies/train_shipped.sh {name} <minutes>` (wraps `scene-decider train`, see
-  the script for the exact flags). To finish the 1.25M steps, run it again without a time limit:
+- command: `scene_decider/policies/train_shipped.sh {name} {cmd[cmd.index('--max-minutes') + 1] if '--max-minutes' in cmd else ''}`, which ran
+  `{' '.join(cmd)}`. To finish the 1.25M steps, run it again without a time limit:
   `nohup nice scene_decider/policies/train_shipped.sh {name} &` — it resumes from
   `train_checkpoint.pt` (bit-identical continuation) and re-ships the result.
 
