@@ -15,9 +15,7 @@ DURATION = 200.0  # [s] simulated per run
 
 
 def test_closed_loop_runs_and_the_ego_changes_lanes(ros_env, ros_domain, tmp_path):
-    policy = shipped_policy()
-    if not (policy / "policy.json").exists():  # until the trained policy is shipped: one that always goes left
-        policy = make_policy(tmp_path / "left_policy", action=Cmd.LEFT)
+    policy = shipped_policy()  # the product: the shipped DeepScene-Q policy
     out = tmp_path / "metrics.json"
     proc = subprocess.run([sys.executable, "-m", "scene_decider.nodes.closed_loop", "--duration", str(DURATION),
                            "--n-vehicles", "40", "--seed", "2", "--policy", str(policy), "--domain-id",
