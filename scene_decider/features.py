@@ -48,7 +48,7 @@ class FeatureConfig:
 class SceneFeatures(NamedTuple):
     """Input arrays of one scene; float32."""
 
-    vehicles: np.ndarray  # [K, 4] rows of VEHICLE_FEATURES, sorted by dr then dl
+    vehicles: np.ndarray  # [K, 4] rows of VEHICLE_FEATURES, sorted lexicographically (dr first)
     lanes: np.ndarray  # [L, 4] rows of LANE_FEATURES, sorted by lane index
     static: np.ndarray  # [3] STATIC_FEATURES
 
