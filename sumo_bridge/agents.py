@@ -59,10 +59,9 @@ class RuleBasedAgent:
         return int(Action.KEEP)  # ignored: SUMO decides
 
 
-class RandomAgent:
-    """Uniformly random actions (requests may be refused)."""
+class _SeededAgent:
+    """An agent that decides with its own numpy Generator, re-seeded by reset(seed)."""
 
-    name = "random"
     ego_lane_changes = "agent"
 
     def __init__(self, seed: int | None = None) -> None:
@@ -71,23 +70,21 @@ class RandomAgent:
     def reset(self, seed: int | None = None) -> None:
         if seed is not None:
             self.rng = np.random.default_rng(seed)
+
+
+class RandomAgent(_SeededAgent):
+    """Uniformly random actions (requests may be refused)."""
+
+    name = "random"
 
     def act(self, scene: Scene, info: dict) -> int:
         return int(self.rng.integers(3))
 
 
-class RandomLaneChangeAgent:
+class RandomLaneChangeAgent(_SeededAgent):
     """The data-collection agent: uniform over KEEP and the lane changes SUMO says are possible."""
 
     name = "random_lane_change"
-    ego_lane_changes = "agent"
-
-    def __init__(self, seed: int | None = None) -> None:
-        self.rng = np.random.default_rng(seed)
-
-    def reset(self, seed: int | None = None) -> None:
-        if seed is not None:
-            self.rng = np.random.default_rng(seed)
 
     def act(self, scene: Scene, info: dict) -> int:
         choices = [int(Action.KEEP)]

@@ -51,3 +51,13 @@ def ros_context(ros_domain):
         yield ctx
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture(scope="module")
+def sumo_cache(tmp_path_factory):
+    """Point SCENE_DECIDER_CACHE (generated SUMO networks) at a temporary directory for one module."""
+    mp = pytest.MonkeyPatch()
+    path = tmp_path_factory.mktemp("sumo_cache")
+    mp.setenv("SCENE_DECIDER_CACHE", str(path))
+    yield path
+    mp.undo()

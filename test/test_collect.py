@@ -23,11 +23,8 @@ SMALL = col.CollectConfig(scenario="highway", base_seed=500, episode_length=6, e
 
 
 @pytest.fixture(scope="module", autouse=True)
-def _cache(tmp_path_factory):
-    mp = pytest.MonkeyPatch()
-    mp.setenv("SCENE_DECIDER_CACHE", str(tmp_path_factory.mktemp("sumo_cache")))
-    yield
-    mp.undo()
+def _cache(sumo_cache):
+    """Generated SUMO networks go to a per-module temporary cache (conftest.sumo_cache)."""
 
 
 @pytest.fixture(scope="module")

@@ -24,11 +24,8 @@ pytestmark = pytest.mark.filterwarnings("ignore:a second SumoSimulation takes ov
 
 
 @pytest.fixture(scope="module", autouse=True)
-def _cache(tmp_path_factory):
-    mp = pytest.MonkeyPatch()
-    mp.setenv("SCENE_DECIDER_CACHE", str(tmp_path_factory.mktemp("sumo_cache")))
-    yield
-    mp.undo()
+def _cache(sumo_cache):
+    """Generated SUMO networks go to a per-module temporary cache (conftest.sumo_cache)."""
 
 
 def _params(kind: str, length: float, max_speed: float = 10.0):

@@ -12,11 +12,8 @@ from sumo_bridge import scenarios as sc
 
 
 @pytest.fixture(scope="module", autouse=True)
-def _cache(tmp_path_factory):
-    mp = pytest.MonkeyPatch()
-    mp.setenv("SCENE_DECIDER_CACHE", str(tmp_path_factory.mktemp("sumo_cache")))
-    yield
-    mp.undo()
+def _cache(sumo_cache):
+    """Generated SUMO networks go to a per-module temporary cache (conftest.sumo_cache)."""
 
 
 def _net(spec):
