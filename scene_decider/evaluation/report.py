@@ -100,6 +100,8 @@ COMPARISONS: tuple[Comparison, ...] = (
                (Claim("deep_scene_sets", "deep_scene_sets_separate"),
                 Claim("deep_scene_sets", "deep_scene_sets_multi_rho"))),
 )
+PAPER_STEPS = 1_250_000  # method.md, Learning
+PAPER_RUNS = 10  # method.md, Evaluation
 PAPER_FAST_LANE_SHARE = 0.39  # method.md: the learned agent drives on the fast lane 39.0 % of the time
 
 
@@ -355,13 +357,17 @@ def _budget_section(inputs: ReportInputs) -> list[str]:
                 str(key[2]), agent.get("agent", "?"), f"`{agent.get('group', '?')}`", agent.get("training_run", "-"),
                 "-" if agent.get("agent_kind") != "policy" else (f"{steps:,}" if isinstance(steps, int) and steps >= 0 else "?"),
                 "-" if agent.get("agent_kind") != "policy" else str(tr.get("seed", agent.get("training_seed", "?"))),
-                "-" if agent.get("agent_kind") != "policy" else str(tr.get("dataset", "?")),
+                "-" if agent.get("agent_kind") != "policy" else str(tr.get("dataset", "?")) + (
+                    f" ({tr['dataset_transitions']:,} transitions)" if tr.get("dataset_transitions") else ""),
                 "-" if agent.get("agent_kind") != "policy" else _fmt_duration(tr.get("wall_s")),
                 "-" if agent.get("agent_kind") != "policy" else str(tr.get("machine", "?")),
                 "-" if agent.get("agent_kind") != "policy" else ", ".join(
                     f"{k} {tr[k]:g}" if isinstance(tr[k], float) else f"{k} {tr[k]}"
                     for k in ("lr", "batch_size", "tau", "gamma", "lane_change_penalty") if tr.get(k) is not None) or "?",
             ])
+    lines += [f"The paper trains each network for {PAPER_STEPS:,} optimization steps on 500,000 transitions and "
+              f"reports mean and std over {PAPER_RUNS} training runs per architecture; compare with the steps and "
+              "runs below.", ""]
     if arows:
         lines += _md_table(["scenario", "agent", "group", "training run", "training steps", "seed", "dataset",
                             "training wall time", "training machine", "hyperparameters"], arows)
@@ -416,6 +422,18 @@ def build_report(inputs: ReportInputs, out_md: Path, figures_dir: Path, command:
         lines += [f"## {overview.title}", "", f"![{overview.title}]({rel(fig)})", "",
                   "Mean speed [m/s], mean ± std (over training runs where a group has several, else over "
                   "scenarios):", ""] + _md_table(["n"] + [label(g, df) for g in drawn], rows) + [""]
+        refs = [g for g in ("lc2013", "keep") if g in drawn]
+        trows = []
+        for g in [g for g in drawn if g not in ("lc2013", "keep", "random")]:
+            for r in refs:
+                res = welch_test(df, scen, g, r, n_top[scen])
+                if res is not None:
+                    trows.append([f"{label(g, df)} vs {label(r, df)}", f"{res.mean_a:.3f} vs {res.mean_b:.3f}",
+                                  f"{res.size_a} vs {res.size_b} {res.unit}", _fmt(res.t, 2), _fmt_p(res.p)])
+        if trows:
+            lines += [f"Learned agents against the references at {n_top[scen]} vehicles (Welch's t-test; a "
+                      "reference comparison, not one of the paper's claims):", ""]
+            lines += _md_table(["comparison", "mean speed [m/s]", "samples", "t", "p"], trows) + [""]
     summary_rows = []
     missing = []
     for comp in COMPARISONS:

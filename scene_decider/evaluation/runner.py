@@ -124,10 +124,18 @@ def resolve_agent(agent: AgentSpec) -> tuple[AgentSpec, dict]:
     from scene_decider.policy import WEIGHTS_FILE
 
     weights = path / WEIGHTS_FILE if path.is_dir() else path.parent / WEIGHTS_FILE
+    dataset = meta.get("dataset_path") or meta.get("dataset") or "?"
+    ds_doc = _json(Path(dataset) / "manifest.json") if dataset != "?" else {}
+    shards = ds_doc.get("shards")
+    ds_transitions = (sum(int(sh.get("transitions", 0)) for sh in shards.values())
+                      if isinstance(shards, dict) else None)
     training = {"weights_sha256": hashlib.sha256(weights.read_bytes()).hexdigest(),
+                "dataset_transitions": ds_transitions,
+                "dataset_seeds": (f"{ds_doc['base_seed']} + episode (n in {ds_doc.get('n_range')})"
+                                  if "base_seed" in ds_doc else None),
                 "steps": int(meta.get("steps", metrics.get("steps", tc.get("steps", -1)))),
                 "seed": int(tc.get("seed", -1)),
-                "dataset": meta.get("dataset_path") or meta.get("dataset") or "?", "wall_s": wall,
+                "dataset": dataset, "wall_s": wall,
                 "machine": meta.get("machine") or wall_doc.get("host") or "?", "arch": pol.model_config.arch,
                 "tau": tc.get("tau"), "lr": tc.get("lr"), "batch_size": tc.get("batch_size"),
                 "lane_change_penalty": tc.get("lane_change_penalty"), "gamma": tc.get("gamma")}
