@@ -509,6 +509,12 @@ def build_report(inputs: ReportInputs, out_md: Path, figures_dir: Path, command:
                 summary_rows.append(["Fast Lanes: time on a fast lane",
                                      f"{label(g, df)} uses the fast lanes more than rule-based (SUMO LC2013)",
                                      "all", _fmt_p(p), v])
+            for g in learned:
+                x = sub[sub["group"] == g]["fast_lane_share"]
+                summary_rows.append(["Fast Lanes: time on a fast lane",
+                                     f"the learned agent is on a fast lane {100 * PAPER_FAST_LANE_SHARE:.1f} % of the time",
+                                     "all", "-", f"{label(g, df)}: {100 * x.mean():.1f} % "
+                                     f"({'lower' if x.mean() < PAPER_FAST_LANE_SHARE else 'higher'} than the paper's)"])
             lines += ["Welch's t-test of the per-episode share, learned agent vs rule-based (all traffic levels):", ""]
             lines += _md_table(["agent", "share vs rule-based", "p", "ours vs paper"], trows) + [""]
 
