@@ -5,7 +5,7 @@
 #   bash docs/results/run.sh report     # only rebuild the report from the committed tables
 #
 # Agents: the shipped policies, DeepSets trained with the same recipe and step count
-# (runs/deepsets_*; see docs/results.md for the budgets), SUMO's LC2013, keep lane, random.
+# (docs/results/policies/, trained by docs/results/train_deepsets.sh; budgets in docs/results.md), SUMO's LC2013, keep lane, random.
 # Protocol: the paper's full one (n = 30..90 step 5, 20 fixed-seed scenarios each, 150 decisions).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -13,11 +13,11 @@ bin=.venv/bin/scene-decider
 if [[ "${1:-}" != report ]]; then
   $bin evaluate --scenario fast_lanes --nice 5 \
       --agent deep_scene_sets=scene_decider/policies/deepscene_q_fast_lanes \
-      --agent deepsets=runs/deepsets_fast_lanes/seed-0/policy \
+      --agent deepsets=docs/results/policies/deepsets_fast_lanes \
       --agent lc2013 --agent keep --agent random --out docs/results/fast_lanes
   $bin evaluate --scenario highway --nice 5 \
       --agent graph_q_all_close=scene_decider/policies/graph_q_highway \
-      --agent deepsets=runs/deepsets_highway/seed-0/policy \
+      --agent deepsets=docs/results/policies/deepsets_highway \
       --agent lc2013 --agent keep --agent random --out docs/results/highway
 fi
 $bin report docs/results/fast_lanes docs/results/highway --out docs/results.md --figures docs/figures \
