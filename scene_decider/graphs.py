@@ -231,22 +231,23 @@ def normalize(num_nodes: np.ndarray, src_l, dst_l, seg_e, w_e) -> GraphArrays:
                        w.astype(np.float32))
 
 
-def dense_normalized_adjacency(g: GraphArrays, state: int) -> np.ndarray:
-    """A_hat of one state as a dense [n, n] float64 matrix (for tests and inspection)."""
+def _dense(g: GraphArrays, state: int, weights: np.ndarray) -> np.ndarray:
+    """The edges of one state with the given per-edge weights as a dense [n, n] float64 matrix."""
     n = int(g.num_nodes[state])
     a = np.zeros((n, n))
     sl = slice(g.edge_ptr[state], g.edge_ptr[state + 1])
-    a[g.dst[sl], g.src[sl]] = g.weight[sl]
+    a[g.dst[sl], g.src[sl]] = weights[sl]
     return a
+
+
+def dense_normalized_adjacency(g: GraphArrays, state: int) -> np.ndarray:
+    """A_hat of one state as a dense [n, n] float64 matrix (for tests and inspection)."""
+    return _dense(g, state, g.weight)
 
 
 def dense_adjacency(g: GraphArrays, state: int) -> np.ndarray:
     """A + I of one state (weights before normalization) as a dense [n, n] matrix."""
-    n = int(g.num_nodes[state])
-    a = np.zeros((n, n))
-    sl = slice(g.edge_ptr[state], g.edge_ptr[state + 1])
-    a[g.dst[sl], g.src[sl]] = g.raw_weight[sl]
-    return a
+    return _dense(g, state, g.raw_weight)
 
 
 def gather_graphs(g: GraphArrays, idx: np.ndarray) -> GraphArrays:
