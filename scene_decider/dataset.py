@@ -64,6 +64,11 @@ class Episode:
             raise ValueError("an episode needs len(states) == len(actions) + 1 and one reward per action")
 
 
+def _concat(parts: list[np.ndarray], dtype) -> np.ndarray:
+    """np.concatenate(parts) as dtype; an empty 1-D array when there are no parts."""
+    return np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
+
+
 def pack_episodes(episodes: Sequence[Episode]) -> dict[str, np.ndarray]:
     """Flatten episodes into the arrays of one shard."""
     veh, lane, static, veh_len, lane_len = [], [], [], [], []
@@ -88,20 +93,19 @@ def pack_episodes(episodes: Sequence[Episode]) -> dict[str, np.ndarray]:
         terminal.append(term)
         episode_ids.append(np.full(t, ep.episode, dtype=np.int64))
         base += len(ep.states)
-    cat = lambda xs, dt, w=None: (np.concatenate(xs).astype(dt) if xs else np.zeros((0,) if w is None else (0, w), dt))
     return {
-        "veh": cat(veh, np.float32, len(VEHICLE_FEATURES)).reshape(-1, len(VEHICLE_FEATURES)),
+        "veh": _concat(veh, np.float32).reshape(-1, len(VEHICLE_FEATURES)),
         "veh_ptr": np.concatenate([[0], np.cumsum(veh_len)]).astype(np.int64),
-        "lane": cat(lane, np.float32, len(LANE_FEATURES)).reshape(-1, len(LANE_FEATURES)),
+        "lane": _concat(lane, np.float32).reshape(-1, len(LANE_FEATURES)),
         "lane_ptr": np.concatenate([[0], np.cumsum(lane_len)]).astype(np.int64),
         "static": np.array(static, dtype=np.float32).reshape(-1, len(STATIC_FEATURES)),
-        "state": cat(state, np.int64),
-        "next_state": cat(next_state, np.int64),
+        "state": _concat(state, np.int64),
+        "next_state": _concat(next_state, np.int64),
         "action": np.array(action, dtype=np.int64),
         "speed_reward": np.array(reward, dtype=np.float32),
         "executed": np.array(executed, dtype=bool),
-        "terminal": cat(terminal, bool),
-        "episode": cat(episode_ids, np.int64),
+        "terminal": _concat(terminal, bool),
+        "episode": _concat(episode_ids, np.int64),
     }
 
 
