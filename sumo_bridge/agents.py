@@ -21,6 +21,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from scene_decider.evaluation.metrics import odometer_mean_speed
 from scene_decider.scene import Action, Scene
 
 
@@ -110,22 +111,25 @@ def make_agent(name: str, seed: int | None = None) -> Agent:
 
 @dataclass
 class EpisodeStats:
-    """What one episode of an agent produced (speeds at the end of every decision period)."""
+    """What one episode of an agent produced."""
 
     seed: int | None
     n_vehicles: int
-    speeds: np.ndarray  # [T] m/s
+    speeds: np.ndarray  # [T] m/s, the speed at the end of every decision period
     rewards: np.ndarray  # [T]
     actions: np.ndarray  # [T] requested
     executed: np.ndarray  # [T] bool
     lanes: np.ndarray  # [T] ego lane index after each decision
     terminated: bool
+    distance_m: float = 0.0  # [m] driven along the road (odometer at the end minus at the start)
+    duration_s: float = 0.0  # [s] simulated time of the T decisions
     extra: dict = field(default_factory=dict)
 
     @property
     def mean_speed(self) -> float:
-        """[m/s] the paper's metric."""
-        return float(self.speeds.mean()) if len(self.speeds) else float("nan")
+        """[m/s] :func:`~scene_decider.evaluation.metrics.odometer_mean_speed` of the episode (the
+        paper's metric, as in ``scene-decider evaluate``); NaN for an episode without decisions."""
+        return odometer_mean_speed(self.distance_m, self.duration_s) if self.duration_s > 0 else float("nan")
 
     @property
     def lane_changes(self) -> int:
@@ -138,6 +142,7 @@ def rollout(env: Any, agent: Agent, seed: int | None = None, options: dict | Non
     options.setdefault("ego_lane_changes", agent.ego_lane_changes)
     agent.reset(seed)
     scene, info = env.reset(seed=seed, options=options)
+    start_s = scene.ego.s
     speeds, rewards, actions, executed, lanes = [], [], [], [], []
     terminated = truncated = False
     while not (terminated or truncated):
@@ -149,4 +154,6 @@ def rollout(env: Any, agent: Agent, seed: int | None = None, options: dict | Non
         executed.append(info["executed"])
         lanes.append(scene.ego.lane_index)
     return EpisodeStats(seed, info["n_vehicles"], np.array(speeds), np.array(rewards), np.array(actions, np.int64),
-                        np.array(executed, bool), np.array(lanes, np.int64), terminated)
+                        np.array(executed, bool), np.array(lanes, np.int64), terminated,
+                        distance_m=max(0.0, scene.ego.s - start_s),
+                        duration_s=len(speeds) * env.config.sim.decision_interval)

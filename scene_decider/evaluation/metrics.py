@@ -3,9 +3,10 @@
 One :class:`DecisionRecord` is written per decision (every 2 s); :func:`episode_metrics` turns an
 episode's records into one :class:`EpisodeMetrics` row of the results table:
 
-mean_speed [m/s]            mean of the ego speeds of the decisions (each the ego's mean speed over
-                            its 2 s decision interval where the environment reports it, else the
-                            speed at the decision instant); the paper's metric
+mean_speed [m/s]            mean of the ego speeds of the decisions, each the odometer mean speed
+                            (:func:`odometer_mean_speed`) of its 2 s decision interval; with equal
+                            intervals this is the odometer mean speed of the whole episode (distance
+                            driven along the road / simulated time); the paper's metric
 lane_change_requests        decisions whose action (as proposed by the agent) was LEFT or RIGHT
 lane_changes                lane changes the ego actually executed (for the rule-based LC2013
                             controller these are SUMO's own changes)
@@ -28,6 +29,22 @@ from typing import Sequence
 from scene_decider.evaluation.protocol import DECISION_PERIOD_S
 
 KEEP = 0
+
+
+def odometer_mean_speed(distance_m: float, duration_s: float) -> float:
+    """[m/s] The project's one definition of "mean speed": distance travelled along the road / elapsed time.
+
+    ``distance_m`` [m] is the odometer difference over the period (the Scene's ``ego.s`` at its end
+    minus at its start, >= 0), ``duration_s`` [s] the elapsed (simulated) time, > 0. This is the
+    time average of the speed over the period, unlike the mean of speeds sampled at instants or the
+    speed at the end of the period. Raises ValueError for a negative or non-finite distance or a
+    non-positive or non-finite duration.
+    """
+    if not math.isfinite(distance_m) or distance_m < 0:
+        raise ValueError(f"odometer_mean_speed: distance must be finite and >= 0 m, got {distance_m!r}")
+    if not math.isfinite(duration_s) or duration_s <= 0:
+        raise ValueError(f"odometer_mean_speed: duration must be finite and > 0 s, got {duration_s!r}")
+    return distance_m / duration_s
 
 
 @dataclass(frozen=True)

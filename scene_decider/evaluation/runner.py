@@ -18,8 +18,9 @@ Per decision:
    rule-based LC2013 controller's changes are SUMO's own and are never gated;
 3. the environment applies the action (SUMO refuses a change it finds impossible) and simulates 2 s.
 
-The ego's speed of a decision interval is its distance driven along the road (the Scene's
-odometer ``ego.s``) divided by the 2 s, so ``mean_speed`` is the time-averaged speed of the episode.
+The ego's speed of a decision interval is :func:`.metrics.odometer_mean_speed` of the distance
+driven along the road (the Scene's odometer ``ego.s``) over the 2 s, so ``mean_speed`` is the
+odometer mean speed of the episode.
 """
 from __future__ import annotations
 
@@ -36,7 +37,7 @@ from typing import Sequence
 
 import pandas as pd
 
-from scene_decider.evaluation.metrics import DecisionRecord, episode_metrics
+from scene_decider.evaluation.metrics import DecisionRecord, episode_metrics, odometer_mean_speed
 from scene_decider.evaluation.protocol import DECISION_PERIOD_S, EvaluationProtocol, ScenarioSpec
 from scene_decider.evaluation.results import (RESULT_COLUMNS, RESULTS_FILE, ROW_KEY, git_commit,
                                               machine_description, package_versions, read_partial,
@@ -288,7 +289,7 @@ def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: in
                     action = int(Action.KEEP)
         s0 = scene.ego.s
         scene, _, terminated, truncated, info = env.step(action)
-        speed = max(0.0, (scene.ego.s - s0) / DECISION_PERIOD_S)
+        speed = odometer_mean_speed(max(0.0, scene.ego.s - s0), DECISION_PERIOD_S)
         on_fast = None if base_lanes is None else bool(scene.ego.lane_index >= base_lanes)
         records.append(DecisionRecord(speed=speed, requested=proposed, executed=bool(info["executed"]),
                                       collision=bool(info["collision"]), on_fast_lane=on_fast,
