@@ -2,7 +2,7 @@
 /**:
   ros__parameters:
     scenario: "fast_lanes"     # fast_lanes or highway
-    n_vehicles: 60             # [-] traffic vehicles, the ego not counted
+    n_vehicles: 60             # [-] traffic vehicles, the ego not counted, in [1, 143]
     seed: 0                    # [-] placement, driver types and SUMO's random seed
     mode: "sync"               # sync: wait for the gate's command each period; realtime: wall-clock pacing
     controller: "external"     # external: apply ~/input/command; rule_based: SUMO's LC2013 drives the ego
@@ -12,7 +12,7 @@
     sensor_range: 80.0         # [m] along the road, ahead and behind (d_max)
     sync_timeout: 1.0          # [s] wall time a period waits for the command, then KEEP
     realtime_factor: 1.0       # [-] realtime mode: simulated seconds per wall second
-    wait_for_subscribers: 0    # [-] before starting, wait for this many subscribers on every output topic
+    wait_for_nodes: ""         # comma-separated node names (decider,safety_gate): wait until they subscribe; "" = start at once
     wait_timeout: 60.0         # [s] longest such wait
     frame_id: "road"           # frame of the published messages
     markers: true              # publish ~/output/markers (visualization_msgs/MarkerArray)

@@ -29,69 +29,22 @@ metrics (:class:`DriveMetrics`) to ``metrics_file`` (JSON) if set, and exits.
 from __future__ import annotations
 
 import json
-import math
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import rclpy
-from builtin_interfaces.msg import Duration as DurationMsg
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from scene_decider_msgs.msg import LaneChangeCommand
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from scene_decider.nodes import common
 from scene_decider.nodes.convert import INPUT_TYPES, scene_to_messages, seconds_to_stamp, stamp_to_ns
 from scene_decider.scene import Action, Scene
-
-LANE_WIDTH_VIS = 3.2  # [m] lateral spacing of lanes in the markers
-
-
-@dataclass
-class DriveMetrics:
-    """What the closed loop reports; sampled every simulation step."""
-
-    scenario: str = ""
-    controller: str = ""
-    seed: int = 0
-    n_vehicles: int = 0
-    sim_time: float = 0.0  # [s] simulated, after warm-up
-    steps: int = 0
-    speed_sum: float = 0.0  # [m/s * steps]
-    fast_lane_steps: int = 0
-    lane_changes: int = 0
-    ego_collisions: int = 0
-    decisions: int = 0
-    proposed_changes: int = 0  # commands whose proposed action was LEFT/RIGHT
-    approved_changes: int = 0
-    gate_rejections: dict[str, int] = field(default_factory=dict)  # reason name -> count (proposed changes)
-    watchdog_keeps: int = 0
-    fallback_keeps: int = 0
-    sync_timeouts: int = 0
-    sumo_refused: int = 0  # approved changes that SUMO's own check refused
-    latencies: list[float] = field(default_factory=list)  # [s] wall: inputs published -> command received
-
-    def summary(self) -> dict:
-        """JSON-ready figures (None where undefined, e.g. latencies of the rule-based controller)."""
-        lat = sorted(self.latencies)
-        out = {
-            "scenario": self.scenario, "controller": self.controller, "seed": self.seed,
-            "n_vehicles": self.n_vehicles, "sim_time_s": round(self.sim_time, 3), "decisions": self.decisions,
-            "mean_speed_mps": self.speed_sum / self.steps if self.steps else None,
-            "fast_lane_share": self.fast_lane_steps / self.steps if self.steps else None,
-            "lane_changes": self.lane_changes, "ego_collisions": self.ego_collisions,
-            "proposed_changes": self.proposed_changes, "approved_changes": self.approved_changes,
-            "gate_rejections": sum(self.gate_rejections.values()),
-            "gate_rejections_by_reason": dict(sorted(self.gate_rejections.items())),
-            "watchdog_keeps": self.watchdog_keeps, "fallback_keeps": self.fallback_keeps,
-            "sync_timeouts": self.sync_timeouts, "sumo_refused": self.sumo_refused,
-            "latency_p50_ms": common.percentile(lat, 50) * 1e3 if lat else None,
-            "latency_p99_ms": common.percentile(lat, 99) * 1e3 if lat else None,
-            "latency_max_ms": lat[-1] * 1e3 if lat else None,
-        }
-        return out
-
+from sumo_bridge.drive_metrics import N_VEHICLES_RANGE, DriveMetrics
+from sumo_bridge.scenarios import SCENARIOS
+from sumo_bridge.markers import scene_markers
 
 _REASON_NAMES = {getattr(LaneChangeCommand, n): n[len("REASON_"):].lower()
                  for n in dir(LaneChangeCommand) if n.startswith("REASON_")}
@@ -102,7 +55,8 @@ class SumoBridge(Node):
         super().__init__(node_name, **kwargs)
         d = lambda *a, **k: common.declare(self, *a, **k)  # noqa: E731
         d("scenario", "fast_lanes", "SUMO scenario: fast_lanes or highway", read_only=True)
-        d("n_vehicles", 60, "traffic vehicles (the ego not counted)", min_value=0, max_value=400, read_only=True)
+        d("n_vehicles", 60, "traffic vehicles (the ego not counted)", min_value=N_VEHICLES_RANGE[0],
+          max_value=N_VEHICLES_RANGE[1], read_only=True)
         d("seed", 0, "scenario seed: placement, driver types, SUMO's random seed", min_value=0,
           max_value=2 ** 31 - 1, read_only=True)
         d("mode", "sync", "sync (wait for the gate's command each period) or realtime", read_only=True)
@@ -120,32 +74,27 @@ class SumoBridge(Node):
           min_value=0.001, max_value=600.0)
         d("realtime_factor", 1.0, "realtime mode: simulated seconds per wall second", min_value=0.01,
           max_value=100.0, read_only=True)
-        d("wait_for_subscribers", 0, "before starting, wait until every input topic has this many subscribers "
-                                     "(and, with controller external, ~/input/command a publisher)",
-          min_value=0, max_value=100, read_only=True)
-        d("wait_timeout", 60.0, "[s] longest wait for wait_for_subscribers", min_value=0.0, max_value=3600.0,
+        d("wait_for_nodes", "", "comma-separated node names (e.g. decider,safety_gate): before starting, wait "
+                                "until each subscribes to every ~/output topic (and, with controller external, "
+                                "~/input/command has a publisher); empty: start at once", read_only=True)
+        d("wait_timeout", 60.0, "[s] longest wait for wait_for_nodes", min_value=0.0, max_value=3600.0,
           read_only=True)
         d("frame_id", "road", "frame of the published messages", read_only=True)
         d("markers", True, "publish ~/output/markers", read_only=True)
         d("metrics_file", "", "write the metrics as JSON here at the end (duration > 0)", read_only=True)
         self.p = {name: self.get_parameter(name).value for name in (
             "scenario", "n_vehicles", "seed", "mode", "controller", "duration", "warmup", "decision_steps",
-            "sensor_range", "realtime_factor", "wait_for_subscribers", "wait_timeout", "frame_id", "markers",
+            "sensor_range", "realtime_factor", "wait_for_nodes", "wait_timeout", "frame_id", "markers",
             "metrics_file")}
         if self.p["mode"] not in ("sync", "realtime"):
             raise ValueError(f"parameter mode must be 'sync' or 'realtime', got {self.p['mode']!r}")
         if self.p["controller"] not in ("external", "rule_based"):
             raise ValueError(f"parameter controller must be 'external' or 'rule_based', got {self.p['controller']!r}")
-
-        from sumo_bridge.sim import SimConfig, SumoSimulation
-
-        self.sim = SumoSimulation(self.p["scenario"], SimConfig(decision_steps=int(self.p["decision_steps"]),
-                                                                sensor_range=float(self.p["sensor_range"]),
-                                                                warmup=float(self.p["warmup"]),
-                                                                context_radius=max(100.0, self.p["sensor_range"]
-                                                                                   + 20.0)))
+        if self.p["scenario"] not in SCENARIOS:
+            raise ValueError(f"parameter scenario must be one of {', '.join(SCENARIOS)}, got {self.p['scenario']!r}")
+        self.wait_for = tuple(n.strip() for n in self.p["wait_for_nodes"].split(",") if n.strip())
+        self.sim = None  # the SUMO simulation, started by start() (not by --help)
         self.rule_based = self.p["controller"] == "rule_based"
-        self.sim.set_sumo_lane_changes(self.rule_based)
         self.metrics = DriveMetrics(scenario=self.p["scenario"], controller=self.p["controller"],
                                     seed=int(self.p["seed"]), n_vehicles=int(self.p["n_vehicles"]))
 
@@ -161,30 +110,46 @@ class SumoBridge(Node):
         self._answered = True
         self.done = False
         self._t_start = 0.0
-        self._lane = 0
-        self._base_lanes = self.sim.spec.base_lanes
+        self._base_lanes = SCENARIOS[self.p["scenario"]].base_lanes
 
     # ------------------------------------------------------------------ set-up
     def start(self, spin) -> None:
-        """Reset the scenario, then wait for the peers (``spin(timeout)`` processes callbacks)."""
+        """Start SUMO and reset the scenario, then wait for the peers (``spin(timeout)`` processes callbacks)."""
+        from sumo_bridge.sim import SimConfig, SumoSimulation
+
+        self.sim = SumoSimulation(self.p["scenario"], SimConfig(decision_steps=int(self.p["decision_steps"]),
+                                                                sensor_range=float(self.p["sensor_range"]),
+                                                                warmup=float(self.p["warmup"]),
+                                                                context_radius=max(100.0, self.p["sensor_range"]
+                                                                                   + 20.0)))
+        self.sim.set_sumo_lane_changes(self.rule_based)
         self.sim.reset(seed=int(self.p["seed"]), n_vehicles=int(self.p["n_vehicles"]))
         self._t_start = self.sim.time
-        self._lane = self.sim.ego_lane_index
+        self.metrics.last_lane = self.sim.ego_lane_index
         self._publish_clock(self._t_start)
-        need = int(self.p["wait_for_subscribers"])
-        if need:
+        if self.wait_for:
             deadline = time.monotonic() + float(self.p["wait_timeout"])
-            while time.monotonic() < deadline and not self._peers_ready(need):
+            while time.monotonic() < deadline and self._missing_peers():
                 spin(0.05)
-            if not self._peers_ready(need):
-                self.get_logger().warning(f"peers not ready after {self.p['wait_timeout']} s; starting anyway")
+            missing = self._missing_peers()
+            if missing:
+                self.get_logger().warning(f"not ready after {self.p['wait_timeout']} s: {'; '.join(missing)}; "
+                                          "starting anyway")
         self.get_logger().info(f"{self.p['scenario']} with {self.p['n_vehicles']} vehicles, seed {self.p['seed']}, "
                                f"{self.p['mode']} mode, controller {self.p['controller']}; t = {self._t_start} s")
 
-    def _peers_ready(self, need: int) -> bool:
-        if any(p.get_subscription_count() < need for p in self.pubs.values()):
-            return False
-        return self.rule_based or self.cmd_sub.get_publisher_count() > 0
+    def _missing_peers(self) -> list[str]:
+        """What ``wait_for_nodes`` still waits for: '<node> on <topic>' lines (empty: ready)."""
+        missing = []
+        for pub in self.pubs.values():
+            infos = self.get_subscriptions_info_by_topic(pub.topic_name)
+            names = {i.node_name for i in infos} | {i.node_namespace.rstrip("/") + "/" + i.node_name for i in infos}
+            absent = [n for n in self.wait_for if n not in names]
+            if absent or pub.get_subscription_count() < len(self.wait_for):
+                missing.append(f"{', '.join(absent) or 'a match'} on {pub.topic_name}")
+        if not self.rule_based and self.cmd_sub.get_publisher_count() == 0:
+            missing.append(f"a publisher of {self.cmd_sub.topic_name}")
+        return missing
 
     # ------------------------------------------------------------------ publishing
     def _publish_clock(self, t: float) -> None:
@@ -197,6 +162,8 @@ class SumoBridge(Node):
 
             scene = dataclasses.replace(scene, frame_id=self.p["frame_id"])
         self._publish_clock(scene.stamp)
+        if self.metrics.odometer_start is None:
+            self.metrics.odometer_start = scene.ego.s
         msgs = scene_to_messages(scene)
         self._scene_stamp_ns = stamp_to_ns(msgs.ego.header.stamp)
         self._commands.clear()
@@ -246,18 +213,8 @@ class SumoBridge(Node):
     # ------------------------------------------------------------------ simulation
     def advance_one(self) -> None:
         self.sim.advance(1)
-        m = self.metrics
-        m.steps += 1
-        m.speed_sum += self.sim.ego_speed
-        lane = self.sim.ego_lane_index
-        if lane >= self._base_lanes:
-            m.fast_lane_steps += 1
-        if lane != self._lane:
-            m.lane_changes += 1
-            self._lane = lane
-        if self.sim.ego_collided:
-            m.ego_collisions += 1
-        m.sim_time = self.sim.time - self._t_start
+        self.metrics.step(self.sim.ego_lane_index, self._base_lanes, self.sim.ego_collided,
+                          self.sim.time - self._t_start)
 
     def report_progress(self) -> None:
         """Log 'progress N%' every 10 % of ``duration``."""
@@ -327,6 +284,8 @@ class SumoBridge(Node):
         self.done = True
 
     def write_metrics(self) -> dict:
+        if self.sim is not None and self.metrics.odometer_start is not None:
+            self.metrics.odometer_end = self.sim.scene().ego.s
         summary = self.metrics.summary()
         path = self.p["metrics_file"]
         if path:
@@ -339,117 +298,30 @@ class SumoBridge(Node):
 
     def destroy_node(self):
         try:
-            self.sim.close()
+            if self.sim is not None:
+                self.sim.close()
         finally:
             return super().destroy_node()
 
 
-# ---------------------------------------------------------------------------------- markers
-
-def _color(r: float, g: float, b: float, a: float = 1.0):
-    from std_msgs.msg import ColorRGBA
-
-    return ColorRGBA(r=r, g=g, b=b, a=a)
-
-
-_CLASS_COLORS = {0: (0.6, 0.6, 0.6), 1: (0.2, 0.4, 1.0), 2: (0.9, 0.5, 0.1), 3: (0.6, 0.2, 0.8)}
-
-
-def scene_markers(scene: Scene, stamp, lane_width: float = LANE_WIDTH_VIS) -> MarkerArray:
-    """Vehicle boxes, lane lines and the graph builder's vehicle edges, in the road frame.
-
-    x = s along the road [m], y = lane index x ``lane_width``. Edges are those of
-    :func:`scene_decider.graphs.build_graphs` (``all_close``: every vehicle and the agent to the
-    leader and follower on its own, left and right lane), the graph Graph-Q sees.
-    """
-    from geometry_msgs.msg import Point
-
-    import numpy as np
-
-    from scene_decider.features import FeatureConfig, scene_features
-    from scene_decider.graphs import GraphConfig, build_graphs
-
-    frame = scene.frame_id
-    lifetime = DurationMsg(sec=5)
-    out = MarkerArray()
-    clear = Marker(action=Marker.DELETEALL)
-    clear.header.frame_id = frame
-    clear.header.stamp = stamp
-    out.markers.append(clear)
-
-    def marker(ns: str, mid: int, mtype: int) -> Marker:
-        m = Marker(ns=ns, id=mid, type=mtype, action=Marker.ADD, lifetime=lifetime, frame_locked=False)
-        m.header.frame_id = frame
-        m.header.stamp = stamp
-        m.pose.orientation.w = 1.0
-        return m
-
-    ego = scene.ego
-    boxes = [("ego", ego.s, ego.lane_index, ego.length, ego.width, (0.1, 0.8, 0.2))]
-    boxes += [(v.id, v.s, v.lane_index, v.length, v.width, _CLASS_COLORS.get(int(v.vehicle_class), (1, 1, 1)))
-              for v in scene.vehicles]
-    for i, (vid, s, lane, length, width, rgb) in enumerate(boxes):
-        m = marker("vehicles", i, Marker.CUBE)
-        m.pose.position.x, m.pose.position.y, m.pose.position.z = float(s), lane * lane_width, 0.75
-        m.scale.x, m.scale.y, m.scale.z = float(length), float(width), 1.5
-        m.color = _color(*rgb)
-        m.text = vid
-        out.markers.append(m)
-    lanes = marker("lanes", 0, Marker.LINE_LIST)
-    lanes.scale.x = 0.1
-    lanes.color = _color(0.8, 0.8, 0.8, 0.6)
-    d = FeatureConfig().d_max
-    for lane in scene.lanes:
-        a = ego.s + lane.distance_to_start
-        b = ego.s + (lane.distance_to_end if lane.distance_to_end is not None else d)
-        for side in (-0.5, 0.5):
-            y = (lane.index + side) * lane_width
-            lanes.points += [Point(x=float(max(a, ego.s - d)), y=y), Point(x=float(min(b, ego.s + d)), y=y)]
-    out.markers.append(lanes)
-    feats = scene_features(scene)
-    if len(feats.vehicles):
-        g = build_graphs(feats.vehicles, np.array([len(feats.vehicles)]), None, None, GraphConfig(), d)
-        pos = [(ego.s, ego.lane_index)] + [(ego.s + r[0] * d, ego.lane_index + int(round(r[2]))) for r in feats.vehicles]
-        edges = marker("graph", 0, Marker.LINE_LIST)
-        edges.scale.x = 0.15
-        edges.color = _color(1.0, 0.9, 0.1, 0.8)
-        for src, dst in zip(g.src.tolist(), g.dst.tolist()):
-            if src < dst:  # each undirected pair once; self-loops skipped
-                for n in (src, dst):
-                    edges.points.append(Point(x=float(pos[n][0]), y=pos[n][1] * lane_width, z=1.6))
-        out.markers.append(edges)
-    return out
-
-
-def main(args=None) -> int:
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-
-    rclpy.init(args=args)
-    node = None
-    rc = 0
+def drive(node: SumoBridge, spin) -> None:
+    """The bridge's main loop (``common.run`` body): start, run until ``duration``, write the metrics."""
     try:
-        node = SumoBridge()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spin = lambda t: executor.spin_once(timeout_sec=t)  # noqa: E731
         node.start(spin)
         if node.p["mode"] == "sync":
             node.run_sync(spin)
         else:
             node.run_realtime(spin)
-        if node.done:
-            node.write_metrics()
     except (KeyboardInterrupt, ExternalShutdownException):
-        if node is not None and node.p.get("metrics_file"):
+        if node.p.get("metrics_file"):
             node.write_metrics()
-    except ValueError as exc:
-        print(f"sumo_bridge: {exc}", flush=True)
-        rc = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+        raise
+    if node.done:
+        node.write_metrics()
+
+
+def main(args=None) -> int:
+    return common.run(SumoBridge, args, body=drive)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,9 @@
 accepted by the node's descriptors (ranges, read-only at start-up), and every declared parameter documented."""
 from __future__ import annotations
 
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -11,6 +14,7 @@ from rclpy.parameter import Parameter
 CONFIG = Path(__file__).resolve().parent.parent / "config"
 # parameters every rclpy node declares by itself
 IMPLICIT = {"use_sim_time", "start_type_description_service"}
+VENV_BIN = Path(sys.executable).parent
 
 
 def flatten(d: dict, prefix: str = "") -> dict:
@@ -67,9 +71,66 @@ def test_parameter_file_matches_the_declared_parameters(kind, ros_context):
 
 
 def test_out_of_range_values_are_refused_at_start(ros_context):
-    from rclpy.exceptions import InvalidParameterValueException
-
+    from scene_decider.nodes.common import ParameterError
     from scene_decider.nodes.safety_gate import SafetyGate
 
-    with pytest.raises(InvalidParameterValueException):
+    with pytest.raises(ParameterError, match=r"rss\.ego\.brake_min must be a floating-point number in \[0\.01, "
+                                             r"20\.0\] \[m/s\^2\], got -1\.0$"):
         SafetyGate(context=ros_context, parameter_overrides=[Parameter("rss.ego.brake_min", value=-1.0)])
+
+
+# the executables as a user starts them: a refused value is ONE line naming the parameter, what it
+# accepts and the value given, exit status 2 (no traceback)
+BAD_VALUES = [
+    ("decider", "max_objects:=0", "decider: parameter max_objects must be an integer in [1, 1000000], got 0"),
+    ("safety_gate", "rss.ego.brake_min:=hard",
+     "safety_gate: parameter rss.ego.brake_min must be a floating-point number in [0.01, 20.0] [m/s^2], "
+     "got 'hard' (a string)"),
+    ("sumo_bridge", "n_vehicles:=5000", "sumo_bridge: parameter n_vehicles must be an integer in [1, 143], got 5000"),
+    ("sumo_bridge", "mode:=fast", "sumo_bridge: parameter mode must be 'sync' or 'realtime', got 'fast'"),
+]
+
+
+@pytest.mark.parametrize("exe,assignment,line", BAD_VALUES, ids=[b[0] + ":" + b[1] for b in BAD_VALUES])
+def test_a_refused_parameter_is_one_line_and_exit_2(exe, assignment, line, ros_env):
+    res = subprocess.run([str(VENV_BIN / exe), "--ros-args", "-p", assignment], env=ros_env, capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert res.stderr.strip() == line, res.stderr
+    assert "Traceback" not in res.stdout + res.stderr
+
+
+def _declared(kind: str, ros_context) -> dict:
+    node = make_node(kind, ros_context, {})
+    try:
+        return {n: node.describe_parameter(n) for n in node.list_parameters([], 0).names if n not in IMPLICIT}
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize("exe", ["decider", "safety_gate", "sumo_bridge"])
+def test_help_lists_every_parameter_and_the_topics_and_starts_nothing(exe, ros_env, ros_context, tmp_path):
+    t0 = time.monotonic()
+    cache = tmp_path / "sumo_cache"  # a started simulation would build its SUMO network here
+    env = {**ros_env, "SCENE_DECIDER_CACHE": str(cache)}
+    res = subprocess.run([str(VENV_BIN / exe), "--help"], env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+    out = res.stdout
+    assert out.startswith(f"usage: {exe} "), out
+    for name, desc in _declared(exe, ros_context).items():  # name, default, description, range
+        line = next((ln for ln in out.splitlines() if ln.startswith(f"  {name} = ")), None)
+        assert line is not None, f"{name} missing from --help:\n{out}"
+        if desc.integer_range:
+            r = desc.integer_range[0]
+            assert f"in [{r.from_value}, {r.to_value}]" in line, line
+        if desc.floating_point_range:
+            r = desc.floating_point_range[0]
+            assert f"in [{r.from_value!r}, {r.to_value!r}]" in line, line
+        assert desc.description[:40] in out
+    topics = out.split("\ntopics:\n", 1)[1]
+    for t in ("~/input/vehicles", "~/input/ego") if exe != "sumo_bridge" else ("~/output/vehicles", "~/input/command"):
+        assert t in topics, topics
+    # nothing started: no simulation progress, no configure, and it returns quickly even on a loaded machine
+    assert not cache.exists() or not any(cache.iterdir()), "--help started a simulation"
+    assert "progress" not in out + res.stderr and "configur" not in res.stderr.lower(), res.stderr
+    assert time.monotonic() - t0 < 60

@@ -10,6 +10,10 @@ ego, and prints both side by side.
     closed_loop                                     # defaults: fast_lanes, 60 vehicles, seed 0, 1000 s
     closed_loop --n-vehicles 90 --seed 3 --duration 300 --policy path/to/policy
     closed_loop --domain-id 42 --keep-logs logs/    # watch it: ROS_DOMAIN_ID=42, topics /sumo_bridge/output/*
+    closed_loop --record bags/run1 --no-baseline    # also record inputs, proposals and commands (bag_record)
+
+The bridge starts the simulation only once the decider and the gate (and, with ``--record``, the
+recorder) subscribe to its outputs (``wait_for_nodes``), so recording does not change the run.
 
 Exit status 0 when both runs finished, 1 when a node failed (its log is printed), 2 on bad options.
 """
@@ -27,11 +31,16 @@ import time
 from pathlib import Path
 
 from scene_decider.ros_env import ros_environment
+from sumo_bridge.drive_metrics import N_VEHICLES_RANGE
 
 REPO_CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
 BRIDGE = "/sumo_bridge"
 #: remappings wiring the three nodes together (also used by launch/scene_decider.launch.py)
 INPUTS = ("vehicles", "lanes", "signs", "ego")
+PROPOSAL = "/decider/output/proposal"
+COMMAND = "/safety_gate/output/command"
+#: what ``--record`` records: the bridge's four outputs, the decider's proposals, the gate's commands
+RECORDED_TOPICS = (*(f"{BRIDGE}/output/{t}" for t in INPUTS), PROPOSAL, COMMAND)
 
 
 def config_file(name: str) -> Path:
@@ -95,12 +104,16 @@ class NodeFailed(RuntimeError):
 
 
 def run_bridge(args, env: dict, logs: Path, controller: str, metrics_file: Path, peers: list) -> dict:
-    """Run the bridge until it finishes ``args.duration``; returns its metrics."""
+    """Run the bridge until it finishes ``args.duration``; returns its metrics.
+
+    ``peers``: (node name, process) of the nodes the bridge waits for before it starts (each must
+    subscribe to all its outputs) and that must stay alive during the run.
+    """
     params = {"scenario": args.scenario, "n_vehicles": args.n_vehicles, "seed": args.seed, "mode": args.mode,
               "controller": controller, "duration": float(args.duration), "metrics_file": str(metrics_file),
-              "wait_for_subscribers": 2 if controller == "external" else 0, "wait_timeout": args.startup_timeout,
+              "wait_for_nodes": ",".join(name for name, _ in peers) or "''", "wait_timeout": args.startup_timeout,
               "markers": "true", "realtime_factor": float(args.realtime_factor)}
-    remaps = [] if controller == "rule_based" else ["-r", f"sumo_bridge:~/input/command:=/safety_gate/output/command"]
+    remaps = [] if controller == "rule_based" else ["-r", f"sumo_bridge:~/input/command:={COMMAND}"]
     log = logs / f"sumo_bridge_{controller}.log"
     bridge = _start(node_cmd("sumo_bridge.node", "sumo_bridge", config_file("sumo_bridge.param.yaml"), params,
                              remaps), env, log)
@@ -149,6 +162,7 @@ def print_table(learned: dict, rule: dict, policy: str, name: str = "learned pol
         ("gate rejections", "gate_rejections", "d"),
         ("refused by SUMO after approval", "sumo_refused", "d"),
         ("watchdog / fallback KEEPs", None, ""),
+        ("sync timeouts (no command in time)", "sync_timeouts", "d"),
         ("decisions", "decisions", "d"),
         ("decision latency p50 [ms]", "latency_p50_ms", ".2f"),
         ("decision latency p99 [ms]", "latency_p99_ms", ".2f"),
@@ -163,32 +177,22 @@ def print_table(learned: dict, rule: dict, policy: str, name: str = "learned pol
         else:
             a = _fmt(learned.get(key), spec)
             b = _fmt(rule.get(key), spec) if key not in ("proposed_changes", "approved_changes", "gate_rejections",
-                                                         "sumo_refused", "latency_p50_ms", "latency_p99_ms") else "-"
+                                                         "sumo_refused", "sync_timeouts", "latency_p50_ms",
+                                                         "latency_p99_ms") else "-"
         print(f"{label:34}{a:>22}{b:>22}")
     if learned.get("gate_rejections_by_reason"):
         print(f"{'  rejections by reason':34}{json.dumps(learned['gate_rejections_by_reason'])}")
-    if learned.get("decider_latency_p50_ms") is not None:
-        print(f"{'decider compute p50 / p99 [ms]':34}"
-              f"{_fmt(learned['decider_latency_p50_ms'], '.3f') + ' / ' + _fmt(learned['decider_latency_p99_ms'], '.3f'):>22}")
     print(f"\nscenario {learned['scenario']}, {learned['n_vehicles']} vehicles, seed {learned['seed']}, "
           f"{learned['sim_time_s']:.0f} s simulated per run; policy {policy}")
     print("decision latency: wall time from the bridge publishing the object lists to the gate's command "
           "arriving (3 processes over DDS)")
 
 
-def _decider_latency(log: Path) -> tuple[float | None, float | None]:
-    """The last latency summary the decider logged at shutdown."""
-    p50 = p99 = None
-    if log.exists():
-        for ln in log.read_text(errors="replace").splitlines():
-            if "decision latency p50" in ln:
-                try:
-                    part = ln.split("decision latency p50 ")[1]
-                    p50 = float(part.split(" ms")[0])
-                    p99 = float(part.split("p99 ")[1].split(" ms")[0])
-                except (IndexError, ValueError):
-                    pass
-    return p50, p99
+def _bag_message_count(bag: Path) -> int:
+    """The message count a finalized bag's metadata.yaml states."""
+    import yaml
+
+    return int(yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]["message_count"])
 
 
 def parse_args(argv):
@@ -197,7 +201,8 @@ def parse_args(argv):
     p = argparse.ArgumentParser(prog="closed_loop", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="fast_lanes", choices=("fast_lanes", "highway"))
-    p.add_argument("--n-vehicles", type=int, default=60, help="traffic vehicles (default 60)")
+    p.add_argument("--n-vehicles", type=int, default=60,
+                   help=f"traffic vehicles, {N_VEHICLES_RANGE[0]}..{N_VEHICLES_RANGE[1]} (default 60)")
     p.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
     p.add_argument("--duration", type=float, default=1000.0, help="simulated seconds per run (default 1000)")
     p.add_argument("--policy", default=str(shipped_policy(DEFAULT_POLICY)),
@@ -210,11 +215,19 @@ def parse_args(argv):
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free-looking one)")
     p.add_argument("--keep-logs", type=Path, default=None, help="write node logs here (default: a temp dir)")
     p.add_argument("--json", type=Path, default=None, help="also write both runs' metrics to this JSON file")
+    p.add_argument("--record", type=Path, default=None, metavar="DIR",
+                   help="record the learned run (bridge outputs, proposals, commands) into the bag directory DIR "
+                        "(bag_record; replay with bag_replay)")
     p.add_argument("--startup-timeout", type=float, default=120.0, help="[s] for the nodes to come up")
     p.add_argument("--timeout", type=float, default=900.0, help="[s] wall-time limit of one run")
     args = p.parse_args(argv)
-    if args.duration <= 0 or args.n_vehicles < 0 or args.realtime_factor <= 0:
-        p.error("--duration and --realtime-factor must be > 0, --n-vehicles >= 0")
+    if args.duration <= 0 or args.realtime_factor <= 0:
+        p.error("--duration and --realtime-factor must be > 0")
+    lo, hi = N_VEHICLES_RANGE
+    if not lo <= args.n_vehicles <= hi:
+        p.error(f"--n-vehicles must be in [{lo}, {hi}] (the start slots of the ring), got {args.n_vehicles}")
+    if args.record is not None and args.record.exists() and any(args.record.iterdir()):
+        p.error(f"--record {args.record}: exists and is not empty")
     return args
 
 
@@ -245,8 +258,12 @@ def _main(argv=None) -> int:
     print(f"[closed_loop] policy {args.policy} ({pol!r})", flush=True)
     name = ARCH_NAMES.get(pol.model_config.arch, pol.model_config.arch)
     del pol
-    decider = gate = None
+    decider = gate = recorder = None
     try:
+        if args.record is not None:  # first, so that it subscribes to the proposals before the first one
+            recorder = _start([sys.executable, "-m", "scene_decider.nodes.bag_record", "-o", str(args.record),
+                               "--topics", *RECORDED_TOPICS, "--ros-args", "-p", "use_sim_time:=true"],
+                              env, logs / "bag_record.log")
         decider = _start(node_cmd("scene_decider.nodes.decider", "decider", config_file("decider.param.yaml"),
                                   {"policy_path": args.policy, "use_sim_time": "true", "autostart": "true"},
                                   input_remaps("decider")), env, logs / "decider.log")
@@ -256,15 +273,21 @@ def _main(argv=None) -> int:
                       env, logs / "safety_gate.log")
         print(f"[closed_loop] run 1/2: {args.scenario}, {args.n_vehicles} vehicles, seed {args.seed}, "
               f"{args.duration:.0f} s simulated, learned policy through the safety gate ({args.mode} mode)", flush=True)
-        learned = run_bridge(args, env, logs, "external", logs / "metrics_learned.json",
-                             [("decider", decider), ("safety_gate", gate)])
+        peers = [("decider", decider), ("safety_gate", gate)] + ([("bag_record", recorder)] if recorder else [])
+        learned = run_bridge(args, env, logs, "external", logs / "metrics_learned.json", peers)
     except NodeFailed as exc:
         print(f"[closed_loop] error: {exc}", file=sys.stderr)
         return 1
     finally:
+        _stop(recorder)  # SIGINT: the recorder finalizes the bag
         _stop(decider)
         _stop(gate)
-    learned["decider_latency_p50_ms"], learned["decider_latency_p99_ms"] = _decider_latency(logs / "decider.log")
+    if recorder is not None:
+        if recorder.returncode != 0:
+            print(f"[closed_loop] error: bag_record exited with {recorder.returncode}\n{_tail(recorder.log_path)}",
+                  file=sys.stderr)
+            return 1
+        print(f"[closed_loop] recorded {_bag_message_count(args.record)} messages to {args.record}", flush=True)
     rule: dict = {}
     if not args.no_baseline:
         print("[closed_loop] run 2/2: the same scenario, SUMO's rule-based controller (LC2013) drives the ego",

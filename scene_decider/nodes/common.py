@@ -9,7 +9,11 @@ QoS (see docs/ros.md):
 from __future__ import annotations
 
 import math
+import sys
+import weakref
 from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable, Sequence
 
 from rclpy.duration import Duration
@@ -33,11 +37,66 @@ def command_qos(liveliness_lease: float = 0.0, depth: int = 10) -> QoSProfile:
 
 # ------------------------------------------------------------------------------- parameters
 
+class ParameterError(ValueError):
+    """A parameter value a node refuses at start-up; the message is one line for the user."""
+
+
+_TYPE_WORDS = {bool: "a boolean", int: "an integer", float: "a floating-point number",
+               str: "a string"}
+
+
+def _type_word(value) -> str:
+    for t in (bool, int, float, str):  # bool before int: True is an int
+        if isinstance(value, t):
+            return _TYPE_WORDS[t]
+    return f"a {type(value).__name__}"
+
+
+def _range_text(default, min_value, max_value) -> str:
+    if min_value is None and max_value is None:
+        return ""
+    lo = "-inf" if min_value is None else repr(min_value)
+    hi = "inf" if max_value is None else repr(max_value)
+    return f" in [{lo}, {hi}]"
+
+
+@dataclass(frozen=True)
+class ParameterDoc:
+    """What ``--help`` prints about one declared parameter."""
+
+    name: str
+    default: object
+    description: str
+    read_only: bool = False
+    min_value: float | int | None = None
+    max_value: float | int | None = None
+
+    def allowed(self) -> str:
+        """e.g. 'an integer in [1, 1000000]'."""
+        return _type_word(self.default) + _range_text(self.default, self.min_value, self.max_value)
+
+
+#: node -> the ParameterDocs declared through :func:`declare`, in declaration order
+_DECLARED: "weakref.WeakKeyDictionary[object, list[ParameterDoc]]" = weakref.WeakKeyDictionary()
+
+
+def declared_parameters(node) -> list[ParameterDoc]:
+    """The parameters ``node`` declared through :func:`declare` (for ``--help``)."""
+    return list(_DECLARED.get(node, []))
+
+
 def declare(node, name: str, default, description: str, *, read_only: bool = False,
             min_value: float | int | None = None, max_value: float | int | None = None):
-    """Declare a parameter with a ParameterDescriptor (description, range, read_only); returns its value."""
-    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+    """Declare a parameter with a ParameterDescriptor (description, range, read_only); returns its value.
 
+    A value given at start-up (``-p``, ``--params-file``) of the wrong type or out of range raises
+    :class:`ParameterError` with one line naming the parameter, what it accepts and the value given
+    (``common.run`` prints it and exits 2).
+    """
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+    doc = ParameterDoc(name, default, description, read_only, min_value, max_value)
     desc = ParameterDescriptor(name=name, description=description, read_only=read_only)
     if min_value is not None or max_value is not None:
         if isinstance(default, bool):
@@ -50,7 +109,28 @@ def declare(node, name: str, default, description: str, *, read_only: bool = Fal
             desc.floating_point_range = [FloatingPointRange(
                 from_value=float(min_value if min_value is not None else -math.inf),
                 to_value=float(max_value if max_value is not None else math.inf), step=0.0)]
-    return node.declare_parameter(name, default, desc).value
+    _DECLARED.setdefault(node, []).append(doc)
+    try:
+        return node.declare_parameter(name, default, desc).value
+    except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+        raise ParameterError(_refusal(node, doc, exc)) from None
+
+
+def _refusal(node, doc: ParameterDoc, exc: Exception) -> str:
+    """'parameter NAME must be <type> in [lo, hi] ([unit]), got VALUE' for a refused start-up value."""
+    # rclpy keeps the start-up values (-p, --params-file) per node; its exceptions carry only text
+    given = getattr(node, "_parameter_overrides", {}).get(doc.name)
+    value = given.value if given is not None else None
+    if value is None:
+        got = f"({exc})"
+    else:
+        got = f"{value!r}"
+        if _type_word(value) != _type_word(doc.default):
+            got += f" ({_type_word(value)})"
+            if isinstance(doc.default, float) and isinstance(value, int) and not isinstance(value, bool):
+                got += f"; write {value}.0"
+    unit = doc.description.split("]", 1)[0] + "]" if doc.description.startswith("[") else ""
+    return f"parameter {doc.name} must be {doc.allowed()}{' ' + unit if unit else ''}, got {got}"
 
 
 # ------------------------------------------------------------------------------- meters
@@ -127,26 +207,114 @@ def diagnostic_array(node, statuses: list):
 
 # ------------------------------------------------------------------------------- main
 
-def run(make_node: Callable[[], object], args=None, after_init: Callable[[object], None] | None = None) -> int:
-    """The Jazzy main idiom: init, spin in try, catch Ctrl-C / external shutdown, destroy, try_shutdown."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+_HIDDEN_TOPICS = ("/rosout", "/parameter_events")
 
-    rclpy.init(args=args)
+
+def wants_help(argv: Sequence[str]) -> bool:
+    """True when the non-ROS arguments (before ``--ros-args``) ask for ``-h`` / ``--help``."""
+    args = list(argv[1:])
+    if "--ros-args" in args:
+        args = args[:args.index("--ros-args")]
+    return any(a in ("-h", "--help") for a in args)
+
+
+def node_topics(node) -> list[tuple[str, str, str]]:
+    """(direction 'pub'/'sub', topic as written ('~/...' for private ones), type) of ``node``'s entities."""
+    fqn = node.get_fully_qualified_name()
+    out = []
+    for direction, entities in (("sub", node.subscriptions), ("pub", node.publishers)):
+        for e in entities:
+            name = e.topic_name
+            if name in _HIDDEN_TOPICS:
+                continue
+            if name.startswith(fqn + "/"):
+                name = "~" + name[len(fqn):]
+            t = e.msg_type
+            out.append((direction, name, f"{t.__module__.split('.')[0]}/msg/{t.__name__}"))
+    return sorted(out, key=lambda x: (x[0] != "sub", x[1]))
+
+
+def _docstring_topics(node) -> str:
+    """The 'Topics' block of the node's module docstring (for nodes that create topics at configure)."""
+    doc = sys.modules.get(type(node).__module__).__doc__ or ""
+    lines = doc.splitlines()
+    for i, line in enumerate(lines):
+        if line.startswith("Topics"):
+            block = []
+            for ln in lines[i + 1:]:
+                if not ln.strip():
+                    break
+                block.append(ln)
+            return "\n".join(block)
+    return ""
+
+
+def help_text(node, prog: str, topics: Sequence[tuple[str, str, str]] | None = None) -> str:
+    """``--help`` of a node: usage, its module's summary, every declared parameter and its topics."""
+    doc = (sys.modules.get(type(node).__module__).__doc__ or "").strip().split("\n\n")[0]
+    out = [f"usage: {prog} [-h] [--ros-args [-p NAME:=VALUE]... [--params-file FILE] [-r FROM:=TO]...]", "",
+           doc, "", "parameters (-p NAME:=VALUE or --params-file FILE; quote remaps in bash: -r '~/input/x:=/y'):"]
+    for p in declared_parameters(node):
+        flags = ", read-only after start" if p.read_only else ""
+        out.append(f"  {p.name} = {p.default!r}   ({p.allowed()}{flags})")
+        out.append(f"      {p.description}")
+    out += ["", "topics:"]
+    listed = list(topics) if topics is not None else node_topics(node)
+    if listed:
+        out += [f"  {d:4} {name:34} {t}" for d, name, t in listed]
+    else:
+        out.append(_docstring_topics(node) or "  (created at configure)")
+    return "\n".join(out)
+
+
+def run(make_node: Callable[[], object], args=None, after_init: Callable[[object], None] | None = None, *,
+        body: Callable[[object, Callable[[float], None]], None] | None = None,
+        topics: Sequence[tuple[str, str, str]] | None = None) -> int:
+    """The Jazzy main idiom: init, spin in try, catch Ctrl-C / external shutdown, destroy, try_shutdown.
+
+    ``--help`` constructs the node (declaring its parameters; no spinning, no ``after_init`` or
+    ``body``), prints :func:`help_text` and returns 0. A refused parameter or any other ValueError
+    while constructing the node prints one line ``<node>: <reason>`` to stderr and returns 2.
+    ``body(node, spin_once)`` replaces ``rclpy.spin`` for nodes that drive their own loop
+    (``spin_once(timeout_s)`` processes callbacks). ``topics``: (direction, name, type) rows for
+    ``--help`` where the node creates its topics later (default: the node's publishers and
+    subscriptions, else the 'Topics' block of its module docstring).
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    argv = list(sys.argv if args is None else args)
+    prog = Path(argv[0]).name if argv else "node"
+    show_help = wants_help(argv)
+    rclpy.init(args=argv)
     node = None
+    rc = 0
     try:
-        node = make_node()
+        try:
+            node = make_node()
+        except ValueError as exc:  # ParameterError included: one line, exit 2
+            print(f"{prog}: {exc}", file=sys.stderr, flush=True)
+            return 2
+        if show_help:
+            print(help_text(node, prog, topics), flush=True)
+            return 0
         if after_init is not None:
             after_init(node)
-        rclpy.spin(node)
+        if body is None:
+            rclpy.spin(node)
+        else:
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            body(node, lambda timeout: executor.spin_once(timeout_sec=timeout))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return rc
 
 
-__all__ = ["INPUT_PUB_QOS", "INPUT_SUB_QOS", "LatencyStats", "RateMeter", "command_qos", "declare",
-           "diagnostic_array", "diagnostic_status", "percentile", "run"]
+__all__ = ["INPUT_PUB_QOS", "INPUT_SUB_QOS", "LatencyStats", "ParameterDoc", "ParameterError", "RateMeter",
+           "command_qos", "declare", "declared_parameters", "diagnostic_array", "diagnostic_status", "help_text",
+           "node_topics", "percentile", "run", "wants_help"]
