@@ -20,11 +20,24 @@ sign appears when the ego passes the sign), so the features follow the paper's s
 
 Static features (``STATIC_FEATURES``): v_ego / v_desired, left lane available (exists and
 passable), right lane available.
+
+Training range and clipping (:class:`FeatureRanges`, :func:`clip_features`): a network only knows
+the values it was trained on; a map's lane ending 9 km ahead (d_end = 9) is as foreign to a policy
+trained on SUMO's 1 km horizon as any other invalid input. A policy records the [lo, hi] range of
+every feature it was trained on and clips the continuous features (``CLIPPED_FEATURES``: dr, dv,
+length, d_start, d_end, v_rel) into it before the forward pass; values inside the range pass
+unchanged (bit for bit). Lane offsets (dl) and the 0/1 flags are not clipped: an index two lanes
+beyond the trained road is not "the outermost trained lane", and clipping it would change which
+vehicles are neighbours in the graph models. :func:`sumo_training_ranges` derives the range of the
+SUMO datasets from the feature config and the scenario definition (method.md), for policies saved
+before ranges were recorded.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
+
+import math
 
 import numpy as np
 
@@ -84,3 +97,138 @@ def scene_features(scene: Scene, config: FeatureConfig = FeatureConfig()) -> Sce
                        float(lane_available(scene, +1)), float(lane_available(scene, -1))),
                       dtype=np.float32)
     return SceneFeatures(vehicles, lanes, static)
+
+
+# ------------------------------------------------------------------------------ training range
+
+#: features clipped into the training range, per group; the others (lane offsets, 0/1 flags) pass
+CLIPPED_FEATURES = {"vehicle": ("dr", "dv", "length"), "lane": ("d_start", "d_end"), "static": ("v_rel",)}
+_GROUP_NAMES = {"vehicle": VEHICLE_FEATURES, "lane": LANE_FEATURES, "static": STATIC_FEATURES}
+
+#: the SUMO scenarios' bounds (method.md, Scenarios): [m/s] fastest other vehicle (passenger 1,
+#: U(8, 12)) and the ego's maxSpeed; [m] shortest (motorcycle, U(2, 3)) and longest (truck,
+#: U(9.5, 14.5)) vehicle; [km] signs announce lane starts/ends 200 m ahead; most lanes on an edge
+SUMO_MAX_OTHER_SPEED = 12.0
+SUMO_MAX_EGO_SPEED = 10.0
+SUMO_MIN_LENGTH, SUMO_MAX_LENGTH = 2.0, 14.5
+SUMO_ANNOUNCE_KM = 0.2
+SUMO_MAX_LANES = {"highway": 3, "fast_lanes": 4}
+
+
+class FeatureRangeError(ValueError):
+    """A feature-range record is malformed; the message says which field."""
+
+
+@dataclass(frozen=True)
+class FeatureRanges:
+    """[lo, hi] of every feature a policy was trained on, one pair per name of the feature tuples."""
+
+    vehicle: tuple[tuple[float, float], ...]  # per VEHICLE_FEATURES
+    lane: tuple[tuple[float, float], ...]  # per LANE_FEATURES
+    static: tuple[tuple[float, float], ...]  # per STATIC_FEATURES
+    source: str = ""  # where the ranges come from (a dataset, or how they were derived)
+    _bounds: dict = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        bounds = {}
+        for group, names in _GROUP_NAMES.items():
+            pairs = getattr(self, group)
+            if len(pairs) != len(names):
+                raise FeatureRangeError(f"{group} ranges: {len(pairs)} pairs for the {len(names)} features {names}")
+            for name, pair in zip(names, pairs):
+                if len(pair) != 2 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in pair) \
+                        or pair[0] > pair[1]:
+                    raise FeatureRangeError(f"{group} range of {name} must be [lo, hi] with finite lo <= hi, "
+                                            f"got {pair!r}")
+            cols = [names.index(n) for n in CLIPPED_FEATURES[group]]
+            lo = np.full(len(names), -np.inf, np.float32)
+            hi = np.full(len(names), np.inf, np.float32)
+            lo[cols] = [pairs[c][0] for c in cols]
+            hi[cols] = [pairs[c][1] for c in cols]
+            bounds[group] = (lo, hi)
+        object.__setattr__(self, "_bounds", bounds)
+
+    def to_dict(self) -> dict:
+        out = {g: {n: [float(lo), float(hi)] for n, (lo, hi) in zip(names, getattr(self, g))}
+               for g, names in _GROUP_NAMES.items()}
+        out["source"] = self.source
+        return out
+
+    @classmethod
+    def from_dict(cls, doc) -> "FeatureRanges":
+        """Inverse of :meth:`to_dict`; FeatureRangeError naming the missing or bad field."""
+        if not isinstance(doc, dict):
+            raise FeatureRangeError(f"feature ranges must be a JSON object, got {type(doc).__name__}")
+        groups = {}
+        for group, names in _GROUP_NAMES.items():
+            g = doc.get(group)
+            if not isinstance(g, dict):
+                raise FeatureRangeError(f"feature ranges: no {group!r} object")
+            missing = [n for n in names if n not in g]
+            if missing:
+                raise FeatureRangeError(f"feature ranges: {group} lacks {missing}")
+            try:
+                groups[group] = tuple((float(g[n][0]), float(g[n][1])) for n in names)
+            except (TypeError, ValueError, IndexError) as exc:
+                raise FeatureRangeError(f"feature ranges: {group}: {exc}") from exc
+        return cls(**groups, source=str(doc.get("source", "")))
+
+    @classmethod
+    def of_arrays(cls, vehicles: np.ndarray, lanes: np.ndarray, static: np.ndarray, source: str) -> "FeatureRanges":
+        """The observed [min, max] per column of feature rows (a dataset's veh, lane, static arrays)."""
+        def pairs(a: np.ndarray, names) -> tuple:
+            if len(a) == 0:  # no rows of this group: nothing seen, only the value 0 is "known"
+                return tuple((0.0, 0.0) for _ in names)
+            return tuple((float(lo), float(hi)) for lo, hi in zip(a.min(0), a.max(0)))
+        return cls(pairs(vehicles, VEHICLE_FEATURES), pairs(lanes, LANE_FEATURES), pairs(static, STATIC_FEATURES),
+                   source)
+
+    def clip(self, features: SceneFeatures) -> SceneFeatures:
+        """``features`` with the CLIPPED_FEATURES clipped into range (in-range values unchanged).
+
+        Vehicle rows stay sorted lexicographically (re-sorted only if a clipped value changed).
+        """
+        v = features.vehicles
+        vc = np.clip(v, *self._bounds["vehicle"]).astype(np.float32, copy=False)
+        if len(vc) > 1 and not np.array_equal(vc, v):
+            vc = vc[np.lexsort(vc.T[::-1])]
+        lc = np.clip(features.lanes, *self._bounds["lane"]).astype(np.float32, copy=False)
+        sc = np.clip(features.static, *self._bounds["static"]).astype(np.float32, copy=False)
+        return SceneFeatures(vc, lc, sc)
+
+    def out_of_range(self, features: SceneFeatures) -> int:
+        """How many clipped-feature values of ``features`` lie outside the range (for diagnostics)."""
+        n = 0
+        for group, arr in (("vehicle", features.vehicles), ("lane", features.lanes), ("static", features.static)):
+            lo, hi = self._bounds[group]
+            n += int(np.count_nonzero((arr < lo) | (arr > hi)))
+        return n
+
+
+def clip_features(features: SceneFeatures, ranges: FeatureRanges) -> SceneFeatures:
+    """``ranges.clip(features)``: the features a policy with these training ranges reads."""
+    return ranges.clip(features)
+
+
+def sumo_training_ranges(scenario: str, config: FeatureConfig = FeatureConfig()) -> FeatureRanges:
+    """The range of the features of SUMO data (``scene-decider collect``) for ``scenario``.
+
+    Derived, not measured: dr in [-1, 1] (the d_max filter); dv in [-v_ego_max, v_other_max] /
+    v_allowed; dl in [-(L - 1), L - 1] with L the scenario's most lanes; length in [2, 14.5] m /
+    length_scale; d_start in [0, 0.2] km (signs announce a lane start 200 m ahead); d_end in
+    [0, unknown_distance_km]; flags in [0, 1]; v_rel in [0, v_ego_max / v_desired] = [0, 1].
+    data/fast_lanes (186,000 transitions, 2026-12-14) lies inside: dv [-0.905, 1.198],
+    length [0.2, 1.45], d_start [0, 0.19999], d_end [0, 1], v_rel [0, 1].
+    """
+    if scenario not in SUMO_MAX_LANES:
+        raise FeatureRangeError(f"no known feature ranges for scenario {scenario!r} "
+                                f"(known: {sorted(SUMO_MAX_LANES)})")
+    dl = float(SUMO_MAX_LANES[scenario] - 1)
+    v = config.v_allowed
+    vehicle = ((-1.0, 1.0), (-SUMO_MAX_EGO_SPEED / v, SUMO_MAX_OTHER_SPEED / v), (-dl, dl),
+               (SUMO_MIN_LENGTH / config.length_scale, SUMO_MAX_LENGTH / config.length_scale))
+    lane = ((0.0, max(SUMO_ANNOUNCE_KM, 0.0)), (0.0, config.unknown_distance_km), (0.0, 1.0), (-dl, dl))
+    static = ((0.0, 1.0), (0.0, 1.0), (0.0, 1.0))
+    return FeatureRanges(vehicle, lane, static,
+                         source=f"derived from the SUMO {scenario} scenario and the feature config "
+                                f"(features.sumo_training_ranges)")

@@ -3,8 +3,20 @@
 A policy directory holds::
 
     policy.json          format/version, model config (models.ModelConfig), feature config
-                         (features.FeatureConfig), number of stacked Q-networks, free metadata
+                         (features.FeatureConfig), feature ranges (features.FeatureRanges: the
+                         training range of every feature), number of stacked Q-networks, free
+                         metadata
     policy.safetensors   the online Q-networks' weights (no pickle: loading runs no code)
+
+Feature ranges: the policy clips its input features into the range it was trained on
+(:meth:`scene_decider.features.FeatureRanges.clip`; values in range pass unchanged), so a map's
+lane ending 9 km ahead reads like the 1 km horizon of the training data. ``save`` records the
+ranges it is given (``FeatureRanges.of_arrays`` of the training dataset) or, when given none, the
+ranges derived for the SUMO scenario named in ``metadata['dataset']`` (the widest SUMO scenario,
+Fast Lanes, when none is named), and says so in the ranges' ``source``. ``load`` of a file
+without ranges (policies saved before ranges existed, such as the shipped ones) derives them the
+same way from ``metadata['dataset']`` when that names a SUMO scenario and raises
+:class:`PolicyError` otherwise: a policy whose training range is unknown is refused, not run.
 
 ``Policy(scene) -> (action, q_values)`` computes the features with
 :func:`scene_decider.features.scene_features` (the code that built the training data), so what the
@@ -24,12 +36,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from scene_decider.features import FeatureConfig, SceneFeatures, scene_features
+from scene_decider.features import (FeatureConfig, FeatureRangeError, FeatureRanges, SceneFeatures, scene_features,
+                                    sumo_training_ranges)
 from scene_decider.scene import Scene
 
 FORMAT = "scene_decider.policy"
 VERSION = 1
 CONFIG_FILE = "policy.json"
+SUMO_SCENARIOS = ("highway", "fast_lanes")
 WEIGHTS_FILE = "policy.safetensors"
 
 
@@ -44,10 +58,13 @@ def _paths(path: str | Path) -> tuple[Path, Path]:
 
 
 def save(path: str | Path, model: nn.Module, model_config, feature_config: FeatureConfig = FeatureConfig(),
-         metadata: dict | None = None) -> Path:
+         metadata: dict | None = None, feature_ranges: FeatureRanges | None = None) -> Path:
     """Write ``model`` (built by ``models.build_model(model_config, n)``) to the directory ``path``.
 
-    Files are written atomically (temporary name, then rename). Returns the directory.
+    ``feature_ranges``: the training range of the features (``FeatureRanges.of_arrays`` of the
+    dataset's arrays); None records the ranges derived for the SUMO scenario of
+    ``metadata['dataset']`` (Fast Lanes when that names none). Files are written atomically
+    (temporary name, then rename). Returns the directory.
     """
     from safetensors.torch import save_file
 
@@ -55,9 +72,13 @@ def save(path: str | Path, model: nn.Module, model_config, feature_config: Featu
     cfg_path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().contiguous().clone() for k, v in model.state_dict().items()}
     n = _num_nets(state)
+    if feature_ranges is None:
+        scenario = (metadata or {}).get("dataset")
+        feature_ranges = sumo_training_ranges(scenario if scenario in SUMO_SCENARIOS else "fast_lanes",
+                                              feature_config)
     doc = {"format": FORMAT, "version": VERSION, "model": model_config.to_dict(),
-           "features": dataclasses.asdict(feature_config), "num_nets": n, "q_reduction": "mean",
-           "metadata": metadata or {}}
+           "features": dataclasses.asdict(feature_config), "feature_ranges": feature_ranges.to_dict(),
+           "num_nets": n, "q_reduction": "mean", "metadata": metadata or {}}
     tmp_w = w_path.with_name(w_path.name + ".tmp")
     save_file(state, str(tmp_w), metadata={"format": FORMAT})
     os.replace(tmp_w, w_path)
@@ -78,21 +99,23 @@ class Policy:
     """A loaded policy: call it with a Scene, or ``q_values`` with feature arrays."""
 
     def __init__(self, model: nn.Module, model_config, feature_config: FeatureConfig, metadata: dict,
-                 source: str = "<memory>") -> None:
+                 source: str = "<memory>", feature_ranges: FeatureRanges | None = None) -> None:
         self.model = model.eval()
         self.model_config = model_config
         self.feature_config = feature_config
         self.metadata = metadata
         self.source = source
+        self.feature_ranges = feature_ranges or sumo_training_ranges("fast_lanes", feature_config)
 
     @torch.inference_mode()
     def q_values(self, features: Sequence[SceneFeatures]) -> np.ndarray:
-        """Q-values [B, 3] (float32) of B states given as SceneFeatures."""
+        """Q-values [B, 3] (float32) of B states given as SceneFeatures (clipped to the training range)."""
         from scene_decider.models import prepare_features
 
         if len(features) == 0:
             return np.zeros((0, 3), np.float32)
-        x = prepare_features(list(features), self.model_config, self.feature_config)
+        clip = self.feature_ranges.clip
+        x = prepare_features([clip(f) for f in features], self.model_config, self.feature_config)
         return self.model(x).mean(0).numpy()
 
     def act(self, features: Sequence[SceneFeatures]) -> tuple[np.ndarray, np.ndarray]:
@@ -101,7 +124,8 @@ class Policy:
         return q.argmax(1).astype(np.int64), q
 
     def features(self, scene: Scene) -> SceneFeatures:
-        return scene_features(scene, self.feature_config)
+        """The scene's features as this policy reads them: ``scene_features``, clipped to the training range."""
+        return self.feature_ranges.clip(scene_features(scene, self.feature_config))
 
     def __call__(self, scene: Scene) -> tuple[int, np.ndarray]:
         """(action, q_values[3]) for one scene: 0 keep, 1 left, 2 right."""
@@ -139,6 +163,7 @@ def load(path: str | Path) -> Policy:
         n = int(doc["num_nets"])
     except (KeyError, TypeError, ValueError) as exc:
         raise PolicyError(f"{cfg_path}: invalid config: {exc!r}") from exc
+    feature_ranges = _feature_ranges(doc, feature_config, cfg_path)
     try:
         state = load_file(str(w_path))
     except FileNotFoundError as exc:
@@ -160,4 +185,37 @@ def load(path: str | Path) -> Policy:
         if not torch.isfinite(state[k]).all():
             raise PolicyError(f"{w_path}: tensor {k} holds NaN or inf")
     model.load_state_dict(state)
-    return Policy(model, model_config, feature_config, doc.get("metadata", {}), str(cfg_path.parent))
+    return Policy(model, model_config, feature_config, doc.get("metadata", {}), str(cfg_path.parent), feature_ranges)
+
+
+def _feature_ranges(doc: dict, feature_config: FeatureConfig, cfg_path: Path) -> FeatureRanges:
+    """The recorded feature ranges, or those derived for the SUMO dataset named in the metadata."""
+    if "feature_ranges" in doc:
+        try:
+            return FeatureRanges.from_dict(doc["feature_ranges"])
+        except FeatureRangeError as exc:
+            raise PolicyError(f"{cfg_path}: invalid feature_ranges: {exc}") from exc
+    metadata = doc.get("metadata") if isinstance(doc.get("metadata"), dict) else {}
+    scenario = metadata.get("dataset")
+    if scenario in SUMO_SCENARIOS:
+        return sumo_training_ranges(scenario, feature_config)
+    raise PolicyError(f"{cfg_path}: the training range of the features is unknown: no 'feature_ranges' and "
+                      f"metadata.dataset is {scenario!r}, not a SUMO scenario {SUMO_SCENARIOS} to derive them "
+                      f"from; save the policy again with policy.save(..., feature_ranges="
+                      f"FeatureRanges.of_arrays(ds.veh, ds.lane, ds.static, source))")
+
+
+def ranges_markdown(policy: Policy) -> str:
+    """A model-card section listing the policy's feature ranges and which features are clipped."""
+    from scene_decider.features import CLIPPED_FEATURES
+
+    doc = policy.feature_ranges.to_dict()
+    lines = ["## Feature ranges (inputs are clipped to these)", "",
+             f"Source: {doc['source'] or 'not stated'}. Clipped: " +
+             ", ".join(f"{g} {'/'.join(n)}" for g, n in CLIPPED_FEATURES.items()) +
+             "; lane offsets (dl) and 0/1 flags pass unclipped.", "",
+             "| group | feature | lo | hi |", "|---|---|---|---|"]
+    for group in ("vehicle", "lane", "static"):
+        for name, (lo, hi) in doc[group].items():
+            lines.append(f"| {group} | {name} | {lo:g} | {hi:g} |")
+    return "\n".join(lines) + "\n"

@@ -85,3 +85,102 @@ def test_onnx_export_matches_pytorch(tmp_path, arch):
     assert check_onnx(pol, path, scenes) < 1e-5
     assert check_onnx(pol, path, scenes[:1]) < 1e-5
     assert check_onnx(pol, path, _example_features(4, seed=9)) < 1e-5
+
+
+# ------------------------------------------------------------------------------ feature ranges
+
+SHIPPED = ("deepscene_q_fast_lanes", "graph_q_highway")
+
+
+def sumo_like_scene(seed):
+    """A random scene inside the SUMO training range (speeds <= 12 m/s, ends <= 1 km, starts <= 200 m)."""
+    from scene_decider.scene import Lane as L
+
+    rng = np.random.default_rng(seed)
+    ego = EgoState(s=0.0, lane_index=int(rng.integers(0, 3)), speed=float(rng.uniform(0, 10)), desired_speed=10.0)
+    vehicles = tuple(Vehicle(f"v{i}", VehicleClass(int(rng.integers(1, 4))), s=float(rng.uniform(-80, 80)),
+                             lane_index=int(rng.integers(0, 4)), speed=float(rng.uniform(0, 12)),
+                             length=float(rng.uniform(2, 14.5))) for i in range(int(rng.integers(0, 20))))
+    lanes = tuple(L(index=i, passable=True, distance_to_end=float(rng.uniform(0, 1000)) if rng.random() < 0.3 else None)
+                  for i in range(3)) + (L(index=3, passable=bool(rng.random() < 0.5),
+                                          distance_to_start=float(rng.uniform(0, 200)) * (rng.random() < 0.5),
+                                          distance_to_end=float(rng.uniform(0, 250))),)
+    return Scene(stamp=0.0, ego=ego, vehicles=vehicles, lanes=lanes)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_policies_unchanged_in_range_and_clipped_out_of_range(name):
+    from pathlib import Path
+
+    from scene_decider.nodes.decider import probe_scenes
+
+    d = Path(policy_mod.__file__).parent / "policies" / name
+    pol = policy_mod.load(d)
+    assert "feature_ranges" not in json.loads((d / "policy.json").read_text())  # derived for the old files
+    assert pol.feature_ranges == __import__("scene_decider.features", fromlist=["x"]).sumo_training_ranges(
+        pol.metadata["dataset"], pol.feature_config)
+    scenes = probe_scenes() + [sumo_like_scene(s) for s in range(60)]
+    raw = [scene_features(s, pol.feature_config) for s in scenes]
+    with torch.no_grad():  # the network on the unclipped features: what the policy computed before clipping
+        ref = pol.model(prepare_features(raw, pol.model_config, pol.feature_config)).mean(0).numpy()
+    np.testing.assert_array_equal(pol.q_values(raw), ref)
+    for s, f in zip(scenes[:5], raw[:5]):  # one scene at a time (batching changes float rounding)
+        with torch.no_grad():
+            one = pol.model(prepare_features([f], pol.model_config, pol.feature_config)).mean(0)[0].numpy()
+        np.testing.assert_array_equal(pol(s)[1], one)
+    # a lane ending 9 km ahead decides like one ending 1 km ahead (the training horizon)
+    from dataclasses import replace
+    base = scenes[1]
+    lanes_far = tuple(replace(ln, distance_to_end=9000.0) if ln.index == base.ego.lane_index else ln for ln in base.lanes)
+    lanes_1k = tuple(replace(ln, distance_to_end=1000.0) if ln.index == base.ego.lane_index else ln for ln in base.lanes)
+    a9, q9 = pol(replace(base, lanes=lanes_far))
+    a1, q1 = pol(replace(base, lanes=lanes_1k))
+    np.testing.assert_array_equal(q9, q1)
+    assert a9 == a1
+
+
+def test_feature_ranges_recorded_derived_or_refused(tmp_path):
+    from scene_decider.features import FeatureRanges, sumo_training_ranges
+
+    cfg = ModelConfig.paper("scene_sets")
+    model = build_model(cfg, 2)
+    ranges = FeatureRanges.of_arrays(np.array([[-0.5, -0.2, 0.0, 0.4]]), np.array([[0.0, 0.3, 1.0, 0.0]]),
+                                     np.array([[0.5, 1.0, 0.0]]), source="a recorded dataset")
+    d = policy_mod.save(tmp_path / "rec", model, cfg, metadata={"dataset": "recorded"}, feature_ranges=ranges)
+    pol = policy_mod.load(d)
+    assert pol.feature_ranges == ranges
+    s = make_scene()
+    assert pol.features(s).lanes[:, 1].max() == pytest.approx(0.3)  # d_end of unknown ends (1 km) clipped to 0.3
+    # no ranges given: save records the SUMO ranges of the named (or the widest) scenario, and says so
+    d2 = policy_mod.save(tmp_path / "hw", model, cfg, metadata={"dataset": "highway"})
+    assert policy_mod.load(d2).feature_ranges == sumo_training_ranges("highway")
+    assert "derived" in json.loads((d2 / "policy.json").read_text())["feature_ranges"]["source"]
+    # an old file without ranges: derived from a SUMO dataset name, refused otherwise
+    for meta, ok in (({"dataset": "fast_lanes"}, True), ({"dataset": "recorded"}, False), ({}, False)):
+        doc = json.loads((d / "policy.json").read_text())
+        doc.pop("feature_ranges", None)
+        doc["metadata"] = meta
+        (d / "policy.json").write_text(json.dumps(doc))
+        if ok:
+            assert policy_mod.load(d).feature_ranges == sumo_training_ranges("fast_lanes")
+        else:
+            with pytest.raises(policy_mod.PolicyError, match="training range of the features is unknown"):
+                policy_mod.load(d)
+    doc["feature_ranges"] = {"vehicle": {}}
+    (d / "policy.json").write_text(json.dumps(doc))
+    with pytest.raises(policy_mod.PolicyError, match="invalid feature_ranges"):
+        policy_mod.load(d)
+    # the decider's configure check refuses it with the same message
+    from scene_decider.nodes.decider import load_checked_policy
+    del doc["feature_ranges"]
+    (d / "policy.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="training range"):
+        load_checked_policy(d)
+
+
+def test_ranges_markdown_lists_every_feature():
+    from pathlib import Path
+
+    pol = policy_mod.load(Path(policy_mod.__file__).parent / "policies" / SHIPPED[0])
+    md = policy_mod.ranges_markdown(pol)
+    assert "| lane | d_end | 0 | 1 |" in md and "| vehicle | dv | -1 | 1.2 |" in md and "derived" in md

@@ -36,6 +36,8 @@ def main(name: str) -> int:
     cmd = json.loads(cmd_file.read_text())["argv"] if cmd_file.exists() else ["(see train_shipped.sh)"]
     cmd = ["scene-decider"] + cmd[1:] if cmd and cmd[0].endswith("scene-decider") else cmd
     stopped = met.get("stopped_by_time_limit")
+    from scene_decider.policy import load, ranges_markdown
+    ranges_section = ranges_markdown(load(d))
     card = f"""# {title}
 
 {what}. Files: `policy.json` + `policy.safetensors` (load with `scene_decider.policy.load`),
@@ -64,6 +66,7 @@ def main(name: str) -> int:
   `nohup nice scene_decider/policies/train_shipped.sh {name} &` — it resumes from
   `train_checkpoint.pt` (bit-identical continuation) and re-ships the result.
 
+{ranges_section}
 ## Evaluation against the rule-based controller
 {EVAL_START}
 {evaluation}

@@ -1,0 +1,104 @@
+"""Feature ranges and clipping (features.FeatureRanges): in range unchanged, out of range clipped."""
+import numpy as np
+import pytest
+
+from scene_decider.features import (CLIPPED_FEATURES, FeatureConfig, FeatureRangeError, FeatureRanges, SceneFeatures,
+                                    scene_features, sumo_training_ranges)
+from scene_decider.scene import EgoState, Lane, Scene, Vehicle, VehicleClass
+
+
+def scene(d_end=None, speed=9.0, length=4.5, d_start=0.0, ego_speed=8.0):
+    ego = EgoState(s=0.0, lane_index=1, speed=ego_speed, desired_speed=10.0)
+    vehicles = (Vehicle("a", VehicleClass.CAR, 20.0, 1, speed, length), Vehicle("b", VehicleClass.CAR, 20.0, 2, 5.0, 4.0),
+                Vehicle("c", VehicleClass.TRUCK, -30.0, 0, 3.0, 12.0))
+    lanes = (Lane(0, True), Lane(1, True, distance_to_end=d_end), Lane(2, True),
+             Lane(3, False, distance_to_start=d_start))
+    return Scene(stamp=0.0, ego=ego, vehicles=vehicles, lanes=lanes)
+
+
+def test_sumo_ranges_follow_the_scenario_and_the_feature_config():
+    r = sumo_training_ranges("fast_lanes")
+    d = r.to_dict()
+    assert d["vehicle"]["dr"] == [-1.0, 1.0] and d["vehicle"]["dv"] == pytest.approx([-1.0, 1.2])
+    assert d["vehicle"]["dl"] == [-3.0, 3.0] and d["lane"]["d_end"] == [0.0, 1.0]
+    assert d["lane"]["d_start"] == pytest.approx([0.0, 0.2]) and d["vehicle"]["length"] == pytest.approx([0.2, 1.45])
+    assert sumo_training_ranges("highway").to_dict()["vehicle"]["dl"] == [-2.0, 2.0]
+    wide = sumo_training_ranges("highway", FeatureConfig(v_allowed=20.0, unknown_distance_km=2.0)).to_dict()
+    assert wide["vehicle"]["dv"] == pytest.approx([-0.5, 0.6]) and wide["lane"]["d_end"] == [0.0, 2.0]
+    with pytest.raises(FeatureRangeError, match="scenario"):
+        sumo_training_ranges("recorded")
+
+
+def test_in_range_features_pass_bit_for_bit():
+    r = sumo_training_ranges("fast_lanes")
+    for s in (scene(), scene(d_end=350.0, speed=12.0, length=14.5, d_start=199.0, ego_speed=10.0)):
+        f = scene_features(s)
+        c = r.clip(f)
+        for a, b in zip(f, c):
+            assert a.dtype == b.dtype == np.float32
+            np.testing.assert_array_equal(a, b)
+        assert r.out_of_range(f) == 0
+
+
+def test_out_of_range_scenes_equal_their_clipped_versions():
+    r = sumo_training_ranges("fast_lanes")
+    far = scene(d_end=9000.0, speed=30.0, length=18.0, d_start=500.0)
+    near = scene(d_end=1000.0, speed=20.0, length=14.5, d_start=200.0)  # dv = 1.2, the top of the range
+    f_far = scene_features(far)
+    assert r.out_of_range(f_far) == 4  # d_end, d_start, dv and length of "a"
+    c_far, c_near = r.clip(f_far), r.clip(scene_features(near))
+    for a, b in zip(c_far, c_near):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
+    # the ego faster than its desired speed: v_rel clipped to 1; dv of a vehicle 25 m/s slower than
+    # the ego clipped to -1; the rows stay sorted (a clipped tie is re-sorted)
+    fast = r.clip(scene_features(scene(speed=2.0, ego_speed=27.0)))
+    assert fast.static[0] == 1.0 and fast.vehicles[:, 1].min() == -1.0
+    rows = [tuple(x) for x in fast.vehicles]
+    assert rows == sorted(rows)
+
+
+def test_offsets_and_flags_are_not_clipped():
+    r = sumo_training_ranges("highway")  # dl in [-2, 2]
+    s = Scene(stamp=0.0, ego=EgoState(0.0, 0, 8.0, 10.0),
+              vehicles=(Vehicle("far-left", VehicleClass.CAR, 10.0, 4, 8.0, 4.5),),
+              lanes=tuple(Lane(i, True) for i in range(5)))
+    f = scene_features(s)
+    c = r.clip(f)
+    assert c.vehicles[0, 2] == 4.0 and c.lanes[:, 3].tolist() == [0, 1, 2, 3, 4]
+    assert set(CLIPPED_FEATURES["vehicle"]) == {"dr", "dv", "length"}
+
+
+def test_ranges_round_trip_and_bad_records():
+    f = scene_features(scene(d_end=300.0))
+    r = FeatureRanges.of_arrays(f.vehicles, f.lanes, f.static[None], source="test")
+    assert FeatureRanges.from_dict(r.to_dict()) == r and r.source == "test"
+    assert r.to_dict()["lane"]["d_end"] == [pytest.approx(0.3), 1.0]
+    empty = FeatureRanges.of_arrays(np.zeros((0, 4)), np.zeros((0, 4)), f.static[None], "no objects")
+    assert empty.to_dict()["vehicle"]["dr"] == [0.0, 0.0]
+    doc = r.to_dict()
+    del doc["lane"]["d_end"]
+    with pytest.raises(FeatureRangeError, match="d_end"):
+        FeatureRanges.from_dict(doc)
+    doc = r.to_dict()
+    doc["vehicle"]["dv"] = [1.0, -1.0]
+    with pytest.raises(FeatureRangeError, match="dv"):
+        FeatureRanges.from_dict(doc)
+    with pytest.raises(FeatureRangeError, match="static"):
+        FeatureRanges.from_dict({"vehicle": r.to_dict()["vehicle"], "lane": r.to_dict()["lane"]})
+    with pytest.raises(FeatureRangeError, match="pairs"):
+        FeatureRanges(((0.0, 1.0),), r.lane, r.static)
+    assert isinstance(r.clip(SceneFeatures(np.zeros((0, 4), np.float32), f.lanes, f.static)).vehicles, np.ndarray)
+
+
+def test_sumo_ranges_contain_the_collected_data():
+    from pathlib import Path
+
+    from scene_decider.dataset import load_dataset
+
+    path = Path(__file__).resolve().parent.parent / "data" / "fast_lanes"
+    if not (path / "manifest.json").exists():
+        pytest.skip("data/fast_lanes is not collected on this machine")
+    ds = load_dataset(path)
+    r = sumo_training_ranges("fast_lanes")
+    for a, b in zip(r.clip(SceneFeatures(ds.veh, ds.lane, ds.static)), (ds.veh, ds.lane, ds.static)):
+        np.testing.assert_array_equal(a, b)
