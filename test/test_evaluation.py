@@ -149,6 +149,50 @@ def test_scripted_episode_metrics_equal_hand_computed(gate):
     assert env.actions == ([1, 0, 0, 2] if gate == "enforce" else [1, 0, 2, 2])
 
 
+class ScriptedQAgent(ScriptedAgent):
+    """A policy stand-in: Q-values per decision (argmax LEFT, LEFT, RIGHT, RIGHT)."""
+
+    Q = [[0.0, 1.0, 0.5], [0.0, 2.0, 1.0], [0.0, -1.0, 1.0], [0.0, 0.0, 1.0]]
+
+    def q_values(self, scene):
+        self.t += 1
+        return self.Q[self.t - 1]
+
+
+def test_the_action_mask_proposes_the_best_action_the_gate_approves():
+    env = ScriptedEnv(blocker_at_t2=True)
+    sc = ScenarioSpec("fast_lanes", 60, 3, scenario_seed(60, 3))
+    spec = AgentSpec("policy", path="scripted", group="scripted", mask="gate")
+    row = run_episode(spec, sc, 4, gate="shadow", env=env, agent=ScriptedQAgent())
+    # t0 LEFT to lane 3; t1 LEFT masked (no lane 4) -> RIGHT; t2 RIGHT masked (car beside) -> KEEP; t3 RIGHT
+    assert env.actions == [1, 2, 0, 2]
+    assert (row["action_mask"], row["mask_overrides"], row["gate_rejections"]) == ("gate", 2, 0)
+    assert (row["lane_change_requests"], row["lane_changes"], row["refused_lane_changes"]) == (3, 3, 0)
+    plain = run_episode(AgentSpec("policy", path="scripted", group="scripted"), sc, 4, gate="shadow",
+                        env=ScriptedEnv(blocker_at_t2=True), agent=ScriptedQAgent())
+    assert (plain["action_mask"], plain["mask_overrides"]) == ("none", 0)
+
+
+def test_decision_quality_columns_of_a_scripted_episode():
+    env = ScriptedEnv(blocker_at_t2=True)
+    sc = ScenarioSpec("fast_lanes", 60, 3, scenario_seed(60, 3))
+    for gate, sumo in (("shadow", 1), ("enforce", 0)):  # enforce keeps the rejected request from SUMO
+        row = run_episode(AgentSpec("keep", group="scripted"), sc, 4, gate=gate, env=env, agent=ScriptedAgent())
+        assert row["sumo_refusals"] == sumo and row["refused_lane_changes"] == 1
+        assert row["stopped_s"] == 0.0 and row["stopped_at_lane_end_s"] == 0.0  # 8-10 m/s throughout
+
+
+def test_masks_apply_to_policies_only():
+    keep, pol = AgentSpec("keep"), AgentSpec("policy", path="p", group="g")
+    assert [(a.kind, a.mask) for a in cli.with_masks([keep, pol], "both")] == [
+        ("keep", "none"), ("policy", "none"), ("policy", "gate")]
+    assert [a.mask for a in cli.with_masks([keep, pol], "gate")] == ["none", "gate"]
+    with pytest.raises(ValueError, match="only policy agents"):
+        AgentSpec("lc2013", mask="gate")
+    with pytest.raises(ValueError, match="mask must be"):
+        AgentSpec("policy", path="p", mask="oracle")
+
+
 def test_every_agent_gets_the_same_scenarios():
     envs = {}
     for kind in ("keep", "random"):
@@ -194,6 +238,9 @@ def test_cli_evaluates_agents_in_sumo_and_resumes(tmp_path, capsys):
     assert (df["mean_speed"] > 0).all() and (df["mean_speed"] <= 10.5).all()
     pol = df[df.group == "deepsets"]
     assert (pol["agent_kind"] == "policy").all() and (pol["training_steps"] == 20).all()
+    # the default --mask gate: the policy proposes only what the (shadow) gate approves
+    assert (pol["action_mask"] == "gate").all() and (pol["gate_rejections"] == 0).all()
+    assert pol["agent"].str.endswith("+ gate mask").all() and (df[df.group != "deepsets"]["action_mask"] == "none").all()
     assert (pol["training_run"] == "run").all()
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["protocol"]["is_full"] is False and manifest["episodes"] == 12

@@ -18,3 +18,21 @@ def test_odometer_mean_speed_is_distance_over_time():
 def test_odometer_mean_speed_rejects_bad_input(distance, duration):
     with pytest.raises(ValueError, match="odometer_mean_speed"):
         odometer_mean_speed(distance, duration)
+
+
+def test_decision_quality_metrics_of_hand_built_records():
+    from scene_decider.evaluation.metrics import DecisionRecord, episode_metrics
+
+    recs = [DecisionRecord(0.2, 2, False, gate_rejected=True, sent_to_env=False, lane_end_ahead=5.0),  # at the end
+            DecisionRecord(0.4, 2, False, lane_end_ahead=3.0),  # stopped at the end; SUMO refuses
+            DecisionRecord(0.2, 0, False, lane_end_ahead=30.0),  # stopped, but 30 m before the end
+            DecisionRecord(0.0, 0, False),  # stopped, no lane end known
+            DecisionRecord(3.0, 1, True, lane_end_ahead=1.0, mask_override=True),  # moving
+            DecisionRecord(0.5, 0, False, lane_end_ahead=0.0)]  # 0.5 m/s is not below the threshold
+    m = episode_metrics(recs, gate_applied=True)
+    assert (m.stopped_s, m.stopped_at_lane_end_s) == (8.0, 4.0)
+    assert (m.refused_lane_changes, m.gate_rejections, m.sumo_refusals, m.mask_overrides) == (2, 1, 1, 1)
+    with pytest.raises(ValueError, match="only a request the gate rejected"):
+        DecisionRecord(1.0, 1, False, sent_to_env=False)
+    with pytest.raises(ValueError, match="lane_end_ahead"):
+        DecisionRecord(1.0, 0, False, lane_end_ahead=-1.0)

@@ -9,6 +9,11 @@ Agents (``--agent``, repeatable):
   the report) is read from the policy's model config unless given, e.g.
   ``deep_scene_sets=scene_decider/policies/deepscene_q_fast_lanes``
 
+Policies propose through the gate-check action mask by default (``--mask gate``: the best action
+the safety gate approves now, :mod:`scene_decider.safety.action_mask`, as the decider node does);
+``--mask none`` is the paper's plain argmax and ``--mask both`` evaluates each policy both ways (two
+curves, the masked one labelled "+ gate mask"). The rule-based agents never take a mask.
+
 The default is the paper's full protocol (n = 30, 35, ..., 90; 20 scenarios each; 150 decisions of
 2 s per episode). ``--n``, ``--scenarios`` and ``--episode-steps`` (or ``--quick``) run a reduced
 protocol, which the manifest and the report label as such. Interrupted runs resume: rerun the same
@@ -77,9 +82,21 @@ def build_parser() -> argparse.ArgumentParser:
                         "alone refuses), 'enforce' turns them into KEEP (the closed loop), 'off' (default: %(default)s)")
     p.add_argument("--gate-params", default=None,
                    help="safety_gate parameter YAML (default: config/safety_gate.param.yaml, as the node uses)")
+    p.add_argument("--mask", choices=("gate", "none", "both"), default="gate",
+                   help="policies: 'gate' proposes the best action the safety gate approves (the decider's "
+                        "default), 'none' the plain argmax of the Q-values (the paper's setting), 'both' "
+                        "evaluates each policy both ways (default: %(default)s)")
     p.add_argument("--nice", type=int, default=0, help="niceness of the worker processes")
     add_protocol_arguments(p)
     return p
+
+
+def with_masks(agents: list, mask: str) -> list:
+    """Each policy agent with ``mask`` ("gate"/"none"), or twice (unmasked, masked) for "both"."""
+    from dataclasses import replace
+
+    modes = ("none", "gate") if mask == "both" else (mask,)
+    return [replace(a, mask=m) for a in agents for m in (modes if a.kind == "policy" else ("none",))]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         protocol = protocol_from_args(args, args.scenario)
-        agents = [AgentSpec.parse(a) for a in args.agents]
+        agents = with_masks([AgentSpec.parse(a) for a in args.agents], args.mask)
         df = evaluate(agents, protocol, args.out, workers=args.workers, gate=args.gate, gate_params_path=args.gate_params, nice=args.nice,
                       command=["scene-decider", "evaluate", *(argv if argv is not None else sys.argv[2:])])
     except (ProtocolError, ValueError) as exc:

@@ -5,6 +5,10 @@ its seed, belongs to it, and the report takes the std over a group's training ru
 each learned group to the architecture of :mod:`scene_decider.models` and the config fields that
 define the variant (the experiment forces them on top of each random-search sample);
 :func:`group_of` reads the group back from a saved policy's model config.
+
+:data:`DISPLAY_NAMES` is the one table of how each group is called: its label in figures, tables
+and results rows, the paper's name of the policy (what ``closed_loop`` and the model cards print)
+and a one-line description of the network.
 """
 from __future__ import annotations
 
@@ -26,6 +30,51 @@ VARIANTS: dict[str, tuple[str, dict[str, Any], dict[str, Any]]] = {
 }
 #: rule-based agents: group == agent kind
 RULE_GROUPS = ("lc2013", "keep", "random")
+
+
+@dataclasses.dataclass(frozen=True)
+class DisplayName:
+    """How one group is called."""
+
+    label: str  # figures, tables, the ``agent`` column, e.g. "Deep Scene-Sets (shared last layer)"
+    policy: str  # the paper's name of the policy, e.g. "DeepScene-Q"
+    description: str = ""  # the network in a few words
+
+
+#: group -> its names (learned groups in the order of the paper's figures, then the references)
+DISPLAY_NAMES: dict[str, DisplayName] = {
+    "graph_q_all_close": DisplayName("Graph-Q (all close vehicle edges)", "Graph-Q", "GCN, all-close-vehicle edges"),
+    "graph_q_agent_only": DisplayName("Graph-Q (agent-only edges)", "Graph-Q", "GCN, agent-only edges"),
+    "deepsets": DisplayName("Deep Sets", "DeepSet-Q", "Deep Sets over the vehicles"),
+    "deepsets_closest_lanes": DisplayName("Deep Sets (closest lanes)", "DeepSet-Q",
+                                          "Deep Sets over the vehicles on the closest lanes"),
+    "vbin": DisplayName("VBIN", "VBIN", "fixed input of the 6 surrounding vehicles (leader, follower on own and side lanes)"),
+    "social_cnn": DisplayName("Social-CNN", "Social-CNN", "CNN over an 80 x 5 grid of the lanes ahead and behind"),
+    "deep_scene_sets": DisplayName("Deep Scene-Sets (shared last layer)", "DeepScene-Q",
+                                   "Deep Scene-Sets, shared last encoder layer, vehicles + lanes"),
+    "deep_scene_sets_separate": DisplayName("Deep Scene-Sets (separate last layer)", "DeepScene-Q",
+                                            "Deep Scene-Sets, separate last encoder layers, vehicles + lanes"),
+    "deep_scene_sets_multi_rho": DisplayName("Deep Scene-Sets (multiple rho)", "DeepScene-Q",
+                                             "Deep Scene-Sets, one rho network per object type"),
+    "deep_scene_graphs": DisplayName("Deep Scene-Graphs", "Deep Scene-Graphs", "one GCN over all objects (vehicles and lanes) as nodes"),
+    "lc2013": DisplayName("rule-based (SUMO LC2013)", "LC2013", "SUMO's LC2013 lane-change model"),
+    "keep": DisplayName("keep lane", "keep lane", "never changes lanes"),
+    "random": DisplayName("random", "random", "uniformly random actions"),
+}
+#: group -> label (figures, tables, results rows); derived from DISPLAY_NAMES
+GROUP_LABELS: dict[str, str] = {g: d.label for g, d in DISPLAY_NAMES.items()}
+#: scenario -> title
+SCENARIO_TITLES: dict[str, str] = {"highway": "Highway", "fast_lanes": "Fast Lanes"}
+#: label suffix of a policy evaluated with the gate-check action mask (``evaluate --mask gate``)
+MASK_SUFFIX = " + gate mask"
+#: report curve key suffix of the same (the table keeps the plain group and an ``action_mask`` column)
+MASK_GROUP_SUFFIX = "+gate_mask"
+
+
+def policy_name(model_config) -> str:
+    """The paper's name of the policy behind a ModelConfig, e.g. "DeepScene-Q" (the arch name if unknown)."""
+    group = group_of(model_config)
+    return DISPLAY_NAMES[group].policy if group in DISPLAY_NAMES else str(model_config.arch)
 
 
 def group_of(model_config) -> str:

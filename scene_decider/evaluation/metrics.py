@@ -19,16 +19,37 @@ collisions                  decisions during which the ego was in a collision
 fast_lane_share [0, 1]      share of decisions the ego spent on a fast lane (Fast Lanes); NaN for a
                             scenario without fast lanes
 duration_s [s]              simulated time covered, decisions x 2 s
+
+Decision quality (what a planner downstream of the decider sees):
+
+sumo_refusals               requests the environment received (not turned into KEEP by an
+                            enforcing gate) that SUMO's own check refused; with the gate in shadow
+                            mode or off this equals refused_lane_changes
+stopped_s [s]               time in decision intervals whose odometer mean speed was below
+                            STOPPED_SPEED (0.5 m/s)
+stopped_at_lane_end_s [s]   the part of stopped_s in which the ego's own lane ended less than
+                            LANE_END_ZONE (25 m) ahead of its front bumper (e.g. waiting at the end
+                            of a fast lane for a gap to the right)
+mask_overrides              decisions where the action mask (scene_decider.safety.action_mask)
+                            replaced the policy's argmax by the best action the gate approves; 0
+                            without a mask
+
+Shares and rates over several episodes (the refused share, lane changes per km) are ratios of
+sums, computed by the report from these counts; the distance driven is mean_speed x duration_s.
 """
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
-from typing import Sequence
 
 from scene_decider.evaluation.protocol import DECISION_PERIOD_S
 
 KEEP = 0
+#: [m/s] an interval whose odometer mean speed is below this counts as stopped
+STOPPED_SPEED = 0.5
+#: [m] stopped "at a lane end": the ego's own lane ends less than this ahead of its front bumper
+LANE_END_ZONE = 25.0
 
 
 def odometer_mean_speed(distance_m: float, duration_s: float) -> float:
@@ -56,7 +77,10 @@ class DecisionRecord:
     executed: bool  # the ego changed lanes during this interval (requested or, for LC2013, by SUMO)
     collision: bool = False  # the ego was in a collision during this interval
     on_fast_lane: bool | None = None  # None where the scenario has no fast lanes
-    gate_rejected: bool = False  # the offline safety gate turned the request into KEEP
+    gate_rejected: bool = False  # the offline safety gate rejected the request (shadow: counted only)
+    sent_to_env: bool = True  # the request reached the environment (False: an enforcing gate made it KEEP)
+    lane_end_ahead: float | None = None  # [m] own lane's end ahead of the ego's front after the interval; None: no end known
+    mask_override: bool = False  # the action mask replaced the policy's argmax
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.speed) or self.speed < 0:
@@ -65,6 +89,10 @@ class DecisionRecord:
             raise ValueError(f"DecisionRecord.requested must be 0, 1 or 2, got {self.requested!r}")
         if self.gate_rejected and self.requested == KEEP:
             raise ValueError("DecisionRecord: gate_rejected needs a lane-change request")
+        if not self.sent_to_env and not self.gate_rejected:
+            raise ValueError("DecisionRecord: only a request the gate rejected can be kept from the environment")
+        if self.lane_end_ahead is not None and not (math.isfinite(self.lane_end_ahead) and self.lane_end_ahead >= 0):
+            raise ValueError(f"DecisionRecord.lane_end_ahead must be None or finite and >= 0, got {self.lane_end_ahead!r}")
 
 
 @dataclass(frozen=True)
@@ -81,6 +109,10 @@ class EpisodeMetrics:
     gate_applied: bool
     collisions: int
     fast_lane_share: float
+    sumo_refusals: int
+    stopped_s: float
+    stopped_at_lane_end_s: float
+    mask_overrides: int
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -108,6 +140,8 @@ def episode_metrics(records: Sequence[DecisionRecord], gate_applied: bool) -> Ep
     rejections = sum(1 for r in records if r.gate_rejected)
     if rejections and not gate_applied:
         raise ValueError("gate rejections recorded although gate_applied is False")
+    stopped = [r for r in records if r.speed < STOPPED_SPEED]
+    at_end = [r for r in stopped if r.lane_end_ahead is not None and r.lane_end_ahead < LANE_END_ZONE]
     return EpisodeMetrics(
         steps=n,
         duration_s=n * DECISION_PERIOD_S,
@@ -119,4 +153,8 @@ def episode_metrics(records: Sequence[DecisionRecord], gate_applied: bool) -> Ep
         gate_applied=gate_applied,
         collisions=sum(1 for r in records if r.collision),
         fast_lane_share=share,
+        sumo_refusals=sum(1 for r in requests if r.sent_to_env and not r.executed),
+        stopped_s=len(stopped) * DECISION_PERIOD_S,
+        stopped_at_lane_end_s=len(at_end) * DECISION_PERIOD_S,
+        mask_overrides=sum(1 for r in records if r.mask_override),
     )

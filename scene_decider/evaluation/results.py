@@ -25,8 +25,15 @@ seed             the scenario's a-priori fixed seed (protocol.scenario_seed)
 episode_steps    decisions the protocol asked for (an episode ends earlier only on a collision)
 gate_mode        offline safety gate: "shadow" (rejections counted, proposals passed on),
                  "enforce" (rejected changes become KEEP) or "off" (not applied)
+action_mask      "gate" (a policy proposing the best action the gate approves,
+                 scene_decider.safety.action_mask) or "none" (the paper's argmax; every other agent)
 + the metrics of scene_decider.evaluation.metrics.METRIC_COLUMNS
 wall_s [s]       wall time of the episode
+
+Tables written before a column existed still load (:data:`LATER_COLUMNS`): ``action_mask`` is
+"none" and ``mask_overrides`` 0 (there was no mask then), ``sumo_refusals`` follows from the other
+counts and the gate mode (refused_lane_changes, minus gate_rejections where the gate enforced),
+and the stop times are NaN: not measured.
 """
 from __future__ import annotations
 
@@ -34,8 +41,8 @@ import json
 import os
 import platform
 import subprocess
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import pandas as pd
 
@@ -43,7 +50,7 @@ from scene_decider.evaluation.metrics import METRIC_COLUMNS
 
 IDENTITY_COLUMNS: tuple[str, ...] = (
     "agent", "group", "agent_kind", "training_run", "policy_path", "training_steps", "training_seed",
-    "scenario", "n_vehicles", "scenario_index", "seed", "episode_steps", "gate_mode",
+    "scenario", "n_vehicles", "scenario_index", "seed", "episode_steps", "gate_mode", "action_mask",
 )
 RESULT_COLUMNS: tuple[str, ...] = IDENTITY_COLUMNS + METRIC_COLUMNS + ("wall_s",)
 ROW_KEY: tuple[str, ...] = ("agent", "training_run", "scenario", "n_vehicles", "scenario_index")
@@ -55,6 +62,35 @@ PARTIAL_FILE = "partial.jsonl"
 
 class ResultsError(ValueError):
     """A results table or manifest is missing or malformed; the message names the file and column."""
+
+
+def _sumo_refusals(df: pd.DataFrame) -> pd.Series:
+    """Requests SUMO refused, from the counts of a table without the column (see the module docstring)."""
+    return df["refused_lane_changes"] - df["gate_rejections"].where(df["gate_mode"] == "enforce", 0)
+
+
+#: columns added after the first tables were committed -> how an older table gets them
+LATER_COLUMNS: dict[str, object] = {
+    "action_mask": lambda df: "none",
+    "mask_overrides": lambda df: 0,
+    "sumo_refusals": _sumo_refusals,
+    "stopped_s": lambda df: float("nan"),
+    "stopped_at_lane_end_s": lambda df: float("nan"),
+}
+
+
+def complete_older_table(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` with every column of :data:`LATER_COLUMNS` it lacks (a copy; ``df`` is not changed)."""
+    missing = [c for c in LATER_COLUMNS if c not in df.columns]
+    if not missing:
+        return df
+    df = df.copy()
+    for col in missing:
+        needs = [c for c in ("refused_lane_changes", "gate_rejections", "gate_mode") if c not in df.columns]
+        if col == "sumo_refusals" and needs:
+            continue  # check_table names the missing base columns
+        df[col] = LATER_COLUMNS[col](df)
+    return df
 
 
 def check_table(df: pd.DataFrame, source: str = "results table") -> pd.DataFrame:
@@ -86,13 +122,14 @@ def read_table(path: str | Path) -> pd.DataFrame:
     for col in ("policy_path", "training_run", "agent", "group"):
         if col in df.columns:
             df[col] = df[col].fillna("").astype(str)
-    return check_table(df, str(path))
+    return check_table(complete_older_table(df), str(path))
 
 
 def write_table(df: pd.DataFrame, path: str | Path) -> Path:
     """Write atomically as CSV (or Parquet when ``path`` ends in .parquet), rows sorted by ROW_KEY."""
     path = Path(path)
-    df = check_table(df[list(RESULT_COLUMNS)], str(path)).sort_values(list(ROW_KEY)).reset_index(drop=True)
+    df = check_table(complete_older_table(df), str(path))
+    df = df[list(RESULT_COLUMNS)].sort_values(list(ROW_KEY)).reset_index(drop=True)
     tmp = path.with_name(path.name + ".tmp")
     if path.suffix == ".parquet":
         df.to_parquet(tmp, index=False)
@@ -118,8 +155,7 @@ def read_partial(directory: str | Path) -> list[dict]:
 
 def append_partial(directory: str | Path, rows: Iterable[dict]) -> None:
     with open(Path(directory) / PARTIAL_FILE, "a") as fh:
-        for row in rows:
-            fh.write(json.dumps(row) + "\n")
+        fh.writelines(json.dumps(row) + "\n" for row in rows)
         fh.flush()
         os.fsync(fh.fileno())
 

@@ -9,7 +9,9 @@ each keeps its environment and loaded policies between tasks). Finished rows are
 
 Per decision:
 
-1. the agent proposes an action for the current Scene (a policy: argmax of its Q-values);
+1. the agent proposes an action for the current Scene (a policy: argmax of its Q-values; with
+   ``mask="gate"``, :func:`scene_decider.safety.action_mask.best_approved_action`: the action with
+   the highest Q-value that the gate approves now, with the same parameters as step 2);
 2. the offline safety gate (:func:`scene_decider.safety.rss.gate_decision`, the check the
    ``safety_gate`` node runs) checks a proposed lane change. ``gate="shadow"`` (default) only counts
    the changes it would reject and passes the proposal on unchanged, so agents are evaluated as in
@@ -28,20 +30,40 @@ import json
 import logging
 import os
 import shlex
-import sys
 import time
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Sequence
 
 import pandas as pd
 
-from scene_decider.evaluation.metrics import DecisionRecord, episode_metrics, odometer_mean_speed
-from scene_decider.evaluation.protocol import DECISION_PERIOD_S, EvaluationProtocol, ScenarioSpec
-from scene_decider.evaluation.results import (RESULT_COLUMNS, RESULTS_FILE, ROW_KEY, git_commit,
-                                              machine_description, package_versions, read_partial,
-                                              append_partial, write_manifest, write_table, PARTIAL_FILE)
+from scene_decider.evaluation.metrics import (
+    DecisionRecord,
+    episode_metrics,
+    odometer_mean_speed,
+)
+from scene_decider.evaluation.protocol import (
+    DECISION_PERIOD_S,
+    EvaluationProtocol,
+    ScenarioSpec,
+)
+from scene_decider.evaluation.results import (
+    MANIFEST_FILE,
+    PARTIAL_FILE,
+    RESULT_COLUMNS,
+    RESULTS_FILE,
+    ROW_KEY,
+    append_partial,
+    complete_older_table,
+    git_commit,
+    machine_description,
+    package_versions,
+    read_partial,
+    read_table,
+    write_manifest,
+    write_table,
+)
 
 log = logging.getLogger(__name__)
 
@@ -59,15 +81,22 @@ class AgentSpec:
     group: str = ""  # report curve; for a policy read from its model config when empty
     label: str = ""  # display name; default from the group
     training_run: str = "-"  # for a policy: its directory name unless given
+    mask: str = "none"  # policy: "gate" (action mask of the gate's checks) or "none" (the paper's argmax)
 
     def __post_init__(self) -> None:
+        from scene_decider.safety.action_mask import MASK_MODES
+
         if self.kind not in ("policy", *RULE_AGENTS):
             raise ValueError(f"agent kind must be 'policy' or one of {sorted(RULE_AGENTS)}, got {self.kind!r}")
         if self.kind == "policy" and not self.path:
             raise ValueError("a policy agent needs a path")
+        if self.mask not in MASK_MODES:
+            raise ValueError(f"mask must be one of {MASK_MODES}, got {self.mask!r}")
+        if self.mask != "none" and self.kind != "policy":
+            raise ValueError(f"the action mask needs Q-values: only policy agents take one, not {self.kind!r}")
 
     @classmethod
-    def parse(cls, text: str) -> "AgentSpec":
+    def parse(cls, text: str) -> AgentSpec:
         """``lc2013`` | ``keep`` | ``random`` | ``PATH`` | ``GROUP=PATH``."""
         text = text.strip()
         if text in RULE_AGENTS:
@@ -81,8 +110,8 @@ class AgentSpec:
 
     @classmethod
     def policy(cls, path: str, group: str | None = None, training_run: str | None = None,
-               label: str | None = None) -> "AgentSpec":
-        return cls("policy", str(path), group or "", label or "", training_run or "-")
+               label: str | None = None, mask: str = "none") -> AgentSpec:
+        return cls("policy", str(path), group or "", label or "", training_run or "-", mask)
 
     @property
     def spec(self) -> str:
@@ -94,8 +123,7 @@ def resolve_agent(agent: AgentSpec) -> tuple[AgentSpec, dict]:
     """Fill group/label/training_run of a policy from its files; returns (spec, training budget)."""
     if agent.kind != "policy":
         return agent, {}
-    from scene_decider.evaluation.groups import group_of
-    from scene_decider.evaluation.report import GROUP_LABELS
+    from scene_decider.evaluation.groups import GROUP_LABELS, MASK_SUFFIX, group_of
     from scene_decider.policy import load
 
     pol = load(agent.path)  # raises PolicyError naming the bad file
@@ -140,8 +168,8 @@ def resolve_agent(agent: AgentSpec) -> tuple[AgentSpec, dict]:
                 "machine": meta.get("machine") or wall_doc.get("host") or "?", "arch": pol.model_config.arch,
                 "tau": tc.get("tau"), "lr": tc.get("lr"), "batch_size": tc.get("batch_size"),
                 "lane_change_penalty": tc.get("lane_change_penalty"), "gamma": tc.get("gamma")}
-    return replace(agent, group=group, label=agent.label or GROUP_LABELS.get(group, group),
-                   training_run=run), training
+    label = agent.label or GROUP_LABELS.get(group, group) + (MASK_SUFFIX if agent.mask == "gate" else "")
+    return replace(agent, group=group, label=label, training_run=run), training
 
 
 # ----------------------------------------------------------------------------------- worker side
@@ -177,6 +205,10 @@ class _PolicyAgent:
     def act(self, scene, info) -> int:
         action, _ = self.policy(scene)
         return int(action)
+
+    def q_values(self, scene):
+        """The policy's Q-values for ``scene`` (KEEP, LEFT, RIGHT)."""
+        return self.policy(scene)[1]
 
 
 def _agent(spec: AgentSpec):
@@ -250,12 +282,30 @@ def _gate(params_path: str | None = None):
     return gate_decision, Proposal, _GATE_PARAMS[params_path]
 
 
+def _decide(agent, scene, info, mask_params, last_change: float | None) -> tuple[int, bool]:
+    """(proposed action, whether the action mask overrode the argmax); ``mask_params`` None: no mask."""
+    if mask_params is None:
+        return int(agent.act(scene, info)), False
+    from scene_decider.safety.action_mask import best_approved_action
+
+    choice = best_approved_action(agent.q_values(scene), scene, scene.stamp, mask_params,
+                                  last_change_stamp=last_change)
+    return int(choice.action), choice.overridden
+
+
+def _lane_end_ahead(scene) -> float | None:
+    """[m] distance from the ego's front to the end of its own lane, None where no end is known."""
+    lane = scene.lane(scene.ego.lane_index)
+    return None if lane is None else lane.distance_to_end
+
+
 def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: int, gate: str = "shadow",
                 env=None, agent=None, gate_params_path: str | None = None) -> dict:
     """One episode of one agent on one scenario; returns the row (identity columns + metrics).
 
     ``env`` (a SceneDecider environment, unwrapped) and ``agent`` (``reset(seed)``, ``act(scene, info)``,
-    ``ego_lane_changes``) default to this process's cached ones for the scenario and ``agent_spec``.
+    ``ego_lane_changes``; ``q_values(scene)`` for ``agent_spec.mask == "gate"``) default to this
+    process's cached ones for the scenario and ``agent_spec``.
     """
     from scene_decider.scene import Action
 
@@ -268,14 +318,15 @@ def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: in
     agent.reset(scenario.seed)
     sumo_drives = agent.ego_lane_changes == "sumo"
     gate_fns = None if (gate == "off" or sumo_drives) else _gate(gate_params_path)
+    mask_params = _gate(gate_params_path)[2] if agent_spec.mask == "gate" else None
     base_lanes = _base_lanes(scenario.scenario)
     options = {"n_vehicles": scenario.n_vehicles, "episode_length": episode_steps,
                "ego_lane_changes": agent.ego_lane_changes}
     scene, info = env.reset(seed=scenario.seed, options=options)
     records = []
-    last_change = None
+    last_change = None  # [s] the gate's last approval (the mask's own choice where no gate runs)
     for _ in range(episode_steps):
-        proposed = int(agent.act(scene, info))
+        proposed, overridden = _decide(agent, scene, info, mask_params, last_change)
         action, rejected = proposed, False
         if gate_fns is not None and proposed != Action.KEEP:
             gate_decision, proposal_cls, params = gate_fns
@@ -287,13 +338,16 @@ def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: in
                 rejected = True
                 if gate == "enforce":
                     action = int(Action.KEEP)
+        elif mask_params is not None and proposed != Action.KEEP:
+            last_change = scene.stamp
         s0 = scene.ego.s
         scene, _, terminated, truncated, info = env.step(action)
         speed = odometer_mean_speed(max(0.0, scene.ego.s - s0), DECISION_PERIOD_S)
         on_fast = None if base_lanes is None else bool(scene.ego.lane_index >= base_lanes)
         records.append(DecisionRecord(speed=speed, requested=proposed, executed=bool(info["executed"]),
                                       collision=bool(info["collision"]), on_fast_lane=on_fast,
-                                      gate_rejected=rejected))
+                                      gate_rejected=rejected, sent_to_env=action == proposed,
+                                      lane_end_ahead=_lane_end_ahead(scene), mask_override=overridden))
         if terminated or truncated:
             break
     m = episode_metrics(records, gate_applied=gate_fns is not None)
@@ -301,7 +355,7 @@ def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: in
             "training_run": agent_spec.training_run, "policy_path": agent_spec.path,
             "scenario": scenario.scenario, "n_vehicles": scenario.n_vehicles, "scenario_index": scenario.index,
             "seed": scenario.seed, "episode_steps": episode_steps, "gate_mode": gate if gate_fns else "off",
-            **m.as_dict(), "wall_s": time.perf_counter() - t0}
+            "action_mask": agent_spec.mask, **m.as_dict(), "wall_s": time.perf_counter() - t0}
 
 
 def _task(args) -> dict:
@@ -316,6 +370,96 @@ def _init_worker(nice: int) -> None:
 
 
 # ----------------------------------------------------------------------------------- driver side
+
+
+def _started_manifest(out: Path, protocol: EvaluationProtocol, gate: str) -> dict | None:
+    """The manifest of an earlier evaluation in ``out`` (None); ValueError if it ran another protocol or gate."""
+    started = json.loads((out / MANIFEST_FILE).read_text()) if (out / MANIFEST_FILE).exists() else None
+    if started and started.get("protocol", {}).get("scenario") is not None:
+        same = (EvaluationProtocol.from_dict(started["protocol"]) == protocol and started.get("gate") == gate)
+        if not same:
+            raise ValueError(f"{out}: holds an evaluation with a different protocol or gate mode; "
+                             "use another --out directory")
+    return started
+
+
+def _done_rows(out: Path, resolved: list[tuple[AgentSpec, dict]], started: dict | None) -> list[dict]:
+    """Rows already computed in ``out`` (partial.jsonl, results.csv), minus those of policies whose weights changed."""
+    done_rows = read_partial(out)
+    if (out / RESULTS_FILE).exists():  # a finished earlier run (partial.jsonl is gone then)
+        done_rows += read_table(out).to_dict("records")
+    done_rows = list({tuple(r[k] for k in ROW_KEY): r for r in done_rows}.values())
+    before = {(a.get("agent"), a.get("training_run")): a for a in (started or {}).get("agents", [])}
+    for s, t in resolved:
+        old = before.get((s.label or s.group, s.training_run), {}).get("training", {}).get("weights_sha256")
+        if old and old != t.get("weights_sha256"):
+            log.warning("%s: weights changed since the last evaluation in %s; its episodes are recomputed",
+                        s.path, out)
+            done_rows = [r for r in done_rows if (r["agent"], r["training_run"]) != (s.label or s.group, s.training_run)]
+    return done_rows
+
+
+def _gate_info(gate: str, params_path: str | None) -> dict | None:
+    """The gate's parameter file and values for the manifest (None with the gate off)."""
+    if gate == "off":
+        return None
+    return {"params_file": params_path or (str(DEFAULT_GATE_PARAMS) if DEFAULT_GATE_PARAMS.is_file()
+                                           else "RssParams defaults"),
+            "params": asdict(gate_params(params_path))}
+
+
+def _new_manifest(protocol, gate, gate_info, resolved, started, done_rows, workers, command) -> dict:
+    manifest = {
+        "kind": "evaluation", "protocol": protocol.to_dict(), "gate": gate, "gate_params": gate_info,
+        "agents": [{**asdict(s), "agent": s.label or s.group, "agent_kind": s.kind, "spec": s.spec, "training": t}
+                   for s, t in resolved],  # + earlier agents whose rows this directory keeps (below)
+        "machine": machine_description(), "workers": workers, "git_commit": git_commit(),
+        "versions": package_versions(),
+        "command": shlex.join(command) if command else "evaluate(...)",
+        "started": (started or {}).get("started", time.strftime("%Y-%m-%dT%H:%M:%S%z")),
+        "wall_s": float((started or {}).get("wall_s", 0.0)),
+    }
+    before = {(a.get("agent"), a.get("training_run")): a for a in (started or {}).get("agents", [])}
+    current = {(a["agent"], a["training_run"]) for a in manifest["agents"]}
+    kept = {(r["agent"], r["training_run"]) for r in done_rows}
+    manifest["agents"] += [a for key, a in before.items() if key not in current and key in kept]
+    return manifest
+
+
+def _run_tasks(tasks: list, out: Path, rows: list[dict], workers: int, nice: int, bar) -> None:
+    """Run the episodes (in ``workers`` spawned processes), appending each row to partial.jsonl and ``rows``."""
+    if workers <= 1:
+        for t in tasks:
+            row = _task(t)
+            append_partial(out, [row])
+            rows.append(row)
+            bar.update()
+        return
+    import multiprocessing as mp
+
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                             initargs=(nice,)) as pool:
+        futures = [pool.submit(_task, t) for t in tasks]
+        for fut in as_completed(futures):
+            row = fut.result()
+            append_partial(out, [row])
+            rows.append(row)
+            bar.update()
+
+
+def _results_frame(rows: list[dict], manifest: dict) -> pd.DataFrame:
+    """The results table of ``rows`` with every column, training steps and seeds from the manifest."""
+    df = complete_older_table(pd.DataFrame(rows))  # rows of partial.jsonl files from older versions
+    for c in RESULT_COLUMNS:
+        if c not in df.columns:
+            df[c] = None
+    budgets = {(a["agent"], a["training_run"]): a.get("training") or {} for a in manifest["agents"]}
+    keys = list(zip(df["agent"], df["training_run"]))
+    df["training_steps"] = [budgets.get(key, {}).get("steps", -1) if k == "policy" else 0
+                            for key, k in zip(keys, df["agent_kind"])]
+    df["training_seed"] = [budgets.get(key, {}).get("seed", -1) if k == "policy" else -1
+                           for key, k in zip(keys, df["agent_kind"])]
+    return df
 
 
 def evaluate(agents: Sequence[AgentSpec], protocol: EvaluationProtocol, out_dir: str | Path, workers: int = 2,
@@ -337,88 +481,26 @@ def evaluate(agents: Sequence[AgentSpec], protocol: EvaluationProtocol, out_dir:
     labels = [(s.label, s.training_run) for s in specs]
     if len(set(labels)) != len(labels):
         raise ValueError(f"two agents share a label and training run: {labels}; give them distinct GROUP= names")
-    started = json.loads((out / "manifest.json").read_text()) if (out / "manifest.json").exists() else None
-    if started and started.get("protocol", {}).get("scenario") is not None:
-        same = (EvaluationProtocol.from_dict(started["protocol"]) == protocol
-                and started.get("gate") == gate)
-        if not same:
-            raise ValueError(f"{out}: holds an evaluation with a different protocol or gate mode; "
-                             "use another --out directory")
-    done_rows = read_partial(out)
-    if (out / RESULTS_FILE).exists():  # a finished earlier run (partial.jsonl is gone then)
-        done_rows += pd.read_csv(out / RESULTS_FILE, keep_default_na=False, na_values=["", "nan", "NaN"]
-                                 ).to_dict("records")
-    done_rows = list({tuple(r[k] for k in ROW_KEY): r for r in done_rows}.values())
-    # rows of a policy whose weights changed since they were computed are stale: recompute them
-    before = {(a.get("agent"), a.get("training_run")): a for a in (started or {}).get("agents", [])}
-    for s, t in resolved:
-        old = before.get((s.label or s.group, s.training_run), {}).get("training", {}).get("weights_sha256")
-        if old and old != t.get("weights_sha256"):
-            log.warning("%s: weights changed since the last evaluation in %s; its episodes are recomputed",
-                        s.path, out)
-            done_rows = [r for r in done_rows if (r["agent"], r["training_run"]) != (s.label or s.group, s.training_run)]
+    started = _started_manifest(out, protocol, gate)
+    done_rows = _done_rows(out, resolved, started)
     done = {tuple(r[k] for k in ROW_KEY) for r in done_rows}
     params_path = None if gate_params_path is None else str(Path(gate_params_path).resolve())
-    gate_info = None
-    if gate != "off":
-        try:
-            gate_info = {"params_file": params_path or (str(DEFAULT_GATE_PARAMS) if DEFAULT_GATE_PARAMS.is_file()
-                                                        else "RssParams defaults"),
-                         "params": asdict(gate_params(params_path))}
-        except ImportError:
-            gate_info = {"params_file": "scene_decider.safety.rss not available: gate not applied"}
     tasks = [(spec, sc, protocol.episode_steps, gate, params_path) for spec in specs for sc in protocol.scenarios()
              if (spec.label or spec.group, spec.training_run, sc.scenario, sc.n_vehicles, sc.index) not in done]
-    manifest = {
-        "kind": "evaluation", "protocol": protocol.to_dict(), "gate": gate, "gate_params": gate_info,
-        "agents": [{**asdict(s), "agent": s.label or s.group, "agent_kind": s.kind, "spec": s.spec, "training": t}
-                   for s, t in resolved],  # + earlier agents whose rows this directory keeps (below)
-        "machine": machine_description(), "workers": workers, "git_commit": git_commit(),
-        "versions": package_versions(),
-        "command": shlex.join(command) if command else "evaluate(...)",
-        "started": (started or {}).get("started", time.strftime("%Y-%m-%dT%H:%M:%S%z")),
-        "wall_s": float((started or {}).get("wall_s", 0.0)),
-    }
-    current = {(a["agent"], a["training_run"]) for a in manifest["agents"]}
-    kept = {(r["agent"], r["training_run"]) for r in done_rows}
-    manifest["agents"] += [a for key, a in before.items() if key not in current and key in kept]
+    manifest = _new_manifest(protocol, gate, _gate_info(gate, params_path), resolved, started, done_rows, workers,
+                             command)
     write_manifest(out, manifest)  # written first, so a resumed run can check its protocol
     t0 = time.perf_counter()
     rows = list(done_rows)
     bar = tqdm(total=len(tasks) + len(done_rows), initial=len(done_rows), disable=not progress, unit="episode",
                desc=f"evaluate {protocol.scenario}", mininterval=2.0)
     try:
-        if workers <= 1:
-            for t in tasks:
-                row = _task(t)
-                append_partial(out, [row])
-                rows.append(row)
-                bar.update()
-        else:
-            import multiprocessing as mp
-
-            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                     initargs=(nice,)) as pool:
-                futures = [pool.submit(_task, t) for t in tasks]
-                for fut in as_completed(futures):
-                    row = fut.result()
-                    append_partial(out, [row])
-                    rows.append(row)
-                    bar.update()
+        _run_tasks(tasks, out, rows, workers, nice, bar)
     finally:
         bar.close()
         manifest["wall_s"] += time.perf_counter() - t0
         write_manifest(out, manifest)
-    df = pd.DataFrame(rows)
-    for c in RESULT_COLUMNS:
-        if c not in df.columns:
-            df[c] = None
-    budgets = {(a["agent"], a["training_run"]): a.get("training") or {} for a in manifest["agents"]}
-    keys = list(zip(df["agent"], df["training_run"]))
-    df["training_steps"] = [budgets.get(key, {}).get("steps", -1) if k == "policy" else 0
-                            for key, k in zip(keys, df["agent_kind"])]
-    df["training_seed"] = [budgets.get(key, {}).get("seed", -1) if k == "policy" else -1
-                           for key, k in zip(keys, df["agent_kind"])]
+    df = _results_frame(rows, manifest)
     write_table(df, out / RESULTS_FILE)
     manifest["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     manifest["episodes"] = len(df)

@@ -1,0 +1,104 @@
+"""The gate-check action mask: the best action the gate approves, KEEP always available."""
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from scene_decider.safety.action_mask import best_approved_action
+from scene_decider.safety.rss import LongitudinalDynamics, Reason, RssParams
+from scene_decider.scene import Action, EgoState, Lane, Scene, Vehicle, VehicleClass
+
+SUMO = LongitudinalDynamics(accel_max=2.6, brake_min=4.5, brake_max=4.5, response_time=0.5)
+PARAMS = RssParams(ego=SUMO, other=SUMO)
+
+
+def scene(*vehicles, ego_lane=1, lanes=None, stamp=50.0, in_progress=False):
+    lanes = lanes if lanes is not None else tuple(Lane(i, True) for i in range(3))
+    return Scene(stamp=stamp, ego=EgoState(s=500.0, lane_index=ego_lane, speed=10.0, desired_speed=10.0,
+                                           lane_change_in_progress=in_progress),
+                 vehicles=tuple(vehicles), lanes=lanes)
+
+
+def car(vid, s, lane, speed=10.0):
+    return Vehicle(vid, VehicleClass.CAR, s, lane, speed, 4.5)
+
+
+def test_free_road_keeps_the_argmax():
+    c = best_approved_action([1.0, 3.0, 2.0], scene(), 50.0, PARAMS)
+    assert (c.action, c.argmax, c.masked, c.overridden) == (Action.LEFT, Action.LEFT, (), False)
+
+
+def test_a_rejected_argmax_falls_to_the_next_best_approved_action():
+    blocked_left = scene(car("l", 501.0, 2))  # beside the ego on the left lane: RSS rejects LEFT
+    c = best_approved_action([1.0, 3.0, 2.0], blocked_left, 50.0, PARAMS)
+    assert (c.action, c.argmax, c.masked, c.overridden) == (Action.RIGHT, Action.LEFT, (Action.LEFT,), True)
+    assert c.reasons[0] in (Reason.UNSAFE_LEADER, Reason.UNSAFE_FOLLOWER)
+
+
+def test_rightmost_lane_without_a_left_gap_keeps():
+    # lane 0: no lane to the right; a car beside on the left
+    c = best_approved_action([0.0, 5.0, 9.0], scene(car("l", 499.0, 1), ego_lane=0), 50.0, PARAMS)
+    assert c.action == Action.KEEP and set(c.masked) == {Action.LEFT, Action.RIGHT}
+    assert dict(zip(c.masked, c.reasons))[Action.RIGHT] == Reason.NO_TARGET_LANE
+
+
+def test_a_lane_that_ends_soon_is_masked_with_the_gate_parameter():
+    lanes = (Lane(0, True), Lane(1, True), Lane(2, True, 0.0, 150.0))  # the left lane ends 150 m ahead
+    q = [0.0, 1.0, -1.0]
+    assert best_approved_action(q, scene(lanes=lanes), 50.0, PARAMS).action == Action.LEFT
+    strict = RssParams(ego=SUMO, other=SUMO, min_distance_to_lane_end=200.0)
+    c = best_approved_action(q, scene(lanes=lanes), 50.0, strict)
+    assert (c.action, c.masked, c.reasons) == (Action.KEEP, (Action.LEFT,), (Reason.LANE_NOT_PASSABLE,))
+
+
+def test_recent_change_masks_both_changes():
+    c = best_approved_action([0.0, 2.0, 1.0], scene(), 50.0, PARAMS, last_change_stamp=49.0)
+    assert c.action == Action.KEEP and c.masked == (Action.LEFT, Action.RIGHT)
+    assert c.reasons == (Reason.CHANGE_IN_PROGRESS, Reason.CHANGE_IN_PROGRESS)
+    assert best_approved_action([0.0, 2.0, 1.0], scene(stamp=52.5), 52.5, PARAMS, last_change_stamp=49.0,
+                                ).action == Action.LEFT
+
+
+def test_ties_go_to_the_lower_index_as_numpy_argmax():
+    assert best_approved_action([1.0, 1.0, 1.0], scene(), 50.0, PARAMS).action == Action.KEEP
+    assert best_approved_action([0.0, 1.0, 1.0], scene(), 50.0, PARAMS).action == Action.LEFT
+
+
+@pytest.mark.parametrize("q", [[1.0, 2.0], [1.0, 2.0, 3.0, 4.0], [math.nan, 0.0, 0.0], [0.0, math.inf, 0.0]])
+def test_bad_q_values_are_refused(q):
+    with pytest.raises(ValueError, match="Q-values"):
+        best_approved_action(q, scene(), 50.0, PARAMS)
+
+
+lane_counts = st.integers(1, 4)
+
+
+@st.composite
+def scenes(draw):
+    n_lanes = draw(lane_counts)
+    ego_lane = draw(st.integers(0, n_lanes - 1))
+    lanes = tuple(Lane(i, draw(st.booleans()), 0.0, draw(st.one_of(st.none(), st.floats(0, 300))))
+                  for i in range(n_lanes))
+    cars = [car(f"v{i}", 500.0 + draw(st.floats(-60, 60)), draw(st.integers(0, n_lanes - 1)),
+                draw(st.floats(0, 15))) for i in range(draw(st.integers(0, 6)))]
+    return scene(*cars, ego_lane=ego_lane, lanes=lanes, in_progress=draw(st.booleans()))
+
+
+@settings(max_examples=300, deadline=None)
+@given(scenes(), st.lists(st.floats(-100, 100), min_size=3, max_size=3),
+       st.one_of(st.none(), st.floats(40.0, 50.0)))
+def test_the_choice_is_the_best_action_the_gate_approves(sc, q, last):
+    from scene_decider.safety.rss import Proposal, gate_decision
+
+    c = best_approved_action(q, sc, 50.0, PARAMS, last_change_stamp=last)
+    # oracle: ask the gate about every action, then take the highest Q among the approved ones
+    approved = [a for a in Action
+                if gate_decision(sc, Proposal(a, sc.stamp), 50.0, PARAMS, last_change_stamp=last).approved]
+    assert Action.KEEP in approved
+    assert c.action in approved and q[c.action] == max(q[a] for a in approved)
+    assert set(c.masked) == set(Action) - set(approved)
+    assert c.argmax == max(Action, key=lambda a: (q[a], -int(a)))
+    assert c.overridden == (c.argmax not in approved)
