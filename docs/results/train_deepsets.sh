@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# DeepSets baseline for docs/results.md: the shipped policies' recipe (scene_decider/policies/train_shipped.sh
+# DeepSets baseline for docs/results.md: the shipped policies' recipe (docs/results/shipped/train_shipped.sh
 # flags: tau 1e-3, gamma 0.99, p_lc 0.05, seed 0, one thread) and the same step count as the shipped policy
 # of that scenario.  Usage: docs/results/train_deepsets.sh deepsets_highway data/highway 3 599400
 #                           docs/results/train_deepsets.sh deepsets_fast_lanes data/fast_lanes 4 <steps>

@@ -1,15 +1,18 @@
 #!/usr/bin/env bash
 # Train (or continue) one shipped policy and copy the result into scene_decider/policies/<name>/.
 #
-#   scene_decider/policies/train_shipped.sh graph_q_highway [MAX_MINUTES]
-#   scene_decider/policies/train_shipped.sh deepscene_q_fast_lanes [MAX_MINUTES]
+#   docs/results/shipped/train_shipped.sh graph_q_highway [MAX_MINUTES]
+#   docs/results/shipped/train_shipped.sh deepscene_q_fast_lanes [MAX_MINUTES]
 #
 # The run lives in runs/<name>/seed-0 (checkpoint.pt, tb/, metrics.json, policy/). Without
 # MAX_MINUTES it trains to the full 1.25M steps. It resumes from runs/<name>/seed-0/checkpoint.pt,
-# or, in a fresh checkout, from the shipped train_checkpoint.pt next to the policy, so running it
-# again without MAX_MINUTES finishes the 1.25M-step job. Run it under nohup for a background job.
+# or, in a fresh checkout, from the trainer checkpoint kept in the repository (not in the installed
+# package) at docs/results/shipped/<name>/train_checkpoint.pt, so running it again without
+# MAX_MINUTES finishes the 1.25M-step job. Run it under nohup for a background job. The installed
+# package gets only what loading the policy needs (policy.json, policy.safetensors) and its
+# training record (train_metrics.json, train_wall.json, MODEL_CARD.md).
 set -euo pipefail
-cd "$(dirname "$0")/../.."
+cd "$(dirname "$0")/../../.."
 name=${1:?usage: train_shipped.sh graph_q_highway|deepscene_q_fast_lanes [MAX_MINUTES]}
 minutes=${2:-}
 case "$name" in
@@ -21,17 +24,18 @@ esac
 common=(--steps 1250000 --seeds 0 --workers 1 --tau 1e-3 --gamma 0.99 --lane-change-penalty 0.05
         --checkpoint-every 10000 --log-every 2000)
 ship=scene_decider/policies/$name
+keep=docs/results/shipped/$name  # the trainer checkpoint, outside the installed package
 run=runs/$name/seed-0
-mkdir -p "$run" "$ship"
-if [[ ! -f $run/checkpoint.pt && -f $ship/train_checkpoint.pt ]]; then
-  cp "$ship/train_checkpoint.pt" "$run/checkpoint.pt"
+mkdir -p "$run" "$ship" "$keep"
+if [[ ! -f $run/checkpoint.pt && -f $keep/train_checkpoint.pt ]]; then
+  cp "$keep/train_checkpoint.pt" "$run/checkpoint.pt"
 fi
 export GLIBC_TUNABLES=glibc.malloc.mmap_threshold=33554432:glibc.malloc.trim_threshold=4294967296
 start=$(date +%s)
 .venv/bin/scene-decider train "${args[@]}" "${common[@]}" --out "runs/$name" ${minutes:+--max-minutes "$minutes"}
 end=$(date +%s)
 cp "$run/policy/policy.json" "$run/policy/policy.safetensors" "$ship/"
-cp "$run/checkpoint.pt" "$ship/train_checkpoint.pt"
+cp "$run/checkpoint.pt" "$keep/train_checkpoint.pt"
 cp "$run/metrics.json" "$ship/train_metrics.json"
 echo "{\"wall_s\": $((end - start)), \"finished\": \"$(date -Is)\", \"host\": \"$(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)\"}" > "$ship/train_wall.json"
 echo "shipped $ship"

@@ -1,6 +1,6 @@
 """Write MODEL_CARD.md of a shipped policy from its training record (run by train_shipped.sh's user).
 
-    .venv/bin/python scene_decider/policies/make_model_card.py graph_q_highway
+    .venv/bin/python docs/results/shipped/make_model_card.py graph_q_highway
 
 Reads policy.json, train_metrics.json, train_wall.json (written by train_shipped.sh) and the dataset
 manifest; keeps an existing evaluation section (between the EVALUATION markers) untouched.
@@ -11,24 +11,31 @@ import json
 import sys
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-REPO = HERE.parent.parent
-TITLES = {"graph_q_highway": ("Graph-Q (Highway)", "GCN, all-close-vehicle edges, DeepSet-Q vehicle features (dr, dv, dl)"),
-          "deepscene_q_fast_lanes": ("DeepScene-Q (Fast Lanes)", "Deep Scene-Sets, shared last encoder layer, vehicles + lanes")}
+REPO = Path(__file__).resolve().parents[3]
+SHIPPED = REPO / "scene_decider" / "policies"  # the installed policies
+TOOLS = "docs/results/shipped"  # this script, train_shipped.sh and the trainer checkpoints
 EVAL_START, EVAL_END = "<!-- EVALUATION START -->", "<!-- EVALUATION END -->"
 EVAL_PLACEHOLDER = ("_To be filled by the evaluation (scene_decider/evaluation): mean agent speed vs. number of "
                     "vehicles against the rule-based LC2013 controller on the fixed-seed protocol._")
 
 
 def main(name: str) -> int:
-    d = HERE / name
+    from scene_decider.evaluation.groups import DISPLAY_NAMES, SCENARIO_TITLES, group_of
+    from scene_decider.features import VEHICLE_FEATURES
+    from scene_decider.policy import load, ranges_markdown
+
+    d = SHIPPED / name
     pol = json.loads((d / "policy.json").read_text())
     met = json.loads((d / "train_metrics.json").read_text())
     wall = json.loads((d / "train_wall.json").read_text())
     tc = met["config"]
     ds_path = pol["metadata"].get("dataset_path")
     man = json.loads((REPO / ds_path / "manifest.json").read_text()) if ds_path and (REPO / ds_path / "manifest.json").exists() else {}
-    title, what = TITLES[name]
+    group = group_of(load(d).model_config)
+    scenario = man.get("scenario") or Path(ds_path or "?").name
+    title = f"{DISPLAY_NAMES[group].policy} ({SCENARIO_TITLES.get(scenario, scenario)})"
+    nf = pol["model"]["vehicle_features"]
+    what = f"{DISPLAY_NAMES[group].description}, vehicle features ({', '.join(VEHICLE_FEATURES[:nf])})"
     old = (d / "MODEL_CARD.md").read_text() if (d / "MODEL_CARD.md").exists() else ""
     evaluation = old[old.index(EVAL_START) + len(EVAL_START):old.index(EVAL_END)].strip() if EVAL_START in old else EVAL_PLACEHOLDER
     m = tc["model"]
@@ -36,12 +43,12 @@ def main(name: str) -> int:
     cmd = json.loads(cmd_file.read_text())["argv"] if cmd_file.exists() else ["(see train_shipped.sh)"]
     cmd = ["scene-decider"] + cmd[1:] if cmd and cmd[0].endswith("scene-decider") else cmd
     stopped = met.get("stopped_by_time_limit")
-    from scene_decider.policy import load, ranges_markdown
     ranges_section = ranges_markdown(load(d))
     card = f"""# {title}
 
 {what}. Files: `policy.json` + `policy.safetensors` (load with `scene_decider.policy.load`),
-`train_checkpoint.pt` (trainer checkpoint to continue training), `train_metrics.json`, `train_wall.json`.
+`train_metrics.json`, `train_wall.json`; the trainer checkpoint to continue training is kept in the
+repository, not in the installed package: `{TOOLS}/{name}/train_checkpoint.pt`.
 
 ## Data
 - dataset `{ds_path}`: scenario `{man.get('scenario')}`, {sum(s['transitions'] for s in man.get('shards', {}).values()) if man else '?'} transitions,
@@ -61,10 +68,10 @@ def main(name: str) -> int:
   final loss {met['final_loss']:.4f}, final mean Q {met['final_mean_q']:.2f}.
 - wall time {wall['wall_s'] / 60:.1f} min ({met['steps_per_s']:.0f} steps/s) on {wall['host']}, 1 thread, while other jobs
   (dataset collection, a second training, tests) shared the 2 cores; finished {wall['finished']}.
-- command: `scene_decider/policies/train_shipped.sh {name} {cmd[cmd.index('--max-minutes') + 1] if '--max-minutes' in cmd else ''}`, which ran
+- command: `{TOOLS}/train_shipped.sh {name} {cmd[cmd.index('--max-minutes') + 1] if '--max-minutes' in cmd else ''}`, which ran
   `{' '.join(cmd)}`. To finish the 1.25M steps, run it again without a time limit:
-  `nohup nice scene_decider/policies/train_shipped.sh {name} &` — it resumes from
-  `train_checkpoint.pt` (bit-identical continuation) and re-ships the result.
+  `nohup nice {TOOLS}/train_shipped.sh {name} &` — it resumes from
+  `{TOOLS}/{name}/train_checkpoint.pt` (bit-identical continuation) and re-ships the result.
 
 {ranges_section}
 ## Evaluation against the rule-based controller
