@@ -17,6 +17,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "experiment": ("scene_decider.evaluation.experiment", "architectures x seeds x hyperparameters on Ray"),
     "report": ("scene_decider.evaluation.report", "turn result tables into docs/results.md and plots"),
     "export-onnx": ("scene_decider.export", "export a saved policy to ONNX and check it against PyTorch"),
+    "dataset-from-bag": ("scene_decider.recorded_dataset", "turn recorded rosbag2 bags into an offline dataset"),
 }
 
 

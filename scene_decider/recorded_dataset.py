@@ -1,0 +1,469 @@
+"""``scene-decider dataset-from-bag``: recorded rosbag2 bags -> the offline dataset ``scene-decider train`` reads.
+
+    scene-decider dataset-from-bag bags/run1 bags/run2 --out data/recorded
+    scene-decider dataset-from-bag bags/drive --out data/drive --sync-policy latest_map \\
+        --topic vehicles=/perception/objects --command-topic /safety_gate/output/command
+
+The paper learns offline from recorded driving; this turns bags of our four input topics
+(VehicleArray, LaneArray, TrafficSignArray, EgoState: the ego's odometry is its EgoState) into the
+format of :mod:`scene_decider.dataset`, so what a car recorded trains a policy like SUMO data does.
+
+Per bag (one bag = one episode, split where the recording has a gap longer than ``--max-gap``):
+
+* **scenes**: the four topics are matched by :class:`scene_decider.nodes.sync.SceneSynchronizer`
+  (``--sync-policy exact`` or ``latest_map``, as in the nodes), converted and validated by
+  :func:`scene_decider.nodes.convert.scene_from_messages`; malformed scenes are skipped and counted.
+* **decision stamps**: the first scene, then each first scene at least ``--decision-period`` (2 s,
+  the paper's) after the previous decision (tolerance ``--sync-tolerance``).
+  States are :func:`scene_decider.features.scene_features` of the scenes at the decision stamps.
+* **action** of decision k: the recorded command (``LaneChangeCommand.action`` of the command
+  stamped with the scene's stamp, on ``--command-topic``; by default the one LaneChangeCommand
+  topic of the bag or ``/safety_gate/output/command``); without one (``--action-source lane``, or no
+  command for that decision) the ego's own lane change: the direction of the first change of
+  ``EgoState.lane_index`` (or of a newly started ``lane_change_in_progress``) in (t_k, t_k+1].
+  ``executed``: a lane change in the commanded direction was observed in that period.
+* **reward**: the paper's speed reward ``1 - |v - v_des| / v_des`` of the ego's speed and desired
+  speed at t_k+1 (the trainer subtracts the lane-change penalty, as for SUMO data).
+* **terminal**: a bag's end is a time limit, not a terminal state (``terminal`` False, the SUMO
+  data's convention); ``--bag-end terminal`` marks the last transition of every bag terminal.
+
+Bags are rosbag2 directories (``metadata.yaml`` + MCAP or SQLite files: what ``bag_record`` and
+``ros2 bag record`` write), read with ``rosbags`` and the message definitions stored in the bag
+(the installed ``scene_decider_msgs`` definitions for bags that store none). No rclpy.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from scene_decider.dataset import FORMAT_VERSION, Episode, write_manifest, write_shard
+from scene_decider.features import (LANE_FEATURES, STATIC_FEATURES, VEHICLE_FEATURES, FeatureConfig, FeatureRanges,
+                                    scene_features)
+from scene_decider.scene import Action, Scene, SceneValidationError
+
+PKG = "scene_decider_msgs"
+INPUT_TYPES = {"vehicles": f"{PKG}/msg/VehicleArray", "lanes": f"{PKG}/msg/LaneArray",
+               "signs": f"{PKG}/msg/TrafficSignArray", "ego": f"{PKG}/msg/EgoState"}
+COMMAND_TYPE = f"{PKG}/msg/LaneChangeCommand"
+DEFAULT_COMMAND_TOPIC = "/safety_gate/output/command"
+ACTION_SOURCES = ("auto", "command", "lane")
+BAG_ENDS = ("truncated", "terminal")
+EPISODES_PER_SHARD = 10
+
+
+class BagError(ValueError):
+    """A bag cannot be converted (missing topics, unreadable, too short); the message names the bag."""
+
+
+@dataclass(frozen=True)
+class BagConversionConfig:
+    """How bags become transitions (every field is a command-line option)."""
+
+    decision_period: float = 2.0  # [s] time between decisions (the paper: 2 s)
+    sync_policy: str = "exact"  # scene_decider.nodes.sync.POLICIES
+    sync_tolerance: float = 0.01  # [s] stamp tolerance of one scene (and of a decision stamp)
+    map_max_age: float = 1.0  # [s] latest_map: oldest lanes/signs message accepted
+    action_source: str = "auto"  # auto: the command where recorded, else the lane change
+    command_topic: str = ""  # empty: the bag's only LaneChangeCommand topic, or DEFAULT_COMMAND_TOPIC
+    topics: tuple[tuple[str, str], ...] = ()  # (role, topic) overrides, role in INPUT_TYPES
+    bag_end: str = "truncated"  # truncated (not terminal) or terminal
+    max_gap: float = 3.0  # [s] longer gaps between decision scenes split a bag into episodes
+    frame_id: str = ""  # road frame every message must carry; empty: any (all four equal)
+    feature_config: FeatureConfig = field(default_factory=FeatureConfig)
+
+    def __post_init__(self) -> None:
+        from scene_decider.nodes.sync import POLICIES
+
+        if not (self.decision_period > 0 and math.isfinite(self.decision_period)):
+            raise ValueError(f"decision_period must be > 0 s, got {self.decision_period}")
+        if self.sync_policy not in POLICIES:
+            raise ValueError(f"sync_policy must be one of {POLICIES}, got {self.sync_policy!r}")
+        if not 0 <= self.sync_tolerance < self.decision_period / 2:
+            raise ValueError(f"sync_tolerance must be in [0, decision_period / 2), got {self.sync_tolerance}")
+        if not self.map_max_age > 0:
+            raise ValueError(f"map_max_age must be > 0 s, got {self.map_max_age}")
+        if self.action_source not in ACTION_SOURCES:
+            raise ValueError(f"action_source must be one of {ACTION_SOURCES}, got {self.action_source!r}")
+        if self.bag_end not in BAG_ENDS:
+            raise ValueError(f"bag_end must be one of {BAG_ENDS}, got {self.bag_end!r}")
+        if not self.max_gap > self.decision_period:
+            raise ValueError(f"max_gap must exceed decision_period, got {self.max_gap}")
+        for role, _ in self.topics:
+            if role not in INPUT_TYPES:
+                raise ValueError(f"--topic {role}=...: role must be one of {sorted(INPUT_TYPES)}")
+
+
+# ------------------------------------------------------------------------------ reading bags
+
+def _open_reader(path: Path):
+    from rosbags.rosbag2 import Reader
+
+    if path.is_file() and (path.parent / "metadata.yaml").exists():
+        path = path.parent
+    if not (path / "metadata.yaml").exists():
+        raise BagError(f"{path}: not a rosbag2 bag directory (no metadata.yaml)")
+    try:
+        reader = Reader(path)
+        reader.open()
+    except Exception as exc:  # rosbags raises its own ReaderError and OSErrors
+        raise BagError(f"{path}: cannot open bag: {exc}") from exc
+    return reader
+
+
+def _typestore(connections) -> object:
+    """A Jazzy typestore with the bag's own message definitions (installed ones as a fallback)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types = {}
+    for c in connections:
+        if c.msgtype in store.types or c.msgtype in types:
+            continue
+        text = getattr(c.msgdef, "data", "") if c.msgdef is not None else ""
+        if text:
+            types.update(get_types_from_msg(text, c.msgtype))
+        elif c.msgtype.startswith(PKG + "/"):
+            types.update(_installed_types())
+    store.register(types)
+    return store
+
+
+def _installed_types() -> dict:
+    """Every installed scene_decider_msgs definition, for bags that store no message definitions."""
+    from rosbags.typesys import get_types_from_msg
+
+    types = {}
+    for share in (Path(sys.prefix) / "share" / PKG / "msg",):
+        for f in sorted(share.glob("*.msg")):
+            types.update(get_types_from_msg(f.read_text(), f"{PKG}/msg/{f.stem}"))
+    return types
+
+
+def choose_topics(path: Path, available: dict[str, str], config: BagConversionConfig) -> tuple[dict[str, str], str]:
+    """(role -> topic of the four inputs, command topic or '') of a bag whose topics are ``available``."""
+    overrides = dict(config.topics)
+    roles: dict[str, str] = {}
+    problems = []
+    for role, msgtype in INPUT_TYPES.items():
+        if role in overrides:
+            topic = overrides[role]
+            if available.get(topic) != msgtype:
+                problems.append(f"{role}: topic {topic} is {'absent' if topic not in available else available[topic]}, "
+                                f"need {msgtype}")
+            roles[role] = topic
+            continue
+        cands = sorted(t for t, ty in available.items() if ty == msgtype)
+        if len(cands) == 1:
+            roles[role] = cands[0]
+        elif not cands:
+            problems.append(f"{role}: no {msgtype} topic")
+        else:
+            problems.append(f"{role}: several {msgtype} topics {cands}, choose one with --topic {role}=TOPIC")
+    if problems:
+        listing = ", ".join(f"{t} ({ty})" for t, ty in sorted(available.items())) or "none"
+        raise BagError(f"{path}: cannot convert: {'; '.join(problems)}. The bag holds: {listing}")
+    command = ""
+    if config.action_source != "lane":
+        cmds = sorted(t for t, ty in available.items() if ty == COMMAND_TYPE)
+        if config.command_topic:
+            if available.get(config.command_topic) != COMMAND_TYPE:
+                raise BagError(f"{path}: --command-topic {config.command_topic} is not a {COMMAND_TYPE} topic "
+                               f"of the bag (its LaneChangeCommand topics: {cmds or 'none'})")
+            command = config.command_topic
+        elif DEFAULT_COMMAND_TOPIC in cmds:
+            command = DEFAULT_COMMAND_TOPIC
+        elif len(cmds) == 1:
+            command = cmds[0]
+        elif cmds:
+            raise BagError(f"{path}: several LaneChangeCommand topics {cmds}: choose one with --command-topic "
+                           f"or use --action-source lane")
+        if config.action_source == "command" and not command:
+            raise BagError(f"{path}: --action-source command but the bag has no {COMMAND_TYPE} topic")
+    return roles, command
+
+
+@dataclass
+class BagContents:
+    """What one bag holds for the conversion, in stamp order."""
+
+    scenes: list[Scene]  # complete, valid scenes (set stamp order)
+    egos: list[tuple[int, int, bool, int]]  # every ego message: (stamp ns, lane, lc in progress, lc direction)
+    commands: dict[int, int]  # scene stamp ns -> commanded action (first command received for it)
+    counts: dict[str, int]
+
+
+def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig()) -> BagContents:
+    """Synchronize, convert and validate the scenes of one bag; collect ego messages and commands."""
+    from scene_decider.nodes.convert import scene_from_messages, stamp_to_ns
+    from scene_decider.nodes.sync import SceneSynchronizer
+
+    path = Path(path)
+    reader = _open_reader(path)
+    try:
+        available = {c.topic: c.msgtype for c in reader.connections}
+        roles, command_topic = choose_topics(path, available, config)
+        by_topic = {topic: role for role, topic in roles.items()}
+        wanted = [c for c in reader.connections if c.topic in by_topic or c.topic == command_topic]
+        store = _typestore(wanted)
+        sync = SceneSynchronizer(tolerance_ns=int(round(config.sync_tolerance * 1e9)), queue_size=16,
+                                 policy=config.sync_policy, map_max_age_ns=int(round(config.map_max_age * 1e9)))
+        scenes, egos, commands = [], [], {}
+        counts = {"messages": 0, "scenes": 0, "invalid_scenes": 0, "reordered_scenes": 0, "commands": 0}
+        last_stamp = None
+        for conn, log_ns, raw in reader.messages(connections=wanted):
+            try:
+                msg = store.deserialize_cdr(raw, conn.msgtype)
+            except Exception as exc:
+                raise BagError(f"{path}: cannot decode a {conn.msgtype} message on {conn.topic} at log time "
+                               f"{log_ns} ns: {exc}") from exc
+            counts["messages"] += 1
+            if conn.topic == command_topic:
+                counts["commands"] += 1
+                commands.setdefault(stamp_to_ns(msg.header.stamp), int(msg.action))
+                continue
+            role = by_topic[conn.topic]
+            if role == "ego":
+                egos.append((stamp_to_ns(msg.header.stamp), int(msg.lane_index), bool(msg.lane_change_in_progress),
+                             int(msg.lane_change_direction)))
+            matched = sync.add(role, msg, log_ns)
+            if matched is None:
+                continue
+            if matched.reordered or (last_stamp is not None and matched.stamp_ns <= last_stamp):
+                counts["reordered_scenes"] += 1
+                continue
+            try:
+                scene = scene_from_messages(*matched.messages, frame_id=config.frame_id or None)
+            except SceneValidationError:
+                counts["invalid_scenes"] += 1
+                continue
+            last_stamp = matched.stamp_ns
+            scenes.append(scene)
+            counts["scenes"] += 1
+    finally:
+        reader.close()
+    egos.sort()
+    return BagContents(scenes, egos, commands, counts)
+
+
+# ------------------------------------------------------------------------------ transitions
+
+def _ns(t: float) -> int:
+    from scene_decider.nodes.convert import seconds_to_ns
+    return seconds_to_ns(t)
+
+
+def decision_segments(scenes: Sequence[Scene], config: BagConversionConfig) -> list[list[Scene]]:
+    """The decision scenes of a bag, split into episodes at gaps longer than ``max_gap``."""
+    period, tol = _ns(config.decision_period), _ns(config.sync_tolerance)
+    gap = _ns(config.max_gap)
+    segments: list[list[Scene]] = []
+    last = None
+    for scene in scenes:
+        t = _ns(scene.stamp)
+        if last is not None and t - last < period - tol:
+            continue
+        if last is None or t - last > gap:
+            segments.append([])
+        segments[-1].append(scene)
+        last = t
+    return [s for s in segments if len(s) >= 2]
+
+
+def lane_change_between(egos: Sequence[tuple[int, int, bool, int]], t0: int, t1: int, lane0: int,
+                        in_progress0: tuple[bool, int]) -> int:
+    """Direction (+1 left, -1 right, 0 none) of the ego's first lane change in (t0, t1]."""
+    import bisect
+
+    i = bisect.bisect_right(egos, (t0, 2 ** 31, True, 2))
+    while i < len(egos) and egos[i][0] <= t1:
+        _, lane, in_progress, direction = egos[i]
+        if lane != lane0:
+            return 1 if lane > lane0 else -1
+        if in_progress and direction != 0 and in_progress0 != (True, direction):
+            return direction
+        i += 1
+    return 0
+
+
+_DIRECTION_ACTION = {0: int(Action.KEEP), 1: int(Action.LEFT), -1: int(Action.RIGHT)}
+_ACTION_DIRECTION = {v: k for k, v in _DIRECTION_ACTION.items()}
+
+
+def episode_from_scenes(segment: Sequence[Scene], contents: BagContents, config: BagConversionConfig,
+                        episode: int, terminal: bool, counts: dict) -> Episode:
+    """One episode: states at the decision scenes, recorded actions, speed rewards."""
+    tol = _ns(config.sync_tolerance)
+    stamps = sorted(contents.commands)
+    states = [scene_features(s, config.feature_config) for s in segment]
+    actions, rewards, executed = [], [], []
+    for s0, s1 in zip(segment[:-1], segment[1:]):
+        t0, t1 = _ns(s0.stamp), _ns(s1.stamp)
+        ego0 = s0.ego
+        direction = lane_change_between(contents.egos, t0, t1, ego0.lane_index,
+                                        (ego0.lane_change_in_progress, ego0.lane_change_direction))
+        commanded = None
+        if config.action_source != "lane" and stamps:
+            import bisect
+            j = bisect.bisect_left(stamps, t0 - tol)
+            if j < len(stamps) and stamps[j] <= t0 + tol:
+                commanded = contents.commands[stamps[j]]
+        if commanded is None:
+            if config.action_source == "command":
+                raise BagError(f"no recorded command for the decision at {s0.stamp:.3f} s "
+                               f"(--action-source command)")
+            action = _DIRECTION_ACTION[direction]
+            counts["actions_from_lane"] += 1
+        else:
+            action = commanded
+            counts["actions_from_command"] += 1
+        actions.append(action)
+        executed.append(action != Action.KEEP and direction == _ACTION_DIRECTION[action])
+        v, v_des = s1.ego.speed, s1.ego.desired_speed
+        rewards.append(1.0 - abs(v - v_des) / v_des)
+    return Episode(episode, states, actions, rewards, executed, terminated=terminal)
+
+
+def episodes_from_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig(),
+                      first_episode: int = 0) -> tuple[list[Episode], dict]:
+    """All episodes of one bag and its summary (counts of scenes, decisions, action sources)."""
+    contents = read_bag(path, config)
+    segments = decision_segments(contents.scenes, config)
+    if not segments:
+        raise BagError(f"{path}: fewer than two decisions ({contents.counts['scenes']} complete scenes, "
+                       f"{contents.counts['invalid_scenes']} invalid, decision period {config.decision_period} s): "
+                       f"nothing to learn from")
+    counts = dict(contents.counts, actions_from_command=0, actions_from_lane=0)
+    episodes = []
+    for k, seg in enumerate(segments):
+        last = k == len(segments) - 1
+        try:
+            ep = episode_from_scenes(seg, contents, config, first_episode + k,
+                                     terminal=last and config.bag_end == "terminal", counts=counts)
+        except BagError as exc:
+            raise BagError(f"{path}: {exc}") from exc
+        episodes.append(ep)
+    summary = {"bag": str(path), "episodes": [ep.episode for ep in episodes],
+               "transitions": sum(len(ep.actions) for ep in episodes), **counts}
+    return episodes, summary
+
+
+# ------------------------------------------------------------------------------ the dataset
+
+def convert_bags(bags: Sequence[str | Path], out: str | Path, config: BagConversionConfig = BagConversionConfig(),
+                 progress: bool = True) -> dict:
+    """Convert ``bags`` into a dataset directory ``out`` (must be empty or absent); returns the manifest."""
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise BagError(f"{out}: output directory exists and is not empty")
+    t_start = time.perf_counter()
+    episodes: list[Episode] = []
+    summaries = []
+    for i, bag in enumerate(bags):
+        eps, summary = episodes_from_bag(bag, config, first_episode=len(episodes))
+        episodes.extend(eps)
+        summaries.append(summary)
+        if progress:
+            print(f"[{i + 1}/{len(bags)}] {bag}: {summary['transitions']} transitions in {len(eps)} episode(s) "
+                  f"({summary['scenes']} scenes, {summary['invalid_scenes']} invalid, "
+                  f"{summary['actions_from_command']} actions from commands, {summary['actions_from_lane']} "
+                  f"from lane changes)", flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    shards = {}
+    for k in range(0, len(episodes), EPISODES_PER_SHARD):
+        part = episodes[k:k + EPISODES_PER_SHARD]
+        name = f"shard-{k // EPISODES_PER_SHARD:05d}.npz"
+        write_shard(out / name, part)
+        shards[name] = {"episodes": [ep.episode for ep in part],
+                        "transitions": sum(len(ep.actions) for ep in part)}
+    states = [f for ep in episodes for f in ep.states]
+    ranges = FeatureRanges.of_arrays(np.concatenate([f.vehicles for f in states]),
+                                     np.concatenate([f.lanes for f in states]),
+                                     np.stack([f.static for f in states]), source=f"dataset {out}")
+    actions = np.array([a for ep in episodes for a in ep.actions], np.int64)
+    cfg = dataclasses.asdict(config)
+    cfg["topics"] = dict(config.topics)
+    manifest = {
+        "format_version": FORMAT_VERSION, "scenario": "recorded", "agent": "recorded",
+        "complete": True, "source": "scene-decider dataset-from-bag", "conversion": cfg,
+        "feature_config": dataclasses.asdict(config.feature_config),
+        "feature_names": {"vehicle": list(VEHICLE_FEATURES), "lane": list(LANE_FEATURES),
+                          "static": list(STATIC_FEATURES)},
+        "feature_ranges": ranges.to_dict(), "bags": summaries, "shards": shards,
+        "totals": {"episodes": len(episodes), "transitions": int(len(actions)), "states": len(states),
+                   "actions": [int(np.count_nonzero(actions == a)) for a in range(3)],
+                   "executed": int(sum(sum(ep.executed) for ep in episodes))},
+        "wall_s": round(time.perf_counter() - t_start, 3),
+    }
+    write_manifest(out, manifest)
+    return manifest
+
+
+def _topic_override(text: str) -> tuple[str, str]:
+    role, sep, topic = text.partition("=")
+    if not sep or role not in INPUT_TYPES or not topic.startswith("/"):
+        raise argparse.ArgumentTypeError(f"expected ROLE=/topic with ROLE in {sorted(INPUT_TYPES)}, got {text!r}")
+    return role, topic
+
+
+def _parser() -> argparse.ArgumentParser:
+    d = BagConversionConfig()
+    p = argparse.ArgumentParser(prog="scene-decider dataset-from-bag", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("bags", nargs="+", help="rosbag2 bag directories (bag_record / ros2 bag record output)")
+    p.add_argument("--out", required=True, help="dataset directory to write (absent or empty)")
+    p.add_argument("--decision-period", type=float, default=d.decision_period, help="[s] time between decisions")
+    p.add_argument("--sync-policy", default=d.sync_policy, choices=("exact", "latest_map"),
+                   help="how the four topics form a scene (as the nodes' sync_policy)")
+    p.add_argument("--sync-tolerance", type=float, default=d.sync_tolerance, help="[s] stamp tolerance")
+    p.add_argument("--map-max-age", type=float, default=d.map_max_age, help="[s] latest_map: oldest map message")
+    p.add_argument("--action-source", default=d.action_source, choices=ACTION_SOURCES,
+                   help="recorded command, the ego's lane change, or auto (command where recorded)")
+    p.add_argument("--command-topic", default="", help=f"LaneChangeCommand topic (default: the bag's only one, "
+                                                       f"or {DEFAULT_COMMAND_TOPIC})")
+    p.add_argument("--topic", action="append", type=_topic_override, default=[], metavar="ROLE=TOPIC",
+                   help="input topic of a role (vehicles, lanes, signs, ego) when the bag has several of its type")
+    p.add_argument("--bag-end", default=d.bag_end, choices=BAG_ENDS, help="what the end of a bag is")
+    p.add_argument("--max-gap", type=float, default=d.max_gap, help="[s] a longer gap starts a new episode")
+    p.add_argument("--frame-id", default="", help="required road frame of every message (empty: any)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    ns = _parser().parse_args(argv)
+    try:
+        config = BagConversionConfig(decision_period=ns.decision_period, sync_policy=ns.sync_policy,
+                                     sync_tolerance=ns.sync_tolerance, map_max_age=ns.map_max_age,
+                                     action_source=ns.action_source, command_topic=ns.command_topic,
+                                     topics=tuple(ns.topic), bag_end=ns.bag_end, max_gap=ns.max_gap,
+                                     frame_id=ns.frame_id)
+        manifest = convert_bags(ns.bags, ns.out, config, progress=not ns.quiet)
+    except (BagError, ValueError) as exc:
+        print(f"scene-decider dataset-from-bag: error: {exc}", file=sys.stderr)
+        return 2
+    t = manifest["totals"]
+    print(f"wrote {ns.out}: {t['transitions']} transitions, {t['episodes']} episodes, actions keep/left/right "
+          f"{t['actions']} ({manifest['wall_s']} s)")
+    return 0
+
+
+def iter_bag_messages(path: str | Path, topics: Sequence[str] = ()) -> Iterator[tuple[str, str, int, object]]:
+    """(topic, type, log time ns, decoded message) of a bag, in log-time order (all topics when empty)."""
+    path = Path(path)
+    reader = _open_reader(path)
+    try:
+        conns = [c for c in reader.connections if not topics or c.topic in topics]
+        store = _typestore(conns)
+        for conn, log_ns, raw in reader.messages(connections=conns):
+            yield conn.topic, conn.msgtype, log_ns, store.deserialize_cdr(raw, conn.msgtype)
+    finally:
+        reader.close()

@@ -1,0 +1,236 @@
+"""`scene-decider dataset-from-bag`: a recorded SUMO run converts to the dataset `collect` writes.
+
+The bags are written the way bag_record stores what the bridge publishes (rosbag2 + MCAP, CDR bytes,
+the message definitions in the bag): the four input messages of every decision scene, stamped with
+the simulation time, and the data-collection agent's command for each scene. The reference is the
+dataset `scene-decider collect` writes for the same seeds.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from scene_decider.dataset import load_dataset
+from scene_decider.recorded_dataset import (BagConversionConfig, BagError, convert_bags, episodes_from_bag,
+                                            lane_change_between, main)
+
+pytestmark = pytest.mark.filterwarnings("ignore:a second SumoSimulation takes over libsumo")
+TOPICS = {"vehicles": "/sumo_bridge/output/vehicles", "lanes": "/sumo_bridge/output/lanes",
+          "signs": "/sumo_bridge/output/signs", "ego": "/sumo_bridge/output/ego"}
+TYPES = {"vehicles": "VehicleArray", "lanes": "LaneArray", "signs": "TrafficSignArray", "ego": "EgoState"}
+COMMAND = "/safety_gate/output/command"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _cache(sumo_cache):
+    """Generated SUMO networks go to a per-module temporary cache (conftest.sumo_cache)."""
+
+
+class BagRecorder:
+    """Writes scenes and commands into a rosbag2 MCAP bag as the recorder stores them (CDR bytes)."""
+
+    def __init__(self, path: Path, topics=TOPICS, command: str | None = COMMAND, storage: str = "mcap") -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.typesys import Stores, get_typestore
+
+        from scene_decider.recorded_dataset import _installed_types
+
+        self.store = get_typestore(Stores.ROS2_JAZZY)
+        self.store.register(_installed_types())
+        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+        self.writer = Writer(path, version=8, storage_plugin=plugin)
+        self.writer.open()
+        self.conns = {role: self.writer.add_connection(t, f"scene_decider_msgs/msg/{TYPES[role]}", typestore=self.store)
+                      for role, t in topics.items()}
+        if command:
+            self.conns["command"] = self.writer.add_connection(command, "scene_decider_msgs/msg/LaneChangeCommand",
+                                                               typestore=self.store)
+
+    def _write(self, role: str, msg, log_ns: int) -> None:
+        from rclpy.serialization import serialize_message
+
+        t = self.conns[role].msgtype
+        # DDS bytes as a raw subscription receives them (serialize_message adds 4 bytes beyond the payload)
+        cdr = self.store.serialize_cdr(self.store.deserialize_cdr(serialize_message(msg), t), t)
+        self.writer.write(self.conns[role], log_ns, cdr)
+
+    def scene(self, scene, skip=()) -> None:
+        from scene_decider.nodes.convert import scene_to_messages, seconds_to_ns
+
+        msgs = scene_to_messages(scene)
+        t = seconds_to_ns(scene.stamp)
+        for k, role in enumerate(("vehicles", "lanes", "signs", "ego")):
+            if role in self.conns and role not in skip:
+                self._write(role, getattr(msgs, role), t + 1_000_000 * (k + 1))
+
+    def command(self, action: int, stamp: float) -> None:
+        from scene_decider.nodes.convert import command_msg, seconds_to_ns, seconds_to_stamp
+
+        msg = command_msg(action, seconds_to_stamp(stamp), "/safety_gate", approved=True)
+        self._write("command", msg, seconds_to_ns(stamp) + 5_000_000)
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def record_episode(path: Path, env, agent, seed: int, episode_length: int, **kw) -> None:
+    """Drive one data-collection episode (as collect_episode does) and record it into a bag."""
+    rec = BagRecorder(path, **kw)
+    agent.reset(seed)
+    scene, info = env.reset(seed=seed, options={"episode_length": episode_length, "ego_lane_changes": "agent"})
+    rec.scene(scene)
+    for _ in range(episode_length):
+        action = agent.act(scene, info)
+        rec.command(action, scene.stamp)
+        scene, _, terminated, truncated, info = env.step(action)
+        rec.scene(scene)
+        if terminated or truncated:
+            break
+    rec.close()
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """`scene-decider collect` for 2 Fast Lanes episodes and bags of the same two seeds."""
+    from sumo_bridge import collect as col
+    from sumo_bridge.agents import RandomLaneChangeAgent
+    from sumo_bridge.env import SceneDeciderEnv
+
+    cfg = col.CollectConfig(scenario="fast_lanes", base_seed=700, episode_length=15, episodes_per_shard=1)
+    ref = tmp_path_factory.mktemp("collected")
+    col.collect(ref, 30, cfg, workers=1, progress=False)
+    bags = []
+    env = SceneDeciderEnv("fast_lanes")
+    try:
+        for e in range(2):
+            bag = tmp_path_factory.mktemp("bags") / f"run{e}"
+            record_episode(bag, env, RandomLaneChangeAgent(), cfg.episode_seed(e), cfg.episode_length)
+            bags.append(bag)
+    finally:
+        env.close()
+    return ref, bags
+
+
+def test_round_trip_equals_the_collected_dataset_and_trains(recorded, tmp_path):
+    ref_dir, bags = recorded
+    out = tmp_path / "from_bags"
+    assert main([str(b) for b in bags] + ["--out", str(out), "--quiet"]) == 0
+    ref, got = load_dataset(ref_dir), load_dataset(out)
+    assert got.num_transitions == ref.num_transitions == 30 and got.num_states == ref.num_states == 32
+    for key in ("veh_ptr", "lane_ptr", "state", "next_state", "action", "executed", "terminal", "episode"):
+        np.testing.assert_array_equal(getattr(got, key), getattr(ref, key), err_msg=key)
+    for key in ("veh", "lane", "static", "speed_reward"):
+        np.testing.assert_allclose(getattr(got, key), getattr(ref, key), rtol=0, atol=1e-6, err_msg=key)
+    assert ref.action.any() and ref.executed.any()  # the seeds do change lanes: the comparison is not trivial
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["scenario"] == "recorded" and manifest["totals"]["transitions"] == 30
+    assert all(b["actions_from_command"] == 15 and b["invalid_scenes"] == 0 for b in manifest["bags"])
+    assert manifest["feature_ranges"]["lane"]["d_end"][1] <= 1.0
+
+    # a few training steps on the converted data
+    from scene_decider.models import ModelConfig
+    from scene_decider.training.config import TrainConfig
+    from scene_decider.training.trainer import train
+
+    metrics = train(out, TrainConfig(model=ModelConfig.paper("scene_sets"), steps=5, batch_size=8, log_every=5,
+                                     checkpoint_every=5, chunk_steps=8), progress=False)
+    assert metrics["steps"] == 5 and np.isfinite(metrics["final_loss"])
+
+
+def test_actions_from_lane_changes_are_the_executed_ones(recorded):
+    ref_dir, bags = recorded
+    ref = load_dataset(ref_dir)
+    eps, summary = episodes_from_bag(bags[0], BagConversionConfig(action_source="lane"))
+    (ep,) = eps
+    want = np.where(ref.executed[:15], ref.action[:15], 0)
+    np.testing.assert_array_equal(ep.actions, want)
+    np.testing.assert_array_equal(ep.executed, ref.executed[:15])
+    assert summary["actions_from_lane"] == 15 and summary["actions_from_command"] == 0
+    # a bag's end marked terminal on request
+    eps, _ = episodes_from_bag(bags[0], BagConversionConfig(bag_end="terminal"))
+    assert eps[-1].terminated
+
+
+def test_lane_change_detection():
+    egos = [(0, 1, False, 0), (500, 1, True, 1), (1000, 2, True, 1), (2000, 2, False, 0), (2500, 2, True, -1)]
+    assert lane_change_between(egos, 0, 1000, 1, (False, 0)) == 1  # started (in progress) within the period
+    assert lane_change_between(egos, 1000, 2000, 2, (True, 1)) == 0  # the same change still finishing
+    assert lane_change_between(egos, 2000, 3000, 2, (False, 0)) == -1
+    assert lane_change_between(egos[:1] + [(900, 0, False, 0)], 0, 1000, 1, (False, 0)) == -1
+
+
+def test_bags_without_the_needed_topics_are_refused(tmp_path):
+    from scene_decider.scene import EgoState, Lane, Scene
+
+    bag = tmp_path / "no_lanes"
+    rec = BagRecorder(bag, topics={k: v for k, v in TOPICS.items() if k != "lanes"}, command=None)
+    rec.scene(Scene(stamp=1.0, ego=EgoState(0.0, 0, 5.0, 10.0), lanes=(Lane(0, True),)))
+    rec.close()
+    with pytest.raises(BagError, match=r"no_lanes: cannot convert: lanes: no scene_decider_msgs/msg/LaneArray topic"):
+        episodes_from_bag(bag)
+    with pytest.raises(BagError, match="not a rosbag2 bag directory"):
+        episodes_from_bag(tmp_path)
+    assert main([str(bag), "--out", str(tmp_path / "x"), "--quiet"]) == 2
+    # commands required but absent; a too short bag
+    bag2 = tmp_path / "short"
+    rec = BagRecorder(bag2, command=None, storage="sqlite3")
+    rec.scene(Scene(stamp=1.0, ego=EgoState(0.0, 0, 5.0, 10.0), lanes=(Lane(0, True),)))
+    rec.close()
+    with pytest.raises(BagError, match="no scene_decider_msgs/msg/LaneChangeCommand topic"):
+        episodes_from_bag(bag2, BagConversionConfig(action_source="command"))
+    with pytest.raises(BagError, match="fewer than two decisions"):
+        episodes_from_bag(bag2)
+
+
+def test_latest_map_bags_with_quiet_map_topics_and_gaps(tmp_path):
+    """Map topics recorded once; the objects every 0.5 s; a 10 s gap splits the bag into two episodes."""
+    from scene_decider.scene import EgoState, Lane, Scene
+
+    bag = tmp_path / "map_once"
+    rec = BagRecorder(bag, command=None)
+    lanes = (Lane(0, True), Lane(1, True, distance_to_end=9000.0))
+    stamps = [0.5 * k for k in range(9)] + [14.0 + 0.5 * k for k in range(5)]
+    for i, t in enumerate(stamps):
+        lane = 1 if t < 1.2 else 0  # a change to the right between 1.0 and 1.5 s
+        rec.scene(Scene(stamp=t, ego=EgoState(10.0 * t, lane, 9.0, 10.0), lanes=lanes),
+                  skip=() if i == 0 else ("lanes", "signs"))
+    rec.close()
+    with pytest.raises(BagError, match="fewer than two decisions"):
+        episodes_from_bag(bag)  # exact policy: no scene without lanes and signs of the same stamp
+    eps, summary = episodes_from_bag(bag, BagConversionConfig(sync_policy="latest_map", map_max_age=30.0))
+    assert [len(ep.actions) for ep in eps] == [2, 1]  # decisions at 0, 2, 4 s, then 14, 16 s
+    assert eps[0].actions == [2, 0] and eps[0].speed_rewards == pytest.approx([0.9, 0.9])
+    assert [ep.episode for ep in eps] == [0, 1] and not any(ep.terminated for ep in eps)
+    assert eps[0].states[0].lanes[1, 1] == pytest.approx(9.0)  # stored unclipped: the policy clips
+    out = tmp_path / "ds"
+    convert_bags([bag], out, BagConversionConfig(sync_policy="latest_map", map_max_age=30.0), progress=False)
+    assert load_dataset(out).num_transitions == 3
+    with pytest.raises(BagError, match="not empty"):
+        convert_bags([bag], out, BagConversionConfig(sync_policy="latest_map", map_max_age=30.0), progress=False)
+
+
+def test_reads_bags_of_the_mcap_writer_of_bag_record(tmp_path):
+    """bag_record's own MCAP writer (mcap + ros2msg schemas): the converter reads its bags too."""
+    from rclpy.serialization import serialize_message
+
+    from scene_decider.nodes import bag_record
+    from scene_decider.nodes.convert import scene_to_messages, seconds_to_ns
+    from scene_decider.scene import EgoState, Lane, Scene
+
+    writer_cls = getattr(bag_record, "BagWriter", None)
+    if writer_cls is None or not hasattr(writer_cls, "add_topic"):
+        pytest.skip("bag_record no longer has the mcap BagWriter")
+    w = writer_cls(tmp_path / "rec")
+    for role, topic in TOPICS.items():
+        w.add_topic(topic, f"scene_decider_msgs/msg/{TYPES[role]}")
+    for k in range(3):
+        scene = Scene(stamp=2.0 * k, ego=EgoState(8.0 * k, 0, 8.0, 10.0), lanes=(Lane(0, True),))
+        msgs = scene_to_messages(scene)
+        for role, topic in TOPICS.items():
+            w.write(topic, serialize_message(getattr(msgs, role)), seconds_to_ns(scene.stamp) + 1000)
+    w.close()
+    (ep,), summary = episodes_from_bag(tmp_path / "rec")
+    assert ep.actions == [0, 0] and ep.speed_rewards == pytest.approx([0.8, 0.8]) and summary["scenes"] == 3
