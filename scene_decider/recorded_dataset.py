@@ -35,19 +35,25 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
+import itertools
 import math
 import sys
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, Sequence
 
 import numpy as np
 
 from scene_decider.dataset import FORMAT_VERSION, Episode, write_manifest, write_shard
-from scene_decider.features import (LANE_FEATURES, STATIC_FEATURES, VEHICLE_FEATURES, FeatureConfig, FeatureRanges,
-                                    scene_features)
+from scene_decider.features import (
+    LANE_FEATURES,
+    STATIC_FEATURES,
+    VEHICLE_FEATURES,
+    FeatureConfig,
+    FeatureRanges,
+    scene_features,
+)
 from scene_decider.scene import Action, Scene, SceneValidationError
 
 PKG = "scene_decider_msgs"
@@ -157,7 +163,7 @@ def choose_topics(path: Path, available: dict[str, str], config: BagConversionCo
         if role in overrides:
             topic = overrides[role]
             if available.get(topic) != msgtype:
-                problems.append(f"{role}: topic {topic} is {'absent' if topic not in available else available[topic]}, "
+                problems.append(f"{role}: topic {topic} is {available.get(topic, 'absent')}, "
                                 f"need {msgtype}")
             roles[role] = topic
             continue
@@ -214,8 +220,8 @@ def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig
         by_topic = {topic: role for role, topic in roles.items()}
         wanted = [c for c in reader.connections if c.topic in by_topic or c.topic == command_topic]
         store = _typestore(wanted)
-        sync = SceneSynchronizer(tolerance_ns=int(round(config.sync_tolerance * 1e9)), queue_size=16,
-                                 policy=config.sync_policy, map_max_age_ns=int(round(config.map_max_age * 1e9)))
+        sync = SceneSynchronizer(tolerance_ns=round(config.sync_tolerance * 1e9), queue_size=16,
+                                 policy=config.sync_policy, map_max_age_ns=round(config.map_max_age * 1e9))
         scenes, egos, commands = [], [], {}
         counts = {"messages": 0, "scenes": 0, "invalid_scenes": 0, "reordered_scenes": 0, "commands": 0}
         last_stamp = None
@@ -305,7 +311,7 @@ def episode_from_scenes(segment: Sequence[Scene], contents: BagContents, config:
     stamps = sorted(contents.commands)
     states = [scene_features(s, config.feature_config) for s in segment]
     actions, rewards, executed = [], [], []
-    for s0, s1 in zip(segment[:-1], segment[1:]):
+    for s0, s1 in itertools.pairwise(segment):
         t0, t1 = _ns(s0.stamp), _ns(s1.stamp)
         ego0 = s0.ego
         direction = lane_change_between(contents.egos, t0, t1, ego0.lane_index,
@@ -398,7 +404,7 @@ def convert_bags(bags: Sequence[str | Path], out: str | Path, config: BagConvers
         "feature_names": {"vehicle": list(VEHICLE_FEATURES), "lane": list(LANE_FEATURES),
                           "static": list(STATIC_FEATURES)},
         "feature_ranges": ranges.to_dict(), "bags": summaries, "shards": shards,
-        "totals": {"episodes": len(episodes), "transitions": int(len(actions)), "states": len(states),
+        "totals": {"episodes": len(episodes), "transitions": len(actions), "states": len(states),
                    "actions": [int(np.count_nonzero(actions == a)) for a in range(3)],
                    "executed": int(sum(sum(ep.executed) for ep in episodes))},
         "wall_s": round(time.perf_counter() - t_start, 3),

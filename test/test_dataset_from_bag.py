@@ -14,8 +14,14 @@ import numpy as np
 import pytest
 
 from scene_decider.dataset import load_dataset
-from scene_decider.recorded_dataset import (BagConversionConfig, BagError, convert_bags, episodes_from_bag,
-                                            lane_change_between, main)
+from scene_decider.recorded_dataset import (
+    BagConversionConfig,
+    BagError,
+    convert_bags,
+    episodes_from_bag,
+    lane_change_between,
+    main,
+)
 
 pytestmark = pytest.mark.filterwarnings("ignore:a second SumoSimulation takes over libsumo")
 TOPICS = {"vehicles": "/sumo_bridge/output/vehicles", "lanes": "/sumo_bridge/output/lanes",
@@ -67,7 +73,11 @@ class BagRecorder:
                 self._write(role, getattr(msgs, role), t + 1_000_000 * (k + 1))
 
     def command(self, action: int, stamp: float) -> None:
-        from scene_decider.nodes.convert import command_msg, seconds_to_ns, seconds_to_stamp
+        from scene_decider.nodes.convert import (
+            command_msg,
+            seconds_to_ns,
+            seconds_to_stamp,
+        )
 
         msg = command_msg(action, seconds_to_stamp(stamp), "/safety_gate", approved=True)
         self._write("command", msg, seconds_to_ns(stamp) + 5_000_000)
@@ -200,7 +210,7 @@ def test_latest_map_bags_with_quiet_map_topics_and_gaps(tmp_path):
     rec.close()
     with pytest.raises(BagError, match="fewer than two decisions"):
         episodes_from_bag(bag)  # exact policy: no scene without lanes and signs of the same stamp
-    eps, summary = episodes_from_bag(bag, BagConversionConfig(sync_policy="latest_map", map_max_age=30.0))
+    eps, _summary = episodes_from_bag(bag, BagConversionConfig(sync_policy="latest_map", map_max_age=30.0))
     assert [len(ep.actions) for ep in eps] == [2, 1]  # decisions at 0, 2, 4 s, then 14, 16 s
     assert eps[0].actions == [2, 0] and eps[0].speed_rewards == pytest.approx([0.9, 0.9])
     assert [ep.episode for ep in eps] == [0, 1] and not any(ep.terminated for ep in eps)

@@ -2,8 +2,15 @@
 import numpy as np
 import pytest
 
-from scene_decider.features import (CLIPPED_FEATURES, FeatureConfig, FeatureRangeError, FeatureRanges, SceneFeatures,
-                                    scene_features, sumo_training_ranges)
+from scene_decider.features import (
+    CLIPPED_FEATURES,
+    FeatureConfig,
+    FeatureRangeError,
+    FeatureRanges,
+    SceneFeatures,
+    scene_features,
+    sumo_training_ranges,
+)
 from scene_decider.scene import EgoState, Lane, Scene, Vehicle, VehicleClass
 
 

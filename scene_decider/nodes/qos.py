@@ -16,7 +16,13 @@ and ego stay on ``qos_profile_sensor_data`` in both policies.
 """
 from __future__ import annotations
 
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
 
 from scene_decider.nodes.sync import MAP_TOPICS, POLICIES
 
