@@ -44,10 +44,10 @@ from sumo_bridge.scenarios import (EDGES, EGO_ID, Placement, ScenarioSpec, build
                                    sample_placement, sumo_binary, vehicles_xml)
 
 # TraCI variable ids (traci.constants is a pure-Python module shared by libsumo and TraCI)
-from traci.constants import (CMD_GET_VEHICLE_VARIABLE, VAR_LANE_INDEX, VAR_LANEPOSITION, VAR_ROAD_ID,  # noqa: E402
-                             VAR_SPEED)
+from traci.constants import (CMD_GET_VEHICLE_VARIABLE, VAR_LANE_INDEX, VAR_LANEPOSITION,  # noqa: E402
+                             VAR_LANEPOSITION_LAT, VAR_ROAD_ID, VAR_SPEED, VAR_SPEED_LAT)
 
-CONTEXT_VARS = (VAR_ROAD_ID, VAR_LANEPOSITION, VAR_LANE_INDEX, VAR_SPEED)
+CONTEXT_VARS = (VAR_ROAD_ID, VAR_LANEPOSITION, VAR_LANE_INDEX, VAR_SPEED, VAR_SPEED_LAT, VAR_LANEPOSITION_LAT)
 
 LANE_CHANGE_MODE_AGENT = 768  # no autonomous changes; TraCI requests respect others' gaps
 LANE_CHANGE_MODE_SUMO = 1621  # SUMO's default: LC2013 decides (rule-based controller)
@@ -218,6 +218,9 @@ class SumoSimulation:
                 self._api.load(args)
         self._info = {v.id: _VehicleInfo(v.params.vehicle_class, v.params.length, v.params.width)
                       for v in self.placement.vehicles}
+        # vehicles are listed by their centre: any part of a vehicle lies within this range only if listed
+        self._perception_range = max(0.0, self.config.sensor_range
+                                     - max(vi.length for vi in self._info.values()) / 2.0)
         self._ego = _EgoTrack(ring=self.placement.ego.position)
         self._scene_cache = None
         self.collisions = 0
@@ -404,6 +407,10 @@ class SumoSimulation:
           sign on (200 m before the end). Lane distances are measured from the ego's front bumper.
         * signs: the scenario's signs up to ``sensor_range`` ahead of the ego's centre.
         * ego: odometer ``s``, lane, speed, desired speed, a lane change in progress.
+        * perception_range: ``sensor_range`` minus half the longest vehicle of the scenario (vehicles
+          are listed by their centre, so any part of a vehicle within that range means it is listed);
+          each vehicle's lateral speed (SUMO's, positive to the left) and, while it is off its lane's
+          centre and moving sideways, its lane-change direction.
         """
         api = self.api
         t = float(api.simulation.getTime())
@@ -437,8 +444,12 @@ class SumoSimulation:
                 x = y = None
                 if with_xy:
                     x, y = self._centre_xy(vid, vi.length)
+                lat_speed = r[VAR_SPEED_LAT]  # SUMO: positive to the left, as REP-103
+                direction = 0
+                if abs(r[VAR_LANEPOSITION_LAT]) > 1e-6 and lat_speed != 0.0:  # off the centre and moving
+                    direction = 1 if lat_speed > 0 else -1
                 vehicles.append(Vehicle(vid, vi.vehicle_class, ego_s + ds, r[VAR_LANE_INDEX], r[VAR_SPEED],
-                                        vi.length, vi.width, x, y))
+                                        vi.length, vi.width, x, y, lat_speed, direction))
         lanes = self._lanes(ego_front % ring_len)
         signs = []
         for sign in self.spec.signs:
@@ -456,7 +467,8 @@ class SumoSimulation:
                        desired_speed=self.placement.ego.params.max_speed, length=ego_info.length,
                        width=ego_info.width, lane_change_in_progress=in_progress,
                        lane_change_direction=direction)
-        scene = Scene(stamp=t, ego=ego, vehicles=tuple(vehicles), lanes=lanes, signs=tuple(signs))
+        scene = Scene(stamp=t, ego=ego, vehicles=tuple(vehicles), lanes=lanes, signs=tuple(signs),
+                      perception_range=self._perception_range)
         self._scene_cache = (t, with_xy, scene)
         return scene
 

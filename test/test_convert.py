@@ -20,14 +20,15 @@ def full_scene(stamp: float = 1234.5) -> Scene:
         ego=EgoState(s=1003.25, lane_index=2, speed=9.125, desired_speed=10.0, length=4.5, width=1.75,
                      lane_change_in_progress=True, lane_change_direction=-1),
         vehicles=(SceneVehicle("v001", VehicleClass.TRUCK, 1040.0625, 1, 3.5, 12.75, 2.5, x=-12.5, y=400.125),
-                  SceneVehicle("v002", VehicleClass.MOTORCYCLE, 960.5, 3, 10.25, 2.25, 0.8),
+                  SceneVehicle("v002", VehicleClass.MOTORCYCLE, 960.5, 3, 10.25, 2.25, 0.8, lateral_velocity=-0.75,
+                               lane_change_direction=-1),
                   SceneVehicle("v003", VehicleClass.UNKNOWN, 1000.0, 0, 0.0, 4.0, 1.8, x=0.0, y=0.0),
                   SceneVehicle("v004", VehicleClass.CAR, 1079.999, 2, 7.0, 4.4, 1.8)),
         lanes=(Lane(0, True), Lane(1, True, 0.0, None, 13.89), Lane(2, True, 0.0, 123.5, 12.0),
                Lane(3, False, 87.25, 337.25, 13.89)),
         signs=(SceneSign("fast0_start", SignKind.LANE_STARTS, 1050.0, 3, 200.0),
                SceneSign("limit", SignKind.SPEED_LIMIT, 1070.0, 1, 0.0, 11.11)),
-        frame_id="road")
+        frame_id="road", perception_range=71.75)
 
 
 def msgs_of(scene: Scene) -> dict:
@@ -89,7 +90,13 @@ def _set(path: str, value):
 @pytest.mark.parametrize("path,value,match", [
     ("vehicles.vehicles.0.s", math.nan, r"vehicles\[0\]\.s must be finite"),
     ("vehicles.vehicles.1.speed", math.inf, r"vehicles\[1\]\.speed must be finite"),
-    ("vehicles.vehicles.1.speed", -0.5, r"vehicles\[1\]\.speed must be >= 0"),
+    ("vehicles.vehicles.1.speed", -0.5, r"vehicles\[1\]\.speed must be >= 0 \(noise down to -0.1 m/s"),
+    ("vehicles.vehicles.1.speed", 1e300, r"vehicles\[1\]\.speed must be in \[0, 150\]"),
+    ("vehicles.vehicles.1.lateral_velocity", math.nan, r"vehicles\[1\]\.lateral_velocity must be finite"),
+    ("vehicles.vehicles.1.lane_change_direction", 5, r"vehicles\[1\]\.lane_change_direction must be -1, 0 or"),
+    ("vehicles.perception_range", -1.0, r"vehicles\.perception_range must be >= 0"),
+    ("vehicles.header.stamp.nanosec", 1_500_000_000, r"vehicles\.header\.stamp\.nanosec 1500000000 is not in"),
+    ("ego.s", 1e300, r"ego\.s must be in"),
     ("vehicles.vehicles.2.length", -4.0, r"vehicles\[2\]\.length must be > 0"),
     ("vehicles.vehicles.2.width", 0.0, r"vehicles\[2\]\.width must be > 0"),
     ("vehicles.vehicles.0.x", -math.inf, r"vehicles\[0\]\.x must be finite"),
@@ -191,3 +198,18 @@ def test_sync_tolerance():
     sync.add("lanes", a["lanes"], 5)
     assert sync.missing_since(0) == ["vehicles", "signs", "ego"]
     assert SceneSynchronizer().missing_since(None) == ["vehicles", "lanes", "signs", "ego"]
+
+
+def test_small_negative_speeds_are_clamped_and_noted():
+    m = msgs_of(full_scene())
+    m["vehicles"].vehicles[1].speed = -0.01
+    m["ego"].speed = -0.1
+    noted: list[str] = []
+    scene = scene_from_messages(**m, clamped=noted)
+    assert scene.vehicles[1].speed == 0.0 and scene.ego.speed == 0.0
+    assert len(noted) == 2 and "vehicles[1].speed -0.01 clamped to 0" in noted[1]
+    m["ego"].speed = -0.1000001
+    with pytest.raises(InputError, match="ego.speed must be >= 0"):
+        scene_from_messages(**m)
+    m["ego"].speed = -0.3
+    assert scene_from_messages(**m, negative_speed_tolerance=0.5).ego.speed == 0.0

@@ -122,9 +122,13 @@ def test_target_lane_missing_or_not_passable():
     lanes = (Lane(0, True), Lane(1, True), Lane(2, True, distance_to_start=30.0))
     r = gate_decision(scene(lanes=lanes), left(), 100.0, PARAMS)
     assert r.reason == Reason.LANE_NOT_PASSABLE and "starts in 30.0 m" in r.text
-    lanes = (Lane(0, True), Lane(1, True), Lane(2, True, distance_to_end=15.0))
-    assert gate_decision(scene(lanes=lanes), left(), 100.0, PARAMS).approved
-    strict = dataclasses.replace(PARAMS, min_distance_to_lane_end=20.0)
+    # a dead end: the lane must continue at least the ego's stopping distance, 10 m/s -> 5 + 0.325 + 11.3^2/9
+    stop = 10 * 0.5 + 0.5 * 2.6 * 0.25 + 11.3 ** 2 / 9.0
+    for d_end, ok in ((15.0, False), (stop - 0.01, False), (stop + 0.01, True), (25.0, True)):
+        lanes = (Lane(0, True), Lane(1, True), Lane(2, True, distance_to_end=d_end))
+        r = gate_decision(scene(lanes=lanes), left(), 100.0, PARAMS)
+        assert r.approved == ok and (ok or (r.reason == Reason.LANE_NOT_PASSABLE and "stopping distance" in r.text))
+    strict = dataclasses.replace(PARAMS, min_distance_to_lane_end=20.0)  # a margin on top of it
     assert gate_decision(scene(lanes=lanes), left(), 100.0, strict).reason == Reason.LANE_NOT_PASSABLE
 
 
@@ -141,7 +145,9 @@ def test_stale_input_and_stale_proposal():
     assert r.reason == Reason.STALE_INPUT and "1.000 s old" in r.text
     assert gate_decision(scene(stamp=100.0), left(99.0), 100.0, PARAMS).reason == Reason.STALE_PROPOSAL
     lax = dataclasses.replace(PARAMS, max_input_age=0.0, max_proposal_age=0.0)  # 0 disables
-    assert gate_decision(scene(stamp=0.0), left(0.0), 100.0, lax).approved
+    assert gate_decision(scene(stamp=99.4), left(99.4), 100.0, lax).approved
+    # ... but the age still counts (added to the response times): 100 s old, nothing is safe
+    assert gate_decision(scene(stamp=0.0), left(0.0), 100.0, lax).reason == Reason.BEYOND_HORIZON
 
 
 def test_order_of_checks():
@@ -169,3 +175,137 @@ def test_param_validation(field, value):
     with pytest.raises(ValueError, match="ego.brake_min"):
         RssParams(ego=LongitudinalDynamics(brake_min=0.0)).validate()
     PARAMS.validate()
+
+
+# ------------------------------------------------------------------ soundness under any input (issue 9)
+
+def _ego(sc_: Scene, **kw) -> Scene:
+    return dataclasses.replace(sc_, ego=dataclasses.replace(sc_.ego, **kw))
+
+
+def _veh(sc_: Scene, **kw) -> Scene:
+    return dataclasses.replace(sc_, vehicles=(dataclasses.replace(sc_.vehicles[0], **kw),) + sc_.vehicles[1:])
+
+
+FAR = car("far", 600.0, 2)  # a harmless vehicle whose fields the cases below break
+
+
+@pytest.mark.parametrize("name,make", [
+    ("huge vehicle speed", lambda: _veh(scene(FAR), speed=1e300)),
+    ("huge ego speed", lambda: _ego(scene(FAR), speed=1e300)),
+    ("max float speed", lambda: _veh(scene(FAR), speed=1.7976931348623157e308)),
+    ("nan vehicle speed", lambda: _veh(scene(car("near", 501.0, 2)), speed=math.nan)),
+    ("inf vehicle speed", lambda: _veh(scene(FAR), speed=math.inf)),
+    ("negative speed", lambda: _veh(scene(FAR), speed=-1.0)),
+    ("negative ego speed", lambda: _ego(scene(FAR), speed=-0.5)),
+    ("zero length", lambda: _veh(scene(FAR), length=0.0)),
+    ("negative ego length", lambda: _ego(scene(FAR), length=-4.5)),
+    ("nan position", lambda: _veh(scene(FAR), s=math.nan)),
+    ("huge position", lambda: _veh(scene(FAR), s=1e300)),
+    ("nan ego position", lambda: _ego(scene(FAR), s=math.nan)),
+    ("nan lateral speed", lambda: _veh(scene(FAR), lateral_velocity=math.nan)),
+    ("bad lane-change direction", lambda: _veh(scene(FAR), lane_change_direction=3)),
+    ("negative lane index", lambda: _veh(scene(FAR), lane_index=-1)),
+    ("duplicate ids", lambda: scene(FAR, FAR)),
+    ("duplicate lane indices", lambda: scene(lanes=(Lane(0, True), Lane(1, True), Lane(2, True), Lane(2, False)))),
+    ("ego lane missing", lambda: scene(lanes=(Lane(0, True), Lane(2, True)))),
+    ("nan lane end", lambda: scene(lanes=(Lane(0, True), Lane(1, True), Lane(2, True, distance_to_end=math.nan)))),
+    ("nan speed limit", lambda: scene(lanes=(Lane(0, True), Lane(1, True), Lane(2, True, speed_limit=math.nan)))),
+    ("nan stamp", lambda: scene(stamp=math.nan)),
+    ("nan perception range", lambda: dataclasses.replace(scene(), perception_range=math.nan)),
+    ("unknown class", lambda: _veh(scene(FAR), vehicle_class=42)),
+])
+def test_malformed_scenes_are_rejected_never_approved_never_raise(name, make):
+    r = gate_decision(make(), left(), 100.0, PARAMS)
+    assert (r.approved, r.reason) == (False, Reason.INVALID_INPUT), (name, r)
+
+
+def test_rss_distance_is_overflow_and_nan_safe():
+    ref = LongitudinalDynamics()
+    for v_rear, v_front in ((1e300, 0.0), (1e300, 1e300), (1.7976931348623157e308, 1e308), (math.nan, 1.0),
+                            (1.0, math.nan), (math.inf, math.inf), (-1.0, 0.0), (10.0, -1.0)):
+        assert safe_longitudinal_distance(v_rear, v_front, ref, ref) == math.inf, (v_rear, v_front)
+    huge = LongitudinalDynamics(response_time=1e300, accel_max=1e300)
+    assert safe_longitudinal_distance(10.0, 10.0, huge, ref) >= 1e300  # huge but no overflow, no NaN
+
+
+@pytest.mark.parametrize("proposal,reason", [
+    (Proposal(Action.LEFT, 100.0, q_values=(math.nan, 1.0, 0.0)), Reason.INVALID_INPUT),
+    (Proposal(Action.LEFT, 100.0, q_values=(0.0, math.inf, 0.0)), Reason.INVALID_INPUT),
+    (Proposal(Action.LEFT, 100.0, q_values=(1.0,)), Reason.INVALID_INPUT),
+    (Proposal(Action.LEFT, 100.0, q_values=tuple(range(7))), Reason.INVALID_INPUT),
+    (Proposal(Action.LEFT, 100.0, confidence=5.0), Reason.INVALID_INPUT),
+    (Proposal(Action.LEFT, 100.0, confidence=-1.0), Reason.INVALID_INPUT),
+    (Proposal(Action.LEFT, 100.0, confidence=math.nan), Reason.INVALID_INPUT),
+    (Proposal(Action.RIGHT, 100.0, fallback=True), Reason.INVALID_INPUT),
+    (Proposal(7, 100.0), Reason.INVALID_INPUT),
+    (Proposal(Action.LEFT, math.nan), Reason.INVALID_INPUT),
+    (Proposal(Action.LEFT, 103.0), Reason.STALE_PROPOSAL),  # seconds into the future
+    (Proposal(Action.KEEP, 100.0, confidence=5.0), Reason.INVALID_INPUT),  # KEEP is executed, but reported
+])
+def test_malformed_or_future_proposals_are_rejected(proposal, reason):
+    r = gate_decision(scene(), proposal, 100.0, PARAMS)
+    assert (r.approved, r.reason) == (False, reason), r
+    assert gate_decision(scene(), Proposal(Action.LEFT, 100.0, q_values=(0.0, 1.0, 0.0), confidence=0.6), 100.0,
+                         PARAMS).approved  # the well-formed one is
+    assert gate_decision(scene(), Proposal(Action.LEFT, 100.0, q_values=()), 100.0, PARAMS).approved  # none given
+
+
+def test_future_stamped_object_lists_are_stale_beyond_the_tolerance():
+    assert gate_decision(scene(stamp=100.04), left(100.0), 100.0, PARAMS).approved  # clock skew within 0.05 s
+    r = gate_decision(scene(stamp=3700.0), left(100.0), 100.0, PARAMS)
+    assert (r.approved, r.reason) == (False, Reason.STALE_INPUT) and "future" in r.text
+    assert gate_decision(scene(), left(), math.nan, PARAMS).reason == Reason.INVALID_INPUT
+    assert gate_decision(scene(), left(), 100.0, PARAMS, last_change_stamp=math.nan).reason == \
+        Reason.CHANGE_IN_PROGRESS
+
+
+def test_decider_fallback_keep_is_approved_and_reported():
+    r = gate_decision(None, Proposal(Action.KEEP, 1.0, fallback=True, text="stale_input: old"), 1.0, PARAMS)
+    assert r == (True, Reason.DECIDER_FALLBACK, "stale_input: old")
+
+
+def test_invalid_parameters_reject_instead_of_raising():
+    bad = dataclasses.replace(PARAMS, ego=LongitudinalDynamics(brake_min=math.nan))
+    assert gate_decision(scene(), left(), 100.0, bad).reason == Reason.INVALID_INPUT
+
+
+def test_input_age_is_added_to_the_response_times():
+    # a follower that is just safe for a current scene is not for a 0.4 s old one
+    need = safe_longitudinal_distance(12.0, 10.0, SUMO, SUMO)
+    s = scene(car("f", 500.0 - 4.5 - need - 0.05, 2, speed=12.0))
+    assert gate_decision(s, left(), 100.0, PARAMS).approved
+    r = gate_decision(dataclasses.replace(s, stamp=99.6), left(99.6), 100.0, PARAMS)
+    assert r.reason == Reason.UNSAFE_FOLLOWER, r
+    aged = safe_longitudinal_distance(12.0, 10.0, SUMO, SUMO, extra_response_time=0.4)
+    assert aged == pytest.approx(safe_longitudinal_distance(12.0, 10.0, dataclasses.replace(SUMO, response_time=0.9),
+                                                            SUMO))
+
+
+def test_perception_horizon():
+    ref = RssParams()  # ad-rss dynamics: a follower at 1.2 x 13.89 m/s with a 2 s response needs ~110 m
+    r = gate_decision(scene(), left(), 100.0, ref)
+    assert (r.approved, r.reason) == (False, Reason.BEYOND_HORIZON) and "unseen follower" in r.text
+    assert gate_decision(scene(), left(), 100.0, dataclasses.replace(ref, perception_horizon=200.0)).approved
+    # the scene's own, shorter range lowers the parameter; a longer one does not raise it
+    s = dataclasses.replace(scene(), perception_range=30.0)
+    assert gate_decision(s, left(), 100.0, PARAMS).reason == Reason.BEYOND_HORIZON
+    s = dataclasses.replace(scene(ego_speed=25.0), perception_range=500.0)  # ego needs ~52 m ahead
+    assert gate_decision(s, left(), 100.0, dataclasses.replace(PARAMS, perception_horizon=50.0)).reason == \
+        Reason.BEYOND_HORIZON
+
+
+@pytest.mark.parametrize("vehicle,reason", [
+    (Vehicle("m", VehicleClass.CAR, 505.0, 3, 10.0, 4.5, lane_change_direction=-1), Reason.UNSAFE_LEADER),
+    (Vehicle("m", VehicleClass.CAR, 497.0, 3, 10.0, 4.5, lateral_velocity=-1.0), Reason.UNSAFE_FOLLOWER),
+    (Vehicle("m", VehicleClass.CAR, 505.0, 1, 10.0, 4.5, lane_change_direction=1), Reason.UNSAFE_LEADER),
+    (Vehicle("m", VehicleClass.CAR, 505.0, 3, 10.0, 4.5, lateral_velocity=-0.1), None),  # below the threshold
+    (Vehicle("m", VehicleClass.CAR, 505.0, 3, 10.0, 4.5, lane_change_direction=1), None),  # moving away
+])
+def test_vehicles_changing_into_the_target_lane_occupy_it(vehicle, reason):
+    lanes = tuple(Lane(i, True) for i in range(4))
+    r = gate_decision(scene(vehicle, lanes=lanes), left(), 100.0, PARAMS)
+    if reason is None:
+        assert r.approved, r
+    else:
+        assert (r.approved, r.reason) == (False, reason) and "changing from lane" in r.text, r

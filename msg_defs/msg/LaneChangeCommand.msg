@@ -17,6 +17,7 @@ uint8 REASON_STALE_PROPOSAL=7     # the proposal is older than allowed
 uint8 REASON_WATCHDOG=8           # no valid proposal arrived in time
 uint8 REASON_INVALID_INPUT=9      # malformed input (NaN, inf, wrong frame, out-of-range values)
 uint8 REASON_DECIDER_FALLBACK=10  # the decider itself fell back to KEEP
+uint8 REASON_BEYOND_HORIZON=11    # the RSS distance needed reaches beyond the perception range
 
 std_msgs/Header header
 uint8 action                      # KEEP, LEFT or RIGHT

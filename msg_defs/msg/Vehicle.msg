@@ -17,3 +17,5 @@ float64 y                 # [m] centre in the header frame (only when has_xy)
 float64 speed             # [m/s] >= 0, along the lane
 float64 length            # [m] > 0
 float64 width             # [m] > 0
+float64 lateral_velocity  # [m/s] REP-103: positive towards the left; 0 when unknown
+int8 lane_change_direction  # +1 changing to the left, -1 to the right, 0 none (or unknown)

@@ -11,7 +11,12 @@ exactly).
 :class:`InputError` (a :class:`~scene_decider.scene.SceneValidationError`) naming the topic and the
 field: NaN/inf, negative speed/length/width/distances, unknown vehicle class or sign kind, wrong
 frame, duplicate ids, too many objects, an ego lane missing from the lane list. Then it runs
-:func:`scene_decider.scene.validate_scene`, the check every consumer of a Scene shares.
+:func:`scene_decider.scene.validate_scene`, the check every consumer of a Scene shares (which also
+bounds every value, e.g. speeds <= 150 m/s, so no later computation overflows).
+
+Sensor noise: a speed in [-``negative_speed_tolerance``, 0) (default
+:data:`DEFAULT_NEGATIVE_SPEED_TOLERANCE`, 0.1 m/s) is clamped to 0 and reported through the
+``clamped`` list (the nodes count it on /diagnostics); a speed below the tolerance is an error.
 """
 from __future__ import annotations
 
@@ -28,6 +33,8 @@ from scene_decider import scene as sc
 DEFAULT_FRAME = "road"
 #: default cap on vehicles + lanes + signs of one scene
 DEFAULT_MAX_OBJECTS = 1000
+#: [m/s] speeds down to minus this are sensor noise around standstill: clamped to 0 (and counted)
+DEFAULT_NEGATIVE_SPEED_TOLERANCE = 0.1
 
 _CLASSES = frozenset(int(c) for c in sc.VehicleClass)
 _KINDS = frozenset(int(k) for k in sc.SignKind)
@@ -97,7 +104,8 @@ def vehicle_to_msg(v: sc.Vehicle) -> Vehicle:
     has_xy = v.x is not None and v.y is not None
     return Vehicle(id=v.id, vehicle_class=int(v.vehicle_class), s=float(v.s), lane_index=int(v.lane_index),
                    has_xy=has_xy, x=float(v.x) if has_xy else 0.0, y=float(v.y) if has_xy else 0.0,
-                   speed=float(v.speed), length=float(v.length), width=float(v.width))
+                   speed=float(v.speed), length=float(v.length), width=float(v.width),
+                   lateral_velocity=float(v.lateral_velocity), lane_change_direction=int(v.lane_change_direction))
 
 
 def lane_to_msg(lane: sc.Lane) -> Lane:
@@ -125,6 +133,7 @@ def scene_to_messages(scene: sc.Scene, stamp: Time | None = None) -> SceneMessag
     stamp = seconds_to_stamp(scene.stamp) if stamp is None else stamp
     va = _header(VehicleArray(), stamp, scene.frame_id)
     va.vehicles = [vehicle_to_msg(v) for v in scene.vehicles]
+    va.perception_range = float(scene.perception_range)
     la = _header(LaneArray(), stamp, scene.frame_id)
     la.lanes = [lane_to_msg(lane) for lane in scene.lanes]
     ta = _header(TrafficSignArray(), stamp, scene.frame_id)
@@ -162,21 +171,43 @@ def _check_frame(topic: str, msg, frame_id: str | None) -> None:
         raise InputError(f"{topic}.header.frame_id is {msg.header.frame_id!r}, expected {frame_id!r}")
 
 
-def vehicle_from_msg(m: Vehicle, where: str = "vehicle") -> sc.Vehicle:
+def _speed(where: str, value: float, tolerance: float, clamped: list[str] | None) -> float:
+    """A speed >= 0; values in [-tolerance, 0) are sensor noise: 0.0, noted in ``clamped``."""
+    _check_finite(where, value)
+    if value >= 0.0:
+        return value
+    if value >= -tolerance:
+        if clamped is not None:
+            clamped.append(f"{where} {value!r} clamped to 0 (tolerance {tolerance} m/s)")
+        return 0.0
+    raise InputError(f"{where} must be >= 0 (noise down to -{tolerance} m/s is clamped), got {value!r}")
+
+
+def _direction(where: str, value: int) -> None:
+    if value not in (-1, 0, 1):
+        raise InputError(f"{where} must be -1, 0 or +1, got {value}")
+
+
+def vehicle_from_msg(m: Vehicle, where: str = "vehicle", *,
+                     negative_speed_tolerance: float = DEFAULT_NEGATIVE_SPEED_TOLERANCE,
+                     clamped: list[str] | None = None) -> sc.Vehicle:
     if m.vehicle_class not in _CLASSES:
         raise InputError(f"{where}.vehicle_class {m.vehicle_class} is unknown "
                          f"(CLASS_UNKNOWN=0, CAR=1, TRUCK=2, MOTORCYCLE=3)")
     _check_finite(f"{where}.s", m.s)
     _check_lane_index(f"{where}.lane_index", m.lane_index)
-    _check_nonneg(f"{where}.speed", m.speed)
+    speed = _speed(f"{where}.speed", m.speed, negative_speed_tolerance, clamped)
     _check_positive(f"{where}.length", m.length)
     _check_positive(f"{where}.width", m.width)
+    _check_finite(f"{where}.lateral_velocity", m.lateral_velocity)
+    _direction(f"{where}.lane_change_direction", m.lane_change_direction)
     if m.has_xy:
         _check_finite(f"{where}.x", m.x)
         _check_finite(f"{where}.y", m.y)
     return sc.Vehicle(id=m.id, vehicle_class=sc.VehicleClass(m.vehicle_class), s=m.s, lane_index=m.lane_index,
-                      speed=m.speed, length=m.length, width=m.width,
-                      x=m.x if m.has_xy else None, y=m.y if m.has_xy else None)
+                      speed=speed, length=m.length, width=m.width,
+                      x=m.x if m.has_xy else None, y=m.y if m.has_xy else None,
+                      lateral_velocity=m.lateral_velocity, lane_change_direction=m.lane_change_direction)
 
 
 def lane_from_msg(m: Lane, where: str = "lane") -> sc.Lane:
@@ -201,16 +232,17 @@ def sign_from_msg(m: TrafficSign, where: str = "sign") -> sc.TrafficSign:
                           distance=m.distance, value=m.value)
 
 
-def ego_from_msg(m: EgoState, where: str = "ego") -> sc.EgoState:
+def ego_from_msg(m: EgoState, where: str = "ego", *,
+                 negative_speed_tolerance: float = DEFAULT_NEGATIVE_SPEED_TOLERANCE,
+                 clamped: list[str] | None = None) -> sc.EgoState:
     _check_finite(f"{where}.s", m.s)
     _check_lane_index(f"{where}.lane_index", m.lane_index)
-    _check_nonneg(f"{where}.speed", m.speed)
+    speed = _speed(f"{where}.speed", m.speed, negative_speed_tolerance, clamped)
     _check_positive(f"{where}.desired_speed", m.desired_speed)
     _check_positive(f"{where}.length", m.length)
     _check_positive(f"{where}.width", m.width)
-    if m.lane_change_direction not in (-1, 0, 1):
-        raise InputError(f"{where}.lane_change_direction must be -1, 0 or +1, got {m.lane_change_direction}")
-    return sc.EgoState(s=m.s, lane_index=m.lane_index, speed=m.speed, desired_speed=m.desired_speed,
+    _direction(f"{where}.lane_change_direction", m.lane_change_direction)
+    return sc.EgoState(s=m.s, lane_index=m.lane_index, speed=speed, desired_speed=m.desired_speed,
                        length=m.length, width=m.width, lane_change_in_progress=m.lane_change_in_progress,
                        lane_change_direction=m.lane_change_direction)
 
@@ -226,11 +258,14 @@ def _unique_ids(topic: str, items: Sequence, key) -> None:
 
 def scene_from_messages(vehicles: VehicleArray, lanes: LaneArray, signs: TrafficSignArray, ego: EgoState, *,
                         frame_id: str | None = DEFAULT_FRAME,
-                        max_objects: int = DEFAULT_MAX_OBJECTS) -> sc.Scene:
+                        max_objects: int = DEFAULT_MAX_OBJECTS,
+                        negative_speed_tolerance: float = DEFAULT_NEGATIVE_SPEED_TOLERANCE,
+                        clamped: list[str] | None = None) -> sc.Scene:
     """Build and validate the Scene of four input messages.
 
     ``Scene.stamp`` is the stamp of ``vehicles`` (matching the four stamps is the caller's job, see
     :mod:`scene_decider.nodes.sync`). ``frame_id=None`` accepts any frame as long as all four agree.
+    Speeds in [-``negative_speed_tolerance``, 0) become 0, each noted in ``clamped`` when given.
     Raises :class:`InputError` naming the topic and field of the first problem found.
     """
     frame = vehicles.header.frame_id if frame_id is None else frame_id
@@ -240,8 +275,13 @@ def scene_from_messages(vehicles: VehicleArray, lanes: LaneArray, signs: Traffic
     if n_obj > max_objects:
         raise InputError(f"{len(vehicles.vehicles)} vehicles + {len(lanes.lanes)} lanes + "
                          f"{len(signs.signs)} signs = {n_obj} objects exceed the limit of {max_objects}")
-    e = ego_from_msg(ego)
-    vs = tuple(vehicle_from_msg(m, f"vehicles[{i}]") for i, m in enumerate(vehicles.vehicles))
+    for topic, msg in (("vehicles", vehicles), ("lanes", lanes), ("signs", signs), ("ego", ego)):
+        if not 0 <= msg.header.stamp.nanosec < 1_000_000_000:
+            raise InputError(f"{topic}.header.stamp.nanosec {msg.header.stamp.nanosec} is not in [0, 1e9)")
+    _check_nonneg("vehicles.perception_range", vehicles.perception_range)
+    tol = {"negative_speed_tolerance": negative_speed_tolerance, "clamped": clamped}
+    e = ego_from_msg(ego, **tol)
+    vs = tuple(vehicle_from_msg(m, f"vehicles[{i}]", **tol) for i, m in enumerate(vehicles.vehicles))
     ls = tuple(lane_from_msg(m, f"lanes[{i}]") for i, m in enumerate(lanes.lanes))
     ss = tuple(sign_from_msg(m, f"signs[{i}]") for i, m in enumerate(signs.signs))
     _unique_ids("vehicles", vs, lambda v: v.id)
@@ -251,7 +291,7 @@ def scene_from_messages(vehicles: VehicleArray, lanes: LaneArray, signs: Traffic
         raise InputError(f"ego.lane_index {e.lane_index} is not in lanes (indices "
                          f"{sorted(ln.index for ln in ls)})")
     scene = sc.Scene(stamp=stamp_to_seconds(vehicles.header.stamp), ego=e, vehicles=vs, lanes=ls, signs=ss,
-                     frame_id=frame)
+                     frame_id=frame, perception_range=vehicles.perception_range)
     try:
         sc.validate_scene(scene, max_objects=max_objects)
     except InputError:

@@ -1,0 +1,29 @@
+"""The SUMO bridge's observation states what the safety gate needs: the range it covers, lateral motion."""
+from __future__ import annotations
+
+import pytest
+
+from sumo_bridge.sim import SumoSimulation
+
+
+@pytest.fixture(scope="module")
+def sim(sumo_cache):
+    s = SumoSimulation("highway")
+    yield s
+    s.close()
+
+
+def test_perception_range_and_lateral_state_of_other_vehicles(sim):
+    sim.reset(seed=3, n_vehicles=60)
+    longest = max(v.params.length for v in sim.placement.vehicles)
+    changing = 0
+    for _ in range(120):
+        scene = sim.scene()
+        assert scene.perception_range == pytest.approx(sim.config.sensor_range - longest / 2)
+        for v in scene.vehicles:
+            assert v.lane_change_direction in (-1, 0, 1)
+            if v.lane_change_direction:
+                changing += 1
+                assert (v.lateral_velocity > 0) == (v.lane_change_direction > 0)  # REP-103: left is positive
+        sim.advance(1)
+    assert changing > 0  # SUMO's drivers change lanes in 60 s of dense traffic
