@@ -3,6 +3,7 @@ read back by independent readers (rosbags, mcap_ros2), and replayed twice into f
 decide exactly as the live decider did."""
 from __future__ import annotations
 
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -51,7 +52,7 @@ def test_record_then_replay_twice_gives_identical_decisions(ros_env, ros_context
                 "\n".join(log_text(p)[-2000:] for p in procs.values())
             time.sleep(0.1)
         bridge = start(module("sumo_bridge.node", "--ros-args", "-p", f"duration:={DURATION}", "-p", "n_vehicles:=40",
-                              "-p", "seed:=1", "-p", "wait_for_subscribers:=3", "-p", "markers:=false",
+                              "-p", "seed:=1", "-p", "wait_for_nodes:=decider,safety_gate,bag_record", "-p", "markers:=false",
                               "-r", "sumo_bridge:~/input/command:=/safety_gate/output/command"),
                        ros_env, tmp_path / "bridge.log")
         procs["bridge"] = bridge
@@ -137,3 +138,136 @@ def test_record_then_replay_twice_gives_identical_decisions(ros_env, ros_context
     assert {d[0] for d in first} == {s / 1e9 for s in stamps[INPUTS[0]]}
     assert len(live) >= DURATION / 2 - 1 and all(live[s] == d for s, d in ((d[0], d) for d in first) if s in live)
     assert len({d[2] for d in first}) > 1  # the Q-values really depend on the scene
+
+
+# ------------------------------------------------------------------ stamp grouping, lossless replay
+
+def test_group_by_stamp_orders_groups_by_stamp_and_keeps_the_recorded_order_inside():
+    from scene_decider.nodes.bag_replay import group_by_stamp
+
+    # (topic, type, log time, data): scene 2's ego was logged after scene 4's vehicles; /clock has no header
+    msgs = [("v", "", 1, b"v2"), ("clock", "", 2, b"c"), ("v", "", 3, b"v4"), ("e", "", 4, b"e2"),
+            ("e", "", 5, b"e4")]
+    groups = group_by_stamp(msgs, [2, None, 4, 2, 4])
+    assert [(stamp, [m[3] for m in g]) for stamp, g in groups] == [(2, [b"v2", b"c", b"e2"]), (4, [b"v4", b"e4"])]
+    assert group_by_stamp([("c", "", 1, b"c")], [None]) == [(None, [("c", "", 1, b"c")])]
+
+
+def _scene(k: int):
+    """Scene k: stamp 100 + 2k s, traffic that differs from scene to scene (so do the Q-values)."""
+    from node_harness import car
+
+    cars = tuple(car(f"c{i}", 100.0 + (-1) ** i * (8.0 + 3.0 * ((k + i) % 7)), i % 3, speed=5.0 + (k * i) % 5)
+                 for i in range(1 + k % 4))
+    return simple_scene(100.0 + 2.0 * k, ego_s=100.0, ego_speed=6.0 + 0.3 * k, vehicles=cars)
+
+
+def test_a_deliberately_interleaved_bag_replays_exactly_the_live_decisions(ros_env, ros_context, tmp_path):
+    """A recorder that lags logs one scene's EgoState after the next scene's other inputs; grouping by
+    header stamp must still give every live decision back, bit for bit."""
+    from node_harness import INPUT_TOPICS, remaps
+
+    from scene_decider.nodes.bag_record import BagWriter, import_type
+    from scene_decider.nodes.bag_replay import header_stamp, read_bag
+
+    n_scenes = 12
+    policy = make_policy(tmp_path / "policy", seed=3)
+    decider_args = ["-p", "autostart:=true", "-p", f"policy_path:={policy}", "-p", "max_input_age:=0.0",
+                    "-p", "input_timeout:=3600.0"]
+    topics = list(INPUT_TOPICS.values())
+    recorded = tmp_path / "recorded"
+    peer = RosPeer(ros_context, "live_inputs")
+    live_answers = peer.listen(PROPOSAL)
+    recorder = start(module("scene_decider.nodes.bag_record", "-o", str(recorded), "--topics", *topics),
+                     ros_env, tmp_path / "record.log")
+    decider = start(module("scene_decider.nodes.decider", "--ros-args", *decider_args, *remaps("decider")),
+                    ros_env, tmp_path / "decider.log")
+    try:
+        peer.wait_matched((decider, recorder), outputs=(PROPOSAL,))
+        peer.wait_for("the recorder to subscribe", lambda: all(f"recording {t}" in log_text(recorder) for t in topics),
+                      60.0, (recorder,))
+        peer.prime(live_answers, (decider,), make_scene=lambda: simple_scene(1e-3 * (1 + len(live_answers))))
+        live_answers.clear()
+        for k in range(n_scenes):  # live: one scene at a time, each answered before the next
+            peer.publish_scene(_scene(k))
+            peer.wait_for(f"the answer to scene {k}", lambda k=k: len(live_answers) > k, 60.0, (decider,))
+        peer.spin(0.5)
+    finally:
+        stop(recorder)
+        stop(decider)
+        peer.close()
+    live = [decision(p) for p in live_answers]
+    assert [d[0] for d in live] == [100.0 + 2.0 * k for k in range(n_scenes)], live
+    assert all(d[3] != Cmd.REASON_DECIDER_FALLBACK for d in live), live
+    assert len({d[2] for d in live}) > 1  # Q-values depend on the scene
+
+    # the recorded bytes, re-logged so that scene k's ego comes after scene k+1's other inputs
+    scenes: dict[int, dict[str, tuple]] = {}
+    for topic, type_name, _, data in read_bag(recorded):
+        stamp = header_stamp(data, import_type(type_name))
+        if stamp >= 100 * 10 ** 9:  # not the priming scenes
+            scenes.setdefault(stamp, {})[topic] = (type_name, data)
+    stamps = sorted(scenes)
+    assert len(stamps) == n_scenes and all(len(scenes[s]) == 4 for s in stamps)
+    order = []
+    for i, s in enumerate(stamps):
+        order += [(s, t) for t in topics if not t.endswith("/ego")]
+        if i > 0:
+            order.append((stamps[i - 1], INPUT_TOPICS["ego"]))
+    order.append((stamps[-1], INPUT_TOPICS["ego"]))
+    interleaved = tmp_path / "interleaved"
+    bag = BagWriter(interleaved)
+    for t in topics:
+        bag.add_topic(t, scenes[stamps[0]][t][0])
+    for j, (s, t) in enumerate(order):
+        bag.write(t, scenes[s][t][1], 10 ** 9 + j * 10 ** 6)
+    bag.close()
+    logged = [(topic, header_stamp(data, import_type(tn))) for topic, tn, _, data in read_bag(interleaved)]
+    ego_1 = logged.index((INPUT_TOPICS["ego"], stamps[1]))
+    assert logged.index((INPUT_TOPICS["vehicles"], stamps[2])) < ego_1  # really interleaved
+
+    # replay into a fresh decider, as fast as it answers
+    peer = RosPeer(ros_context, "replay_listener", inputs={})
+    answers = peer.listen(PROPOSAL)
+    decider = start(module("scene_decider.nodes.decider", "--ros-args", *decider_args, *remaps("decider")),
+                    ros_env, tmp_path / "replay_decider.log")
+    try:
+        peer.wait_for("the decider", lambda: peer.node.count_publishers(PROPOSAL) > 0, 60.0, (decider,))
+        replay = start(module("scene_decider.nodes.bag_replay", str(interleaved), "--fast", "--await", PROPOSAL),
+                       ros_env, tmp_path / "replay.log")
+        try:
+            peer.wait_for("the replay to finish", lambda: replay.poll() is not None, 180.0, (decider,))
+        finally:
+            stop(replay)
+        peer.spin(0.3)
+    finally:
+        stop(decider)
+        peer.close()
+    out = log_text(replay)
+    assert replay.returncode == 0, out
+    assert f"published {4 * n_scenes} of {4 * n_scenes} messages; {n_scenes} of {n_scenes} stamps answered" in out
+    assert [decision(p) for p in answers] == live  # 100 % identical, in the same order
+
+
+def test_replay_says_when_nobody_listened_and_fails_when_no_answer_came(ros_env, tmp_path):
+    from rclpy.serialization import serialize_message
+    from scene_decider_msgs.msg import EgoState
+
+    from scene_decider.nodes.bag_record import BagWriter
+
+    bag = BagWriter(tmp_path / "bag")
+    bag.add_topic("/nobody/ego", "scene_decider_msgs/msg/EgoState")
+    for k in range(3):
+        msg = EgoState()
+        msg.header.stamp.sec = 10 + k
+        bag.write("/nobody/ego", serialize_message(msg), 10 ** 9 * (k + 1))
+    bag.close()
+    for extra, expect in (([], "nobody listened on /nobody/ego"),
+                          (["--await", "/nobody/answers", "--await-timeout", "0.1"],
+                           "no answer on /nobody/answers for any of 3 stamps")):
+        res = subprocess.run(module("scene_decider.nodes.bag_replay", str(tmp_path / "bag"), "--fast",
+                                    "--wait-timeout", "1", *extra), env=ros_env, capture_output=True, text=True,
+                             timeout=120)
+        assert res.returncode == 1, res.stdout + res.stderr
+        assert "published 3 of 3 messages" in res.stdout and expect in res.stderr, res.stdout + res.stderr
+        assert "nobody listened on /nobody/ego" in res.stderr

@@ -1,17 +1,16 @@
-"""``bag_record``: record topics into a rosbag2-compatible MCAP bag (mcap + mcap-ros2-support).
+"""``bag_record``: record topics into a rosbag2 bag with MCAP storage (``rosbags.rosbag2.Writer``).
 
     bag_record -o bags/run1                          # the bridge's four input topics
     bag_record -o bags/run1 --topics /sumo_bridge/output/vehicles /decider/output/proposal
     bag_record -o bags/run1 --duration 60 --ros-args -p use_sim_time:=true
 
-A bag is a directory holding ``<name>_0.mcap`` and ``metadata.yaml`` (rosbag2 format version 8,
+A bag is a directory holding ``<name>.mcap`` and ``metadata.yaml`` (rosbag2 format version 9,
 storage ``mcap``), the layout ``ros2 bag record -s mcap`` writes, so ``ros2 bag play <dir>``,
-``ros2 bag info``, the ``rosbags`` reader and ``mcap_ros2.reader`` all read it. The MCAP file uses
-profile ``ros2``; each schema is the ``.msg`` text of the type (encoding ``ros2msg``, dependencies
-appended after a line of 80 ``=`` and ``MSG: pkg/msg/Type``), each message the exact CDR bytes the
-publisher sent (``raw=True`` subscriptions; ``serialize_message`` would add trailing bytes).
-Log and publish times are the recorder's node clock at reception [ns] (sim time with
-``use_sim_time:=true``).
+``ros2 bag info``, the ``rosbags`` reader and ``mcap_ros2.reader`` all read it. The writer is
+``rosbags``' (with ``rosbags.typesys`` for each type's ``ros2msg`` definition and RIHS01 hash, the
+same hash rosidl generates); each message is stored as the exact CDR bytes the publisher sent
+(``raw=True`` subscriptions; ``serialize_message`` would add trailing bytes). Log and publish times
+are the recorder's node clock at reception [ns] (sim time with ``use_sim_time:=true``).
 
 Recording starts for a topic as soon as a publisher of it is discovered and stops on Ctrl-C
 (SIGINT/SIGTERM), after ``--duration`` seconds or ``--max-messages`` messages; the bag is finalized
@@ -22,48 +21,17 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
-import re
 import signal
 import sys
 import time
 from pathlib import Path
 
-import yaml
-
 DEFAULT_TOPICS = ("/sumo_bridge/output/vehicles", "/sumo_bridge/output/lanes", "/sumo_bridge/output/signs",
                   "/sumo_bridge/output/ego")
-METADATA_VERSION = 8
-_BUILTIN = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32",
-            "int64", "uint64", "string", "wstring"}
+METADATA_VERSION = 9
 
 
 # ------------------------------------------------------------------------------ message types
-
-def import_type(type_name: str):
-    """``pkg/msg/Type`` (or ``pkg/Type``) -> the Python message class."""
-    parts = type_name.split("/")
-    if len(parts) == 2:
-        parts = [parts[0], "msg", parts[1]]
-    if len(parts) != 3:
-        raise ValueError(f"not a ROS message type name: {type_name!r}")
-    module = importlib.import_module(f"{parts[0]}.{parts[1]}")
-    return getattr(module, parts[2])
-
-
-def _share_dirs() -> list[Path]:
-    dirs = [Path(p) / "share" for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    dirs.append(Path(sys.prefix) / "share")
-    return dirs
-
-
-def msg_file(type_name: str) -> Path:
-    pkg, _, name = _split(type_name)
-    for share in _share_dirs():
-        cand = share / pkg / "msg" / f"{name}.msg"
-        if cand.is_file():
-            return cand
-    raise FileNotFoundError(f"no {pkg}/msg/{name}.msg under {', '.join(str(d) for d in _share_dirs())}")
-
 
 def _split(type_name: str) -> tuple[str, str, str]:
     parts = type_name.split("/")
@@ -74,148 +42,113 @@ def _split(type_name: str) -> tuple[str, str, str]:
     raise ValueError(f"not a ROS message type name: {type_name!r}")
 
 
-def _field_types(text: str, pkg: str) -> list[str]:
-    """The complex (non-builtin) field types of a .msg text, as ``pkg/msg/Type``."""
-    out = []
-    for line in text.splitlines():
-        line = line.split("#", 1)[0].strip()
-        if not line:
-            continue
-        tokens = line.split()
-        if len(tokens) < 2 or "=" in tokens[1] or (len(tokens) > 2 and tokens[2].startswith("=")):
-            continue  # constant
-        ftype = re.sub(r"\[.*\]$", "", tokens[0])
-        ftype = re.sub(r"<=\d+$", "", ftype)
-        if ftype in _BUILTIN:
-            continue
-        p, _, n = _split(ftype) if "/" in ftype else (pkg, "msg", ftype)
-        out.append(f"{p}/msg/{n}")
-    return out
+def import_type(type_name: str):
+    """``pkg/msg/Type`` (or ``pkg/Type``) -> the Python message class."""
+    pkg, sub, name = _split(type_name)
+    return getattr(importlib.import_module(f"{pkg}.{sub}"), name)
 
 
-def message_definition(type_name: str) -> str:
-    """The full ``ros2msg`` definition: the type's .msg text, then every dependency once (depth first)."""
-    pkg, _, name = _split(type_name)
-    root = msg_file(type_name).read_text()
-    parts = [root.rstrip("\n")]
-    seen = {f"{pkg}/msg/{name}"}
-    stack = list(reversed(_field_types(root, pkg)))
-    while stack:
-        dep = stack.pop()
-        if dep in seen:
-            continue
-        seen.add(dep)
-        text = msg_file(dep).read_text()
-        parts.append("=" * 80 + f"\nMSG: {dep}\n" + text.rstrip("\n"))
-        stack.extend(reversed(_field_types(text, dep.split("/")[0])))
-    return "\n".join(parts) + "\n"
+def _share_dirs() -> list[Path]:
+    dirs = [Path(p) / "share" for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    dirs.append(Path(sys.prefix) / "share")
+    return dirs
 
 
-# ------------------------------------------------------------------------------ QoS text
+def _package_msg_dir(pkg: str) -> Path:
+    for share in _share_dirs():
+        if (share / pkg / "msg").is_dir():
+            return share / pkg / "msg"
+    raise FileNotFoundError(f"no {pkg}/msg/ under {', '.join(str(d) for d in _share_dirs())}")
 
-def qos_yaml(profiles) -> str:
-    """rosbag2's ``offered_qos_profiles`` YAML string (metadata version 8) for rclpy QoS profiles."""
-    def dur(d):
-        ns = d.nanoseconds if hasattr(d, "nanoseconds") else 0
-        if ns <= 0 or ns >= 2 ** 63 - 1:
-            return {"sec": 2147483647, "nsec": 4294967295}
-        return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
-    out = []
-    for q in profiles:
-        out.append({"history": int(q.history), "depth": int(q.depth), "reliability": int(q.reliability),
-                    "durability": int(q.durability), "deadline": dur(q.deadline), "lifespan": dur(q.lifespan),
-                    "liveliness": int(q.liveliness), "liveliness_lease_duration": dur(q.liveliness_lease_duration),
-                    "avoid_ros_namespace_conventions": bool(q.avoid_ros_namespace_conventions)})
-    return yaml.safe_dump(out, default_flow_style=False) if out else ""
+def typestore_for(type_names, store=None) -> object:
+    """A ``rosbags`` Jazzy typestore (or ``store``) that also knows ``type_names``' packages (installed .msg files)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = store if store is not None else get_typestore(Stores.ROS2_JAZZY)
+    for pkg in sorted({_split(t)[0] for t in type_names}):
+        if any(name.startswith(f"{pkg}/") for name in store.types):
+            continue  # a package rosbags ships (std_msgs, diagnostic_msgs, ...)
+        types = {}
+        for f in sorted(_package_msg_dir(pkg).glob("*.msg")):
+            types.update(get_types_from_msg(f.read_text(), f"{pkg}/msg/{f.stem}"))
+        store.register(types)
+    return store
+
+
+def rosbags_qos(profiles) -> list:
+    """rclpy QoS profiles -> ``rosbags`` Qos tuples (the ``offered_qos_profiles`` of a topic)."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    def dur(d) -> QosTime:
+        ns = getattr(d, "nanoseconds", 0)
+        if ns <= 0 or ns >= 2 ** 63 - 1:  # rmw's "infinite"
+            return QosTime(2147483647, 4294967295)
+        return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+
+    return [Qos(QosHistory(int(q.history)), int(q.depth), QosReliability(int(q.reliability)),
+                QosDurability(int(q.durability)), dur(q.deadline), dur(q.lifespan), QosLiveliness(int(q.liveliness)),
+                dur(q.liveliness_lease_duration), bool(q.avoid_ros_namespace_conventions)) for q in profiles]
 
 
 # ------------------------------------------------------------------------------ the bag writer
 
 class BagWriter:
-    """One rosbag2 bag directory with one MCAP file; :meth:`close` writes metadata.yaml."""
+    """One rosbag2 bag directory (MCAP storage) through ``rosbags.rosbag2.Writer``; call :meth:`close`."""
 
     def __init__(self, directory: str | Path, overwrite: bool = False) -> None:
-        from mcap.writer import CompressionType, Writer
+        from rosbags.rosbag2 import StoragePlugin, Writer
 
         self.dir = Path(directory)
-        if self.dir.exists() and any(self.dir.iterdir()):
-            if not overwrite:
+        if self.dir.exists():
+            if any(self.dir.iterdir()) and not overwrite:
                 raise FileExistsError(f"bag directory {self.dir} exists and is not empty")
+            if any(f.is_dir() for f in self.dir.iterdir()):
+                raise FileExistsError(f"bag directory {self.dir} holds sub-directories; not overwriting")
             for f in self.dir.iterdir():
-                if f.is_file():
-                    f.unlink()
-        self.dir.mkdir(parents=True, exist_ok=True)
-        self.file = self.dir / f"{self.dir.name}_0.mcap"
-        self._fh = open(self.file, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._fh, compression=CompressionType.ZSTD)
-        self._writer.start(profile="ros2", library="scene_decider bag_record")
+                f.unlink()
+            self.dir.rmdir()  # the writer creates it
+        self.dir.parent.mkdir(parents=True, exist_ok=True)
+        self._writer = Writer(self.dir, version=METADATA_VERSION, storage_plugin=StoragePlugin.MCAP)
+        self._writer.open()
+        self.file = self.dir / f"{self.dir.name}.mcap"
         self.topics: dict[str, dict] = {}
-        self._schemas: dict[str, int] = {}
-        self.t_min = 2 ** 63 - 1
-        self.t_max = 0
         self.count = 0
         self.closed = False
+        self._store = None
 
-    def add_topic(self, topic: str, type_name: str, offered_qos: str = "") -> None:
+    def add_topic(self, topic: str, type_name: str, offered_qos=()) -> None:
+        """Register ``topic`` of ``type_name`` (``pkg/msg/Type``); ``offered_qos``: rclpy QoS profiles."""
         if topic in self.topics:
             return
-        pkg, sub, name = _split(type_name)
-        full = f"{pkg}/{sub}/{name}"
-        if full not in self._schemas:
-            self._schemas[full] = self._writer.register_schema(full, "ros2msg", message_definition(full).encode())
-        chan = self._writer.register_channel(topic, "cdr", self._schemas[full],
-                                             metadata={"offered_qos_profiles": offered_qos})
-        self.topics[topic] = {"type": full, "channel": chan, "count": 0, "qos": offered_qos}
+        full = "/".join(_split(type_name))
+        self._store = typestore_for([full], self._store)
+        conn = self._writer.add_connection(topic, full, typestore=self._store,
+                                           offered_qos_profiles=rosbags_qos(offered_qos))
+        self.topics[topic] = {"type": full, "connection": conn, "count": 0}
 
-    def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+    def write(self, topic: str, data: bytes, log_time_ns: int) -> None:
+        """The CDR bytes of one message received at ``log_time_ns`` (log and publish time)."""
         t = self.topics[topic]
-        self._writer.add_message(t["channel"], log_time=log_time_ns, data=data,
-                                 publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
-                                 sequence=t["count"])
+        self._writer.write(t["connection"], log_time_ns, data)
         t["count"] += 1
         self.count += 1
-        self.t_min = min(self.t_min, log_time_ns)
-        self.t_max = max(self.t_max, log_time_ns)
 
     def close(self) -> Path:
-        if self.closed:
-            return self.dir
-        self.closed = True
-        self._writer.finish()
-        self._fh.close()
-        start = self.t_min if self.count else 0
-        duration = self.t_max - self.t_min if self.count else 0
-        meta = {"rosbag2_bagfile_information": {
-            "version": METADATA_VERSION,
-            "storage_identifier": "mcap",
-            "relative_file_paths": [self.file.name],
-            "duration": {"nanoseconds": duration},
-            "starting_time": {"nanoseconds_since_epoch": start},
-            "message_count": self.count,
-            "topics_with_message_count": [
-                {"topic_metadata": {"name": topic, "type": t["type"], "serialization_format": "cdr",
-                                    "offered_qos_profiles": t["qos"], "type_description_hash": ""},
-                 "message_count": t["count"]} for topic, t in self.topics.items()],
-            "compression_format": "",
-            "compression_mode": "",
-            "relative_file_paths_count": None,
-            "files": [{"path": self.file.name, "starting_time": {"nanoseconds_since_epoch": start},
-                       "duration": {"nanoseconds": duration}, "message_count": self.count}],
-            "custom_data": None,
-            "ros_distro": "jazzy",
-        }}
-        del meta["rosbag2_bagfile_information"]["relative_file_paths_count"]
-        tmp = self.dir / "metadata.yaml.tmp"
-        tmp.write_text(yaml.safe_dump(meta, default_flow_style=False, sort_keys=False))
-        tmp.replace(self.dir / "metadata.yaml")
+        """Finish the MCAP file and write metadata.yaml; returns the bag directory."""
+        if not self.closed:
+            self.closed = True
+            self._writer.close()
         return self.dir
 
 
 # ------------------------------------------------------------------------------ the recorder node
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(prog="bag_record", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="bag_record", description=__doc__.split("\n\n")[0],
+                                epilog="topics: subscribes to each of --topics once a publisher of it is discovered "
+                                       "(its type and QoS from that publisher); node name bag_record; ROS arguments "
+                                       "after --ros-args (e.g. -p use_sim_time:=true)")
     p.add_argument("-o", "--output", type=Path, required=True, help="bag directory to create")
     p.add_argument("--topics", nargs="+", default=list(DEFAULT_TOPICS),
                    help=f"topics to record (default: {' '.join(DEFAULT_TOPICS)})")
@@ -267,7 +200,7 @@ def main(argv=None) -> int:
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                              reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                              durability=DurabilityPolicy.VOLATILE)
-            bag.add_topic(topic, type_name, qos_yaml([i.qos_profile for i in infos]))
+            bag.add_topic(topic, type_name, [i.qos_profile for i in infos])
 
             def cb(data: bytes, topic=topic) -> None:
                 bag.write(topic, data, node.get_clock().now().nanoseconds)

@@ -16,10 +16,16 @@ simulated time, so ``--clock stamps`` sets the clock from the messages' header s
 timing.
 
 ``--fast`` drops the pacing; because the decider subscribes with best-effort sensor QoS, bursts
-can overflow its queue, so add ``--await TOPIC``: messages are grouped by their header stamp, and
-before the next group is published the replay waits for a LaneChangeCommand with the previous
-group's stamp on TOPIC (or ``--await-timeout``). Replaying the same bag this way gives the same
-decisions every time.
+can overflow its queue, so add ``--await TOPIC``: messages are grouped by their header stamp (not
+by the order the recorder received them: a recorder that lags may log one scene's EgoState after
+the next scene's other inputs), the groups are published in stamp order, and before the next group
+the replay waits for a LaneChangeCommand with the previous group's stamp on TOPIC (or
+``--await-timeout``). Replaying the same bag this way gives the same decisions as the live run,
+every time. Messages without a header ride with the group of the stamped message before them.
+Without ``--await`` and ``--clock stamps`` messages are replayed in recorded (log-time) order.
+
+Exit status: 0; 1 when nobody subscribed to any replayed topic, or when ``--await`` got no answer
+at all; 2 for a bag that cannot be read; 130 on Ctrl-C.
 
 Accepts a bag directory (``metadata.yaml`` + MCAP) or a single ``.mcap`` file.
 """
@@ -68,6 +74,35 @@ def read_bag(path: str | Path, topics: list[str] | None = None):
             yield channel.topic, schema.name, message.log_time, message.data
 
 
+def header_stamp(data: bytes, cls) -> int | None:
+    """The header stamp [ns] of a CDR message of class ``cls``; None for a type without a header."""
+    from rclpy.serialization import deserialize_message
+
+    from scene_decider.nodes.convert import stamp_to_ns
+
+    msg = deserialize_message(data, cls)
+    return stamp_to_ns(msg.header.stamp) if hasattr(msg, "header") else None
+
+
+def group_by_stamp(messages: list[tuple], stamps: list[int | None]) -> list[tuple[int | None, list[tuple]]]:
+    """(stamp, messages) groups in stamp order; each group keeps its messages' recorded order.
+
+    ``messages`` are in log-time order, ``stamps[i]`` is message i's header stamp [ns] or None (no
+    header: it joins the group of the stamped message logged before it, or the first group).
+    """
+    keyed, last = [], None
+    for i, stamp in enumerate(stamps):
+        if stamp is not None:
+            last = stamp
+        keyed.append((last, i))
+    first = next((k for k, _ in keyed if k is not None), None)
+    keyed = [(first if k is None else k, i) for k, i in keyed]
+    groups: dict[int | None, list[tuple]] = {}
+    for key, i in sorted(keyed, key=lambda x: (x[0] is not None, x[0] or 0, x[1])):
+        groups.setdefault(key, []).append(messages[i])
+    return list(groups.items())
+
+
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="bag_replay", description=__doc__.split("\n\n")[0])
     p.add_argument("bag", type=Path, help="bag directory or .mcap file")
@@ -101,7 +136,6 @@ def main(argv=None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from rclpy.serialization import deserialize_message
     from rclpy.utilities import remove_ros_args
     from rosgraph_msgs.msg import Clock
     from scene_decider_msgs.msg import LaneChangeCommand
@@ -114,88 +148,121 @@ def main(argv=None) -> int:
     args = parse_args(remove_ros_args(argv)[1:])
     try:
         messages = list(read_bag(args.bag, args.topics))
-    except (OSError, ValueError) as exc:
+        classes = {topic: import_type(type_name) for topic, type_name, _, _ in messages}
+    except (OSError, ValueError, ImportError, AttributeError) as exc:
         print(f"bag_replay: {exc}", file=sys.stderr)
         return 2
+    if args.await_topic in classes:  # our own publications must not count as answers
+        print(f"bag_replay: not replaying {args.await_topic}, the --await topic", flush=True)
+        messages = [m for m in messages if m[0] != args.await_topic]
+    grouped = bool(args.await_topic) or args.clock == "stamps"
+    if grouped:
+        units = group_by_stamp(messages, [header_stamp(m[3], classes[m[0]]) for m in messages])
+    else:
+        units = [(None, [m]) for m in messages]
     remap = dict(r.split(":=", 1) for r in args.remap)
     rclpy.init(args=argv)
     node = rclpy.create_node("bag_replay")
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    spin = lambda t: executor.spin_once(timeout_sec=t)  # noqa: E731
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
-    pubs, classes = {}, {}
-    for topic, type_name, _, _ in messages:
-        if topic not in pubs:
-            classes[topic] = import_type(type_name)
-            pubs[topic] = node.create_publisher(classes[topic], remap.get(topic, topic), qos)
+    pubs = {topic: node.create_publisher(cls, remap.get(topic, topic), qos) for topic, cls in classes.items()
+            if topic != args.await_topic}
     clock_pub = node.create_publisher(Clock, "/clock", 10) if args.clock else None
     answered: set[int] = set()
     if args.await_topic:
         node.create_subscription(LaneChangeCommand, args.await_topic,
                                  lambda m: answered.add(stamp_to_ns(m.header.stamp)), command_qos(depth=100))
-    published = 0
+    listeners = {topic: 0 for topic in pubs}  # most subscribers seen while publishing
+    published, awaited, unanswered = 0, 0, 0
     rc = 0
     try:
-        deadline = time.monotonic() + args.wait_timeout
-        while time.monotonic() < deadline and any(p.get_subscription_count() < args.wait_for_subscribers
-                                                  for p in pubs.values()):
-            executor.spin_once(timeout_sec=0.05)
-        if args.await_topic:
-            while time.monotonic() < deadline and node.count_publishers(args.await_topic) == 0:
-                executor.spin_once(timeout_sec=0.05)
-        end = time.monotonic() + args.delay
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.02)
-        group_stamp: int | None = None
+        _wait_for_peers(node, spin, pubs, args)
 
-        def await_answer(stamp_ns: int) -> None:
+        def await_answer(stamp_ns: int) -> bool:
             end = time.monotonic() + args.await_timeout
             while stamp_ns not in answered and time.monotonic() < end:
-                executor.spin_once(timeout_sec=0.005)
+                spin(0.005)
             if stamp_ns not in answered:
                 node.get_logger().warning(f"no answer on {args.await_topic} for stamp {stamp_ns / 1e9:.9f} s "
                                           f"within {args.await_timeout} s")
+            return stamp_ns in answered
 
         wall0 = time.monotonic()
         t0 = messages[0][2] if messages else 0
         clock_ns = 0
-        for topic, _, log_time, data in messages:
+        due_ns = t0
+        for stamp, group in units:
             if not rclpy.ok():
                 break
-            stamp = None
-            if args.await_topic or args.clock == "stamps":
-                msg = deserialize_message(data, classes[topic])
-                stamp = stamp_to_ns(msg.header.stamp) if hasattr(msg, "header") else None
-            if args.await_topic:
-                if stamp is not None and group_stamp is not None and stamp != group_stamp:
-                    await_answer(group_stamp)
-                if stamp is not None:
-                    group_stamp = stamp
+            due_ns = max(due_ns, max(m[2] for m in group))  # a group is due when its last message was logged
             if not args.fast:
-                target = wall0 + (log_time - t0) / 1e9 / args.rate
+                target = wall0 + (due_ns - t0) / 1e9 / args.rate
                 while time.monotonic() < target:
-                    executor.spin_once(timeout_sec=min(0.01, max(0.0, target - time.monotonic())))
-            if clock_pub is not None:
-                new_clock = log_time if args.clock == "log" else (stamp if stamp is not None else clock_ns)
-                if new_clock > clock_ns or args.clock == "log":
-                    clock_ns = new_clock
-                    clock_pub.publish(Clock(clock=ns_to_stamp(clock_ns)))
-            pubs[topic].publish(data)
-            published += 1
-        if args.await_topic and group_stamp is not None:
-            await_answer(group_stamp)
-        else:  # give reliable writers a moment to deliver the tail
+                    spin(min(0.01, max(0.0, target - time.monotonic())))
+            if clock_pub is not None and args.clock == "stamps" and stamp is not None and stamp > clock_ns:
+                clock_ns = stamp
+                clock_pub.publish(Clock(clock=ns_to_stamp(clock_ns)))
+            for topic, _, log_time, data in group:
+                if clock_pub is not None and args.clock == "log":
+                    clock_pub.publish(Clock(clock=ns_to_stamp(log_time)))
+                listeners[topic] = max(listeners[topic], pubs[topic].get_subscription_count())
+                pubs[topic].publish(data)
+                published += 1
+            if args.await_topic and stamp is not None:
+                awaited += 1
+                unanswered += not await_answer(stamp)
+        if not args.await_topic:  # give reliable writers a moment to deliver the tail
             end = time.monotonic() + 0.5
             while time.monotonic() < end:
-                executor.spin_once(timeout_sec=0.05)
+                spin(0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         rc = 130
     finally:
-        print(f"bag_replay: published {published} of {len(messages)} messages", flush=True)
+        summary = f"bag_replay: published {published} of {len(messages)} messages"
+        if args.await_topic:
+            summary += f"; {awaited - unanswered} of {awaited} stamps answered on {args.await_topic}"
+        print(summary, flush=True)
+        deaf = [remap.get(t, t) for t, n in listeners.items() if n == 0]
+        if published and deaf:
+            print(f"bag_replay: nobody listened on {', '.join(deaf)}", file=sys.stderr, flush=True)
+        failed = bool(published and len(deaf) == len(listeners))
+        if args.await_topic and awaited and unanswered == awaited:
+            print(f"bag_replay: no answer on {args.await_topic} for any of {awaited} stamps", file=sys.stderr,
+                  flush=True)
+            failed = True
+        if rc == 0 and failed:
+            rc = 1
         node.destroy_node()
         rclpy.try_shutdown()
     return rc
+
+
+def _wait_for_peers(node, spin, pubs: dict, args) -> None:
+    """Wait (at most ``--wait-timeout``) for subscribers on every output and a publisher on ``--await``."""
+    deadline = time.monotonic() + args.wait_timeout
+    said = False
+
+    def missing() -> list[str]:
+        out = [p.topic_name for p in pubs.values() if p.get_subscription_count() < args.wait_for_subscribers]
+        if args.await_topic and node.count_publishers(args.await_topic) == 0:
+            out.append(f"a publisher of {args.await_topic}")
+        return out
+
+    t0 = time.monotonic()
+    while time.monotonic() < deadline and missing():
+        if not said and time.monotonic() - t0 > 2.0:
+            said = True
+            print(f"bag_replay: waiting up to {args.wait_timeout:g} s for {', '.join(missing())}", flush=True)
+        spin(0.05)
+    if missing():
+        print(f"bag_replay: after {args.wait_timeout:g} s still no {', '.join(missing())}; replaying anyway",
+              file=sys.stderr, flush=True)
+    end = time.monotonic() + args.delay
+    while time.monotonic() < end:
+        spin(0.02)
 
 
 if __name__ == "__main__":

@@ -17,8 +17,16 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from rclpy.duration import Duration
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    LivelinessPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
+
+from scene_decider.percentile import percentile
 
 INPUT_SUB_QOS = qos_profile_sensor_data
 INPUT_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE,
@@ -94,7 +102,10 @@ def declare(node, name: str, default, description: str, *, read_only: bool = Fal
     (``common.run`` prints it and exits 2).
     """
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+    from rclpy.exceptions import (
+        InvalidParameterTypeException,
+        InvalidParameterValueException,
+    )
 
     doc = ParameterDoc(name, default, description, read_only, min_value, max_value)
     desc = ParameterDescriptor(name=name, description=description, read_only=read_only)
@@ -177,14 +188,6 @@ class LatencyStats:
             return {"p50 [ms]": "n/a", "p99 [ms]": "n/a", "max [ms]": "n/a"}
         return {"p50 [ms]": f"{self.percentile(50) * 1e3:.3f}", "p99 [ms]": f"{self.percentile(99) * 1e3:.3f}",
                 "max [ms]": f"{max(self.values) * 1e3:.3f}"}
-
-
-def percentile(values: Sequence[float], q: float) -> float:
-    """Nearest-rank percentile (q in [0, 100]) of a sequence; NaN when empty."""
-    if not values:
-        return math.nan
-    data = sorted(values)
-    return data[min(len(data) - 1, max(0, math.ceil(q / 100.0 * len(data)) - 1))]
 
 
 # ------------------------------------------------------------------------------- diagnostics
