@@ -8,7 +8,6 @@ import time
 from pathlib import Path
 
 import pytest
-import yaml
 from rclpy.parameter import Parameter
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
@@ -17,20 +16,12 @@ IMPLICIT = {"use_sim_time", "start_type_description_service"}
 VENV_BIN = Path(sys.executable).parent
 
 
-def flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def load(name: str) -> dict:
-    doc = yaml.safe_load((CONFIG / name).read_text())
-    assert list(doc) == ["/**"] and list(doc["/**"]) == ["ros__parameters"], "layout: /**: ros__parameters:"
-    return flatten(doc["/**"]["ros__parameters"])
+    """The flat parameters the node of config/<name> gets from it (scene_decider.param_files, as rcl reads it)."""
+    from scene_decider.param_files import node_parameters, read_sections
+
+    assert [pattern for pattern, _ in read_sections(CONFIG / name)] == ["/**"], "layout: /**: ros__parameters:"
+    return node_parameters(CONFIG / name, "/" + name.split(".")[0])
 
 
 def make_node(kind: str, context, overrides: dict):

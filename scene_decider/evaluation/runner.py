@@ -81,7 +81,7 @@ class AgentSpec:
     group: str = ""  # report curve; for a policy read from its model config when empty
     label: str = ""  # display name; default from the group
     training_run: str = "-"  # for a policy: its directory name unless given
-    mask: str = "none"  # policy: "gate" (action mask of the gate's checks) or "none" (the paper's argmax)
+    mask: str = "none"  # policy: "gate" / "gate+lane_end" (safety.action_mask) or "none" (the paper's argmax)
 
     def __post_init__(self) -> None:
         from scene_decider.safety.action_mask import MASK_MODES
@@ -123,7 +123,7 @@ def resolve_agent(agent: AgentSpec) -> tuple[AgentSpec, dict]:
     """Fill group/label/training_run of a policy from its files; returns (spec, training budget)."""
     if agent.kind != "policy":
         return agent, {}
-    from scene_decider.evaluation.groups import GROUP_LABELS, MASK_SUFFIX, group_of
+    from scene_decider.evaluation.groups import GROUP_LABELS, MASK_SUFFIXES, group_of
     from scene_decider.policy import load
 
     pol = load(agent.path)  # raises PolicyError naming the bad file
@@ -168,7 +168,7 @@ def resolve_agent(agent: AgentSpec) -> tuple[AgentSpec, dict]:
                 "machine": meta.get("machine") or wall_doc.get("host") or "?", "arch": pol.model_config.arch,
                 "tau": tc.get("tau"), "lr": tc.get("lr"), "batch_size": tc.get("batch_size"),
                 "lane_change_penalty": tc.get("lane_change_penalty"), "gamma": tc.get("gamma")}
-    label = agent.label or GROUP_LABELS.get(group, group) + (MASK_SUFFIX if agent.mask == "gate" else "")
+    label = agent.label or GROUP_LABELS.get(group, group) + MASK_SUFFIXES.get(agent.mask, "")
     return replace(agent, group=group, label=label, training_run=run), training
 
 
@@ -235,14 +235,20 @@ def _base_lanes(scenario: str) -> int | None:
 DEFAULT_GATE_PARAMS = Path(__file__).resolve().parents[2] / "config" / "safety_gate.param.yaml"
 
 
-def gate_params(path: str | Path | None = None):
+def gate_params(path: str | Path | None = None, node: str = "/safety_gate"):
     """RssParams from the safety_gate node's parameter file (the deployed gate's values).
 
     ``path`` None: ``config/safety_gate.param.yaml`` of the source tree if present, else the
-    RssParams defaults (ad-rss-lib reference values). Raises ValueError naming the file and key.
+    RssParams defaults (ad-rss-lib reference values). The file is read like the node reads it
+    (:func:`scene_decider.param_files.node_parameters`: ``/**`` and ``node``-specific sections merged
+    per parameter): ``rss.ego.<field>`` / ``rss.other.<field>`` are the LongitudinalDynamics fields,
+    ``rss.<field>`` or ``<field>`` the other RssParams fields; parameters of the node that are not
+    RssParams fields are skipped, an unknown ``rss.*`` name is an error. Values must be floats, as
+    the node declares them. Raises ValueError naming the file and the parameter.
     """
-    import yaml
+    import dataclasses
 
+    from scene_decider.param_files import node_parameters
     from scene_decider.safety.rss import LongitudinalDynamics, RssParams
 
     if path is None:
@@ -250,21 +256,34 @@ def gate_params(path: str | Path | None = None):
             return RssParams()
         path = DEFAULT_GATE_PARAMS
     path = Path(path)
+    params = node_parameters(path, node)  # ParamFileError (a ValueError) names the file and parameter
+    dyn_fields = {f.name for f in dataclasses.fields(LongitudinalDynamics)}
+    top_fields = {f.name for f in dataclasses.fields(RssParams)} - {"ego", "other"}
+    dyn: dict[str, dict[str, float]] = {"ego": {}, "other": {}}
+    top: dict[str, float] = {}
+    for name, value in params.items():
+        parts = name.split(".")
+        if parts[0] == "rss" and len(parts) == 3 and parts[1] in dyn and parts[2] in dyn_fields:
+            target, key = dyn[parts[1]], parts[2]
+        elif parts[0] == "rss" and len(parts) == 2 and parts[1] in top_fields:
+            target, key = top, parts[1]
+        elif len(parts) == 1 and parts[0] in top_fields:
+            target, key = top, parts[0]
+        elif parts[0] == "rss":
+            raise ValueError(f"{path}: {node}: parameter {name} is not a safety-gate parameter")
+        else:
+            continue  # a node parameter that is not part of RssParams (watchdog_timeout, frame_id, ...)
+        if isinstance(value, bool) or not isinstance(value, float):
+            raise ValueError(f"{path}: {node}: parameter {name} must be a floating-point number (like the node "
+                             f"declares it; write {value}.0 for an integer), got {value!r}")
+        target[key] = value
+    defaults = RssParams()
     try:
-        doc = yaml.safe_load(path.read_text())
-        params = next(iter(doc.values()))["ros__parameters"]
-    except (OSError, yaml.YAMLError, AttributeError, KeyError, StopIteration, TypeError) as exc:
-        raise ValueError(f"{path}: not a ROS parameter file with '/**: ros__parameters:' ({exc})") from exc
-    rss = dict(params.get("rss", {}))
-    try:
-        kw = {k: LongitudinalDynamics(**rss.pop(k)) for k in ("ego", "other") if k in rss}
-        kw.update(rss)
-        kw.update({k: params[k] for k in ("max_input_age", "max_proposal_age", "min_time_between_changes",
-                                          "min_distance_to_lane_end") if k in params})
-        out = RssParams(**kw)
+        out = RssParams(ego=dataclasses.replace(defaults.ego, **dyn["ego"]),
+                        other=dataclasses.replace(defaults.other, **dyn["other"]), **top)
         out.validate()
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{path}: invalid safety-gate parameter: {exc}") from exc
+        raise ValueError(f"{path}: {node}: invalid safety-gate parameter: {exc}") from exc
     return out
 
 
@@ -282,14 +301,14 @@ def _gate(params_path: str | None = None):
     return gate_decision, Proposal, _GATE_PARAMS[params_path]
 
 
-def _decide(agent, scene, info, mask_params, last_change: float | None) -> tuple[int, bool]:
+def _decide(agent, scene, info, mask_params, last_change: float | None, exit_distance: float) -> tuple[int, bool]:
     """(proposed action, whether the action mask overrode the argmax); ``mask_params`` None: no mask."""
     if mask_params is None:
         return int(agent.act(scene, info)), False
     from scene_decider.safety.action_mask import best_approved_action
 
     choice = best_approved_action(agent.q_values(scene), scene, scene.stamp, mask_params,
-                                  last_change_stamp=last_change)
+                                  last_change_stamp=last_change, leave_ending_lane_within=exit_distance)
     return int(choice.action), choice.overridden
 
 
@@ -300,13 +319,17 @@ def _lane_end_ahead(scene) -> float | None:
 
 
 def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: int, gate: str = "shadow",
-                env=None, agent=None, gate_params_path: str | None = None) -> dict:
+                env=None, agent=None, gate_params_path: str | None = None,
+                lane_end_exit_distance: float | None = None) -> dict:
     """One episode of one agent on one scenario; returns the row (identity columns + metrics).
 
     ``env`` (a SceneDecider environment, unwrapped) and ``agent`` (``reset(seed)``, ``act(scene, info)``,
     ``ego_lane_changes``; ``q_values(scene)`` for ``agent_spec.mask == "gate"``) default to this
-    process's cached ones for the scenario and ``agent_spec``.
+    process's cached ones for the scenario and ``agent_spec``. ``lane_end_exit_distance`` [m]
+    overrides the ``gate+lane_end`` mask's LANE_END_EXIT_DISTANCE (for choosing it on validation seeds).
     """
+    from scene_decider.safety.action_mask import LANE_END_EXIT_DISTANCE
+
     from scene_decider.scene import Action
 
     if gate not in GATE_MODES:
@@ -318,7 +341,10 @@ def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: in
     agent.reset(scenario.seed)
     sumo_drives = agent.ego_lane_changes == "sumo"
     gate_fns = None if (gate == "off" or sumo_drives) else _gate(gate_params_path)
-    mask_params = _gate(gate_params_path)[2] if agent_spec.mask == "gate" else None
+    mask_params = _gate(gate_params_path)[2] if agent_spec.mask != "none" else None
+    exit_distance = 0.0
+    if agent_spec.mask == "gate+lane_end":
+        exit_distance = LANE_END_EXIT_DISTANCE if lane_end_exit_distance is None else lane_end_exit_distance
     base_lanes = _base_lanes(scenario.scenario)
     options = {"n_vehicles": scenario.n_vehicles, "episode_length": episode_steps,
                "ego_lane_changes": agent.ego_lane_changes}
@@ -326,7 +352,7 @@ def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: in
     records = []
     last_change = None  # [s] the gate's last approval (the mask's own choice where no gate runs)
     for _ in range(episode_steps):
-        proposed, overridden = _decide(agent, scene, info, mask_params, last_change)
+        proposed, overridden = _decide(agent, scene, info, mask_params, last_change, exit_distance)
         action, rejected = proposed, False
         if gate_fns is not None and proposed != Action.KEEP:
             gate_decision, proposal_cls, params = gate_fns
