@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from recorded_bags import TOPICS, TYPES, BagRecorder
 
 from scene_decider.dataset import load_dataset
 from scene_decider.recorded_dataset import (
@@ -24,66 +25,11 @@ from scene_decider.recorded_dataset import (
 )
 
 pytestmark = pytest.mark.filterwarnings("ignore:a second SumoSimulation takes over libsumo")
-TOPICS = {"vehicles": "/sumo_bridge/output/vehicles", "lanes": "/sumo_bridge/output/lanes",
-          "signs": "/sumo_bridge/output/signs", "ego": "/sumo_bridge/output/ego"}
-TYPES = {"vehicles": "VehicleArray", "lanes": "LaneArray", "signs": "TrafficSignArray", "ego": "EgoState"}
-COMMAND = "/safety_gate/output/command"
 
 
 @pytest.fixture(scope="module", autouse=True)
 def _cache(sumo_cache):
     """Generated SUMO networks go to a per-module temporary cache (conftest.sumo_cache)."""
-
-
-class BagRecorder:
-    """Writes scenes and commands into a rosbag2 MCAP bag as the recorder stores them (CDR bytes)."""
-
-    def __init__(self, path: Path, topics=TOPICS, command: str | None = COMMAND, storage: str = "mcap") -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
-        from rosbags.typesys import Stores, get_typestore
-
-        from scene_decider.recorded_dataset import _installed_types
-
-        self.store = get_typestore(Stores.ROS2_JAZZY)
-        self.store.register(_installed_types())
-        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-        self.writer = Writer(path, version=8, storage_plugin=plugin)
-        self.writer.open()
-        self.conns = {role: self.writer.add_connection(t, f"scene_decider_msgs/msg/{TYPES[role]}", typestore=self.store)
-                      for role, t in topics.items()}
-        if command:
-            self.conns["command"] = self.writer.add_connection(command, "scene_decider_msgs/msg/LaneChangeCommand",
-                                                               typestore=self.store)
-
-    def _write(self, role: str, msg, log_ns: int) -> None:
-        from rclpy.serialization import serialize_message
-
-        t = self.conns[role].msgtype
-        # DDS bytes as a raw subscription receives them (serialize_message adds 4 bytes beyond the payload)
-        cdr = self.store.serialize_cdr(self.store.deserialize_cdr(serialize_message(msg), t), t)
-        self.writer.write(self.conns[role], log_ns, cdr)
-
-    def scene(self, scene, skip=()) -> None:
-        from scene_decider.nodes.convert import scene_to_messages, seconds_to_ns
-
-        msgs = scene_to_messages(scene)
-        t = seconds_to_ns(scene.stamp)
-        for k, role in enumerate(("vehicles", "lanes", "signs", "ego")):
-            if role in self.conns and role not in skip:
-                self._write(role, getattr(msgs, role), t + 1_000_000 * (k + 1))
-
-    def command(self, action: int, stamp: float) -> None:
-        from scene_decider.nodes.convert import (
-            command_msg,
-            seconds_to_ns,
-            seconds_to_stamp,
-        )
-
-        msg = command_msg(action, seconds_to_stamp(stamp), "/safety_gate", approved=True)
-        self._write("command", msg, seconds_to_ns(stamp) + 5_000_000)
-
-    def close(self) -> None:
-        self.writer.close()
 
 
 def record_episode(path: Path, env, agent, seed: int, episode_length: int, **kw) -> None:

@@ -1,0 +1,166 @@
+"""The Foxglove live view, checked with a real WebSocket client (websockets) speaking foxglove.sdk.v1."""
+from __future__ import annotations
+
+import asyncio
+import base64
+import json
+import struct
+from pathlib import Path
+
+import pytest
+from recorded_bags import BagRecorder
+
+from scene_decider.nodes.convert import command_msg, seconds_to_stamp
+from scene_decider.nodes.live_view import (
+    TOPIC_GATE,
+    TOPIC_PROPOSAL,
+    TOPIC_SCENE,
+    TOPIC_TF,
+    LiveView,
+    graph_edges,
+    serve_bag,
+)
+from scene_decider.scene import EgoState, Lane, Scene, Vehicle, VehicleClass
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def scene(stamp=4.0):
+    return Scene(stamp=stamp, ego=EgoState(100.0, 1, 8.0, 10.0),
+                 vehicles=(Vehicle("a", VehicleClass.CAR, 120.0, 1, 7.0, 4.5),
+                           Vehicle("t", VehicleClass.TRUCK, 90.0, 2, 5.0, 12.0)),
+                 lanes=tuple(Lane(i, True) for i in range(3)))
+
+
+def decode_protobuf(schema_b64: str, name: str, payload: bytes):
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(schema_b64))
+    pool = descriptor_pool.DescriptorPool()
+    for f in fds.file:
+        pool.Add(f)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+    return cls.FromString(payload)
+
+
+async def client_session(view: LiveView, publish) -> tuple[dict, dict]:
+    """Connect, read the advertised channels, subscribe to all, call ``publish``, collect one message each."""
+    import websockets
+
+    async with websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+        assert ws.subprotocol == "foxglove.sdk.v1"
+        channels: dict[str, dict] = {}
+        while len(channels) < 4:
+            msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
+            if msg["op"] == "advertise":
+                channels.update({c["topic"]: c for c in msg["channels"]})
+        subs = {i + 1: c for i, c in enumerate(channels.values())}
+        await ws.send(json.dumps({"op": "subscribe",
+                                  "subscriptions": [{"id": i, "channelId": c["id"]} for i, c in subs.items()]}))
+        for _ in range(200):  # the server registers the subscriptions asynchronously
+            if all(ch.has_sinks() for ch in (view.scene_channel, view.tf_channel, view.proposal_channel,
+                                             view.gate_channel)):
+                break
+            await asyncio.sleep(0.02)
+        publish()
+        got: dict[str, bytes] = {}
+        while len(got) < 4:
+            frame = await asyncio.wait_for(ws.recv(), 10)
+            if isinstance(frame, bytes) and frame[0] == 0x01:  # MessageData
+                sub_id, _log_time = struct.unpack_from("<IQ", frame, 1)
+                got.setdefault(subs[sub_id]["topic"], frame[13:])
+        return channels, got
+
+
+def test_channels_and_decoded_messages_over_websocket():
+    view = LiveView(port=0)
+    try:
+        proposal = command_msg(1, seconds_to_stamp(4.0), "/decider", q_values=[0.5, 0.9, 0.1], confidence=0.4)
+        gated = command_msg(0, seconds_to_stamp(4.0), "/safety_gate", approved=False, proposed_action=1, reason=3,
+                            reason_text="gap 10.00 m to leader a on lane 2 < RSS 30.00 m")
+
+        def publish():
+            view.show_scene(scene())
+            view.show_proposal(proposal)
+            view.show_command(gated)
+
+        channels, got = asyncio.run(client_session(view, publish))
+    finally:
+        view.close()
+    assert set(channels) == {TOPIC_SCENE, TOPIC_TF, TOPIC_PROPOSAL, TOPIC_GATE}
+    assert channels[TOPIC_SCENE]["schemaName"] == "foxglove.SceneUpdate" and channels[TOPIC_SCENE]["encoding"] == "protobuf"
+    assert channels[TOPIC_GATE]["encoding"] == "json"
+    gate = json.loads(got[TOPIC_GATE])
+    assert gate == {"stamp": 4.0, "approved": False, "action": 0, "action_name": "KEEP", "proposed_action": 1,
+                    "proposed_name": "LEFT", "reason": 3, "reason_name": "UNSAFE_LEADER",
+                    "reason_text": "gap 10.00 m to leader a on lane 2 < RSS 30.00 m"}
+    prop = json.loads(got[TOPIC_PROPOSAL])
+    assert prop["action_name"] == "LEFT" and prop["q_left"] == pytest.approx(0.9) and prop["source"] == "/decider"
+    update = decode_protobuf(channels[TOPIC_SCENE]["schema"], "foxglove.SceneUpdate", got[TOPIC_SCENE])
+    ids = [e.id for e in update.entities]
+    assert ids == ["vehicle/ego", "vehicle/a", "vehicle/t", "lanes", "graph"]
+    truck = update.entities[2].cubes[0]
+    assert (truck.pose.position.x, truck.size.x) == (90.0, 12.0) and update.entities[0].frame_id == "road"
+    assert len(update.entities[3].lines[0].points) == 3 * 2 * 2  # two borders per lane
+    assert len(update.entities[4].lines[0].points) == 2 * len(graph_edges(scene())) > 0
+    tf = decode_protobuf(channels[TOPIC_TF]["schema"], "foxglove.FrameTransforms", got[TOPIC_TF])
+    assert [(t.parent_frame_id, t.child_frame_id) for t in tf.transforms] == [("world", "road"), ("road", "ego")]
+    assert tf.transforms[1].translation.x == 100.0
+
+
+def test_bag_mode_serves_a_recorded_closed_loop(tmp_path):
+    """A bag as closed_loop --record writes it (inputs, proposals, commands) goes through the view."""
+    bag = tmp_path / "run"
+    rec = BagRecorder(bag)
+    prop = rec.writer.add_connection("/decider/output/proposal", "scene_decider_msgs/msg/LaneChangeCommand",
+                                     typestore=rec.store)
+    rec.conns["proposal"] = prop
+    for k in range(3):
+        rec.scene(scene(2.0 * k))
+        rec.command(0, 2.0 * k)
+        from scene_decider.nodes.convert import seconds_to_ns
+        rec._write("proposal", command_msg(1, seconds_to_stamp(2.0 * k), "/decider", q_values=[0.1, 0.2, 0.3]),
+                   seconds_to_ns(2.0 * k) + 4_000_000)
+    rec.close()
+    view = LiveView(port=0)
+    try:
+        now = [0.0]
+        sleeps = []
+
+        def sleep(dt):  # a fake clock: the replay's pacing without waiting
+            sleeps.append(dt)
+            now[0] += dt
+
+        counts = serve_bag(view, str(bag), "/sumo_bridge/output", "/decider/output/proposal",
+                           "/safety_gate/output/command", rate=2.0, sleep=sleep, clock=lambda: now[0])
+    finally:
+        view.close()
+    assert counts == {"scenes": 3, "proposals": 3, "commands": 3, "invalid_scenes": 0}
+    assert now[0] == pytest.approx((4.005 - 0.001) / 2)  # first message at 1 ms, the last at 4 s + 5 ms; rate 2
+
+
+def test_layout_file_names_the_channels():
+    layout = json.loads((REPO / "config" / "foxglove_layout.json").read_text())
+    text = json.dumps(layout["configById"])
+    for topic in (TOPIC_SCENE, TOPIC_PROPOSAL, TOPIC_GATE):
+        assert topic in text
+    assert "layout" in layout and all(k in json.dumps(layout["layout"]) for k in layout["configById"])
+
+
+def test_mcap_bags_carry_what_foxglove_reads(tmp_path):
+    """The MCAP file of a rosbag2 bag (as the recorder writes it): profile ros2, ros2msg schemas, CDR."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    rec = BagRecorder(tmp_path / "b")
+    rec.scene(scene(1.0))
+    rec.close()
+    (mcap_file,) = (tmp_path / "b").glob("*.mcap")
+    with open(mcap_file, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+        assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+        decoded = {ch.topic: m for _, ch, _, m in reader.iter_decoded_messages()}
+    assert decoded["/sumo_bridge/output/vehicles"].vehicles[1].id == "t"
