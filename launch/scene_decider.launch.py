@@ -7,12 +7,15 @@
         signs_topic:=/perception/signs ego_topic:=/localization/ego command_topic:=/vehicle/lane_change
 
 Parameters come from config/*.param.yaml of the installed package; the arguments below override
-the few that are usually changed. The same wiring as ``closed_loop`` (scene_decider/nodes/closed_loop.py).
+the few that are usually changed. The same wiring as ``closed_loop`` (scene_decider/nodes/closed_loop.py):
+the bridge starts the simulation once decider and gate subscribe (``wait_for_nodes``). The nodes run
+with the Fast DDS profile config/fastdds_localhost.xml (fast discovery), unless
+FASTRTPS_DEFAULT_PROFILES_FILE is already set or ``fastdds_profile:=...`` names another file.
 """
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, SetEnvironmentVariable
 from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
+from launch.substitutions import EnvironmentVariable, LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import FindPackageShare
@@ -38,7 +41,12 @@ def generate_launch_description() -> LaunchDescription:
                                 description=f"{t} input of decider and gate") for t in INPUTS],
         DeclareLaunchArgument("command_topic", default_value="/safety_gate/output/command",
                               description="where the gated command goes (the bridge listens here)"),
+        DeclareLaunchArgument("fastdds_profile",
+                              default_value=EnvironmentVariable("FASTRTPS_DEFAULT_PROFILES_FILE", default_value=
+                                                                PathJoinSubstitution([config, "fastdds_localhost.xml"])),
+                              description="Fast DDS profile of the nodes (default: the package's fast-discovery one)"),
     ]
+    dds_profile = SetEnvironmentVariable("FASTRTPS_DEFAULT_PROFILES_FILE", arg("fastdds_profile"))
     inputs = [(f"~/input/{t}", arg(f"{t}_topic")) for t in INPUTS]
     bridge = Node(
         package="scene_decider", executable="sumo_bridge", name="sumo_bridge", output="screen",
@@ -47,7 +55,7 @@ def generate_launch_description() -> LaunchDescription:
                     {"scenario": arg("scenario"),
                      "n_vehicles": ParameterValue(arg("n_vehicles"), value_type=int),
                      "seed": ParameterValue(arg("seed"), value_type=int),
-                     "mode": arg("mode")}],
+                     "mode": arg("mode"), "wait_for_nodes": "decider,safety_gate"}],
         remappings=[("~/input/command", arg("command_topic"))],
     )
     decider = Node(
@@ -62,4 +70,4 @@ def generate_launch_description() -> LaunchDescription:
         remappings=[*inputs, ("~/input/proposal", "/decider/output/proposal"),
                     ("~/output/command", arg("command_topic"))],
     )
-    return LaunchDescription([*declared, bridge, decider, gate])
+    return LaunchDescription([*declared, dds_profile, bridge, decider, gate])

@@ -94,3 +94,91 @@ def test_colcon_builds_both_packages(tmp_path):
         capture_output=True, text=True, timeout=120)
     assert probe.returncode == 0, probe.stderr
     assert str(install) in probe.stdout
+
+
+# ------------------------------------------------------------------ package.xml against the imports
+
+#: ROS packages the code imports that are not in the ament index here (not on PyPI; see platform-notes.md)
+ROS_NOT_INSTALLED_HERE = {"launch", "launch_ros"}
+#: third-party libraries that are NOT ROS packages: installed from PyPI by requirements.txt (a colcon
+#: user installs them with pip too), so package.xml names only those with a rosdep key (numpy, yaml).
+#: A new third-party import must be added here (or be a ROS package listed in package.xml).
+PIP_ONLY = {
+    "numpy": "numpy (package.xml: python3-numpy)", "yaml": "PyYAML (package.xml: python3-yaml)",
+    "torch": "PyTorch", "torch_geometric": "PyG", "safetensors": "safetensors", "onnxruntime": "ONNX Runtime backend",
+    "gymnasium": "the Gymnasium environments", "libsumo": "SUMO (eclipse-sumo)",
+    "traci": "SUMO's TraCI", "sumolib": "SUMO tools", "sumo": "eclipse-sumo (SUMO_HOME)", "ray": "Ray Tune",
+    "pandas": "evaluation tables", "scipy": "Welch t-tests", "matplotlib": "report figures", "tqdm": "progress bars",
+    "mcap": "MCAP reader", "mcap_ros2": "MCAP ROS 2 decoder (tests)",
+    "rosbags": "rosbag2 writer / reader", "shapely": "map matching", "foxglove": "foxglove-sdk live view",
+    "websockets": "foxglove live view (tests)", "hypothesis": "property tests", "pytest": "tests",
+    "catkin_pkg": "package.xml parsing (tests)", "google": "protobuf (foxglove messages, tests)",
+}
+OWN = {"scene_decider", "sumo_bridge"} | {p.stem for p in (REPO / "test").iterdir() if p.suffix == ".py" or p.is_dir()}
+
+
+def _top_level_imports(files) -> dict[str, set[str]]:
+    """top-level module -> the files importing it (absolute imports, at any depth in the file)."""
+    import ast
+
+    out: dict[str, set[str]] = {}
+    for f in files:
+        for node in ast.walk(ast.parse(f.read_text(), filename=str(f))):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            for n in names:
+                out.setdefault(n.split(".")[0], set()).add(str(f.relative_to(REPO)))
+    return out
+
+
+def _ros_packages() -> set[str]:
+    index = Path(sys.prefix) / "share" / "ament_index" / "resource_index" / "packages"
+    return {p.name for p in index.iterdir()} | ROS_NOT_INSTALLED_HERE
+
+
+def _classify(imports: dict[str, set[str]]) -> tuple[dict[str, set[str]], dict[str, set[str]]]:
+    """(ROS package imports, unknown third-party imports) of an import map."""
+    ros, unknown = {}, {}
+    ros_pkgs = _ros_packages()
+    for name, files in imports.items():
+        if name in sys.stdlib_module_names or name in OWN or name == "__future__":
+            continue
+        if name in ros_pkgs:
+            ros[name] = files
+        elif name not in PIP_ONLY:
+            unknown[name] = files
+    return ros, unknown
+
+
+def test_package_xml_declares_every_ros_package_the_code_imports():
+    from catkin_pkg.package import parse_package
+
+    pkg = parse_package(REPO / "package.xml")
+    run_deps = {d.name for d in pkg.exec_depends} | {d.name for d in pkg.build_export_depends}
+    test_deps = {d.name for d in pkg.test_depends}
+    installed = [*sorted((REPO / "scene_decider").rglob("*.py")), *sorted((REPO / "sumo_bridge").rglob("*.py")),
+                 *sorted((REPO / "launch").glob("*.py"))]
+    ros, unknown = _classify(_top_level_imports(installed))
+    assert not unknown, f"third-party imports neither ROS packages nor in PIP_ONLY: {unknown}"
+    missing = {n: sorted(f) for n, f in ros.items() if n not in run_deps}
+    assert not missing, f"package.xml lacks <depend>/<exec_depend> for {missing}"
+    # every ROS run dependency is used (none stale); scene_decider_msgs and rclpy included
+    ros_pkgs = _ros_packages()
+    stale = {d for d in run_deps if d in ros_pkgs and d not in ros}
+    assert not stale, f"package.xml depends on ROS packages the installed code does not import: {stale}"
+
+    test_ros, test_unknown = _classify(_top_level_imports(sorted((REPO / "test").rglob("*.py"))))
+    assert not test_unknown, f"test imports neither ROS packages nor in PIP_ONLY: {test_unknown}"
+    missing = {n: sorted(f) for n, f in test_ros.items() if n not in run_deps | test_deps}
+    assert not missing, f"package.xml lacks <test_depend> for {missing}"
+    assert "ament_python" == pkg.get_build_type()
+
+
+def test_the_fastdds_profile_is_installed_and_the_launch_file_uses_it():
+    setup = (REPO / "setup.py").read_text()
+    assert '"config/fastdds_localhost.xml"' in setup or "config/*.xml" in setup
+    launch = (REPO / "launch" / "scene_decider.launch.py").read_text()
+    assert "fastdds_localhost.xml" in launch and "FASTRTPS_DEFAULT_PROFILES_FILE" in launch
