@@ -164,3 +164,75 @@ def test_mcap_bags_carry_what_foxglove_reads(tmp_path):
         assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
         decoded = {ch.topic: m for _, ch, _, m in reader.iter_decoded_messages()}
     assert decoded["/sumo_bridge/output/vehicles"].vehicles[1].id == "t"
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_ros_node_serves_live_topics(ros_env, ros_context, tmp_path):
+    """live_view as a process on real DDS: published scenes and commands arrive at a WebSocket client."""
+    import sys
+
+    from node_harness import RosPeer, log_text, simple_scene, start, stop
+    from scene_decider_msgs.msg import LaneChangeCommand
+
+    from scene_decider.nodes import common
+
+    port = _free_port()
+    proc = start([sys.executable, "-m", "scene_decider.nodes.live_view", "--port", str(port), "--inputs", "/test",
+                  "--proposal", "/test/proposal", "--command", "/test/command"], ros_env, tmp_path / "live_view.log")
+    peer = RosPeer(ros_context)
+    cmd_pub = peer.node.create_publisher(LaneChangeCommand, "/test/command", common.command_qos())
+
+    async def session() -> dict:
+        import time
+
+        import websockets
+
+        deadline = time.monotonic() + 90
+        while True:
+            try:
+                ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
+                break
+            except OSError:
+                if time.monotonic() > deadline or proc.poll() is not None:
+                    raise AssertionError(f"live_view did not start:\n{log_text(proc)}") from None
+                await asyncio.sleep(0.2)
+        async with ws:
+            channels = {}
+            while len(channels) < 4:
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
+                if msg["op"] == "advertise":
+                    channels.update({c["topic"]: c for c in msg["channels"]})
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": 1, "channelId": channels[TOPIC_SCENE]["id"]}, {"id": 2, "channelId": channels[TOPIC_GATE]["id"]}]}))
+            got: dict[int, bytes] = {}
+            while len(got) < 2:
+                if time.monotonic() > deadline:
+                    raise AssertionError(f"no live messages within 90 s:\n{log_text(proc)}")
+                t = peer.now()
+                peer.publish_scene(simple_scene(t))
+                cmd_pub.publish(command_msg(2, seconds_to_stamp(t), "/safety_gate", approved=True))
+                peer.spin(0.05)
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), 0.2)
+                except TimeoutError:
+                    continue
+                if isinstance(frame, bytes) and frame[0] == 0x01:
+                    got.setdefault(struct.unpack_from("<I", frame, 1)[0], frame[13:])
+            return {"channels": channels, "scene": got[1], "gate": got[2]}
+
+    try:
+        out = asyncio.run(session())
+    finally:
+        peer.close()
+        stop(proc)
+    gate = json.loads(out["gate"])
+    assert gate["action_name"] == "RIGHT" and gate["approved"] is True
+    update = decode_protobuf(out["channels"][TOPIC_SCENE]["schema"], "foxglove.SceneUpdate", out["scene"])
+    assert [e.id for e in update.entities][:1] == ["vehicle/ego"]
