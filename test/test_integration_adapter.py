@@ -115,4 +115,4 @@ def test_required_range_table():
     r = required_range(20.0, 25.0, RssParams(ego=SUMO_DYNAMICS, other=SUMO_DYNAMICS))
     # ego at 20 m/s: 20 * 0.5 + 2.6 * 0.125 + 21.3^2 / 9 - 0 = 60.74 m, plus half the ego
     assert r.ahead == pytest.approx(2.25 + 20 * 0.5 + 0.5 * 2.6 * 0.25 + (20 + 1.3) ** 2 / 9.0, rel=1e-9)
-    assert "| 36 | 41 |" in table()
+    assert "| 36 | 43.2 |" in table()

@@ -13,7 +13,8 @@ Frames and conventions:
   ``shapely.LineString.project``; it grows in the driving direction. Lateral offsets are signed
   distances from the reference line, positive to the left (REP-103).
 * **lane index**: 0 is the rightmost lane, indices grow to the left, whatever the map's own
-  numbering (many datasets, e.g. highD, count from the left: :func:`left_counted_to_ours`). The
+  numbering (many datasets and OpenDRIVE count from the left or the centre line:
+  :func:`left_counted_to_ours`). The
   order comes from geometry: lanes sorted by the signed lateral offset of their centreline midpoint.
 * an object belongs to the lane whose centreline is nearest, if it is within half that lane's
   width (plus ``lane_margin``) and within the lane's extent along s; objects off every lane are
@@ -47,7 +48,7 @@ _EPS = 0.5  # [m] half the baseline of the tangent's finite difference
 
 
 def left_counted_to_ours(index_from_left: int, n_lanes: int) -> int:
-    """A lane index counted from the left (0 = leftmost, as in highD and many simulators) -> ours (0 = rightmost)."""
+    """A lane index counted from the left (0 = leftmost, as in many datasets and simulators) -> ours (0 = rightmost)."""
     if not 0 <= index_from_left < n_lanes:
         raise ValueError(f"lane {index_from_left} is not one of {n_lanes} lanes")
     return n_lanes - 1 - index_from_left

@@ -45,16 +45,20 @@ def required_range(ego_speed: float, follower_speed: float, params: RssParams, e
     return RequiredRange(ego_length / 2 + ahead, ego_length / 2 + behind)
 
 
-def table(speeds=(10.0, 20.0, 30.0, 36.0)) -> str:
-    """Markdown: required range for the ad-rss-lib defaults and the SUMO parameter file, follower at v + 5 m/s."""
+def table(speeds=(10.0, 20.0, 30.0, 36.0), unseen_speed_factor: float = 1.2) -> str:
+    """Markdown: required range, ad-rss-lib defaults and the SUMO parameter file.
+
+    The ego drives at the lane's speed limit ``v``; the follower at ``unseen_speed_factor`` x ``v``
+    (the gate's ``unseen_speed_factor`` for a vehicle it cannot see, config/safety_gate.param.yaml).
+    """
     sets = {"ad-rss-lib reference (node defaults)": RssParams.ad_rss_reference(),
             "SUMO dynamics (config/safety_gate.param.yaml)": RssParams(ego=SUMO_DYNAMICS, other=SUMO_DYNAMICS)}
     lines = ["| RSS parameters | ego speed [m/s] | follower speed [m/s] | ahead [m] | behind [m] |",
              "|---|---|---|---|---|"]
     for name, params in sets.items():
         for v in speeds:
-            r = required_range(v, v + 5.0, params)
-            lines.append(f"| {name} | {v:g} | {v + 5.0:g} | {r.ahead:.1f} | {r.behind:.1f} |")
+            r = required_range(v, unseen_speed_factor * v, params)
+            lines.append(f"| {name} | {v:g} | {unseen_speed_factor * v:g} | {r.ahead:.1f} | {r.behind:.1f} |")
     return "\n".join(lines) + "\n"
 
 
