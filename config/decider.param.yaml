@@ -5,7 +5,9 @@
     frame_id: "road"          # road frame every input header must carry; "" accepts any (all four equal)
     sync_tolerance: 0.01      # [s] inputs whose stamps differ by at most this form one scene
     max_input_age: 0.5        # [s] inputs older than this (node clock) -> KEEP fallback; 0 disables
-    input_timeout: 3.0        # [s] no complete input set for this long -> KEEP fallback + diagnostic
+    input_timeout: 3.0        # [s] of wall time without a complete input set -> KEEP fallback + diagnostic
+    max_future_stamp: 0.05    # [s] inputs stamped further ahead of the node clock are dropped before matching
+    negative_speed_tolerance: 0.1  # [m/s] speeds down to minus this are clamped to 0 (counted); lower ones invalid
     max_objects: 1000         # [-] most vehicles + lanes + signs in one scene; more -> KEEP fallback
     liveliness_lease: 0.1     # [s] DDS liveliness lease of ~/output/proposal (the gate's watchdog); 0 disables
     diagnostics_period: 1.0   # [s] /diagnostics summary period

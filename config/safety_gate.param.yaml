@@ -24,8 +24,16 @@
     max_input_age: 0.5               # [s] object lists older than this -> REASON_STALE_INPUT; 0 disables
     max_proposal_age: 0.5            # [s] proposals older than this -> REASON_STALE_PROPOSAL; 0 disables
     min_time_between_changes: 2.0    # [s] no new lane change this soon after an approved one (a change lasts 2 s)
-    min_distance_to_lane_end: 0.0    # [m] the target lane must continue at least this far
-    watchdog_timeout: 0.2            # [s] object lists not answered by a valid proposal within this -> KEEP (REASON_WATCHDOG)
+    min_distance_to_lane_end: 0.0    # [m] a dead-end target lane must continue the ego's RSS stopping distance + this
+    perception_horizon: 80.0         # [m] range the object lists cover, ahead and behind (sumo_bridge states 71.75 m
+                                     #     in VehicleArray.perception_range, which lowers this); beyond -> BEYOND_HORIZON
+    unseen_speed_factor: 1.2         # [-] an unseen follower beyond the horizon drives this x the target lane's limit
+    lateral_speed_threshold: 0.2     # [m/s] lateral speed towards the target lane that counts as changing into it
+    max_future_stamp: 0.05           # [s] stamps up to this far ahead of the gate's clock are accepted (clock skew)
+    watchdog_timeout: 0.2            # [s] object lists not answered by a valid proposal within this, or no object
+                                     #     lists at all for this long -> KEEP (REASON_WATCHDOG)
     decider_liveliness_lease: 0.1    # [s] liveliness lease requested from the decider's proposals (>= its liveliness_lease)
     proposal_wait: 0.05              # [s] a proposal newer than the newest object lists waits this long for them
+    liveliness_grace: 0.05           # [s] a lost decider liveliness counts once it lasted this long (KEEP <= lease + grace)
+    negative_speed_tolerance: 0.1    # [m/s] speeds down to minus this are clamped to 0 (counted); lower ones invalid
     diagnostics_period: 1.0          # [s] /diagnostics summary period

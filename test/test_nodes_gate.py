@@ -130,10 +130,10 @@ def test_decider_to_gate_chain_and_watchdog_after_killing_the_decider(ros_env, r
         t.prime(commands, procs)
 
         def decide(scene) -> Cmd:
-            n = len(commands)
+            stamp = stamp_to_seconds(seconds_to_stamp(scene.stamp))
             t.publish_scene(scene)
-            t.wait_for("a command", lambda: len(commands) > n, 30.0, procs)
-            return commands[-1]
+            t.wait_for("the command for the scene", lambda: any(stamp_of(c) == stamp for c in commands), 30.0, procs)
+            return next(c for c in commands if stamp_of(c) == stamp)
 
         # the decider always proposes LEFT; the gate lets it through only when the left lane is free
         cmd = decide(simple_scene(t.now()))
@@ -150,20 +150,22 @@ def test_decider_to_gate_chain_and_watchdog_after_killing_the_decider(ros_env, r
         t_kill = time.time()
         os.killpg(decider.pid, signal.SIGKILL)
         decider.wait(timeout=10)
-        t.wait_for("the watchdog's KEEP", lambda: any(c.reason == Cmd.REASON_WATCHDOG for c in commands[n:]), 30.0,
-                   (gate,))
-        keep = next(c for c in commands[n:] if c.reason == Cmd.REASON_WATCHDOG)
+        def lost(c):
+            return c.reason == Cmd.REASON_WATCHDOG and "liveliness" in c.reason_text
+        t.wait_for("the watchdog's KEEP", lambda: any(lost(c) for c in commands[n:]), 30.0, (gate,))
+        keep = next(c for c in commands[n:] if lost(c))
         assert (keep.action, keep.approved) == (Cmd.KEEP, False) and "liveliness" in keep.reason_text
         # stamped with the gate's own clock when it decided: within 200 ms of the kill
         print(f"watchdog KEEP {1e3 * (stamp_of(keep) - t_kill):.0f} ms after the kill")
         assert 0.0 < stamp_of(keep) - t_kill <= 0.2, f"watchdog KEEP {stamp_of(keep) - t_kill:.3f} s after the kill"
         # new object lists while the decider is dead are answered with KEEP at once
         scene = simple_scene(t.now())
-        n = len(commands)
+        stamp = stamp_to_seconds(seconds_to_stamp(scene.stamp))
         t.publish_scene(scene)
-        t.wait_for("KEEP for new object lists", lambda: len(commands) > n, 30.0, (gate,))
-        assert (commands[-1].action, commands[-1].reason) == (Cmd.KEEP, Cmd.REASON_WATCHDOG)
-        assert stamp_of(commands[-1]) == pytest.approx(scene.stamp, abs=1e-9)
+        t.wait_for("KEEP for new object lists", lambda: any(stamp_of(c) == stamp for c in commands), 30.0, (gate,))
+        answer = next(c for c in commands if stamp_of(c) == stamp)
+        # at once ("liveliness"), not by the per-scene watchdog ("no valid proposal")
+        assert (answer.action, answer.reason) == (Cmd.KEEP, Cmd.REASON_WATCHDOG) and "liveliness" in answer.reason_text
         assert gate.poll() is None
     finally:
         t.close()

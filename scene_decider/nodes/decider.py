@@ -16,12 +16,16 @@ Topics (private, remap them to your perception stack; see docs/ros.md):
 Parameters: see ``config/decider.param.yaml`` and docs/ros.md (``backend:=onnxruntime`` runs the
 forward pass in ONNX Runtime, checked against PyTorch at configure).
 
-Every set of the four inputs with matching stamps (:mod:`scene_decider.nodes.sync`) is converted
-to a Scene by :mod:`scene_decider.nodes.convert` and given to the policy (which computes the
-features with the training code) at once; the proposal carries the input stamp. A set that is
-malformed, stale (older than ``max_input_age``) or not newer than the previous one, a policy
-error, or no complete set for ``input_timeout`` yields a KEEP proposal with
-``reason = REASON_DECIDER_FALLBACK``, a warning in the log and a WARN diagnostic.
+Every input message is screened for an unusable stamp (nanosec out of range, or more than
+``max_future_stamp`` ahead of the clock: dropped and counted, so it never reaches the
+synchronizer); every set of the four inputs with matching stamps (:mod:`scene_decider.nodes.sync`)
+is converted to a Scene by :mod:`scene_decider.nodes.convert` and given to the policy (which
+computes the features with the training code) at once; the proposal carries the input stamp. A
+set that is malformed, stale (older than ``max_input_age``) or not newer than the previous one, a
+policy error, or no complete set for ``input_timeout`` of wall time yields a KEEP proposal with
+``reason = REASON_DECIDER_FALLBACK``, a warning in the log and a WARN diagnostic that stays WARN
+until a set is decided normally again. The bookkeeping lives in
+:class:`scene_decider.safety.decider_supervisor.DeciderSupervisor` (a plain, clock-driven class).
 """
 from __future__ import annotations
 
@@ -38,15 +42,19 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from scene_decider_msgs.msg import LaneChangeCommand
 
 from scene_decider.nodes import common
-from scene_decider.nodes.convert import (INPUT_TYPES, InputError, command_msg, ns_to_seconds, ns_to_stamp, scene_from_messages)
+from scene_decider.nodes.convert import (DEFAULT_NEGATIVE_SPEED_TOLERANCE, INPUT_TYPES, InputError, command_msg,
+                                         ns_to_stamp, scene_from_messages)
 from scene_decider.nodes.sync import TOPICS, MatchedSet, SceneSynchronizer
+from scene_decider.safety.decider_supervisor import FALLBACK_KINDS, DeciderConfig, DeciderSupervisor, Fallback
+from scene_decider.safety.supervisor import SystemClock
 from scene_decider.scene import EgoState as SceneEgo
 from scene_decider.scene import Lane as SceneLane
 from scene_decider.scene import Scene
 
 #: the policy the decider loads when ``policy_path`` is empty
 DEFAULT_POLICY = "deepscene_q_fast_lanes"
-FALLBACK_KINDS = ("invalid_input", "stale_input", "reordered_input", "missing_input", "policy_error")
+__all__ = ["DEFAULT_POLICY", "FALLBACK_KINDS", "Decider", "OnnxRuntimePolicy", "load_checked_policy", "main",
+           "probe_scene", "probe_scenes", "shipped_policy", "softmax_confidence"]
 
 
 def shipped_policy(name: str = DEFAULT_POLICY) -> Path:
@@ -149,8 +157,13 @@ class Decider(LifecycleNode):
           min_value=0.0, max_value=1.0)
         d("max_input_age", 0.5, "[s] inputs older than this (vs. the node clock) -> KEEP fallback; 0 disables",
           min_value=0.0, max_value=3600.0)
-        d("input_timeout", 3.0, "[s] no complete input set for this long -> KEEP fallback + diagnostic",
+        d("input_timeout", 3.0, "[s] of wall time without a complete input set -> KEEP fallback + diagnostic",
           min_value=0.05, max_value=3600.0)
+        d("max_future_stamp", 0.05, "[s] inputs stamped further ahead of the node clock are dropped before matching",
+          min_value=0.0, max_value=10.0)
+        d("negative_speed_tolerance", DEFAULT_NEGATIVE_SPEED_TOLERANCE, "[m/s] speeds down to minus this are "
+          "clamped to 0 (sensor noise, counted on /diagnostics); lower ones are invalid", min_value=0.0,
+          max_value=10.0)
         d("max_objects", 1000, "most vehicles + lanes + signs accepted in one scene", min_value=1,
           max_value=1_000_000)
         d("liveliness_lease", 0.1, "[s] AUTOMATIC liveliness lease of ~/output/proposal (the gate's "
@@ -175,13 +188,20 @@ class Decider(LifecycleNode):
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
         for p in params:
-            if p.name in ("sync_tolerance", "max_input_age", "input_timeout") and not math.isfinite(p.value):
+            if p.name in ("sync_tolerance", "max_input_age", "input_timeout", "max_future_stamp",
+                          "negative_speed_tolerance") and not math.isfinite(p.value):
                 return SetParametersResult(successful=False, reason=f"{p.name} must be finite")
         for p in params:  # accepted (ranges and read_only were checked by rclpy before this callback)
             self._cache[p.name] = p.value
         if self._sync is not None and any(p.name == "sync_tolerance" for p in params):
             self._sync.tolerance_ns = int(self._cache["sync_tolerance"] * 1e9)
+        self.supervisor.config = self._decider_config()
         return SetParametersResult(successful=True)
+
+    def _decider_config(self) -> DeciderConfig:
+        return DeciderConfig(max_input_age=float(self._param("max_input_age")),
+                             input_timeout=float(self._param("input_timeout")),
+                             max_future_stamp=float(self._param("max_future_stamp")))
 
     def _param(self, name: str):
         """A parameter's current value (cached: the decision path reads several per scene)."""
@@ -193,14 +213,17 @@ class Decider(LifecycleNode):
     def _reset_stats(self) -> None:
         self.rates = {t: common.RateMeter() for t in TOPICS}
         self.latency = common.LatencyStats()
-        self.decisions = 0
-        self.fallbacks = {k: 0 for k in FALLBACK_KINDS}
-        self.last_fallback = ""
-        self._last_diag_ns = 0
-        self._fallbacks_reported = 0
-        self._last_complete_ns = None
+        self.supervisor = DeciderSupervisor(self._decider_config(), SystemClock(self._now_ns))
+        self._last_diag_mono = 0.0
         self._last_matched_ns = None
-        self._last_missing_report_ns = 0
+
+    @property
+    def decisions(self) -> int:
+        return self.supervisor.decisions
+
+    @property
+    def fallbacks(self) -> dict[str, int]:
+        return self.supervisor.fallbacks
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -231,16 +254,20 @@ class Decider(LifecycleNode):
         self._entities.append(self.create_timer(float(self._param("diagnostics_period")), self._publish_diagnostics))
         self._entities.append(self.create_timer(0.05, self._check_missing))
         self.get_logger().info(f"configured: policy {self._policy.source} ({self._policy!r})")
+        topics = {t: self.resolve_topic_name(f"~/input/{t}") for t in INPUT_TYPES}
+        self.get_logger().info("inputs: " + ", ".join(f"{t} <- {name}" for t, name in topics.items())
+                               + f"; output: proposal -> {self.resolve_topic_name('~/output/proposal')}")
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._active = True
-        self._last_complete_ns = self._now_ns()
+        self.supervisor.activate()
         self.get_logger().info("active: deciding")
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._active = False
+        self.supervisor.deactivate()
         self.get_logger().info("inactive")
         return super().on_deactivate(state)
 
@@ -251,6 +278,7 @@ class Decider(LifecycleNode):
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._active = False
+        self.supervisor.deactivate()
         self._destroy_entities()
         return TransitionCallbackReturn.SUCCESS
 
@@ -278,68 +306,62 @@ class Decider(LifecycleNode):
         self.rates[topic].tick(now)
         if not self._active:
             return
+        stamp = msg.header.stamp
+        if not self.supervisor.screen(topic, stamp.sec, stamp.nanosec):
+            self.get_logger().warning(f"input dropped: {self.supervisor.last_screened}", throttle_duration_sec=1.0)
+            return
         matched = self._sync.add(topic, msg, now)
         if matched is not None:
-            self._last_complete_ns = self._last_matched_ns = now
+            self._last_matched_ns = now
             self._decide(matched)
 
     def _decide(self, m: MatchedSet) -> None:
         t0 = time.perf_counter()
-        stamp = m.messages.vehicles.header.stamp
-        if m.reordered:
-            return self._fallback("reordered_input", stamp,
-                                  f"input stamp {ns_to_seconds(m.stamp_ns):.9f} s is not newer than the previous "
-                                  f"scene's {ns_to_seconds(m.previous_ns):.9f} s")
-        max_age = float(self._param("max_input_age"))
-        age = (self._now_ns() - m.stamp_ns) / 1e9
-        if max_age > 0 and age > max_age:
-            return self._fallback("stale_input", stamp, f"inputs are {age:.3f} s old (max_input_age {max_age} s)")
+        fallback = self.supervisor.on_matched(m.stamp_ns, m.reordered, m.previous_ns)
+        if fallback is not None:
+            return self._publish_fallback(fallback)
+        clamped: list[str] = []
         try:
             scene = scene_from_messages(*m.messages, frame_id=self._param("frame_id") or None,
-                                        max_objects=int(self._param("max_objects")))
+                                        max_objects=int(self._param("max_objects")),
+                                        negative_speed_tolerance=float(self._param("negative_speed_tolerance")),
+                                        clamped=clamped)
         except InputError as exc:
-            return self._fallback("invalid_input", stamp, f"invalid input: {exc}")
+            return self._publish_fallback(self.supervisor.fallback("invalid_input", m.stamp_ns,
+                                                                   f"invalid input: {exc}"))
+        finally:
+            self.supervisor.clamped_speeds += len(clamped)
         try:
             action, q = self._policy(scene)
             q = np.asarray(q, dtype=np.float64)
             if q.shape != (3,) or not np.all(np.isfinite(q)) or int(action) not in (0, 1, 2):
                 raise ValueError(f"policy returned action {action!r}, Q-values {q.tolist()}")
         except Exception as exc:  # noqa: BLE001 - a policy failure must not stop the node
-            return self._fallback("policy_error", stamp, f"policy error: {exc}")
+            return self._publish_fallback(self.supervisor.fallback("policy_error", m.stamp_ns, f"policy error: {exc}"))
         action = int(action)
-        self._pub.publish(command_msg(action, stamp, self.get_fully_qualified_name(), q_values=q,
-                                      confidence=softmax_confidence(q, action),
+        self._pub.publish(command_msg(action, m.messages.vehicles.header.stamp, self.get_fully_qualified_name(),
+                                      q_values=q, confidence=softmax_confidence(q, action),
                                       frame_id=m.messages.vehicles.header.frame_id))
-        self.decisions += 1
+        self.supervisor.decided()
         self.latency.add(time.perf_counter() - t0)
 
-    def _fallback(self, kind: str, stamp, text: str) -> None:
-        self.fallbacks[kind] += 1
-        self.last_fallback = f"{kind}: {text}"
-        self._pub.publish(command_msg(LaneChangeCommand.KEEP, stamp, self.get_fully_qualified_name(),
-                                      reason=LaneChangeCommand.REASON_DECIDER_FALLBACK, reason_text=text,
+    def _publish_fallback(self, f: Fallback) -> None:
+        self._pub.publish(command_msg(LaneChangeCommand.KEEP, ns_to_stamp(f.stamp_ns), self.get_fully_qualified_name(),
+                                      reason=LaneChangeCommand.REASON_DECIDER_FALLBACK, reason_text=f.text,
                                       frame_id=self._param("frame_id") or ""))
-        self.get_logger().warning(f"KEEP fallback ({kind}): {text}", throttle_duration_sec=1.0)
-        if self._now_ns() - self._last_diag_ns > 50_000_000:  # at most 20 immediate reports per second
+        self.get_logger().warning(f"KEEP fallback ({f.kind}): {f.text}", throttle_duration_sec=1.0)
+        if time.monotonic() - self._last_diag_mono > 0.05:  # at most 20 immediate reports per second
             self._publish_diagnostics()
 
     def _check_missing(self) -> None:
-        if not self._active or self._last_complete_ns is None:
+        if not self._active or self._sync is None:
             return
-        now = self._now_ns()
-        if now == 0:  # use_sim_time and no /clock yet: time has not started
-            return
-        if self._last_complete_ns == 0 or now < self._last_complete_ns:  # clock started, or jumped back (replay)
-            self._last_complete_ns = now
-            return
-        timeout_ns = int(float(self._param("input_timeout")) * 1e9)
-        if now - self._last_complete_ns > timeout_ns and now - self._last_missing_report_ns > timeout_ns:
-            self._last_missing_report_ns = now
-            missing = self._sync.missing_since(self._last_matched_ns)
-            detail = (f"missing {', '.join(missing)}" if missing
-                      else "messages arrived but their stamps do not match within sync_tolerance")
-            self._fallback("missing_input", ns_to_stamp(now),
-                           f"no complete input set for {(now - self._last_complete_ns) / 1e9:.2f} s ({detail})")
+        missing = self._sync.missing_since(self._last_matched_ns)
+        detail = (f"missing {', '.join(missing)}" if missing
+                  else "messages arrived but their stamps do not match within sync_tolerance")
+        fallback = self.supervisor.tick(detail)
+        if fallback is not None:
+            self._publish_fallback(fallback)
 
     def destroy_node(self):
         if self.decisions or any(self.fallbacks.values()):
@@ -354,24 +376,21 @@ class Decider(LifecycleNode):
         if self._diag_pub is None:
             return
         now = self._now_ns()
-        self._last_diag_ns = now
-        total_fallbacks = sum(self.fallbacks.values())
-        recent_fallback = total_fallbacks > self._fallbacks_reported  # any since the last report
-        self._fallbacks_reported = total_fallbacks
-        if not self._active:
-            level, message = DiagnosticStatus.WARN, "inactive"
-        elif recent_fallback:
-            level, message = DiagnosticStatus.WARN, self.last_fallback
-        else:
-            level, message = DiagnosticStatus.OK, "deciding"
+        self._last_diag_mono = time.monotonic()
+        sup = self.supervisor
+        level_name, message = sup.status()
+        level = DiagnosticStatus.OK if level_name == "OK" else DiagnosticStatus.WARN
         values: dict[str, object] = {"policy": self._policy.source if self._policy else "",
-                                     "decisions": self.decisions}
+                                     "decisions": sup.decisions}
         for t in TOPICS:
             values[f"rate {t} [Hz]"] = f"{self.rates[t].rate(now):.2f}"
         values.update({f"decision latency {k}": v for k, v in self.latency.summary_ms().items()})
-        values["fallbacks"] = sum(self.fallbacks.values())
-        values.update({f"fallbacks {k}": v for k, v in self.fallbacks.items()})
-        values["last fallback"] = self.last_fallback
+        values["fallbacks"] = sum(sup.fallbacks.values())
+        values.update({f"fallbacks {k}": v for k, v in sup.fallbacks.items()})
+        values["last fallback"] = sup.last_fallback
+        values["screened inputs"] = sup.screened_inputs
+        values["last screened"] = sup.last_screened
+        values["clamped speeds"] = sup.clamped_speeds
         status = common.diagnostic_status(f"{self.get_fully_qualified_name()}: decision", level, message, values)
         self._diag_pub.publish(common.diagnostic_array(self, [status]))
 

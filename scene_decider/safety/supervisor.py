@@ -1,0 +1,295 @@
+"""What the safety gate publishes, and when: the gate's state machine as a plain, clock-driven class.
+
+:class:`GateSupervisor` holds the state that decides the gate's output (newest scene, object lists
+awaiting a proposal, proposals waiting for their object lists, answered stamps, the decider's
+liveliness, the last approved change, the gate's own input timeout) and is driven by plain inputs
+(scene stamps and Scenes, :class:`ProposalIn`, liveliness counts) and an injected :class:`Clock`.
+Every method returns the :class:`GateCommand` s to publish; the ``safety_gate`` node only converts
+messages and publishes. Unit tests drive it with a fake clock (test/test_supervisor.py).
+
+Two time bases (both integer nanoseconds):
+
+* ``clock.now_ns()``: the node's ROS clock (simulation time with ``use_sim_time``), the time base
+  of the stamps: freshness of object lists and proposals, the time between lane changes;
+* ``clock.monotonic_ns()``: wall time for deadlines that must expire even when simulation time
+  stands still (sync mode waits for the gate): watchdog, proposal wait, liveliness grace, the
+  no-input timeout.
+
+Transitions (each returns commands to publish):
+
+* object lists (:meth:`GateSupervisor.on_input_set`): a reordered set is counted and ignored; an
+  already answered stamp is remembered as the newest scene but not answered again; while the
+  decider is dead the set is answered with a WATCHDOG KEEP at once; otherwise it waits for a
+  proposal (pending) and releases the proposals deferred for it.
+* proposal (:meth:`on_proposal`): proof that the decider lives; a duplicate/late one is counted;
+  a lane change newer than the newest object lists waits up to ``proposal_wait`` for them; else it
+  is checked by :func:`~scene_decider.safety.rss.gate_decision` and answered.
+* liveliness (:meth:`on_liveliness`): a loss is confirmed after ``liveliness_grace`` unless the
+  decider shows life again (liveliness regained or a proposal); once confirmed, pending object lists
+  are answered with KEEP (or one KEEP stamped now when none are pending).
+* :meth:`tick` (the node calls it every 10 ms): confirms liveliness losses, answers object lists
+  not answered within ``watchdog_timeout`` with KEEP, releases expired deferred proposals, and
+  publishes one KEEP (``WATCHDOG``, stamped now) when no object lists at all arrived for
+  ``watchdog_timeout`` (the gate's own input timeout: it does not rely on the decider).
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import OrderedDict, deque
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from scene_decider.safety.rss import GateResult, Proposal, Reason, RssParams, gate_decision
+from scene_decider.scene import Action, Scene
+
+NS = 1_000_000_000
+KEEP = int(Action.KEEP)
+DECIDER_FALLBACK = int(Reason.DECIDER_FALLBACK)
+
+
+class Clock(Protocol):
+    def now_ns(self) -> int:
+        """The time base of the stamps (ROS time; simulation time with use_sim_time)."""
+
+    def monotonic_ns(self) -> int:
+        """Wall time that never stands still or jumps (deadlines)."""
+
+
+class SystemClock:
+    """A :class:`Clock` from a ``now_ns`` callable (e.g. a node's ROS clock) and ``time.monotonic_ns``."""
+
+    def __init__(self, now_ns) -> None:
+        self.now_ns = now_ns
+        self.monotonic_ns = time.monotonic_ns
+
+
+def stamp_problem(sec: int, nanosec: int, now_ns: int, max_future_ns: int) -> str | None:
+    """Why a header stamp is unusable (nanosec out of range, or more than ``max_future_ns`` ahead of now).
+
+    Input messages are screened with this *before* they reach the synchronizer, so one message
+    stamped far in the future can never become its newest stamp and freeze it.
+    """
+    if not 0 <= nanosec < NS:
+        return f"stamp nanosec {nanosec} is not in [0, 1e9)"
+    ahead = sec * NS + nanosec - now_ns
+    if ahead > max_future_ns:
+        return f"stamped {ahead / NS:.3f} s in the future (max {max_future_ns / NS} s)"
+    return None
+
+
+@dataclass(frozen=True)
+class GateConfig:
+    """Timing of the gate's supervision ([s]; the node's parameters of the same names)."""
+
+    watchdog_timeout: float = 0.2  # object lists unanswered this long -> KEEP; no object lists this long -> KEEP
+    proposal_wait: float = 0.05  # a proposal newer than the newest object lists waits this long for them
+    liveliness_grace: float = 0.05  # a liveliness loss counts once it lasted this long
+    sync_tolerance: float = 0.01  # a proposal belongs to object lists stamped within this
+    answered_memory: int = 256  # answered stamps remembered (duplicates and late proposals are dropped)
+
+
+@dataclass(frozen=True)
+class ProposalIn:
+    """A proposal message as the supervisor sees it (fields of LaneChangeCommand)."""
+
+    stamp_ns: int
+    action: int
+    q_values: tuple[float, ...] = ()
+    confidence: float = 0.0
+    reason: int = 0
+    reason_text: str = ""
+    received_s: float = field(default_factory=time.perf_counter)  # [s] perf_counter at receipt (latency)
+
+
+@dataclass(frozen=True)
+class GateCommand:
+    """One command to publish: ``action`` (the proposal's when approved, else KEEP) for ``stamp_ns``."""
+
+    action: int
+    stamp_ns: int
+    result: GateResult
+    proposal: ProposalIn | None = None
+
+
+@dataclass
+class _Newest:
+    stamp_ns: int | None = None
+    scene: Scene | None = None
+    error: str | None = None  # the newest object lists were invalid: why
+
+
+class GateSupervisor:
+    """The gate's state machine (see the module docstring); ``params`` may be replaced at any time."""
+
+    def __init__(self, params: RssParams, config: GateConfig, clock: Clock) -> None:
+        self.params, self.config, self.clock = params, config, clock
+        self.newest = _Newest()
+        self.pending: OrderedDict[int, int] = OrderedDict()  # scene stamp -> monotonic receipt, awaiting a proposal
+        self.deferred: OrderedDict[int, tuple[ProposalIn, int]] = OrderedDict()  # proposal -> monotonic receipt
+        self._answered: deque[int] = deque()
+        self._answered_set: set[int] = set()
+        self.last_change_ns: int | None = None
+        self.decider_seen = False
+        self.decider_alive = False
+        self._lost_since: int | None = None  # monotonic: liveliness lost, not yet confirmed
+        self._last_input_mono = clock.monotonic_ns()
+        self._silence_reported = False
+        self.counts: dict[str, int] = {r.name.lower(): 0 for r in Reason}
+        self.counts.update({"approved_changes": 0, "late_proposals": 0, "reordered_inputs": 0,
+                            "screened_inputs": 0, "no_input_keeps": 0, "liveliness_blips": 0})
+        self.last_event = ""
+
+    # ------------------------------------------------------------------ inputs
+    def screen(self, topic: str, sec: int, nanosec: int) -> bool:
+        """False (counted, noted) for an input message whose stamp is unusable; call before the synchronizer."""
+        problem = stamp_problem(sec, nanosec, self.clock.now_ns(), round(self.params.max_future_stamp * NS))
+        if problem is None:
+            return True
+        self.counts["screened_inputs"] += 1
+        self.last_event = f"{topic} dropped: {problem}"
+        return False
+
+    def on_input_set(self, stamp_ns: int, scene: Scene | None, error: str | None = None, *,
+                     reordered: bool = False, previous_ns: int | None = None) -> list[GateCommand]:
+        """A complete set of object lists: its Scene, or ``error`` when it was invalid."""
+        mono = self.clock.monotonic_ns()
+        self._last_input_mono, self._silence_reported = mono, False
+        if reordered:
+            self.counts["reordered_inputs"] += 1
+            self.last_event = (f"reordered input: stamp {stamp_ns / NS:.9f} s is not newer than "
+                               f"{(previous_ns or 0) / NS:.9f} s")
+            return []
+        self.newest = _Newest(stamp_ns, scene if error is None else None, error)
+        if stamp_ns in self._answered_set:
+            return []
+        if self.decider_seen and not self.decider_alive and self._lost_since is None:
+            return [self._watchdog(stamp_ns, "decider liveliness lost: object lists answered with KEEP")]
+        self.pending[stamp_ns] = mono
+        out: list[GateCommand] = []
+        tol = round(self.config.sync_tolerance * NS)
+        for p_ns in [p for p in self.deferred if p <= stamp_ns + tol]:
+            proposal, _ = self.deferred.pop(p_ns)
+            out.append(self._evaluate(proposal))
+        return out
+
+    # ------------------------------------------------------------------ proposals
+    def on_proposal(self, p: ProposalIn) -> list[GateCommand]:
+        self._alive_evidence()
+        if p.stamp_ns in self._answered_set or p.stamp_ns in self.deferred:
+            self.counts["late_proposals"] += 1
+            return []
+        newest = self.newest.stamp_ns
+        tol = round(self.config.sync_tolerance * NS)
+        if (newest is None or p.stamp_ns > newest + tol) and p.action != KEEP and self.config.proposal_wait > 0:
+            self.deferred[p.stamp_ns] = (p, self.clock.monotonic_ns())  # its object lists have not arrived yet
+            return []
+        return [self._evaluate(p)]
+
+    def _evaluate(self, p: ProposalIn) -> GateCommand:
+        now_ns = self.clock.now_ns()
+        if self.last_change_ns is not None and now_ns < self.last_change_ns:  # the clock jumped back (replay)
+            self.last_change_ns = None
+        proposal = Proposal(action=p.action, stamp=p.stamp_ns / NS, q_values=tuple(p.q_values),
+                            confidence=p.confidence, fallback=p.reason == DECIDER_FALLBACK, text=p.reason_text)
+        last = None if self.last_change_ns is None else self.last_change_ns / NS
+        if self.newest.error is not None and p.action != KEEP:
+            result = gate_decision(None, proposal, now_ns / NS, self.params, last_change_stamp=last)
+            if result.reason not in (Reason.INVALID_INPUT, Reason.STALE_PROPOSAL):
+                result = GateResult(False, Reason.INVALID_INPUT, f"newest object lists are invalid: {self.newest.error}")
+        else:
+            result = gate_decision(self.newest.scene, proposal, now_ns / NS, self.params, last_change_stamp=last)
+        action = p.action if result.approved else KEEP
+        if result.approved and action != KEEP:
+            self.last_change_ns = now_ns
+            self.counts["approved_changes"] += 1
+        known = p.stamp_ns in self.pending or p.stamp_ns == self.newest.stamp_ns
+        if known or p.reason != DECIDER_FALLBACK:  # a fallback for no scene here does not use up a scene's stamp
+            self._mark_answered(p.stamp_ns)
+        return self._command(action, p.stamp_ns, result, p)
+
+    # ------------------------------------------------------------------ liveliness
+    def on_liveliness(self, alive_count: int) -> list[GateCommand]:
+        """The decider's proposal publishers alive now (DDS liveliness changed)."""
+        if alive_count > 0:
+            self._alive_evidence()
+            return []
+        if self.decider_alive and self._lost_since is None:
+            self._lost_since = self.clock.monotonic_ns()
+            if self.config.liveliness_grace <= 0:
+                return self._confirm_loss()
+        return []
+
+    def _alive_evidence(self) -> None:
+        if self._lost_since is not None:
+            self.counts["liveliness_blips"] += 1
+            self.last_event = "decider liveliness lost and regained within liveliness_grace"
+        self.decider_seen = self.decider_alive = True
+        self._lost_since = None
+
+    def _confirm_loss(self) -> list[GateCommand]:
+        self._lost_since = None
+        self.decider_alive = False
+        text = "decider liveliness lost (no proposal publisher alive)"
+        if self.pending:
+            return [self._watchdog(s, text) for s in list(self.pending)]
+        return [self._watchdog(self.clock.now_ns(), text, answer=False)]
+
+    # ------------------------------------------------------------------ time
+    def tick(self) -> list[GateCommand]:
+        mono = self.clock.monotonic_ns()
+        cfg = self.config
+        out: list[GateCommand] = []
+        if self._lost_since is not None and mono - self._lost_since >= cfg.liveliness_grace * NS:
+            out += self._confirm_loss()
+        timeout_ns = cfg.watchdog_timeout * NS
+        for s, t_recv in list(self.pending.items()):
+            if mono - t_recv > timeout_ns:
+                out.append(self._watchdog(s, f"no valid proposal within {cfg.watchdog_timeout:.3f} s of the object "
+                                             f"lists stamped {s / NS:.9f} s"))
+                self._silence_reported = True  # that KEEP also stands for the silence that may follow
+        for p_ns, (p, t_recv) in list(self.deferred.items()):
+            if mono - t_recv > cfg.proposal_wait * NS:
+                del self.deferred[p_ns]
+                out.append(self._evaluate(p))
+        if not self._silence_reported and not self.pending and mono - self._last_input_mono > timeout_ns:
+            self._silence_reported = True
+            self.counts["no_input_keeps"] += 1
+            out.append(self._watchdog(self.clock.now_ns(), f"no object lists for {cfg.watchdog_timeout:.3f} s "
+                                                           "(the gate's own input timeout)", answer=False))
+        return out
+
+    # ------------------------------------------------------------------ helpers
+    def _watchdog(self, stamp_ns: int, text: str, answer: bool = True) -> GateCommand:
+        if answer:
+            self._mark_answered(stamp_ns)
+        return self._command(KEEP, stamp_ns, GateResult(False, Reason.WATCHDOG, text), None)
+
+    def _command(self, action: int, stamp_ns: int, result: GateResult, p: ProposalIn | None) -> GateCommand:
+        self.counts[result.reason.name.lower()] += 1
+        if result.reason != Reason.NONE:
+            self.last_event = f"{result.reason.name}: {result.text}"
+        return GateCommand(action, stamp_ns, result, p)
+
+    def _mark_answered(self, stamp_ns: int) -> None:
+        if stamp_ns not in self._answered_set:
+            if len(self._answered) >= self.config.answered_memory:
+                self._answered_set.discard(self._answered.popleft())
+            self._answered.append(stamp_ns)
+            self._answered_set.add(stamp_ns)
+        for s in [s for s in self.pending if s <= stamp_ns]:
+            del self.pending[s]
+
+    def answered(self, stamp_ns: int) -> bool:
+        return stamp_ns in self._answered_set
+
+    def status(self) -> tuple[str, str]:
+        """(level, message) for /diagnostics: ERROR while the decider is dead, WARN on invalid or no input."""
+        silent_s = (self.clock.monotonic_ns() - self._last_input_mono) / NS
+        if self.decider_seen and not self.decider_alive:
+            return "ERROR", "decider not alive: commanding KEEP"
+        if self.newest.error is not None:
+            return "WARN", f"invalid input: {self.newest.error}"
+        if silent_s > self.config.watchdog_timeout and not math.isinf(silent_s):
+            return "WARN", f"no object lists for {silent_s:.1f} s: commanded KEEP"
+        return "OK", "gating"

@@ -1,0 +1,326 @@
+"""Every transition of the gate's and the decider's supervision, with a fake clock (no ROS, no DDS)."""
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from scene_decider.safety.decider_supervisor import DeciderConfig, DeciderSupervisor
+from scene_decider.safety.rss import LongitudinalDynamics, Reason, RssParams
+from scene_decider.safety.supervisor import NS, GateConfig, GateSupervisor, ProposalIn, stamp_problem
+from scene_decider.scene import Action, EgoState, Lane, Scene, Vehicle, VehicleClass
+
+SUMO = LongitudinalDynamics(accel_max=2.6, brake_min=4.5, brake_max=4.5, response_time=0.5)
+PARAMS = RssParams(ego=SUMO, other=SUMO, min_time_between_changes=2.0)
+MS = 1_000_000
+
+
+class FakeClock:
+    def __init__(self, now_s: float = 100.0) -> None:
+        self.now = round(now_s * NS)
+        self.mono = 5 * NS
+
+    def now_ns(self) -> int:
+        return self.now
+
+    def monotonic_ns(self) -> int:
+        return self.mono
+
+    def advance(self, seconds: float, *, sim: bool = True) -> None:
+        """Wall time passes; with ``sim`` the ROS clock moves with it."""
+        self.mono += round(seconds * NS)
+        if sim:
+            self.now += round(seconds * NS)
+
+
+def scene_at(stamp_ns: int, *vehicles: Vehicle) -> Scene:
+    return Scene(stamp=stamp_ns / NS, ego=EgoState(s=500.0, lane_index=1, speed=10.0, desired_speed=12.0),
+                 vehicles=vehicles, lanes=tuple(Lane(i, True) for i in range(3)))
+
+
+def prop(stamp_ns: int, action: int = Action.LEFT, **kw) -> ProposalIn:
+    return ProposalIn(stamp_ns=stamp_ns, action=int(action), q_values=(0.0, 1.0, 0.0), confidence=0.5, **kw)
+
+
+@pytest.fixture
+def gate():
+    clock = FakeClock()
+    return GateSupervisor(PARAMS, GateConfig(), clock), clock
+
+
+def only(cmds):
+    assert len(cmds) == 1, cmds
+    return cmds[0]
+
+
+def test_proposal_for_pending_object_lists_is_checked_and_answers_them(gate):
+    sup, clock = gate
+    assert sup.on_input_set(clock.now, scene_at(clock.now)) == []
+    assert clock.now in sup.pending
+    clock.advance(0.01)
+    c = only(sup.on_proposal(prop(clock.now - 10 * MS)))
+    assert (c.action, c.result.approved, c.result.reason) == (Action.LEFT, True, Reason.NONE)
+    assert not sup.pending and sup.answered(c.stamp_ns)
+    assert sup.on_proposal(prop(c.stamp_ns)) == []
+    assert sup.counts["late_proposals"] == 1 and sup.counts["approved_changes"] == 1
+
+
+def test_unanswered_object_lists_get_a_watchdog_keep_after_watchdog_timeout(gate):
+    sup, clock = gate
+    stamp = clock.now
+    sup.on_input_set(stamp, scene_at(stamp))
+    clock.advance(0.19)
+    assert sup.tick() == []
+    clock.advance(0.02)
+    c = only(sup.tick())
+    assert (c.action, c.stamp_ns, c.result.reason) == (Action.KEEP, stamp, Reason.WATCHDOG)
+    assert sup.on_proposal(prop(stamp)) == []  # the real proposal is late now
+    clock.advance(0.5)
+    assert sup.tick() == []  # that KEEP stands for the silence after it too
+
+
+def test_no_input_keep_even_with_a_silent_decider_once_per_silence(gate):
+    sup, clock = gate
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    only(sup.on_proposal(prop(clock.now, Action.KEEP)))
+    clock.advance(0.15)
+    assert sup.tick() == []
+    clock.advance(0.06)
+    c = only(sup.tick())
+    assert (c.action, c.stamp_ns, c.result.reason) == (Action.KEEP, clock.now, Reason.WATCHDOG)
+    assert "own input timeout" in c.result.text and sup.status()[0] == "WARN"
+    clock.advance(1.0)
+    assert sup.tick() == []  # once per silence
+    sup.on_input_set(clock.now, scene_at(clock.now))  # re-armed by new input
+    only(sup.on_proposal(prop(clock.now, Action.KEEP)))
+    clock.advance(0.21)
+    assert only(sup.tick()).result.reason == Reason.WATCHDOG
+    assert sup.counts["no_input_keeps"] == 2
+
+
+def test_no_input_timeout_runs_on_wall_time_while_sim_time_stands_still(gate):
+    sup, clock = gate
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    only(sup.on_proposal(prop(clock.now, Action.KEEP)))
+    clock.advance(0.25, sim=False)
+    assert only(sup.tick()).result.reason == Reason.WATCHDOG
+
+
+def test_proposal_ahead_of_its_object_lists_waits_for_them(gate):
+    sup, clock = gate
+    old = clock.now
+    sup.on_input_set(old, scene_at(old))
+    only(sup.on_proposal(prop(old, Action.KEEP)))
+    clock.advance(0.1)
+    new = clock.now
+    assert sup.on_proposal(prop(new)) == [] and new in sup.deferred
+    c = only(sup.on_input_set(new, scene_at(new)))  # released by its object lists
+    assert (c.stamp_ns, c.result.approved) == (new, True) and not sup.pending
+    # a deferred proposal whose object lists never come is checked after proposal_wait (here: stale input)
+    clock.advance(0.6)
+    later = clock.now
+    assert sup.on_proposal(prop(later)) == []
+    clock.advance(0.04)
+    assert [c for c in sup.tick() if c.proposal] == []
+    clock.advance(0.02)
+    c = next(c for c in sup.tick() if c.proposal)
+    assert (c.stamp_ns, c.result.reason) == (later, Reason.STALE_INPUT)
+
+
+def test_reordered_sets_are_counted_and_not_answered(gate):
+    sup, clock = gate
+    assert sup.on_input_set(clock.now - NS, None, reordered=True, previous_ns=clock.now) == []
+    assert sup.counts["reordered_inputs"] == 1 and not sup.pending
+
+
+def test_invalid_newest_object_lists_reject_changes_but_keep_passes(gate):
+    sup, clock = gate
+    sup.on_input_set(clock.now, None, "vehicles[0].speed must be finite")
+    c = only(sup.on_proposal(prop(clock.now)))
+    assert (c.action, c.result.reason) == (Action.KEEP, Reason.INVALID_INPUT) and "speed" in c.result.text
+    assert sup.status()[0] == "WARN"
+    clock.advance(0.1)
+    sup.on_input_set(clock.now, None, "bad")
+    c = only(sup.on_proposal(prop(clock.now, Action.KEEP)))
+    assert (c.result.approved, c.result.reason) == (True, Reason.NONE)
+    clock.advance(0.1)  # a valid scene is decided normally right after
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    assert only(sup.on_proposal(prop(clock.now))).result.approved
+
+
+def test_malformed_proposals_are_never_approved(gate):
+    sup, clock = gate
+    for i, bad in enumerate([dict(q_values=(float("nan"), 0.0, 0.0)), dict(q_values=(1.0,)), dict(confidence=5.0),
+                             dict(action=int(Action.RIGHT), reason=int(Reason.DECIDER_FALLBACK)), dict(action=7)]):
+        clock.advance(0.1)
+        sup.on_input_set(clock.now, scene_at(clock.now))
+        fields = dict(stamp_ns=clock.now, action=int(Action.LEFT), q_values=(0.0, 1.0, 0.0), confidence=0.5)
+        fields.update(bad)
+        c = only(sup.on_proposal(ProposalIn(**fields)))
+        assert (c.action, c.result.approved, c.result.reason) == (Action.KEEP, False, Reason.INVALID_INPUT), bad
+    clock.advance(0.1)
+    future = clock.now + 3 * NS
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    assert sup.on_proposal(prop(future)) == []  # deferred: no object lists for it
+    clock.advance(0.06)
+    c = next(c for c in sup.tick() if c.proposal)
+    assert (c.action, c.result.reason) == (Action.KEEP, Reason.STALE_PROPOSAL)
+
+
+def test_decider_fallback_is_passed_on_and_a_fallback_for_no_scene_uses_up_no_stamp(gate):
+    sup, clock = gate
+    stamp = clock.now
+    sup.on_input_set(stamp, scene_at(stamp))
+    c = only(sup.on_proposal(prop(stamp, Action.KEEP, reason=int(Reason.DECIDER_FALLBACK), reason_text="stale")))
+    assert (c.result.approved, c.result.reason, c.result.text) == (True, Reason.DECIDER_FALLBACK, "stale")
+    # a missing-input fallback stamped with a time no scene had: answered, but the stamp stays free
+    ahead = stamp + 4 * NS
+    clock.advance(4.0)
+    only(sup.on_proposal(prop(ahead, Action.KEEP, reason=int(Reason.DECIDER_FALLBACK), reason_text="missing")))
+    sup.on_input_set(ahead, scene_at(ahead))
+    assert only(sup.on_proposal(prop(ahead))).result.approved  # the scene's real proposal is not "late"
+
+
+def test_min_time_between_changes_and_a_clock_that_jumps_back(gate):
+    sup, clock = gate
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    assert only(sup.on_proposal(prop(clock.now))).result.approved
+    clock.advance(1.0)
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    assert only(sup.on_proposal(prop(clock.now))).result.reason == Reason.CHANGE_IN_PROGRESS
+    clock.now -= 50 * NS  # replay restarted
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    assert only(sup.on_proposal(prop(clock.now))).result.approved
+
+
+def test_liveliness_loss_counts_after_the_grace_and_blips_are_ignored(gate):
+    sup, clock = gate
+    assert sup.on_liveliness(1) == [] and sup.decider_alive
+    assert sup.on_liveliness(0) == []  # suspect
+    clock.advance(0.03)
+    assert sup.tick() == []
+    assert sup.on_liveliness(1) == []  # regained within the grace: a blip, no KEEP
+    assert sup.counts["liveliness_blips"] == 1 and sup.counts["watchdog"] == 0
+    sup.on_liveliness(0)
+    clock.advance(0.03)
+    sup.on_proposal(prop(clock.now, Action.KEEP))  # a proposal proves life as well
+    clock.advance(0.05)
+    assert [c for c in sup.tick() if "liveliness" in c.result.text] == []
+    sup.on_liveliness(0)  # now really dead: KEEP stamped now, once the grace is over
+    clock.advance(0.049)
+    assert sup.tick() == []
+    clock.advance(0.002)
+    c = only(sup.tick())
+    assert (c.action, c.stamp_ns, c.result.reason) == (Action.KEEP, clock.now, Reason.WATCHDOG)
+    assert "liveliness" in c.result.text and sup.status()[0] == "ERROR"
+    clock.advance(0.01)
+    c = only(sup.on_input_set(clock.now, scene_at(clock.now)))  # new object lists: KEEP at once
+    assert (c.stamp_ns, c.result.reason) == (clock.now, Reason.WATCHDOG)
+    sup.on_liveliness(1)  # a new decider
+    clock.advance(0.01)
+    assert sup.on_input_set(clock.now, scene_at(clock.now)) == []
+
+
+def test_a_lost_decider_answers_pending_object_lists(gate):
+    sup, clock = gate
+    sup.on_liveliness(1)
+    a, b = clock.now, clock.now + 10 * MS
+    sup.on_input_set(a, scene_at(a))
+    sup.on_input_set(b, scene_at(b))
+    sup.on_liveliness(0)
+    clock.advance(0.06)
+    assert sorted(c.stamp_ns for c in sup.tick()) == [a, b]
+
+
+def test_grace_zero_confirms_at_once(gate):
+    sup, clock = gate
+    sup.config = dataclasses.replace(sup.config, liveliness_grace=0.0)
+    sup.on_liveliness(1)
+    assert only(sup.on_liveliness(0)).result.reason == Reason.WATCHDOG
+
+
+def test_a_proposal_before_the_first_liveliness_event_means_alive():
+    """Item 7: the first proposal can be processed before the 'alive' event; that is no loss."""
+    clock = FakeClock()
+    sup = GateSupervisor(PARAMS, GateConfig(), clock)
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    only(sup.on_proposal(prop(clock.now, Action.KEEP)))
+    clock.advance(0.1)
+    assert sup.on_input_set(clock.now, scene_at(clock.now)) == []  # pending, not a watchdog KEEP
+    assert sup.on_liveliness(1) == []
+
+
+def test_stamp_screen_before_the_synchronizer():
+    now = 100 * NS
+    assert stamp_problem(100, 0, now, 50 * MS) is None
+    assert stamp_problem(100, 40 * MS, now, 50 * MS) is None
+    assert "future" in stamp_problem(3700, 0, now, 50 * MS)
+    assert "nanosec" in stamp_problem(100, 1_500_000_000, now, 50 * MS)
+    clock = FakeClock(100.0)
+    sup = GateSupervisor(PARAMS, GateConfig(), clock)
+    assert not sup.screen("vehicles", 3700, 0) and sup.counts["screened_inputs"] == 1
+    assert sup.screen("vehicles", 100, 0)
+
+
+# ----------------------------------------------------------------------------------------- decider
+
+@pytest.fixture
+def decider():
+    clock = FakeClock()
+    sup = DeciderSupervisor(DeciderConfig(max_input_age=0.5, input_timeout=3.0), clock)
+    sup.activate()
+    return sup, clock
+
+
+def test_decider_decides_fresh_sets_and_falls_back_on_stale_future_reordered(decider):
+    sup, clock = decider
+    assert sup.on_matched(clock.now, False, None) is None
+    sup.decided()
+    assert sup.status() == ("OK", "deciding")
+    f = sup.on_matched(clock.now - NS, False, None)
+    assert (f.kind, f.stamp_ns) == ("stale_input", clock.now - NS) and "max_input_age" in f.text
+    assert sup.on_matched(clock.now + NS, False, None).text.startswith("inputs are stamped 1.000 s in the future")
+    f = sup.on_matched(clock.now, True, clock.now + 1)
+    assert f.kind == "reordered_input" and sup.fallbacks["reordered_input"] == 1
+    assert not sup.screen("ego", clock.now // NS + 3600, 0) and sup.screened_inputs == 1
+
+
+def test_decider_diagnostics_stay_warn_while_inputs_are_stale(decider):
+    sup, clock = decider
+    for _ in range(5):  # stale inputs for 5 s: WARN the whole time (not back to OK after a second)
+        clock.advance(1.0)
+        sup.on_matched(clock.now - 2 * NS, False, None)
+        assert sup.status()[0] == "WARN" and "stale_input" in sup.status()[1]
+    sup.on_matched(clock.now, False, None)
+    sup.decided()
+    assert sup.status()[0] == "OK"
+
+
+def test_missing_input_runs_on_wall_time_once_per_timeout(decider):
+    sup, clock = decider
+    clock.advance(2.9)
+    assert sup.tick() is None
+    clock.advance(0.2)
+    f = sup.tick("missing signs")
+    assert f.kind == "missing_input" and "missing signs" in f.text and f.stamp_ns == clock.now
+    assert sup.status()[0] == "WARN" and "missing signs" in sup.status()[1]
+    clock.advance(1.0)
+    assert sup.tick() is None
+    clock.advance(2.1)
+    assert sup.tick().kind == "missing_input"
+    sup.deactivate()
+    clock.advance(10.0)
+    assert sup.tick() is None and sup.status() == ("WARN", "inactive")
+
+
+@pytest.mark.parametrize("period", [2.0, 4.0, 8.0])
+def test_decision_periods_longer_than_input_timeout_lose_no_decision_with_sim_time(decider, period):
+    """Item 6: /clock jumps by the decision period (sync mode) while little wall time passes."""
+    sup, clock = decider
+    for _ in range(20):
+        clock.now += round(period * NS)  # /clock for the next scene
+        clock.mono += 20 * MS  # the bridge stepped SUMO for 20 ms
+        assert sup.tick() is None
+        assert sup.on_matched(clock.now, False, None) is None
+        sup.decided()
+    assert sup.decisions == 20 and sum(sup.fallbacks.values()) == 0
