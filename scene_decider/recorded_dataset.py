@@ -16,8 +16,8 @@ Per bag (one bag = one episode, split where the recording has a gap longer than 
 * **decision stamps**: the first scene, then each first scene at least ``--decision-period`` (2 s,
   the paper's) after the previous decision (tolerance ``--sync-tolerance``).
   States are :func:`scene_decider.features.scene_features` of the scenes at the decision stamps.
-* **action** of decision k: the recorded command (``LaneChangeCommand.action`` of the command
-  stamped with the scene's stamp, on ``--command-topic``; by default the one LaneChangeCommand
+* **action** of decision k: the recorded command (``LaneChangeCommand.action`` of the first command
+  stamped with the scene's stamp, the one the bridge executes, on ``--command-topic``; by default the one LaneChangeCommand
   topic of the bag or ``/safety_gate/output/command``); without one (``--action-source lane``, or no
   command for that decision) the ego's own lane change: the direction of the first change of
   ``EgoState.lane_index`` (or of a newly started ``lane_change_in_progress``) in (t_k, t_k+1].

@@ -7,6 +7,7 @@ dataset `scene-decider collect` writes for the same seeds.
 """
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -190,3 +191,38 @@ def test_reads_bags_of_the_mcap_writer_of_bag_record(tmp_path):
     w.close()
     (ep,), summary = episodes_from_bag(tmp_path / "rec")
     assert ep.actions == [0, 0] and ep.speed_rewards == pytest.approx([0.8, 0.8]) and summary["scenes"] == 3
+
+
+def test_a_bag_of_closed_loop_record_converts(ros_env, ros_domain, tmp_path):
+    """The real recorder: closed_loop --record (bridge, decider, gate over DDS) -> dataset-from-bag."""
+    import subprocess
+    import sys
+
+    from scene_decider.nodes.live_view import LiveView, serve_bag
+    from scene_decider.recorded_dataset import iter_bag_messages
+
+    bag = tmp_path / "bag"
+    run = subprocess.run([sys.executable, "-m", "scene_decider.nodes.closed_loop", "--duration", "30", "--no-baseline",
+                          "--n-vehicles", "40", "--record", str(bag), "--domain-id", str(ros_domain)],
+                         env=ros_env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    (ep,), summary = episodes_from_bag(bag)
+    assert summary["scenes"] == 15 and summary["actions_from_command"] == 14 == len(ep.actions)
+    commands: dict = {}  # the first command received for each scene: the one the bridge executed
+    for _, _, _, m in iter_bag_messages(bag, ["/safety_gate/output/command"]):
+        commands.setdefault((m.header.stamp.sec, m.header.stamp.nanosec), m.action)
+    egos = [m for _, _, _, m in iter_bag_messages(bag, ["/sumo_bridge/output/ego"])]
+    assert ep.actions == [commands[(e.header.stamp.sec, e.header.stamp.nanosec)] for e in egos[:-1]]
+    assert ep.speed_rewards == pytest.approx([1 - abs(e.speed - e.desired_speed) / e.desired_speed for e in egos[1:]])
+    lane_changed = [a.lane_index != b.lane_index for a, b in itertools.pairwise(egos)]
+    assert [x and a != 0 for x, a in zip(lane_changed, ep.actions)] == ep.executed
+    view = LiveView(port=0)  # and the same bag through the live view
+    try:
+        counts = serve_bag(view, str(bag), "/sumo_bridge/output", "/decider/output/proposal",
+                           "/safety_gate/output/command", rate=0)
+    finally:
+        view.close()
+    n = {t: sum(1 for _ in iter_bag_messages(bag, [t])) for t in ("/decider/output/proposal",
+                                                                   "/safety_gate/output/command")}
+    assert counts == {"scenes": 15, "proposals": n["/decider/output/proposal"],
+                      "commands": n["/safety_gate/output/command"], "invalid_scenes": 0}
