@@ -204,7 +204,7 @@ def test_a_bag_of_closed_loop_record_converts(ros_env, ros_domain, tmp_path):
     bag = tmp_path / "bag"
     run = subprocess.run([sys.executable, "-m", "scene_decider.nodes.closed_loop", "--duration", "30", "--no-baseline",
                           "--n-vehicles", "40", "--record", str(bag), "--domain-id", str(ros_domain)],
-                         env=ros_env, capture_output=True, text=True, timeout=300)
+                         check=False, env=ros_env, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     (ep,), summary = episodes_from_bag(bag)
     assert summary["scenes"] == 15 and summary["actions_from_command"] == 14 == len(ep.actions)
