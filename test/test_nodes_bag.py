@@ -3,6 +3,7 @@ read back by independent readers (rosbags, mcap_ros2), and replayed twice into f
 decide exactly as the live decider did."""
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
@@ -16,6 +17,7 @@ from scene_decider.nodes.closed_loop import config_file, input_remaps
 
 INPUTS = [f"/sumo_bridge/output/{t}" for t in ("vehicles", "lanes", "signs", "ego")]
 PROPOSAL = "/decider/output/proposal"
+COMMAND = "/safety_gate/output/command"
 DURATION = 40.0  # [s] simulated: 20 decision periods
 
 
@@ -24,8 +26,9 @@ def module(name: str, *args: str) -> list[str]:
 
 
 def decider_cmd(policy: Path) -> list[str]:
-    return module("scene_decider.nodes.decider", "--ros-args", "-p", "autostart:=true", "-p",
-                  f"policy_path:={policy}", "-p", "use_sim_time:=true", *input_remaps("decider"))
+    return module("scene_decider.nodes.decider", "--ros-args", "--params-file", str(config_file("decider.param.yaml")),
+                  "-p", "autostart:=true", "-p", f"policy_path:={policy}", "-p", "use_sim_time:=true",
+                  *input_remaps("decider"))
 
 
 def decision(msg: Cmd) -> tuple:
@@ -35,38 +38,20 @@ def decision(msg: Cmd) -> tuple:
 def test_record_then_replay_twice_gives_identical_decisions(ros_env, ros_context, tmp_path):
     policy = make_policy(tmp_path / "policy", seed=3)  # random weights: Q-values differ from scene to scene
     bag = tmp_path / "bag"
-    procs = {}
-    try:
-        procs["recorder"] = start(module("scene_decider.nodes.bag_record", "-o", str(bag), "--topics", *INPUTS,
-                                         PROPOSAL, "--ros-args", "-p", "use_sim_time:=true"),
-                                  ros_env, tmp_path / "record.log")
-        procs["decider"] = start(decider_cmd(policy), ros_env, tmp_path / "decider.log")
-        procs["gate"] = start(module("scene_decider.nodes.safety_gate", "--ros-args", "--params-file",
-                                     str(config_file("safety_gate.param.yaml")), "-p", "use_sim_time:=true",
-                                     *input_remaps("safety_gate"), "-r",
-                                     "safety_gate:~/input/proposal:=/decider/output/proposal"),
-                              ros_env, tmp_path / "gate.log")
-        deadline = time.monotonic() + 120
-        while f"recording {PROPOSAL}" not in log_text(procs["recorder"]):  # the decider's proposals from the start
-            assert time.monotonic() < deadline and all(p.poll() is None for p in procs.values()), \
-                "\n".join(log_text(p)[-2000:] for p in procs.values())
-            time.sleep(0.1)
-        bridge = start(module("sumo_bridge.node", "--ros-args", "-p", f"duration:={DURATION}", "-p", "n_vehicles:=40",
-                              "-p", "seed:=1", "-p", "wait_for_nodes:=decider,safety_gate,bag_record", "-p", "markers:=false",
-                              "-r", "sumo_bridge:~/input/command:=/safety_gate/output/command"),
-                       ros_env, tmp_path / "bridge.log")
-        procs["bridge"] = bridge
-        deadline = time.monotonic() + 180
-        while bridge.poll() is None and time.monotonic() < deadline:
-            for name, p in procs.items():
-                assert name == "bridge" or p.poll() is None, f"{name} died:\n{log_text(p)[-3000:]}"
-            time.sleep(0.2)
-        assert bridge.returncode == 0, log_text(bridge)[-3000:]
-        time.sleep(0.5)  # let the recorder take the last proposal
-    finally:
-        for p in procs.values():
-            stop(p)
-    assert "wrote" in log_text(procs["recorder"]), log_text(procs["recorder"])
+    metrics = tmp_path / "metrics.json"
+    # closed_loop --record: the bridge starts only once decider, gate and recorder subscribe
+    res = subprocess.run(module("scene_decider.nodes.closed_loop", "--record", str(bag), "--no-baseline",
+                                "--duration", str(DURATION), "--n-vehicles", "40", "--seed", "1", "--policy",
+                                str(policy), "--domain-id", ros_env["ROS_DOMAIN_ID"], "--keep-logs",
+                                str(tmp_path / "logs"), "--json", str(metrics)),
+                         env=ros_env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert f"recorded {6 * int(DURATION / 2)} messages to {bag}" in res.stdout, res.stdout
+    learned = json.loads(metrics.read_text())["learned"]
+    # recording did not perturb the run: every period answered in time by a decider that was up
+    assert learned["decisions"] == DURATION / 2 and learned["sync_timeouts"] == 0, learned
+    assert learned["watchdog_keeps"] == 0 and learned["fallback_keeps"] == 0, learned
+    assert "sync timeouts (no command in time)" in res.stdout
 
     # ---- an independent reader: rosbags (metadata.yaml + MCAP, message definitions from the schemas)
     from rosbags.rosbag2 import Reader
@@ -85,7 +70,7 @@ def test_record_then_replay_twice_gives_identical_decisions(ros_env, ros_context
             stamps.setdefault(conn.topic, []).append(m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec)
     assert all(counts[t] == DURATION / 2 for t in INPUTS), counts
     assert len({tuple(stamps[t]) for t in INPUTS}) == 1, "the four inputs share their stamps"
-    assert counts[PROPOSAL] >= DURATION / 2 - 1
+    assert counts[PROPOSAL] == DURATION / 2 and counts[COMMAND] == DURATION / 2, counts
     # ... and mcap_ros2 decodes the same file
     from mcap_ros2.reader import read_ros2_messages
 
@@ -99,7 +84,8 @@ def test_record_then_replay_twice_gives_identical_decisions(ros_env, ros_context
     with open(mcap_file, "rb") as fh:
         live = [decision(deserialize_message(msg.data, Cmd))
                 for _, _, msg in make_reader(fh).iter_messages(topics=[PROPOSAL])]
-    live = {d[0]: d for d in live if d[3] != Cmd.REASON_DECIDER_FALLBACK}
+    live = {d[0]: d for d in live}
+    assert len(live) == DURATION / 2 and all(d[3] != Cmd.REASON_DECIDER_FALLBACK for d in live.values())
 
     # ---- replay twice into a fresh decider: once at 20x recorded speed, once as fast as possible
     replays = []
@@ -136,7 +122,7 @@ def test_record_then_replay_twice_gives_identical_decisions(ros_env, ros_context
     assert len(first) == DURATION / 2, first
     assert first == second
     assert {d[0] for d in first} == {s / 1e9 for s in stamps[INPUTS[0]]}
-    assert len(live) >= DURATION / 2 - 1 and all(live[s] == d for s, d in ((d[0], d) for d in first) if s in live)
+    assert [live[d[0]] for d in first] == first  # 100 % identical to the live decisions
     assert len({d[2] for d in first}) > 1  # the Q-values really depend on the scene
 
 
@@ -262,12 +248,13 @@ def test_replay_says_when_nobody_listened_and_fails_when_no_answer_came(ros_env,
         msg.header.stamp.sec = 10 + k
         bag.write("/nobody/ego", serialize_message(msg), 10 ** 9 * (k + 1))
     bag.close()
-    for extra, expect in (([], "nobody listened on /nobody/ego"),
+    for extra, expect in (([], ["nobody listened on /nobody/ego"]),
                           (["--await", "/nobody/answers", "--await-timeout", "0.1"],
-                           "no answer on /nobody/answers for any of 3 stamps")):
+                           ["nobody listened on /nobody/ego", "no answer on /nobody/answers for any of 3 stamps"]),
+                          (["--remap", "/nobody/ego:=/elsewhere/ego"], ["nobody listened on /elsewhere/ego"])):
         res = subprocess.run(module("scene_decider.nodes.bag_replay", str(tmp_path / "bag"), "--fast",
                                     "--wait-timeout", "1", *extra), env=ros_env, capture_output=True, text=True,
                              timeout=120)
         assert res.returncode == 1, res.stdout + res.stderr
-        assert "published 3 of 3 messages" in res.stdout and expect in res.stderr, res.stdout + res.stderr
-        assert "nobody listened on /nobody/ego" in res.stderr
+        assert "published 3 of 3 messages" in res.stdout, res.stdout + res.stderr
+        assert all(e in res.stderr for e in expect) and "deprecated" not in res.stderr, res.stderr

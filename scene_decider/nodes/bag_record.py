@@ -155,18 +155,23 @@ def parse_args(argv):
     p.add_argument("--duration", type=float, default=0.0, help="[s] wall time to record; 0: until Ctrl-C")
     p.add_argument("--max-messages", type=int, default=0, help="stop after this many messages; 0: no limit")
     p.add_argument("--overwrite", action="store_true", help="replace an existing bag directory")
+    p.add_argument("--all-at-once", action="store_true",
+                   help="subscribe to no topic until every one of --topics has a publisher, then to all of them: "
+                        "a publisher that waits for this recorder's subscription (sumo_bridge wait_for_nodes) then "
+                        "knows that the other topics are recorded from their first message too")
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from scene_decider.nodes.common import own_args, ros_argv
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from rclpy.utilities import remove_ros_args
 
     argv = sys.argv if argv is None else argv
-    args = parse_args(remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)
+    args = parse_args(own_args(argv))
+    rclpy.init(args=ros_argv(argv))
     node = rclpy.create_node("bag_record")
     try:
         bag = BagWriter(args.output, overwrite=args.overwrite)
@@ -188,6 +193,8 @@ def main(argv=None) -> int:
 
     def subscribe_new() -> None:
         types = dict(node.get_topic_names_and_types())
+        if args.all_at_once and not all(t in types and node.get_publishers_info_by_topic(t) for t in wanted):
+            return
         for topic in wanted:
             if topic in subs or topic not in types:
                 continue

@@ -136,16 +136,15 @@ def main(argv=None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from rclpy.utilities import remove_ros_args
     from rosgraph_msgs.msg import Clock
     from scene_decider_msgs.msg import LaneChangeCommand
 
     from scene_decider.nodes.bag_record import import_type
-    from scene_decider.nodes.common import command_qos
+    from scene_decider.nodes.common import command_qos, own_args, ros_argv
     from scene_decider.nodes.convert import ns_to_stamp, stamp_to_ns
 
     argv = sys.argv if argv is None else argv
-    args = parse_args(remove_ros_args(argv)[1:])
+    args = parse_args(own_args(argv))
     try:
         messages = list(read_bag(args.bag, args.topics))
         classes = {topic: import_type(type_name) for topic, type_name, _, _ in messages}
@@ -157,11 +156,17 @@ def main(argv=None) -> int:
         messages = [m for m in messages if m[0] != args.await_topic]
     grouped = bool(args.await_topic) or args.clock == "stamps"
     if grouped:
-        units = group_by_stamp(messages, [header_stamp(m[3], classes[m[0]]) for m in messages])
+        try:
+            stamps = [header_stamp(m[3], classes[m[0]]) for m in messages]
+        except Exception as exc:  # rclpy raises its RMWError for bytes that do not match the type
+            print(f"bag_replay: {args.bag}: a message does not deserialize as its recorded type (recorded with "
+                  f"another definition of the message?): {str(exc).splitlines()[0]}", file=sys.stderr)
+            return 2
+        units = group_by_stamp(messages, stamps)
     else:
         units = [(None, [m]) for m in messages]
     remap = dict(r.split(":=", 1) for r in args.remap)
-    rclpy.init(args=argv)
+    rclpy.init(args=ros_argv(argv))
     node = rclpy.create_node("bag_replay")
     executor = SingleThreadedExecutor()
     executor.add_node(node)

@@ -260,9 +260,10 @@ def _main(argv=None) -> int:
     del pol
     decider = gate = recorder = None
     try:
-        if args.record is not None:  # first, so that it subscribes to the proposals before the first one
+        if args.record is not None:  # --all-at-once: once the bridge sees it subscribed, it records all topics
             recorder = _start([sys.executable, "-m", "scene_decider.nodes.bag_record", "-o", str(args.record),
-                               "--topics", *RECORDED_TOPICS, "--ros-args", "-p", "use_sim_time:=true"],
+                               "--topics", *RECORDED_TOPICS, "--all-at-once", "--ros-args", "-p",
+                               "use_sim_time:=true"],
                               env, logs / "bag_record.log")
         decider = _start(node_cmd("scene_decider.nodes.decider", "decider", config_file("decider.param.yaml"),
                                   {"policy_path": args.policy, "use_sim_time": "true", "autostart": "true"},

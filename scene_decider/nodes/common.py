@@ -213,12 +213,41 @@ def diagnostic_array(node, statuses: list):
 _HIDDEN_TOPICS = ("/rosout", "/parameter_events")
 
 
+def own_args(argv: Sequence[str]) -> list[str]:
+    """The program's own arguments: ``argv[1:]`` without the ``--ros-args ... [--]`` sections.
+
+    Unlike ``rclpy.utilities.remove_ros_args`` this keeps a ``FROM:=TO`` that is an option value
+    of the program (``bag_replay --remap OLD:=NEW``), which rcl would take for a remap rule.
+    """
+    out, ros = [], False
+    for a in argv[1:]:
+        if a == "--ros-args":
+            ros = True
+        elif ros and a == "--":
+            ros = False
+        elif not ros:
+            out.append(a)
+    return out
+
+
+def ros_argv(argv: Sequence[str]) -> list[str]:
+    """``argv[0]`` plus only the ``--ros-args ... [--]`` sections (for ``rclpy.init`` of a tool with own options)."""
+    out, ros = list(argv[:1]), False
+    for a in argv[1:]:
+        if a == "--ros-args":
+            ros = True
+            out.append(a)
+        elif ros and a == "--":
+            ros = False
+            out.append(a)
+        elif ros:
+            out.append(a)
+    return out
+
+
 def wants_help(argv: Sequence[str]) -> bool:
-    """True when the non-ROS arguments (before ``--ros-args``) ask for ``-h`` / ``--help``."""
-    args = list(argv[1:])
-    if "--ros-args" in args:
-        args = args[:args.index("--ros-args")]
-    return any(a in ("-h", "--help") for a in args)
+    """True when the program's own arguments (not the ``--ros-args``) ask for ``-h`` / ``--help``."""
+    return any(a in ("-h", "--help") for a in own_args(argv))
 
 
 def node_topics(node) -> list[tuple[str, str, str]]:
@@ -320,4 +349,4 @@ def run(make_node: Callable[[], object], args=None, after_init: Callable[[object
 
 __all__ = ["INPUT_PUB_QOS", "INPUT_SUB_QOS", "LatencyStats", "ParameterDoc", "ParameterError", "RateMeter",
            "command_qos", "declare", "declared_parameters", "diagnostic_array", "diagnostic_status", "help_text",
-           "node_topics", "percentile", "run", "wants_help"]
+           "node_topics", "own_args", "percentile", "ros_argv", "run", "wants_help"]
