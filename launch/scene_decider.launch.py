@@ -41,9 +41,9 @@ def generate_launch_description() -> LaunchDescription:
                                 description=f"{t} input of decider and gate") for t in INPUTS],
         DeclareLaunchArgument("command_topic", default_value="/safety_gate/output/command",
                               description="where the gated command goes (the bridge listens here)"),
-        DeclareLaunchArgument("fastdds_profile",
-                              default_value=EnvironmentVariable("FASTRTPS_DEFAULT_PROFILES_FILE", default_value=
-                                                                PathJoinSubstitution([config, "fastdds_localhost.xml"])),
+        DeclareLaunchArgument("fastdds_profile", default_value=EnvironmentVariable(
+                                  "FASTRTPS_DEFAULT_PROFILES_FILE",
+                                  default_value=PathJoinSubstitution([config, "fastdds_localhost.xml"])),
                               description="Fast DDS profile of the nodes (default: the package's fast-discovery one)"),
     ]
     dds_profile = SetEnvironmentVariable("FASTRTPS_DEFAULT_PROFILES_FILE", arg("fastdds_profile"))

@@ -301,7 +301,7 @@ class SumoBridge(Node):
             if self.sim is not None:
                 self.sim.close()
         finally:
-            return super().destroy_node()
+            super().destroy_node()
 
 
 def drive(node: SumoBridge, spin) -> None:

@@ -86,6 +86,8 @@ def test_colcon_builds_both_packages(tmp_path):
     for exe in EXECUTABLES:
         assert (install / "scene_decider" / "lib" / "scene_decider" / exe).exists(), exe  # ros2 run location
     assert (install / "scene_decider" / "share" / "ament_index" / "resource_index" / "packages" / "scene_decider").exists()
+    share = install / "scene_decider" / "share" / "scene_decider"
+    assert (share / "config" / "fastdds_localhost.xml").is_file() and (share / "launch" / "scene_decider.launch.py").is_file()
     site = install / "scene_decider_msgs" / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages"
     probe = subprocess.run(
         [sys.executable, "-c", "import scene_decider_msgs.msg as m; print(m.__file__); m.LaneChangeCommand()"],
