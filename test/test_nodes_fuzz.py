@@ -1,0 +1,75 @@
+"""Fuzzing the real decider and safety_gate processes over DDS (test/fuzz_nodes.py; bench/fuzz_nodes.py runs
+thousands of input sets): 0 crashes, 0 approved changes for malformed input, recovery within 1 s, the gate's own
+no-input KEEP, bounded memory growth."""
+from __future__ import annotations
+
+import os
+
+from fuzz_nodes import RECOVERY, Fuzzer, no_input_keep_delay, rss_kb
+from node_harness import STARTUP_TIMEOUT, RosPeer, make_policy, node_command, remaps, start, stop
+from scene_decider.nodes.closed_loop import config_file
+from scene_decider_msgs.msg import LaneChangeCommand as Cmd
+
+PROPOSAL = "/decider/output/proposal"
+COMMANDS = "/safety_gate/output/command"
+ROUNDS = int(os.environ.get("FUZZ_ROUNDS", "150"))
+WATCHDOG = 0.2
+
+
+def start_nodes(ros_env, tmp_path, policy):
+    decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
+                                 params={"autostart": "true", "policy_path": str(policy)}),
+                    ros_env, tmp_path / "decider.log")
+    gate = start(node_command("scene_decider.nodes.safety_gate", "--params-file",
+                              str(config_file("safety_gate.param.yaml")), *remaps("safety_gate", proposal=PROPOSAL),
+                              "-p", "min_time_between_changes:=0.0", "-p", f"watchdog_timeout:={WATCHDOG}"),
+                 ros_env, tmp_path / "gate.log")
+    return decider, gate
+
+
+def run_fuzz(ros_env, ros_context, tmp_path, rounds: int, seed: int = 0, progress=None) -> dict:
+    policy = make_policy(tmp_path / "left_policy", action=Cmd.LEFT)
+    decider, gate = start_nodes(ros_env, tmp_path, policy)
+    procs = (decider, gate)
+    t = RosPeer(ros_context)
+    proposals, commands = t.listen(PROPOSAL), t.listen(COMMANDS)
+    try:
+        t.wait_matched(procs, outputs=(COMMANDS, PROPOSAL))
+        t.wait_for("decider and gate on every input", lambda: all(p.get_subscription_count() >= 2
+                                                                  for p in t.inputs.values()), STARTUP_TIMEOUT, procs)
+        t.prime(commands, procs)
+        fz = Fuzzer(t, proposals, commands, PROPOSAL, seed, procs)
+        t.wait_for("the injector matched", lambda: fz.inject.get_subscription_count() > 0, STARTUP_TIMEOUT, procs)
+        for _ in range(10):  # warm-up before the memory baseline
+            fz.probe("warm-up")
+        rss0 = {p.pid: rss_kb(p.pid) for p in procs}
+        for i in range(rounds):
+            fz.round()
+            for p in procs:
+                assert p.poll() is None, f"{p.args[2]} crashed in round {i}"
+            if progress is not None and (i + 1) % 100 == 0:
+                progress(i + 1, fz)
+        growth_mb = {p.args[2]: (rss_kb(p.pid) - rss0[p.pid]) / 1024 for p in procs}
+        delay = no_input_keep_delay(t, commands, WATCHDOG)
+        assert all(p.poll() is None for p in procs)
+        return {"rounds": rounds, "input_sets": fz.sets, "malformed_rounds": fz.malformed,
+                "malformed_proposals": fz.bad_proposals, "kinds": fz.kinds, "failures": fz.failures,
+                "approved_for_malformed": fz.approved_for_malformed(),
+                "decider_changes_for_malformed": fz.decider_changes_for_malformed(),
+                "recovery_max_s": max(fz.recovery, default=float("nan")),
+                "memory_growth_mb": growth_mb, "no_input_keep_s": delay}
+    finally:
+        t.close()
+        stop(decider)
+        stop(gate)
+
+
+def test_fuzz_decider_and_gate_over_dds(ros_env, ros_context, tmp_path):
+    r = run_fuzz(ros_env, ros_context, tmp_path, ROUNDS)
+    print({k: v for k, v in r.items() if k != "failures"}, r["failures"][:10])
+    assert r["malformed_rounds"] >= ROUNDS // 5
+    assert r["approved_for_malformed"] == [] and r["decider_changes_for_malformed"] == []
+    assert r["failures"] == [], r["failures"][:5]
+    assert r["recovery_max_s"] <= RECOVERY
+    assert WATCHDOG <= r["no_input_keep_s"] <= WATCHDOG + 0.3, r["no_input_keep_s"]
+    assert all(g < 50 for g in r["memory_growth_mb"].values()), r["memory_growth_mb"]
