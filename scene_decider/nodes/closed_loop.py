@@ -148,10 +148,6 @@ def _fmt(v, spec: str) -> str:
     return format(v, spec)
 
 
-ARCH_NAMES = {"scene_sets": "DeepScene-Q", "scene_graphs": "Deep Scene-Graphs", "gcn": "Graph-Q",
-              "deepsets": "DeepSet-Q", "vbin": "VBIN", "social_cnn": "Social-CNN"}
-
-
 def print_table(learned: dict, rule: dict, policy: str, name: str = "learned policy") -> None:
     rows = [
         ("mean speed [m/s]", "mean_speed_mps", ".3f"),
@@ -256,7 +252,9 @@ def _main(argv=None) -> int:
     env.setdefault("ROS_LOG_DIR", str(logs / "ros"))
     print(f"[closed_loop] ROS_DOMAIN_ID={domain}, logs in {logs}", flush=True)
     print(f"[closed_loop] policy {args.policy} ({pol!r})", flush=True)
-    name = ARCH_NAMES.get(pol.model_config.arch, pol.model_config.arch)
+    from scene_decider.evaluation.groups import policy_name
+
+    name = policy_name(pol.model_config)
     del pol
     decider = gate = recorder = None
     try:
