@@ -125,3 +125,11 @@ def test_help_lists_every_parameter_and_the_topics_and_starts_nothing(exe, ros_e
     assert not cache.exists() or not any(cache.iterdir()), "--help started a simulation"
     assert "progress" not in out + res.stderr and "configur" not in res.stderr.lower(), res.stderr
     assert time.monotonic() - t0 < 60
+
+
+@pytest.mark.parametrize("exe", ["bag_record", "bag_replay", "closed_loop"])
+def test_the_tools_help_lists_options_with_defaults_and_topics(exe, ros_env):
+    res = subprocess.run([str(VENV_BIN / exe), "--help"], env=ros_env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.startswith(f"usage: {exe}"), res.stdout + res.stderr
+    assert "default" in res.stdout
+    assert "topic" in res.stdout.lower()

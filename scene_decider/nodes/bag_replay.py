@@ -104,7 +104,12 @@ def group_by_stamp(messages: list[tuple], stamps: list[int | None]) -> list[tupl
 
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(prog="bag_replay", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="bag_replay", description=__doc__.split("\n\n")[0],
+                                epilog="topics: publishes each recorded topic (or its --remap name) with the "
+                                       "recorded type, reliable, depth 100; /clock (rosgraph_msgs/Clock) with "
+                                       "--clock; subscribes to the --await topic (LaneChangeCommand). Exit status 0; "
+                                       "1 when nobody listened or --await got no answer; 2 for an unreadable bag. "
+                                       "ROS arguments after --ros-args.")
     p.add_argument("bag", type=Path, help="bag directory or .mcap file")
     p.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1: recorded speed)")
     p.add_argument("--fast", action="store_true", help="no pacing: as fast as possible")

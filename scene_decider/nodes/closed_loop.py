@@ -195,7 +195,10 @@ def parse_args(argv):
     from scene_decider.nodes.decider import DEFAULT_POLICY, shipped_policy
 
     p = argparse.ArgumentParser(prog="closed_loop", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="topics on the run's ROS_DOMAIN_ID (printed at start): "
+                                       f"{BRIDGE}/output/{{vehicles,lanes,signs,ego,markers}}, {PROPOSAL}, {COMMAND}, "
+                                       "/clock, /diagnostics")
     p.add_argument("--scenario", default="fast_lanes", choices=("fast_lanes", "highway"))
     p.add_argument("--n-vehicles", type=int, default=60,
                    help=f"traffic vehicles, {N_VEHICLES_RANGE[0]}..{N_VEHICLES_RANGE[1]} (default 60)")
