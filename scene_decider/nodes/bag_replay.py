@@ -137,73 +137,82 @@ def parse_args(argv):
     return args
 
 
-def main(argv=None) -> int:
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from rosgraph_msgs.msg import Clock
-    from scene_decider_msgs.msg import LaneChangeCommand
+class BagError(ValueError):
+    """A bag this tool cannot replay (unreadable, unknown type, bytes that do not match their type)."""
 
+
+def load_units(args) -> tuple[dict, list[tuple[int | None, list[tuple]]], int]:
+    """(topic -> message class, publish units (stamp, messages), message count) for the options ``args``.
+
+    With ``--await`` or ``--clock stamps`` the units are the stamp groups of :func:`group_by_stamp`,
+    else one unit per message in log-time order. The ``--await`` topic itself is not replayed.
+    """
     from scene_decider.nodes.bag_record import import_type
-    from scene_decider.nodes.common import command_qos, own_args, ros_argv
-    from scene_decider.nodes.convert import ns_to_stamp, stamp_to_ns
 
-    argv = sys.argv if argv is None else argv
-    args = parse_args(own_args(argv))
     try:
         messages = list(read_bag(args.bag, args.topics))
         classes = {topic: import_type(type_name) for topic, type_name, _, _ in messages}
     except (OSError, ValueError, ImportError, AttributeError) as exc:
-        print(f"bag_replay: {exc}", file=sys.stderr)
-        return 2
+        raise BagError(str(exc)) from exc
     if args.await_topic in classes:  # our own publications must not count as answers
         print(f"bag_replay: not replaying {args.await_topic}, the --await topic", flush=True)
         messages = [m for m in messages if m[0] != args.await_topic]
-    grouped = bool(args.await_topic) or args.clock == "stamps"
-    if grouped:
-        try:
-            stamps = [header_stamp(m[3], classes[m[0]]) for m in messages]
-        except Exception as exc:  # rclpy raises its RMWError for bytes that do not match the type
-            print(f"bag_replay: {args.bag}: a message does not deserialize as its recorded type (recorded with "
-                  f"another definition of the message?): {str(exc).splitlines()[0]}", file=sys.stderr)
-            return 2
-        units = group_by_stamp(messages, stamps)
-    else:
-        units = [(None, [m]) for m in messages]
-    remap = dict(r.split(":=", 1) for r in args.remap)
-    rclpy.init(args=ros_argv(argv))
-    node = rclpy.create_node("bag_replay")
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    spin = lambda t: executor.spin_once(timeout_sec=t)  # noqa: E731
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.VOLATILE)
-    pubs = {topic: node.create_publisher(cls, remap.get(topic, topic), qos) for topic, cls in classes.items()
-            if topic != args.await_topic}
-    clock_pub = node.create_publisher(Clock, "/clock", 10) if args.clock else None
-    answered: set[int] = set()
-    if args.await_topic:
-        node.create_subscription(LaneChangeCommand, args.await_topic,
-                                 lambda m: answered.add(stamp_to_ns(m.header.stamp)), command_qos(depth=100))
-    listeners = {topic: 0 for topic in pubs}  # most subscribers seen while publishing
-    published, awaited, unanswered = 0, 0, 0
-    rc = 0
+        del classes[args.await_topic]
+    if not (args.await_topic or args.clock == "stamps"):
+        return classes, [(None, [m]) for m in messages], len(messages)
     try:
-        _wait_for_peers(node, spin, pubs, args)
+        stamps = [header_stamp(m[3], classes[m[0]]) for m in messages]
+    except Exception as exc:  # rclpy raises its RMWError for bytes that do not match the type
+        raise BagError(f"{args.bag}: a message does not deserialize as its recorded type (recorded with another "
+                       f"definition of the message?): {str(exc).splitlines()[0]}") from exc
+    return classes, group_by_stamp(messages, stamps), len(messages)
 
-        def await_answer(stamp_ns: int) -> bool:
-            end = time.monotonic() + args.await_timeout
-            while stamp_ns not in answered and time.monotonic() < end:
-                spin(0.005)
-            if stamp_ns not in answered:
-                node.get_logger().warning(f"no answer on {args.await_topic} for stamp {stamp_ns / 1e9:.9f} s "
-                                          f"within {args.await_timeout} s")
-            return stamp_ns in answered
 
-        wall0 = time.monotonic()
-        t0 = messages[0][2] if messages else 0
-        clock_ns = 0
-        due_ns = t0
+class Replay:
+    """The replaying node: one publisher per topic, /clock, the --await subscription, and the counts."""
+
+    def __init__(self, args, classes: dict) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+        from scene_decider_msgs.msg import LaneChangeCommand
+
+        from scene_decider.nodes.common import command_qos
+        from scene_decider.nodes.convert import stamp_to_ns
+
+        self.args, self._clock_cls = args, Clock
+        self.remap = dict(r.split(":=", 1) for r in args.remap)
+        self.node = rclpy.create_node("bag_replay")
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        self.pubs = {t: self.node.create_publisher(cls, self.remap.get(t, t), qos) for t, cls in classes.items()}
+        self.clock_pub = self.node.create_publisher(Clock, "/clock", 10) if args.clock else None
+        self.answered: set[int] = set()
+        if args.await_topic:
+            self.node.create_subscription(LaneChangeCommand, args.await_topic,
+                                          lambda m: self.answered.add(stamp_to_ns(m.header.stamp)),
+                                          command_qos(depth=100))
+        self.listeners = {t: 0 for t in self.pubs}  # most subscribers seen while publishing
+        self.published = self.awaited = self.unanswered = 0
+
+    def spin(self, timeout: float) -> None:
+        self.executor.spin_once(timeout_sec=timeout)
+
+    def _clock(self, ns: int) -> None:
+        from scene_decider.nodes.convert import ns_to_stamp
+
+        self.clock_pub.publish(self._clock_cls(clock=ns_to_stamp(ns)))
+
+    def play(self, units: list[tuple[int | None, list[tuple]]]) -> None:
+        """Publish every unit (paced unless --fast), waiting for each stamp's answer with --await."""
+        import rclpy
+
+        args = self.args
+        t0 = units[0][1][0][2] if units else 0
+        wall0, clock_ns, due_ns = time.monotonic(), 0, t0
         for stamp, group in units:
             if not rclpy.ok():
                 break
@@ -211,41 +220,76 @@ def main(argv=None) -> int:
             if not args.fast:
                 target = wall0 + (due_ns - t0) / 1e9 / args.rate
                 while time.monotonic() < target:
-                    spin(min(0.01, max(0.0, target - time.monotonic())))
-            if clock_pub is not None and args.clock == "stamps" and stamp is not None and stamp > clock_ns:
+                    self.spin(min(0.01, max(0.0, target - time.monotonic())))
+            if self.clock_pub is not None and args.clock == "stamps" and stamp is not None and stamp > clock_ns:
                 clock_ns = stamp
-                clock_pub.publish(Clock(clock=ns_to_stamp(clock_ns)))
+                self._clock(clock_ns)
             for topic, _, log_time, data in group:
-                if clock_pub is not None and args.clock == "log":
-                    clock_pub.publish(Clock(clock=ns_to_stamp(log_time)))
-                listeners[topic] = max(listeners[topic], pubs[topic].get_subscription_count())
-                pubs[topic].publish(data)
-                published += 1
+                if self.clock_pub is not None and args.clock == "log":
+                    self._clock(log_time)
+                self.listeners[topic] = max(self.listeners[topic], self.pubs[topic].get_subscription_count())
+                self.pubs[topic].publish(data)
+                self.published += 1
             if args.await_topic and stamp is not None:
-                awaited += 1
-                unanswered += not await_answer(stamp)
+                self.awaited += 1
+                self.unanswered += not self._await_answer(stamp)
         if not args.await_topic:  # give reliable writers a moment to deliver the tail
             end = time.monotonic() + 0.5
             while time.monotonic() < end:
-                spin(0.05)
+                self.spin(0.05)
+
+    def _await_answer(self, stamp_ns: int) -> bool:
+        end = time.monotonic() + self.args.await_timeout
+        while stamp_ns not in self.answered and time.monotonic() < end:
+            self.spin(0.005)
+        if stamp_ns not in self.answered:
+            self.node.get_logger().warning(f"no answer on {self.args.await_topic} for stamp {stamp_ns / 1e9:.9f} s "
+                                           f"within {self.args.await_timeout} s")
+        return stamp_ns in self.answered
+
+    def report(self, total: int) -> bool:
+        """Print the summary (and who did not listen or answer); True when the replay failed."""
+        args = self.args
+        summary = f"bag_replay: published {self.published} of {total} messages"
+        if args.await_topic:
+            summary += f"; {self.awaited - self.unanswered} of {self.awaited} stamps answered on {args.await_topic}"
+        print(summary, flush=True)
+        deaf = [self.remap.get(t, t) for t, n in self.listeners.items() if n == 0]
+        if self.published and deaf:
+            print(f"bag_replay: nobody listened on {', '.join(deaf)}", file=sys.stderr, flush=True)
+        failed = bool(self.published and len(deaf) == len(self.listeners))
+        if args.await_topic and self.awaited and self.unanswered == self.awaited:
+            print(f"bag_replay: no answer on {args.await_topic} for any of {self.awaited} stamps", file=sys.stderr,
+                  flush=True)
+            failed = True
+        return failed
+
+
+def main(argv=None) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from scene_decider.nodes.common import own_args, ros_argv
+
+    argv = sys.argv if argv is None else argv
+    args = parse_args(own_args(argv))
+    try:
+        classes, units, total = load_units(args)
+    except BagError as exc:
+        print(f"bag_replay: {exc}", file=sys.stderr)
+        return 2
+    rclpy.init(args=ros_argv(argv))
+    replay = Replay(args, classes)
+    rc = 0
+    try:
+        _wait_for_peers(replay.node, replay.spin, replay.pubs, args)
+        replay.play(units)
     except (KeyboardInterrupt, ExternalShutdownException):
         rc = 130
     finally:
-        summary = f"bag_replay: published {published} of {len(messages)} messages"
-        if args.await_topic:
-            summary += f"; {awaited - unanswered} of {awaited} stamps answered on {args.await_topic}"
-        print(summary, flush=True)
-        deaf = [remap.get(t, t) for t, n in listeners.items() if n == 0]
-        if published and deaf:
-            print(f"bag_replay: nobody listened on {', '.join(deaf)}", file=sys.stderr, flush=True)
-        failed = bool(published and len(deaf) == len(listeners))
-        if args.await_topic and awaited and unanswered == awaited:
-            print(f"bag_replay: no answer on {args.await_topic} for any of {awaited} stamps", file=sys.stderr,
-                  flush=True)
-            failed = True
-        if rc == 0 and failed:
+        if replay.report(total) and rc == 0:
             rc = 1
-        node.destroy_node()
+        replay.node.destroy_node()
         rclpy.try_shutdown()
     return rc
 
