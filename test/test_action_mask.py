@@ -89,16 +89,43 @@ def scenes(draw):
 
 @settings(max_examples=300, deadline=None)
 @given(scenes(), st.lists(st.floats(-100, 100), min_size=3, max_size=3),
-       st.one_of(st.none(), st.floats(40.0, 50.0)))
-def test_the_choice_is_the_best_action_the_gate_approves(sc, q, last):
+       st.one_of(st.none(), st.floats(40.0, 50.0)), st.sampled_from([0.0, 100.0]))
+def test_the_choice_is_the_best_action_the_gate_approves(sc, q, last, exit_within):
     from scene_decider.safety.rss import Proposal, gate_decision
 
-    c = best_approved_action(q, sc, 50.0, PARAMS, last_change_stamp=last)
+    c = best_approved_action(q, sc, 50.0, PARAMS, last_change_stamp=last, leave_ending_lane_within=exit_within)
     # oracle: ask the gate about every action, then take the highest Q among the approved ones
     approved = [a for a in Action
                 if gate_decision(sc, Proposal(a, sc.stamp), 50.0, PARAMS, last_change_stamp=last).approved]
     assert Action.KEEP in approved
-    assert c.action in approved and q[c.action] == max(q[a] for a in approved)
+    assert c.action in approved
+    if c.lane_end_exit:  # a change away from an own lane that ends within the distance, to one that goes on
+        own, target = sc.lane(sc.ego.lane_index), sc.lane(sc.ego.lane_index + (1 if c.action == Action.LEFT else -1))
+        assert exit_within > 0 and c.action != Action.KEEP and own.distance_to_end < exit_within
+        assert target.distance_to_end is None or target.distance_to_end > own.distance_to_end
+    else:
+        assert q[c.action] == max(q[a] for a in approved)
     assert set(c.masked) == set(Action) - set(approved)
     assert c.argmax == max(Action, key=lambda a: (q[a], -int(a)))
     assert c.overridden == (c.argmax not in approved)
+
+
+def test_leaving_a_lane_that_ends_soon():
+    ending = (Lane(0, True), Lane(1, True), Lane(2, True, 0.0, 60.0))  # the ego's lane 2 ends 60 m ahead
+    q = [1.0, -1.0, 0.0]  # the policy prefers KEEP
+    assert best_approved_action(q, scene(ego_lane=2, lanes=ending), 50.0, PARAMS).action == Action.KEEP
+    c = best_approved_action(q, scene(ego_lane=2, lanes=ending), 50.0, PARAMS, leave_ending_lane_within=100.0)
+    assert (c.action, c.lane_end_exit, c.overridden) == (Action.RIGHT, True, True)
+    # farther from the end than the distance: the Q-values decide
+    assert best_approved_action(q, scene(ego_lane=2, lanes=ending), 50.0, PARAMS,
+                                leave_ending_lane_within=50.0).action == Action.KEEP
+    # the gate rejects the change (a car beside on the right): KEEP, no exit
+    c = best_approved_action(q, scene(car("r", 500.0, 1), ego_lane=2, lanes=ending), 50.0, PARAMS,
+                             leave_ending_lane_within=100.0)
+    assert (c.action, c.lane_end_exit) == (Action.KEEP, False)
+    # the lane to the right ends even sooner: not a way out
+    worse = (Lane(0, True), Lane(1, True, 0.0, 30.0), Lane(2, True, 0.0, 60.0))
+    assert best_approved_action(q, scene(ego_lane=2, lanes=worse), 50.0, PARAMS,
+                                leave_ending_lane_within=100.0).action == Action.KEEP
+    with pytest.raises(ValueError, match="leave_ending_lane_within"):
+        best_approved_action(q, scene(), 50.0, PARAMS, leave_ending_lane_within=-1.0)

@@ -9,13 +9,15 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from scene_decider.evaluation import report
+from scene_decider.evaluation import model_card, page, paper_claims, report
+from scene_decider.evaluation import stats as evstats
+from scene_decider.evaluation.groups import display_label
 from scene_decider.evaluation.metrics import METRIC_COLUMNS
 from scene_decider.evaluation.protocol import EvaluationProtocol, scenario_seed
 from scene_decider.evaluation.results import RESULT_COLUMNS, ResultsError, write_manifest, write_table
 
 
-def _rows(group, scenario, runs, base_speed, rng, ns=(30, 60, 90), k=4, share=None):
+def _rows(group, scenario, runs, base_speed, rng, ns=(30, 60, 90), k=4, share=None, mask="none"):
     rows = []
     for run in runs:
         offset = rng.normal(0, 0.1) if run != "-" else 0.0
@@ -24,7 +26,8 @@ def _rows(group, scenario, runs, base_speed, rng, ns=(30, 60, 90), k=4, share=No
                 m = dict.fromkeys(METRIC_COLUMNS, 0)
                 m.update(steps=10, duration_s=20.0, mean_speed=base_speed - 0.02 * n + offset + rng.normal(0, 0.05),
                          gate_applied=False, fast_lane_share=(share if share is not None else math.nan))
-                rows.append({"agent": report.label(group), "group": group,
+                rows.append({"agent": display_label(group) + ("" if mask == "none" else " + gate mask"), "group": group,
+                             "action_mask": mask,
                              "agent_kind": "policy" if run != "-" else group, "training_run": run,
                              "policy_path": f"/p/{run}" if run != "-" else "", "training_steps": 1000 if run != "-" else 0,
                              "training_seed": 0, "scenario": scenario, "n_vehicles": n, "scenario_index": i,
@@ -75,31 +78,31 @@ def test_report_builds_page_and_figures(tables, tmp_path):
     a = df[(df.group == "deep_scene_sets") & (df.n_vehicles == 90)]["mean_speed"]
     b = df[(df.group == "lc2013") & (df.n_vehicles == 90) & (df.scenario == "fast_lanes")]["mean_speed"]
     p = stats.ttest_ind(a, b, equal_var=False).pvalue
-    assert f"| {report._fmt_p(p)} | agrees |" in text
+    assert f"| {page.fmt_p(p)} | agrees |" in text
     # fast-lane share of the learned agent, computed from the table
     assert f"{100 * df[df.group == 'deep_scene_sets'].fast_lane_share.mean():.1f} %" in text
 
 
 def test_curve_std_is_over_training_runs_when_there_are_several(tables):
-    inputs = report.load_inputs(tables)
-    st = report.curve_stats(inputs.table, "fast_lanes", "deep_scene_sets").set_index("n_vehicles")
+    inputs = page.load_inputs(tables)
+    st = evstats.curve_stats(inputs.table, "fast_lanes", "deep_scene_sets").set_index("n_vehicles")
     df = inputs.table
     sub = df[(df.group == "deep_scene_sets") & (df.n_vehicles == 60)]
     run_means = sub.groupby("training_run")["mean_speed"].mean()
     assert st.loc[60, "std_over"] == "training runs" and st.loc[60, "runs"] == 3
     assert st.loc[60, "mean"] == pytest.approx(run_means.mean())
     assert st.loc[60, "std"] == pytest.approx(run_means.std(ddof=1))
-    one = report.curve_stats(df, "fast_lanes", "lc2013").set_index("n_vehicles")
+    one = evstats.curve_stats(df, "fast_lanes", "lc2013").set_index("n_vehicles")
     assert one.loc[60, "std_over"] == "scenarios" and one.loc[60, "episodes"] == 4
 
 
 def test_welch_verdicts():
-    r = report.WelchResult(90, 2.0, 1.0, 5, 5, 3.0, 0.01, "episodes")
-    assert report.verdict(r) == "agrees"
-    assert report.verdict(report.WelchResult(90, 1.0, 2.0, 5, 5, -3.0, 0.01, "episodes")) == "disagrees"
-    assert report.verdict(report.WelchResult(90, 1.0, 2.0, 5, 5, -1.0, 0.4, "episodes")).startswith(
+    r = evstats.WelchResult(90, 2.0, 1.0, 5, 5, 3.0, 0.01, "episodes")
+    assert paper_claims.verdict(r) == "agrees"
+    assert paper_claims.verdict(evstats.WelchResult(90, 1.0, 2.0, 5, 5, -3.0, 0.01, "episodes")) == "disagrees"
+    assert paper_claims.verdict(evstats.WelchResult(90, 1.0, 2.0, 5, 5, -1.0, 0.4, "episodes")).startswith(
         "not significant (opposite")
-    assert report.verdict(None).startswith("not evaluated")
+    assert paper_claims.verdict(None).startswith("not evaluated")
 
 
 def test_bad_tables_give_clear_errors(tmp_path, capsys):
@@ -108,12 +111,12 @@ def test_bad_tables_give_clear_errors(tmp_path, capsys):
     assert report.main([str(bad), "--out", str(tmp_path / "r.md")]) == 2
     assert "missing columns" in capsys.readouterr().err
     with pytest.raises(ResultsError, match="no such results table"):
-        report.load_inputs([tmp_path / "nothing.csv"])
+        page.load_inputs([tmp_path / "nothing.csv"])
 
 
 def test_overlapping_tables_are_rejected(tables):
     with pytest.raises(ResultsError, match="overlap"):
-        report.load_inputs([tables[0], tables[0] / "results.csv"])
+        page.load_inputs([tables[0], tables[0] / "results.csv"])
 
 
 def test_model_card_gets_only_its_evaluation_section(tables, tmp_path):
@@ -133,12 +136,12 @@ def test_model_card_gets_only_its_evaluation_section(tables, tmp_path):
     text = card.read_text()
     assert text.startswith("# Model card\n\n## Training\n\nsteps: as trained\n\n## Evaluation summary\n")
     assert text.endswith(tail) and "(reserved)" not in text
-    assert report.CARD_BEGIN in text and "REDUCED" in text.upper()
+    assert model_card.CARD_BEGIN in text and "REDUCED" in text.upper()
     mine = fl[fl.training_run == "a"]
     assert f"{mine[mine.n_vehicles == 90].mean_speed.mean():.2f} ±" in text
     assert "../docs/results.md" in text
     assert report.main(argv) == 0  # idempotent: the marked block is replaced in place
-    assert card.read_text().count(report.CARD_BEGIN) == 1 and card.read_text().endswith(tail)
+    assert card.read_text().count(model_card.CARD_BEGIN) == 1 and card.read_text().endswith(tail)
     (card_dir / "MODEL_CARD.md").write_text("# card without the section\n")
     assert report.main(argv) == 2
 
@@ -159,4 +162,86 @@ def test_model_card_with_reserved_markers(tables, tmp_path):
         assert report.main(argv) == 0
         text = card.read_text()
         assert text.startswith(before) and text.endswith(after) and "_To be filled._" not in text
-        assert "Mean speed [m/s] per traffic level" in text and report.CARD_BEGIN not in text
+        assert "Mean speed [m/s] per traffic level" in text and model_card.CARD_BEGIN not in text
+        assert "Decision quality" in text and "| none |" in text  # one row per action mask
+
+
+def test_verdict_says_why_no_test_was_possible():
+    few = evstats.welch_of_values([1.0], [2.0, 3.0])
+    flat = evstats.welch_of_values([2.0, 2.0, 2.0], [2.0, 2.0])
+    apart = evstats.welch_of_values([3.0, 3.0], [2.0, 2.0])
+    assert math.isnan(few.p) and paper_claims.verdict(few) == "no test possible (too few samples)"
+    assert math.isnan(flat.p) and paper_claims.verdict(flat) == "no test possible (no variance in either group)"
+    assert (apart.p, apart.t, apart.reason) == (0.0, math.inf, evstats.NO_VARIANCE)
+    regular = evstats.welch_of_values([1.0, 2.0, 3.0], [2.0, 3.0, 5.0])
+    assert regular.p == pytest.approx(stats.ttest_ind([1, 2, 3], [2, 3, 5], equal_var=False).pvalue)
+    assert regular.reason == ""
+
+
+def test_tables_of_different_protocols_are_refused(tables, tmp_path, capsys):
+    # a second Fast Lanes table with 20-decision episodes: one figure over both would mix them
+    rng = np.random.default_rng(1)
+    d = tmp_path / "fl_short"
+    d.mkdir()
+    rows = _rows("deepsets", "fast_lanes", ["s1"], 9.0, rng)
+    for r in rows:
+        r["episode_steps"] = 20
+    write_table(pd.DataFrame(rows), d / "results.csv")
+    proto = EvaluationProtocol(scenario="fast_lanes").reduced(vehicle_counts=(30, 60, 90), scenarios_per_count=4,
+                                                              episode_steps=20)
+    write_manifest(d, {"protocol": proto.to_dict()})
+    with pytest.raises(ResultsError, match="different protocols for fast_lanes"):
+        page.load_inputs([tables[0], d])
+    # without manifests the protocol is read from the tables themselves
+    with pytest.raises(ResultsError, match="different protocols"):
+        page.load_inputs([tables[0] / "results.csv", d / "results.csv"])
+    assert report.main([str(tables[0]), str(d), "--out", str(tmp_path / "r.md")]) == 2
+    assert "report them separately" in capsys.readouterr().err
+    page.load_inputs([tables[1], d])  # different scenarios: fine
+
+
+def test_older_tables_load_and_say_not_measured(tables, tmp_path):
+    old = pd.read_csv(tables[0] / "results.csv")
+    later = ["action_mask", "sumo_refusals", "stopped_s", "stopped_at_lane_end_s", "mask_overrides"]
+    old["lane_change_requests"], old["refused_lane_changes"] = 10, 4
+    old.drop(columns=later).to_csv(tables[0] / "results.csv", index=False)
+    inputs = page.load_inputs([tables[0]])
+    t = inputs.table
+    assert (t["action_mask"] == "none").all() and (t["mask_overrides"] == 0).all()
+    assert (t["sumo_refusals"] == t["refused_lane_changes"]).all()  # gate off: every refusal was SUMO's
+    assert t["stopped_s"].isna().all()
+    text = page.build_report(inputs, tmp_path / "r.md", tmp_path / "f", "test")
+    section = text[text.index("## Decision quality"):]
+    row = next(ln for ln in section.splitlines() if ln.startswith("| fast_lanes | Deep Scene-Sets"))
+    assert "| 40.0 % | 40.0 % | gate not applied | not measured | not measured |" in row
+
+
+def test_decision_quality_and_the_mask_comparison(tmp_path):
+    rng = np.random.default_rng(2)
+    plain = _rows("deep_scene_sets", "fast_lanes", ["a"], 9.0, rng)
+    masked = _rows("deep_scene_sets", "fast_lanes", ["a"], 9.2, rng, mask="gate")
+    for r in plain:
+        r.update(lane_change_requests=10, refused_lane_changes=7, sumo_refusals=7, stopped_s=12.0,
+                 stopped_at_lane_end_s=8.0, lane_changes=3)
+    for i, r in enumerate(masked):
+        r.update(lane_change_requests=5, refused_lane_changes=i % 2, sumo_refusals=i % 2, stopped_s=4.0,
+                 stopped_at_lane_end_s=float(i % 3), lane_changes=4, mask_overrides=6)
+    d = tmp_path / "t"
+    d.mkdir()
+    write_table(pd.DataFrame(plain + masked), d / "results.csv")
+    inputs = page.load_inputs([d])
+    assert set(inputs.table["group"]) == {"deep_scene_sets", "deep_scene_sets+gate"}  # one curve per mask
+    dq = evstats.decision_quality(inputs.table).set_index("group")
+    n_masked = len(masked)
+    assert dq.loc["deep_scene_sets+gate", "refused_share"] == pytest.approx(
+        sum(i % 2 for i in range(n_masked)) / (5 * n_masked))
+    km = sum(r["mean_speed"] * r["duration_s"] for r in masked) / 1000
+    assert dq.loc["deep_scene_sets+gate", "changes_per_km"] == pytest.approx(4 * n_masked / km)
+    assert dq.loc["deep_scene_sets", "stopped_at_lane_end_s"] == 8.0
+    text = page.build_report(inputs, tmp_path / "r.md", tmp_path / "f", "test")
+    comp = text[text.index("Action mask against the paper's plain argmax"):]
+    p = stats.ttest_ind([r["mean_speed"] for r in masked], [r["mean_speed"] for r in plain], equal_var=False).pvalue
+    assert f"| {page.fmt_p(p)} |" in comp and "refused <= 10 %: met" in comp
+    assert "stopped at lane ends <= 2 s: met" in comp  # mean of 0, 1, 2 s
+    # both curves in the overview's speed table, each under its own label
+    assert "| n | Deep Scene-Sets (shared last layer) | Deep Scene-Sets (shared last layer) + gate mask |" in text

@@ -11,8 +11,10 @@ Agents (``--agent``, repeatable):
 
 Policies propose through the gate-check action mask by default (``--mask gate``: the best action
 the safety gate approves now, :mod:`scene_decider.safety.action_mask`, as the decider node does);
-``--mask none`` is the paper's plain argmax and ``--mask both`` evaluates each policy both ways (two
-curves, the masked one labelled "+ gate mask"). The rule-based agents never take a mask.
+``--mask gate+lane_end`` also leaves the own lane when it ends soon and the gate approves the change;
+``--mask none`` is the paper's plain argmax; ``--mask both`` evaluates each policy with none and gate
+(two curves, the masked one labelled "+ gate mask"), ``--mask all`` with all three. The rule-based
+agents never take a mask.
 
 The default is the paper's full protocol (n = 30, 35, ..., 90; 20 scenarios each; 150 decisions of
 2 s per episode). ``--n``, ``--scenarios`` and ``--episode-steps`` (or ``--quick``) run a reduced
@@ -82,20 +84,21 @@ def build_parser() -> argparse.ArgumentParser:
                         "alone refuses), 'enforce' turns them into KEEP (the closed loop), 'off' (default: %(default)s)")
     p.add_argument("--gate-params", default=None,
                    help="safety_gate parameter YAML (default: config/safety_gate.param.yaml, as the node uses)")
-    p.add_argument("--mask", choices=("gate", "none", "both"), default="gate",
+    p.add_argument("--mask", choices=("gate", "gate+lane_end", "none", "both", "all"), default="gate",
                    help="policies: 'gate' proposes the best action the safety gate approves (the decider's "
-                        "default), 'none' the plain argmax of the Q-values (the paper's setting), 'both' "
-                        "evaluates each policy both ways (default: %(default)s)")
+                        "default), 'gate+lane_end' also leaves a lane that ends soon, 'none' the plain argmax "
+                        "of the Q-values (the paper's setting); 'both' evaluates each policy with 'none' and "
+                        "'gate', 'all' with all three (default: %(default)s)")
     p.add_argument("--nice", type=int, default=0, help="niceness of the worker processes")
     add_protocol_arguments(p)
     return p
 
 
 def with_masks(agents: list, mask: str) -> list:
-    """Each policy agent with ``mask`` ("gate"/"none"), or twice (unmasked, masked) for "both"."""
+    """Each policy agent with ``mask``; twice (none, gate) for "both", three times for "all"."""
     from dataclasses import replace
 
-    modes = ("none", "gate") if mask == "both" else (mask,)
+    modes = {"both": ("none", "gate"), "all": ("none", "gate", "gate+lane_end")}.get(mask, (mask,))
     return [replace(a, mask=m) for a in agents for m in (modes if a.kind == "policy" else ("none",))]
 
 

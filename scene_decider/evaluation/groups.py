@@ -65,10 +65,26 @@ DISPLAY_NAMES: dict[str, DisplayName] = {
 GROUP_LABELS: dict[str, str] = {g: d.label for g, d in DISPLAY_NAMES.items()}
 #: scenario -> title
 SCENARIO_TITLES: dict[str, str] = {"highway": "Highway", "fast_lanes": "Fast Lanes"}
-#: label suffix of a policy evaluated with the gate-check action mask (``evaluate --mask gate``)
-MASK_SUFFIX = " + gate mask"
-#: report curve key suffix of the same (the table keeps the plain group and an ``action_mask`` column)
-MASK_GROUP_SUFFIX = "+gate_mask"
+#: action mask (``evaluate --mask``) -> suffix of the agent's label; the report draws each its own
+#: curve, keyed ``group + "+" + mask`` (the table keeps the plain group and an ``action_mask`` column)
+MASK_SUFFIXES: dict[str, str] = {"none": "", "gate": " + gate mask", "gate+lane_end": " + gate mask + lane-end exit"}
+
+
+def curve_key(group: str, mask: str) -> str:
+    """The report's curve of a group evaluated with an action mask: the group itself for "none"."""
+    return group if mask in ("none", "") else f"{group}+{mask}"
+
+
+def display_label(group: str, df=None) -> str:
+    """The label of a group (or curve key); for one not in DISPLAY_NAMES, its ``agent`` name in ``df``."""
+    if group in GROUP_LABELS:
+        return GROUP_LABELS[group]
+    if df is not None:
+        names = df.loc[df["group"] == group, "agent"].unique()
+        if len(names):
+            return str(names[0])
+    base, _, mask = group.partition("+")
+    return GROUP_LABELS[base] + MASK_SUFFIXES.get(mask, f" + {mask}") if base in GROUP_LABELS and mask else group
 
 
 def policy_name(model_config) -> str:

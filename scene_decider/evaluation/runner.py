@@ -81,7 +81,7 @@ class AgentSpec:
     group: str = ""  # report curve; for a policy read from its model config when empty
     label: str = ""  # display name; default from the group
     training_run: str = "-"  # for a policy: its directory name unless given
-    mask: str = "none"  # policy: "gate" (action mask of the gate's checks) or "none" (the paper's argmax)
+    mask: str = "none"  # policy: "gate" / "gate+lane_end" (safety.action_mask) or "none" (the paper's argmax)
 
     def __post_init__(self) -> None:
         from scene_decider.safety.action_mask import MASK_MODES
@@ -123,7 +123,7 @@ def resolve_agent(agent: AgentSpec) -> tuple[AgentSpec, dict]:
     """Fill group/label/training_run of a policy from its files; returns (spec, training budget)."""
     if agent.kind != "policy":
         return agent, {}
-    from scene_decider.evaluation.groups import GROUP_LABELS, MASK_SUFFIX, group_of
+    from scene_decider.evaluation.groups import GROUP_LABELS, MASK_SUFFIXES, group_of
     from scene_decider.policy import load
 
     pol = load(agent.path)  # raises PolicyError naming the bad file
@@ -168,7 +168,7 @@ def resolve_agent(agent: AgentSpec) -> tuple[AgentSpec, dict]:
                 "machine": meta.get("machine") or wall_doc.get("host") or "?", "arch": pol.model_config.arch,
                 "tau": tc.get("tau"), "lr": tc.get("lr"), "batch_size": tc.get("batch_size"),
                 "lane_change_penalty": tc.get("lane_change_penalty"), "gamma": tc.get("gamma")}
-    label = agent.label or GROUP_LABELS.get(group, group) + (MASK_SUFFIX if agent.mask == "gate" else "")
+    label = agent.label or GROUP_LABELS.get(group, group) + MASK_SUFFIXES.get(agent.mask, "")
     return replace(agent, group=group, label=label, training_run=run), training
 
 
@@ -301,14 +301,14 @@ def _gate(params_path: str | None = None):
     return gate_decision, Proposal, _GATE_PARAMS[params_path]
 
 
-def _decide(agent, scene, info, mask_params, last_change: float | None) -> tuple[int, bool]:
+def _decide(agent, scene, info, mask_params, last_change: float | None, exit_distance: float) -> tuple[int, bool]:
     """(proposed action, whether the action mask overrode the argmax); ``mask_params`` None: no mask."""
     if mask_params is None:
         return int(agent.act(scene, info)), False
     from scene_decider.safety.action_mask import best_approved_action
 
     choice = best_approved_action(agent.q_values(scene), scene, scene.stamp, mask_params,
-                                  last_change_stamp=last_change)
+                                  last_change_stamp=last_change, leave_ending_lane_within=exit_distance)
     return int(choice.action), choice.overridden
 
 
@@ -319,13 +319,17 @@ def _lane_end_ahead(scene) -> float | None:
 
 
 def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: int, gate: str = "shadow",
-                env=None, agent=None, gate_params_path: str | None = None) -> dict:
+                env=None, agent=None, gate_params_path: str | None = None,
+                lane_end_exit_distance: float | None = None) -> dict:
     """One episode of one agent on one scenario; returns the row (identity columns + metrics).
 
     ``env`` (a SceneDecider environment, unwrapped) and ``agent`` (``reset(seed)``, ``act(scene, info)``,
     ``ego_lane_changes``; ``q_values(scene)`` for ``agent_spec.mask == "gate"``) default to this
-    process's cached ones for the scenario and ``agent_spec``.
+    process's cached ones for the scenario and ``agent_spec``. ``lane_end_exit_distance`` [m]
+    overrides the ``gate+lane_end`` mask's LANE_END_EXIT_DISTANCE (for choosing it on validation seeds).
     """
+    from scene_decider.safety.action_mask import LANE_END_EXIT_DISTANCE
+
     from scene_decider.scene import Action
 
     if gate not in GATE_MODES:
@@ -337,7 +341,10 @@ def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: in
     agent.reset(scenario.seed)
     sumo_drives = agent.ego_lane_changes == "sumo"
     gate_fns = None if (gate == "off" or sumo_drives) else _gate(gate_params_path)
-    mask_params = _gate(gate_params_path)[2] if agent_spec.mask == "gate" else None
+    mask_params = _gate(gate_params_path)[2] if agent_spec.mask != "none" else None
+    exit_distance = 0.0
+    if agent_spec.mask == "gate+lane_end":
+        exit_distance = LANE_END_EXIT_DISTANCE if lane_end_exit_distance is None else lane_end_exit_distance
     base_lanes = _base_lanes(scenario.scenario)
     options = {"n_vehicles": scenario.n_vehicles, "episode_length": episode_steps,
                "ego_lane_changes": agent.ego_lane_changes}
@@ -345,7 +352,7 @@ def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: in
     records = []
     last_change = None  # [s] the gate's last approval (the mask's own choice where no gate runs)
     for _ in range(episode_steps):
-        proposed, overridden = _decide(agent, scene, info, mask_params, last_change)
+        proposed, overridden = _decide(agent, scene, info, mask_params, last_change, exit_distance)
         action, rejected = proposed, False
         if gate_fns is not None and proposed != Action.KEEP:
             gate_decision, proposal_cls, params = gate_fns

@@ -9,6 +9,13 @@ gate's parameters -- and no simulator oracle: every action the gate would reject
 the proposal is the action with the highest Q-value among the rest. KEEP is always approved, so
 there is always an action left.
 
+Optionally (``leave_ending_lane_within`` > 0, the ``gate+lane_end`` mode of ``evaluate``) the mask
+also leaves a lane that ends soon: when the ego's own lane ends less than that distance ahead (the
+lane features' ``distance_to_end``, known from the end sign on) and the gate approves a change to an
+adjacent lane that continues further, that change is proposed whatever the Q-values say. Without
+it a policy may drive to the very end of a fast lane and stop there until a gap opens (SUMO's
+LC2013 makes the same "strategic" change on its own).
+
 Pure function, no rclpy: ``scene-decider evaluate --mask gate`` and the decider node call the same
 :func:`best_approved_action`.
 """
@@ -21,8 +28,12 @@ from dataclasses import dataclass
 from scene_decider.safety.rss import Proposal, Reason, RssParams, gate_decision
 from scene_decider.scene import Action, Scene
 
-#: the ``--mask`` choices: "gate" masks what the gate rejects, "none" is the paper's plain argmax
-MASK_MODES = ("gate", "none")
+#: the ``--mask`` choices: "gate" masks what the gate rejects, "gate+lane_end" also leaves an ending
+#: lane (LANE_END_EXIT_DISTANCE), "none" is the paper's plain argmax
+MASK_MODES = ("gate", "gate+lane_end", "none")
+#: [m] ``gate+lane_end``: leave the own lane when it ends less than this ahead (chosen on validation
+#: seeds disjoint from the evaluation protocol's: docs/results/lane_end_validation.py)
+LANE_END_EXIT_DISTANCE = 100.0
 
 
 @dataclass(frozen=True)
@@ -33,6 +44,7 @@ class MaskedChoice:
     argmax: Action  # the unmasked argmax of the Q-values (what the paper's policy proposes)
     masked: tuple[Action, ...]  # actions the gate would reject now, in Action order
     reasons: tuple[Reason, ...]  # the gate's reason for each masked action (same order)
+    lane_end_exit: bool = False  # the action leaves an ending lane against the Q-values
 
     @property
     def overridden(self) -> bool:
@@ -40,19 +52,39 @@ class MaskedChoice:
         return self.action != self.argmax
 
 
+def _continuing_neighbours(scene: Scene) -> list[Action]:
+    """Changes to an adjacent lane that continues further than the ego's own (which has a known end)."""
+    own = scene.lane(scene.ego.lane_index)
+    if own is None or own.distance_to_end is None:
+        return []
+    out = []
+    for action, step in ((Action.RIGHT, -1), (Action.LEFT, 1)):
+        lane = scene.lane(scene.ego.lane_index + step)
+        if lane is not None and (lane.distance_to_end is None or lane.distance_to_end > own.distance_to_end):
+            out.append(action)
+    return out
+
+
 def best_approved_action(q_values: Sequence[float], scene: Scene, now: float, params: RssParams, *,
-                         last_change_stamp: float | None = None) -> MaskedChoice:
+                         last_change_stamp: float | None = None,
+                         leave_ending_lane_within: float = 0.0) -> MaskedChoice:
     """The action with the highest Q-value that ``gate_decision`` approves for ``scene`` at ``now``.
 
     ``q_values``: one value per action in :class:`Action` order (KEEP, LEFT, RIGHT); ties go to the
     lower index, as numpy's argmax. ``now`` [s], ``params`` and ``last_change_stamp`` [s] (the time
     the gate last approved a lane change, None if never) are passed to the gate unchanged; each
     change is checked as a ``Proposal(action, scene.stamp)``. Raises ValueError unless ``q_values``
-    holds three finite numbers.
+    holds three finite numbers or ``leave_ending_lane_within`` [m] is negative or not finite.
+
+    ``leave_ending_lane_within`` > 0: when the ego's own lane ends less than this ahead, the approved
+    change to a continuing adjacent lane (the higher-Q one if both are) is chosen over the Q-values.
     """
     q = [float(v) for v in q_values]
     if len(q) != len(Action) or not all(math.isfinite(v) for v in q):
         raise ValueError(f"best_approved_action: need {len(Action)} finite Q-values (KEEP, LEFT, RIGHT), got {q!r}")
+    if not math.isfinite(leave_ending_lane_within) or leave_ending_lane_within < 0:
+        raise ValueError(f"best_approved_action: leave_ending_lane_within must be finite and >= 0 m, "
+                         f"got {leave_ending_lane_within!r}")
     masked, reasons = [], []
     for action in Action:
         if action == Action.KEEP:
@@ -63,4 +95,10 @@ def best_approved_action(q_values: Sequence[float], scene: Scene, now: float, pa
             reasons.append(res.reason)
     order = sorted(Action, key=lambda a: (-q[a], int(a)))  # highest Q first, ties to the lower index
     best = next(a for a in order if a not in masked)
+    own = scene.lane(scene.ego.lane_index)
+    if (leave_ending_lane_within > 0 and own is not None and own.distance_to_end is not None
+            and own.distance_to_end < leave_ending_lane_within):
+        exits = [a for a in order if a in _continuing_neighbours(scene) and a not in masked]
+        if exits and exits[0] != best:
+            return MaskedChoice(exits[0], order[0], tuple(masked), tuple(reasons), lane_end_exit=True)
     return MaskedChoice(best, order[0], tuple(masked), tuple(reasons))

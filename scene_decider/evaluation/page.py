@@ -1,0 +1,489 @@
+"""The Markdown results page (docs/results.md): loading the tables, one function per section.
+
+Every number on the page comes from the tables given to :func:`load_inputs` and their manifests;
+nothing is typed in by hand. Tables of one scenario must share one protocol (traffic levels,
+scenarios per level, decisions per episode): :func:`load_inputs` refuses a mix, since one figure or
+t-test over both would compare episodes of different length and seeds. Each action mask of a policy
+is its own curve (:func:`scene_decider.evaluation.groups.curve_key`), so the paper's claims are
+tested on the paper's setting (no mask) and the masked curves are compared with it separately.
+"""
+from __future__ import annotations
+
+import math
+import shlex
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+import pandas as pd
+
+from scene_decider.evaluation.figures import plot_comparison, plot_fast_lane_share
+from scene_decider.evaluation.groups import (
+    GROUP_LABELS,
+    RULE_GROUPS,
+    SCENARIO_TITLES,
+    curve_key,
+    display_label,
+)
+from scene_decider.evaluation.paper_claims import (
+    COMPARISONS,
+    PAPER_FAST_LANE_SHARE,
+    PAPER_RUNS,
+    PAPER_STEPS,
+    Comparison,
+    verdict,
+)
+from scene_decider.evaluation.protocol import (
+    DEFAULT_EPISODE_STEPS,
+    PAPER_SCENARIOS_PER_COUNT,
+    PAPER_VEHICLE_COUNTS,
+)
+from scene_decider.evaluation.results import ResultsError, read_manifest, read_table
+from scene_decider.evaluation.stats import (
+    SIGNIFICANCE,
+    curve_stats,
+    decision_quality,
+    fast_lane_stats,
+    welch_of_values,
+    welch_test,
+)
+
+#: goals for a policy's proposals (issue #13): at most this share of requests refused, at most this
+#: long stopped at lane ends per episode [s]
+GOAL_REFUSED_SHARE = 0.10
+GOAL_STOPPED_AT_LANE_END_S = 2.0
+NOT_MEASURED = "not measured"
+
+# --------------------------------------------------------------------------------------- format
+
+
+def fmt(x: float, digits: int = 2) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "-"
+    return f"{x:.{digits}f}"
+
+
+def fmt_duration(seconds) -> str:
+    if not isinstance(seconds, (int, float)) or math.isnan(seconds):
+        return "?"
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.2f} h"
+
+
+def fmt_p(p: float) -> str:
+    if math.isnan(p):
+        return "-"
+    return f"{p:.2g}" if p >= 1e-4 else f"{p:.1e}"
+
+
+def _pct(x: float, missing: str = NOT_MEASURED) -> str:
+    return missing if x is None or math.isnan(x) else f"{100 * x:.1f} %"
+
+
+def _num(x: float, digits: int = 1, missing: str = NOT_MEASURED) -> str:
+    return missing if x is None or math.isnan(x) else f"{x:.{digits}f}"
+
+
+def md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return lines
+
+
+def protocol_line(manifest: dict) -> str:
+    p = manifest.get("protocol", {})
+    if not p:
+        return "protocol unknown (no manifest)"
+    full = "full protocol" if p.get("is_full") else "**REDUCED protocol**"
+    return (f"{full}: scenario {p.get('scenario')}, n = {', '.join(str(n) for n in p.get('vehicle_counts', []))}, "
+            f"{p.get('scenarios_per_count')} scenarios per n, {p.get('episode_steps')} decisions "
+            f"({p.get('episode_duration_s', 0):.0f} s) per episode, seeds {p.get('seed_formula', '?')}")
+
+
+def full_protocol_command(scenario: str, agents: Sequence[str], out: str, masks: Sequence[str] = ()) -> str:
+    """The ``evaluate`` command of the full protocol for these agents (``masks``: of their policies)."""
+    kinds = set(masks)
+    mask = ("" if not kinds or kinds == {"gate"} else f" --mask {next(iter(kinds))}" if len(kinds) == 1
+            else " --mask both" if kinds == {"none", "gate"} else " --mask all")
+    return ("scene-decider evaluate --scenario " + scenario + " "
+            + " ".join(f"--agent {shlex.quote(a)}" for a in agents) + mask + f" --out {out}")
+
+
+# ---------------------------------------------------------------------------------------- inputs
+
+
+@dataclass
+class ReportInputs:
+    """Loaded tables and their manifests; ``table['group']`` holds the curve key (group + mask)."""
+
+    table: pd.DataFrame
+    sources: list[tuple[str, dict, pd.DataFrame]] = field(default_factory=list)
+
+
+def protocol_key(manifest: dict, df: pd.DataFrame, source: str) -> tuple:
+    """(scenario, traffic levels, scenarios per level, decisions per episode) of one table."""
+    p = manifest.get("protocol") or {}
+    if p.get("vehicle_counts"):
+        return (p.get("scenario"), tuple(sorted(p["vehicle_counts"])), int(p.get("scenarios_per_count", -1)),
+                int(p.get("episode_steps", -1)))
+    steps = sorted(set(df["episode_steps"]))
+    if len(steps) > 1:
+        raise ResultsError(f"{source}: episodes of different lengths {steps} in one table")
+    scen = sorted(set(df["scenario"]))
+    return (scen[0] if len(scen) == 1 else tuple(scen), tuple(sorted({int(n) for n in df["n_vehicles"]})),
+            int(df["scenario_index"].nunique()), int(steps[0]))
+
+
+def _describe(key: tuple) -> str:
+    scen, ns, k, steps = key
+    return f"{scen}: n = {', '.join(map(str, ns))}, {k} scenarios per n, {steps} decisions"
+
+
+def load_inputs(paths: Sequence[str | Path]) -> ReportInputs:
+    """Read every table (directory with results.csv + manifest.json, or a .csv/.parquet file).
+
+    Raises ResultsError for a missing/malformed table, rows that appear in two tables, or two
+    tables of one scenario with different protocols (report them separately).
+    """
+    if not paths:
+        raise ResultsError("report needs at least one results table")
+    frames, sources, protocols = [], [], {}
+    for p in paths:
+        df = read_table(p)
+        manifest = read_manifest(p)
+        for scen in sorted(set(df["scenario"])):
+            key = protocol_key(manifest, df[df["scenario"] == scen], str(p))
+            protocols.setdefault(scen, {}).setdefault(key, []).append(str(p))
+        sources.append((str(p), manifest, df))
+        frames.append(df)
+    for scen, keys in protocols.items():
+        if len(keys) > 1:
+            listed = "; ".join(f"{', '.join(srcs)} ({_describe(k)})" for k, srcs in keys.items())
+            raise ResultsError(f"tables of different protocols for {scen}: {listed}. One figure or t-test "
+                               "over both would mix them: report them separately")
+    table = pd.concat(frames, ignore_index=True)
+    dup = table.duplicated(["agent", "training_run", "scenario", "n_vehicles", "scenario_index"])
+    if dup.any():
+        raise ResultsError(f"the tables {list(map(str, paths))} overlap: {int(dup.sum())} rows appear twice")
+    table["group"] = [curve_key(g, m) for g, m in zip(table["group"], table["action_mask"])]
+    return ReportInputs(table, sources)
+
+
+# -------------------------------------------------------------------------------------- sections
+
+
+def _header(inputs: ReportInputs, command: str) -> list[str]:
+    lines = ["# Results", "",
+             f"Generated by `{command}` on {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')} from "
+             f"{len(inputs.sources)} results table(s). Do not edit by hand: rerun the command.", ""]
+    reduced = [m for _, m, _ in inputs.sources if not m.get("protocol", {}).get("is_full", False)]
+    if not reduced:
+        return lines
+    lines += ["> **Reduced protocol.** At least one table below was produced with fewer traffic levels, "
+              "scenarios or decisions per episode than the paper's protocol "
+              f"(n = {PAPER_VEHICLE_COUNTS[0]}, {PAPER_VEHICLE_COUNTS[1]}, ..., {PAPER_VEHICLE_COUNTS[-1]}; "
+              f"{PAPER_SCENARIOS_PER_COUNT} scenarios each; {DEFAULT_EPISODE_STEPS} decisions per episode). "
+              "Treat differences as indicative only. The full protocol for the same agents:", ">"]
+    for _, m, d in inputs.sources:
+        if m.get("protocol", {}).get("is_full", False):
+            continue
+        listed = m.get("agents", [])
+        agents = list(dict.fromkeys(a.get("spec", "?") for a in listed)) or sorted(d["group"].unique())
+        masks = [a.get("mask", "none") for a in listed if a.get("agent_kind") == "policy"]
+        scen = m.get("protocol", {}).get("scenario", d["scenario"].iloc[0])
+        lines.append(f"> `{full_protocol_command(scen, agents, 'results/' + scen + '_full', masks)}`")
+    lines.append("")
+    return lines
+
+
+def _budget_section(inputs: ReportInputs) -> list[str]:
+    lines = ["## Budget behind the numbers", ""]
+    rows = []
+    for src, manifest, df in inputs.sources:
+        machine = manifest.get("machine", {})
+        mdesc = f"{machine.get('cpu', '?')}, {machine.get('cores', '?')} cores" if machine else "unknown"
+        rows.append([f"`{src}`", protocol_line(manifest), str(len(df)), fmt_duration(manifest.get("wall_s")), mdesc,
+                     f"`{manifest.get('command', '?')}`"])
+    lines += ["Evaluation runs:", ""]
+    lines += md_table(["table", "protocol", "episodes", "wall time", "machine", "command"], rows)
+    lines += ["", "Agents and their training budgets (from the saved policies' metadata):", ""]
+    arows = []
+    seen = set()
+    for _, manifest, _ in inputs.sources:
+        for agent in manifest.get("agents", []):
+            key = (agent.get("agent"), agent.get("training_run"), manifest.get("protocol", {}).get("scenario"))
+            if key not in seen:
+                seen.add(key)
+                arows.append(_budget_row(agent, key))
+    lines += [f"The paper trains each network for {PAPER_STEPS:,} optimization steps on 500,000 transitions and "
+              f"reports mean and std over {PAPER_RUNS} training runs per architecture; compare with the steps and "
+              "runs below.", ""]
+    if arows:
+        lines += md_table(["scenario", "agent", "group", "training run", "training steps", "seed", "dataset",
+                           "training wall time", "training machine", "hyperparameters"], arows)
+    else:
+        lines.append("(no manifest lists its agents)")
+    lines.append("")
+    return lines
+
+
+def _budget_row(agent: dict, key: tuple) -> list[str]:
+    tr = agent.get("training") or {}
+    steps = tr.get("steps", agent.get("training_steps"))
+    row = [str(key[2]), agent.get("agent", "?"), f"`{agent.get('group', '?')}`", agent.get("training_run", "-")]
+    if agent.get("agent_kind") != "policy":
+        return row + ["-"] * 6
+    hyper = ", ".join(f"{k} {tr[k]:g}" if isinstance(tr[k], float) else f"{k} {tr[k]}"
+                      for k in ("lr", "batch_size", "tau", "gamma", "lane_change_penalty") if tr.get(k) is not None)
+    return row + [f"{steps:,}" if isinstance(steps, int) and steps >= 0 else "?",
+                  str(tr.get("seed", agent.get("training_seed", "?"))),
+                  str(tr.get("dataset", "?")) + (f" ({tr['dataset_transitions']:,} transitions)"
+                                                 if tr.get("dataset_transitions") else ""),
+                  fmt_duration(tr.get("wall_s")), str(tr.get("machine", "?")), hyper or "?"]
+
+
+def _speed_table(df: pd.DataFrame, scenario: str, groups: Sequence[str]) -> list[str]:
+    stats_by = {g: curve_stats(df, scenario, g).set_index("n_vehicles") for g in groups}
+    ns = sorted(set().union(*[set(st.index) for st in stats_by.values()]))
+    rows = [[str(nv)] + [(f"{stats_by[g].loc[nv, 'mean']:.2f} ± {stats_by[g].loc[nv, 'std']:.2f}"
+                          if nv in stats_by[g].index else "-") for g in groups] for nv in ns]
+    return (["Mean speed [m/s], mean ± std (over training runs where a group has several, else over "
+             "scenarios):", ""] + md_table(["n"] + [display_label(g, df) for g in groups], rows) + [""])
+
+
+def _curve_order(present: Sequence[str]) -> list[str]:
+    """Learned curves in the order of the paper's groups (each unmasked before its masks), then the rest."""
+    known = list(GROUP_LABELS)
+    learned = [g for g in present if g.partition("+")[0] in known and g.partition("+")[0] not in RULE_GROUPS]
+    learned.sort(key=lambda g: (known.index(g.partition("+")[0]), g))
+    return learned + [g for g in present if g not in learned]
+
+
+@dataclass
+class _Context:
+    df: pd.DataFrame
+    figures_dir: Path
+    out_md: Path
+    subtitle: str
+    n_top: dict
+
+    def rel(self, p: Path) -> str:
+        base = self.out_md.parent.resolve()
+        return Path(p).resolve().relative_to(base).as_posix() if Path(p).resolve().is_relative_to(base) else str(p)
+
+
+def _overview_section(ctx: _Context, scen: str) -> list[str]:
+    df = ctx.df
+    present = list(dict.fromkeys(df.loc[df["scenario"] == scen, "group"]))
+    overview = Comparison(f"overview_{scen}", f"{SCENARIO_TITLES.get(scen, scen)}: all evaluated agents", scen,
+                          tuple(_curve_order(present)), "")
+    fig = ctx.figures_dir / f"{overview.key}.png"
+    drawn = plot_comparison(df, overview, fig, ctx.subtitle)
+    lines = [f"## {overview.title}", "", f"![{overview.title}]({ctx.rel(fig)})", ""] + _speed_table(df, scen, drawn)
+    refs = [g for g in ("lc2013", "keep") if g in drawn]
+    trows = []
+    for g in [g for g in drawn if g not in RULE_GROUPS]:
+        for r in refs:
+            res = welch_test(df, scen, g, r, ctx.n_top[scen])
+            if res is not None:
+                trows.append([f"{display_label(g, df)} vs {display_label(r, df)}", f"{res.mean_a:.3f} vs {res.mean_b:.3f}",
+                              f"{res.size_a} vs {res.size_b} {res.unit}", fmt(res.t, 2), fmt_p(res.p)])
+    if trows:
+        lines += [f"Learned agents against the references at {ctx.n_top[scen]} vehicles (Welch's t-test; a "
+                  "reference comparison, not one of the paper's claims):", ""]
+        lines += md_table(["comparison", "mean speed [m/s]", "samples", "t", "p"], trows) + [""]
+    return lines
+
+
+def _comparison_section(ctx: _Context, comp: Comparison, summary_rows: list) -> list[str] | None:
+    """The section of one of the paper's figures; None when fewer than two of its groups were evaluated."""
+    df = ctx.df
+    fig = ctx.figures_dir / f"{comp.key}.png"
+    drawn = plot_comparison(df, comp, fig, ctx.subtitle)
+    absent = [g for g in comp.groups if g not in drawn]
+    if len([g for g in drawn if g in comp.groups]) < 2:  # nothing to compare
+        fig.unlink(missing_ok=True)
+        return None
+    n = ctx.n_top[comp.scenario]
+    lines = [f"## {comp.title}", "", f"![{comp.title}]({ctx.rel(fig)})", "", f"**Paper:** {comp.finding}", ""]
+    if absent:
+        lines += [f"Not evaluated here (no results): {', '.join(display_label(g) for g in absent)}.", ""]
+    groups = [g for g in dict.fromkeys(list(comp.groups) + list(comp.references)) if g in drawn]
+    lines += _speed_table(df, comp.scenario, groups)
+    trows = []
+    for claim in comp.claims:
+        res = welch_test(df, comp.scenario, claim.better, claim.worse, n)
+        v = verdict(res)
+        name = f"{display_label(claim.better, df)} > {display_label(claim.worse, df)}"
+        summary_rows.append([comp.title, name, str(n), fmt_p(res.p) if res else "-", v])
+        if res is None:
+            trows.append([name, "-", "-", "-", "-", v])
+            continue
+        trows.append([name, f"{res.mean_a:.3f} vs {res.mean_b:.3f}", f"{res.size_a} vs {res.size_b} {res.unit}",
+                      fmt(res.t, 2), fmt_p(res.p), v])
+    if trows:
+        lines += [f"Welch's t-test at {n} vehicles (paper's claim: left is faster):", ""]
+        lines += md_table(["claim", "mean speed [m/s]", "samples", "t", "p", "ours vs paper"], trows) + [""]
+    return lines
+
+
+def _fast_lane_section(ctx: _Context, summary_rows: list) -> list[str]:
+    df = ctx.df
+    if fast_lane_stats(df).empty:
+        return []
+    fig = ctx.figures_dir / "fast_lane_share.png"
+    plot_fast_lane_share(df, fig, ctx.subtitle)
+    sub = df[(df["scenario"] == "fast_lanes") & df["fast_lane_share"].notna()]
+    overall = sub.groupby("group")["fast_lane_share"].agg(["mean", "std", "size"])
+    lines = ["## Fast Lanes: time on a fast lane", "", f"![fast-lane share]({ctx.rel(fig)})", "",
+             "**Paper:** the learned agent drives on a fast lane 39.0 % of the time; the rule-based "
+             "controller rarely uses it.", ""]
+    rows = [[display_label(g, df), f"{100 * r['mean']:.1f} %", f"{100 * (r['std'] if not math.isnan(r['std']) else 0):.1f} %",
+             str(int(r["size"]))] for g, r in overall.sort_values("mean", ascending=False).iterrows()]
+    lines += md_table(["agent", "share of time on a fast lane (all n)", "std over episodes", "episodes"], rows)
+    lines.append("")
+    ref = sub[sub["group"] == "lc2013"]["fast_lane_share"].to_numpy()
+    learned = [g for g in overall.index if g not in RULE_GROUPS]
+    if len(ref) < 2 or not learned:
+        return lines
+    trows = []
+    for g in learned:
+        res = welch_of_values(sub[sub["group"] == g]["fast_lane_share"].to_numpy(), ref)
+        v = verdict(res)
+        trows.append([display_label(g, df), f"{100 * res.mean_a:.1f} % vs {100 * res.mean_b:.1f} %", fmt_p(res.p), v])
+        summary_rows.append(["Fast Lanes: time on a fast lane",
+                             f"{display_label(g, df)} uses the fast lanes more than rule-based (SUMO LC2013)",
+                             "all", fmt_p(res.p), v])
+    for g in learned:
+        x = sub[sub["group"] == g]["fast_lane_share"]
+        summary_rows.append(["Fast Lanes: time on a fast lane",
+                             f"the learned agent is on a fast lane {100 * PAPER_FAST_LANE_SHARE:.1f} % of the time",
+                             "all", "-", f"{display_label(g, df)}: {100 * x.mean():.1f} % "
+                             f"({'lower' if x.mean() < PAPER_FAST_LANE_SHARE else 'higher'} than the paper's)"])
+    lines += ["Welch's t-test of the per-episode share, learned agent vs rule-based (all traffic levels):", ""]
+    lines += md_table(["agent", "share vs rule-based", "p", "ours vs paper"], trows) + [""]
+    return lines
+
+
+def _all_agents_section(df: pd.DataFrame) -> list[str]:
+    agg = (df.groupby(["scenario", "group"])
+             .agg(episodes=("mean_speed", "size"), speed=("mean_speed", "mean"),
+                  req=("lane_change_requests", "mean"), lc=("lane_changes", "mean"),
+                  refused=("refused_lane_changes", "mean"), gate=("gate_rejections", "mean"),
+                  gate_applied=("gate_applied", "all"), gate_mode=("gate_mode", "first"),
+                  coll=("collisions", "sum"), steps=("steps", "mean"))
+             .reset_index())
+    rows = [[r.scenario, display_label(r.group, df), str(r.episodes), f"{r.speed:.2f}", f"{r.req:.1f}", f"{r.lc:.1f}",
+             f"{r.refused:.1f}", (f"{r.gate:.1f} ({r.gate_mode})" if r.gate_applied else "gate not applied"),
+             str(int(r.coll)), f"{r.steps:.0f}"] for r in agg.itertuples()]
+    return (["## All agents: per-episode metrics (means over all traffic levels)", ""]
+            + md_table(["scenario", "agent", "episodes", "mean speed [m/s]", "lane-change requests",
+                        "lane changes", "refused", "safety-gate rejections (gate mode)", "collisions (total)",
+                        "decisions per episode"], rows) + [""])
+
+
+def _decision_quality_section(df: pd.DataFrame) -> list[str]:
+    dq = decision_quality(df)
+    dq = dq[~dq["group"].isin(["keep"])]
+    lines = ["## Decision quality: what a planner gets from the proposals", "",
+             "Pooled over all episodes of an agent: the share of its lane-change requests that were refused (in "
+             "total, by SUMO's own check among those it received, and by the offline safety gate; in shadow mode "
+             "the gate only counts), the time stopped (2 s decision intervals below 0.5 m/s) per episode and the "
+             "part of it within 25 m of the end of the ego's lane, executed lane changes per km driven, and how "
+             "often the action mask replaced the policy's argmax. "
+             f"'{NOT_MEASURED}': the table was written before the column existed.", ""]
+    rows = [[r.scenario, display_label(r.group, df), str(r.episodes), _num(r.requests_per_episode),
+             _pct(r.refused_share, "-"), _pct(r.sumo_refused_share, "-"),
+             _pct(r.gate_share, "gate not applied") + (f" ({r.gate_mode})" if not math.isnan(r.gate_share) else ""),
+             _num(r.stopped_s), _num(r.stopped_at_lane_end_s) + (
+                 f" (max {r.stopped_at_lane_end_max_s:.0f})" if not math.isnan(r.stopped_at_lane_end_max_s) else ""),
+             _num(r.changes_per_km, 2, "-"), _num(r.mask_overrides_per_episode)]
+            for r in dq.itertuples()]
+    lines += md_table(["scenario", "agent", "episodes", "requests per episode", "refused", "refused by SUMO",
+                       "rejected by the gate", "stopped per episode [s]", "stopped at lane ends per episode [s]",
+                       "lane changes per km", "mask overrides per episode"], rows) + [""]
+    return lines + _mask_comparison(df, dq)
+
+
+def _mask_comparison(df: pd.DataFrame, dq: pd.DataFrame) -> list[str]:
+    """Each masked curve against the same policy without a mask: speed (Welch), refused share, stops, goals."""
+    rows = []
+    for r in dq[dq["action_mask"] != "none"].itertuples():
+        base = r.group.partition("+")[0]
+        plain = dq[(dq["scenario"] == r.scenario) & (dq["group"] == base)]
+        if plain.empty:
+            continue
+        p = plain.iloc[0]
+        sub = df[df["scenario"] == r.scenario]
+        res = welch_of_values(sub[sub["group"] == r.group]["mean_speed"], sub[sub["group"] == base]["mean_speed"])
+        met = lambda ok: "met" if ok else "not met"
+        goals = [f"refused <= {100 * GOAL_REFUSED_SHARE:.0f} %: {met(r.refused_share <= GOAL_REFUSED_SHARE)}",
+                 f"stopped at lane ends <= {GOAL_STOPPED_AT_LANE_END_S:.0f} s: "
+                 + (NOT_MEASURED if math.isnan(r.stopped_at_lane_end_s)
+                    else met(r.stopped_at_lane_end_s <= GOAL_STOPPED_AT_LANE_END_S)),
+                 "speed not below the unmasked: " + ("met" if res.mean_a >= res.mean_b or res.p >= SIGNIFICANCE
+                                                     else "not met")]
+        rows.append([r.scenario, display_label(r.group, df), f"{res.mean_a:.3f} vs {res.mean_b:.3f}",
+                     f"{res.size_a} vs {res.size_b} {res.unit}", fmt_p(res.p),
+                     f"{_pct(r.refused_share, '-')} vs {_pct(p.refused_share, '-')}",
+                     f"{_num(r.stopped_at_lane_end_s)} vs {_num(p.stopped_at_lane_end_s)}", "; ".join(goals)])
+    if not rows:
+        return []
+    return (["Action mask against the paper's plain argmax (same policy, same scenarios; Welch's t-test of the "
+             "per-episode mean speed over all traffic levels; the speed goal counts as met unless the masked "
+             f"policy is significantly slower, p < {SIGNIFICANCE}):", ""]
+            + md_table(["scenario", "masked policy", "mean speed [m/s] masked vs plain", "samples", "p",
+                        "refused masked vs plain", "stopped at lane ends [s] masked vs plain", "goals"], rows)
+            + [""])
+
+
+def _agreement_section(summary_rows: list) -> list[str]:
+    if not summary_rows:
+        return []
+    return (["## Agreement with the paper's findings", "",
+             f"Verdicts from Welch's t-test at the largest traffic level in the tables, significance level "
+             f"{SIGNIFICANCE}: 'agrees'/'disagrees' need p < 0.05; otherwise the direction of our difference "
+             "is given. Read them with the budgets below: our networks are trained far less than the "
+             "paper's where the budget table says so, and a group with one training run is compared over "
+             "episodes, not over training runs.", ""]
+            + md_table(["comparison", "paper's claim", "n", "p", "ours"], summary_rows) + [""])
+
+
+def _missing_section(missing: list) -> list[str]:
+    if not missing:
+        return []
+    lines = ["## Not evaluated", "",
+             "These comparisons of the paper need trained networks we have not evaluated "
+             "(train them with `scene-decider experiment`, then evaluate and report):", ""]
+    for comp, absent in missing:
+        lines.append(f"- {comp.title}: missing {', '.join(display_label(g) for g in absent)}")
+    return lines + [""]
+
+
+def build_report(inputs: ReportInputs, out_md: Path, figures_dir: Path, command: str) -> str:
+    """Write figures and the Markdown page; returns the page text."""
+    df = inputs.table
+    figures_dir.mkdir(parents=True, exist_ok=True)
+    out_md.parent.mkdir(parents=True, exist_ok=True)
+    reduced = any(not m.get("protocol", {}).get("is_full", False) for _, m, _ in inputs.sources)
+    ctx = _Context(df, figures_dir, out_md, "reduced protocol" if reduced else "",
+                   {s: int(part["n_vehicles"].max()) for s, part in df.groupby("scenario")})
+    body = _budget_section(inputs)
+    for scen in sorted(ctx.n_top):
+        body += _overview_section(ctx, scen)
+    summary_rows, missing = [], []
+    for comp in COMPARISONS:
+        section = _comparison_section(ctx, comp, summary_rows) if comp.scenario in ctx.n_top else None
+        if section is None:
+            drawn = set(df.loc[df["scenario"] == comp.scenario, "group"])
+            missing.append((comp, [g for g in comp.groups if g not in drawn]))
+        else:
+            body += section
+    body += _fast_lane_section(ctx, summary_rows) + _all_agents_section(df) + _decision_quality_section(df)
+    text = "\n".join(_header(inputs, command) + _agreement_section(summary_rows) + body + _missing_section(missing))
+    out_md.write_text(text)
+    return text

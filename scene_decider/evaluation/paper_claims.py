@@ -1,0 +1,82 @@
+"""What the paper found (method.md, Evaluation): its figures' comparisons, directional claims and budget.
+
+:data:`COMPARISONS` lists each figure of the paper with the groups it compares and the claims the
+report tests; :func:`verdict` turns a Welch test of a claim into "agrees" / "disagrees" / "not
+significant (direction)" or says why no test was possible.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from scene_decider.evaluation.stats import SIGNIFICANCE, TOO_FEW, WelchResult
+
+REFERENCE_GROUPS = ("lc2013", "keep")
+PAPER_STEPS = 1_250_000  # method.md, Learning
+PAPER_RUNS = 10  # method.md, Evaluation
+PAPER_FAST_LANE_SHARE = 0.39  # method.md: the learned agent drives on the fast lane 39.0 % of the time
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A directional finding of the paper: ``better`` has a higher mean speed than ``worse``."""
+
+    better: str
+    worse: str
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """One figure of the paper: which groups it compares in which scenario, and what the paper found."""
+
+    key: str
+    title: str
+    scenario: str
+    groups: tuple[str, ...]
+    finding: str
+    claims: tuple[Claim, ...] = ()
+    references: tuple[str, ...] = REFERENCE_GROUPS
+
+
+COMPARISONS: tuple[Comparison, ...] = (
+    Comparison("highway_architectures", "Highway: Graph-Q vs Deep Sets vs VBIN vs Social-CNN", "highway",
+               ("graph_q_all_close", "deepsets", "vbin", "social_cnn"),
+               "Graph-Q (all close vehicle connections) beats VBIN and Social-CNN, and beats Deep Sets except "
+               "in very light traffic (t-test at 90 vehicles: p = 0.0011 DeepSet-Q vs Graph-Q, p = 0.0848 "
+               "Graph-Q vs VBIN).",
+               (Claim("graph_q_all_close", "deepsets"), Claim("graph_q_all_close", "vbin"),
+                Claim("graph_q_all_close", "social_cnn"))),
+    Comparison("highway_edges", "Highway: Graph-Q agent-only vs all close vehicle edges", "highway",
+               ("graph_q_all_close", "graph_q_agent_only"),
+               "Edges between all close vehicles slightly beat agent-only edges.",
+               (Claim("graph_q_all_close", "graph_q_agent_only"),)),
+    Comparison("fast_lanes_architectures", "Fast Lanes: Deep Scene-Sets vs Deep Scene-Graphs vs rule-based",
+               "fast_lanes", ("deep_scene_sets", "deep_scene_graphs", "lc2013"),
+               "Deep Scene-Sets slightly beat Deep Scene-Graphs; both beat the rule-based controller, which "
+               "rarely uses the fast lanes (the learned agent is on a fast lane 39.0 % of the time).",
+               (Claim("deep_scene_sets", "deep_scene_graphs"), Claim("deep_scene_sets", "lc2013"),
+                Claim("deep_scene_graphs", "lc2013"))),
+    Comparison("fast_lanes_inputs", "Fast Lanes: Deep Scene-Sets vs Deep Sets vs Deep Sets (closest lanes)",
+               "fast_lanes", ("deep_scene_sets", "deepsets", "deepsets_closest_lanes"),
+               "Deep Scene-Sets beat Deep Sets; Deep Sets restricted to the closest lanes collapses.",
+               (Claim("deep_scene_sets", "deepsets"), Claim("deep_scene_sets", "deepsets_closest_lanes"),
+                Claim("deepsets", "deepsets_closest_lanes"))),
+    Comparison("fast_lanes_ablation", "Fast Lanes: shared vs separate last layer vs multiple rho", "fast_lanes",
+               ("deep_scene_sets", "deep_scene_sets_separate", "deep_scene_sets_multi_rho"),
+               "Sharing the last encoder layer between object types helps slightly and beats separate "
+               "rho networks.",
+               (Claim("deep_scene_sets", "deep_scene_sets_separate"),
+                Claim("deep_scene_sets", "deep_scene_sets_multi_rho"))),
+)
+
+
+def verdict(res: WelchResult | None) -> str:
+    """'agrees' / 'disagrees' (p < 0.05) or 'not significant' with the direction, for better-vs-worse."""
+    if res is None:
+        return "not evaluated (a group is missing)"
+    if math.isnan(res.p):
+        return f"no test possible ({res.reason or TOO_FEW})"
+    direction = "same direction" if res.mean_a > res.mean_b else "opposite direction"
+    if res.p < SIGNIFICANCE:
+        return "agrees" if res.mean_a > res.mean_b else "disagrees"
+    return f"not significant ({direction})"
