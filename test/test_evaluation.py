@@ -8,10 +8,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from scene_decider.evaluation import cli, protocol
+from scene_decider.evaluation import cli
 from scene_decider.evaluation.metrics import DecisionRecord, episode_metrics
 from scene_decider.evaluation.protocol import EvaluationProtocol, ProtocolError, ScenarioSpec, scenario_seed
-from scene_decider.evaluation.runner import AgentSpec, evaluate, run_episode
+from scene_decider.evaluation.runner import AgentSpec, run_episode
 from scene_decider.scene import EgoState, Lane, Scene, Vehicle, VehicleClass
 
 # ------------------------------------------------------------------------------------ protocol

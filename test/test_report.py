@@ -1,7 +1,6 @@
 """The report builds docs-style Markdown, figures and Welch t-tests from a small results table."""
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
@@ -14,7 +13,7 @@ from scene_decider.evaluation import stats as evstats
 from scene_decider.evaluation.groups import display_label
 from scene_decider.evaluation.metrics import METRIC_COLUMNS
 from scene_decider.evaluation.protocol import EvaluationProtocol, scenario_seed
-from scene_decider.evaluation.results import RESULT_COLUMNS, ResultsError, write_manifest, write_table
+from scene_decider.evaluation.results import ResultsError, write_manifest, write_table
 
 
 def _rows(group, scenario, runs, base_speed, rng, ns=(30, 60, 90), k=4, share=None, mask="none"):

@@ -323,7 +323,7 @@ def collect(cfg: ExperimentConfig, trials: Sequence[dict], wall_s: float, errors
     chosen = all_rows[all_rows["training_run"].isin(set(keep))]
     write_table(chosen, path / RESULTS_FILE)
     manifest["best_sample"] = best
-    from scene_decider.evaluation.report import GROUP_LABELS
+    from scene_decider.evaluation.groups import GROUP_LABELS
 
     tcs = {t["name"]: t["train_config"] for t in trials}
 
