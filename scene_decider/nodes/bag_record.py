@@ -162,12 +162,40 @@ def parse_args(argv):
     return p.parse_args(argv)
 
 
+def subscribe_discovered(node, bag: BagWriter, wanted: list[str], subs: dict, all_at_once: bool) -> None:
+    """Subscribe (raw bytes into ``bag``) to each topic of ``wanted`` that has a publisher by now.
+
+    Reliable when every publisher offers it (else best effort), depth 1000; with ``all_at_once``
+    nothing until every topic has a publisher.
+    """
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    types = dict(node.get_topic_names_and_types())
+    if all_at_once and not all(t in types and node.get_publishers_info_by_topic(t) for t in wanted):
+        return
+    for topic in wanted:
+        infos = node.get_publishers_info_by_topic(topic) if topic in types and topic not in subs else []
+        if not infos:
+            continue
+        type_name = types[topic][0]
+        reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                         durability=DurabilityPolicy.VOLATILE)
+        bag.add_topic(topic, type_name, [i.qos_profile for i in infos])
+
+        def on_message(data: bytes, topic=topic) -> None:
+            bag.write(topic, data, node.get_clock().now().nanoseconds)
+
+        subs[topic] = node.create_subscription(import_type(type_name), topic, on_message, qos, raw=True)
+        node.get_logger().info(f"recording {topic} [{type_name}]")
+
+
 def main(argv=None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from scene_decider.nodes.common import own_args, ros_argv
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     argv = sys.argv if argv is None else argv
     args = parse_args(own_args(argv))
@@ -183,38 +211,13 @@ def main(argv=None) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     wanted = [node.resolve_topic_name(t) for t in args.topics]
-    subs = {}
+    subs: dict = {}
     stop = {"flag": False}
 
     def on_signal(signum, frame):  # finalize the bag on SIGTERM too
         stop["flag"] = True
 
     signal.signal(signal.SIGTERM, on_signal)
-
-    def subscribe_new() -> None:
-        types = dict(node.get_topic_names_and_types())
-        if args.all_at_once and not all(t in types and node.get_publishers_info_by_topic(t) for t in wanted):
-            return
-        for topic in wanted:
-            if topic in subs or topic not in types:
-                continue
-            infos = node.get_publishers_info_by_topic(topic)
-            if not infos:
-                continue
-            type_name = types[topic][0]
-            cls = import_type(type_name)
-            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
-            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                             durability=DurabilityPolicy.VOLATILE)
-            bag.add_topic(topic, type_name, [i.qos_profile for i in infos])
-
-            def cb(data: bytes, topic=topic) -> None:
-                bag.write(topic, data, node.get_clock().now().nanoseconds)
-
-            subs[topic] = node.create_subscription(cls, topic, cb, qos, raw=True)
-            node.get_logger().info(f"recording {topic} [{type_name}]")
-
     t0 = time.monotonic()
     last_poll = 0.0
     try:
@@ -222,7 +225,7 @@ def main(argv=None) -> int:
             now = time.monotonic()
             if now - last_poll > 0.2 and len(subs) < len(wanted):
                 last_poll = now
-                subscribe_new()
+                subscribe_discovered(node, bag, wanted, subs, args.all_at_once)
             executor.spin_once(timeout_sec=0.05)
             if args.duration > 0 and now - t0 >= args.duration:
                 break
