@@ -116,3 +116,65 @@ def test_map_qos_is_latched_and_only_map_topics_use_it_under_latest_map():
     assert all(input_sub_qos(t, "exact") is qos_profile_sensor_data for t in ("vehicles", "lanes", "signs", "ego"))
     with pytest.raises(ValueError, match="sync_policy"):
         input_sub_qos("lanes", "bogus")
+
+
+class _ExactOracle:
+    """The synchronizer as it was before the policies (commit b90a98e), kept verbatim as the oracle."""
+
+    def __init__(self, tolerance_ns: int = 0, queue_size: int = 8) -> None:
+        from collections import deque
+
+        self.tolerance_ns = int(tolerance_ns)
+        self.queues = {t: deque(maxlen=queue_size) for t in TYPES}
+        self.last_stamp_ns = None
+
+    def add(self, topic, msg, receive_ns):
+        from scene_decider.nodes.convert import stamp_to_ns
+
+        stamp = stamp_to_ns(msg.header.stamp)
+        self.queues[topic].append((stamp, msg))
+        chosen = {topic: (stamp, msg)}
+        for other in TYPES:
+            if other == topic:
+                continue
+            best = None
+            for item in self.queues[other]:
+                d = abs(item[0] - stamp)
+                if d <= self.tolerance_ns and (best is None or d < abs(best[0] - stamp)):
+                    best = item
+            if best is None:
+                return None
+            chosen[other] = best
+        for t, (s, _) in chosen.items():
+            q = self.queues[t]
+            keep = [item for item in q if item[0] > s]
+            q.clear()
+            q.extend(keep)
+        set_stamp = chosen["vehicles"][0]
+        previous = self.last_stamp_ns
+        reordered = previous is not None and set_stamp <= previous
+        if not reordered:
+            self.last_stamp_ns = set_stamp
+        return (set_stamp, reordered, previous, tuple(id(chosen[t][1]) for t in TYPES))
+
+
+def test_exact_policy_is_the_old_synchronizer():
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    events = st.lists(st.tuples(st.sampled_from(sorted(TYPES)), st.integers(0, 40)), max_size=60)
+
+    @settings(max_examples=300, deadline=None)
+    @given(events, st.sampled_from([0, 5, 12]), st.integers(1, 4))
+    def check(evs, tol_ms, queue_size):
+        new, old = SceneSynchronizer(tol_ms * MS, queue_size), _ExactOracle(tol_ms * MS, queue_size)
+        for i, (topic, stamp_ms) in enumerate(evs):
+            m = msg(topic, stamp_ms * 10)
+            got, want = new.add(topic, m, i), old.add(topic, m, i)
+            if want is None:
+                assert got is None
+            else:
+                assert got is not None and (got.stamp_ns, got.reordered, got.previous_ns) == want[:3]
+                assert tuple(id(x) for x in got.messages) == want[3] and got.completed_ns == i
+
+    check()
