@@ -133,3 +133,10 @@ def test_the_tools_help_lists_options_with_defaults_and_topics(exe, ros_env):
     assert res.returncode == 0 and res.stdout.startswith(f"usage: {exe}"), res.stdout + res.stderr
     assert "default" in res.stdout
     assert "topic" in res.stdout.lower()
+
+
+def test_an_unknown_ros_argument_is_one_line_and_exit_2(ros_env):
+    res = subprocess.run([str(VENV_BIN / "decider"), "--ros-args", "--no-such-flag"], env=ros_env,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    assert res.stderr.startswith("decider: unknown ROS arguments ['--no-such-flag']"), res.stderr

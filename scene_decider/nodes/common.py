@@ -314,11 +314,18 @@ def run(make_node: Callable[[], object], args=None, after_init: Callable[[object
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.impl.implementation_singleton import rclpy_implementation  # where rclpy defines UnknownROSArgsError
 
     argv = list(sys.argv if args is None else args)
     prog = Path(argv[0]).name if argv else "node"
     show_help = wants_help(argv)
-    rclpy.init(args=argv)
+    # --help: the node's own start-up logging would only clutter the text
+    try:
+        rclpy.init(args=argv + ["--ros-args", "--log-level", "error"] if show_help else argv)
+    except rclpy_implementation.UnknownROSArgsError as exc:
+        print(f"{prog}: unknown ROS arguments {exc} (after --ros-args come -p, -r, --params-file, --log-level, ...; "
+              f"--help goes before --ros-args)", file=sys.stderr, flush=True)
+        return 2
     node = None
     rc = 0
     try:
