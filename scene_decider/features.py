@@ -189,11 +189,14 @@ class FeatureRanges:
         Vehicle rows stay sorted lexicographically (re-sorted only if a clipped value changed).
         """
         v = features.vehicles
-        vc = np.clip(v, *self._bounds["vehicle"]).astype(np.float32, copy=False)
-        if len(vc) > 1 and not np.array_equal(vc, v):
+        lo, hi = self._bounds["vehicle"]
+        vc = np.minimum(np.maximum(v, lo), hi)  # float32 bounds keep float32; cheaper than np.clip
+        if len(vc) > 1 and (vc != v).any():
             vc = vc[np.lexsort(vc.T[::-1])]
-        lc = np.clip(features.lanes, *self._bounds["lane"]).astype(np.float32, copy=False)
-        sc = np.clip(features.static, *self._bounds["static"]).astype(np.float32, copy=False)
+        lo, hi = self._bounds["lane"]
+        lc = np.minimum(np.maximum(features.lanes, lo), hi)
+        lo, hi = self._bounds["static"]
+        sc = np.minimum(np.maximum(features.static, lo), hi)
         return SceneFeatures(vc, lc, sc)
 
     def out_of_range(self, features: SceneFeatures) -> int:
