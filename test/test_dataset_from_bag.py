@@ -226,3 +226,14 @@ def test_a_bag_of_closed_loop_record_converts(ros_env, ros_domain, tmp_path):
                                                                    "/safety_gate/output/command")}
     assert counts == {"scenes": 15, "proposals": n["/decider/output/proposal"],
                       "commands": n["/safety_gate/output/command"], "invalid_scenes": 0}
+
+
+def test_subcommand_is_registered(capsys):
+    from scene_decider.cli import main as cli_main
+
+    with pytest.raises(SystemExit) as exc:
+        cli_main(["dataset-from-bag", "--help"])
+    assert exc.value.code == 0 and "--out" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exc:
+        cli_main(["--help"])
+    assert "dataset-from-bag" in capsys.readouterr().out
