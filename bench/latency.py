@@ -117,7 +117,8 @@ def bench_policy(policy_path: str, scenes, repeat: int, paced_n: int = 100) -> N
             opts.intra_op_num_threads = opts.inter_op_num_threads = 1
             sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
         names = [i.name for i in sess.get_inputs()]
-        feeds = [{k: v.numpy() for k, v in zip(INPUT_NAMES, onnx_inputs(pol, [f])) if k in names} for f in feats]
+        feeds = [{k: v.numpy() for k, v in zip(INPUT_NAMES, onnx_inputs(pol, [f])) if k in names}
+                 for f in feats]
         for i in range(50):
             sess.run(None, feeds[i % k])
         times["onnxruntime forward"] = []
@@ -227,7 +228,8 @@ def bench_dds(policy_path: str, scenes, n: int, rate: float, domain: int, backen
                 p.kill()
     lat_p = [(to_proposal[s] - t0) / 1e9 for s, t0 in sent.items() if s in to_proposal]
     lat_c = [(to_command[s] - t0) / 1e9 for s, t0 in sent.items() if s in to_command]
-    print(f"decider backend {backend}; {len(sent)} input sets at {rate:g} Hz; answered: {len(lat_p)} proposals, {len(lat_c)} commands")
+    print(f"decider backend {backend}; {len(sent)} input sets at {rate:g} Hz; answered: {len(lat_p)} proposals, "
+          f"{len(lat_c)} commands")
     if lat_p:
         print(stats("inputs -> proposal", lat_p, "ms"))
     if lat_c:

@@ -76,11 +76,12 @@ def scene_markers(scene: Scene, stamp, lane_width: float = LANE_WIDTH_VIS) -> Ma
     feats = scene_features(scene)
     if len(feats.vehicles):
         g = build_graphs(feats.vehicles, np.array([len(feats.vehicles)]), None, None, GraphConfig(), d)
-        pos = [(ego.s, ego.lane_index)] + [(ego.s + r[0] * d, ego.lane_index + int(round(r[2]))) for r in feats.vehicles]
+        pos = [(ego.s, ego.lane_index)] + [(ego.s + r[0] * d, ego.lane_index + round(float(r[2])))
+                                           for r in feats.vehicles]
         edges = marker("graph", 0, Marker.LINE_LIST)
         edges.scale.x = 0.15
         edges.color = _color(1.0, 0.9, 0.1, 0.8)
-        for src, dst in zip(g.src.tolist(), g.dst.tolist()):
+        for src, dst in zip(g.src.tolist(), g.dst.tolist(), strict=True):
             if src < dst:  # each undirected pair once; self-loops skipped
                 for n in (src, dst):
                     edges.points.append(Point(x=float(pos[n][0]), y=pos[n][1] * lane_width, z=1.6))

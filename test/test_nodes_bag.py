@@ -90,19 +90,20 @@ def test_record_then_replay_twice_gives_identical_decisions(ros_env, ros_context
     # ---- replay twice into a fresh decider: once at 20x recorded speed, once as fast as possible
     replays = []
     for i, pace in enumerate((["--rate", "20"], ["--fast"])):
-        t = RosPeer(ros_context, f"replay_test_{i}", inputs=dict(zip(("vehicles", "lanes", "signs", "ego"), INPUTS)))
+        t = RosPeer(ros_context, f"replay_test_{i}",
+                    inputs=dict(zip(("vehicles", "lanes", "signs", "ego"), INPUTS, strict=True)))
         proposals = t.listen(PROPOSAL)
         decider = start(decider_cmd(policy), ros_env, tmp_path / f"replay_decider_{i}.log")
         try:
             t.wait_matched((decider,), outputs=(PROPOSAL,))
             # one scene stamped before anything in the bag, until it is answered: DDS has matched both ways
-            t.prime(proposals, (decider,), make_scene=lambda: simple_scene(1e-3 * (1 + len(proposals))))
+            t.prime(proposals, (decider,), make_scene=lambda p=proposals: simple_scene(1e-3 * (1 + len(p))))
             proposals.clear()
             t0 = time.monotonic()
             replay = start(module("scene_decider.nodes.bag_replay", str(bag), "--topics", *INPUTS, "--clock", "stamps",
                                   "--await", PROPOSAL, *pace), ros_env, tmp_path / f"replay_{i}.log")
             try:
-                t.wait_for("the replay to finish", lambda: replay.poll() is not None, 180.0, (decider,))
+                t.wait_for("the replay to finish", lambda r=replay: r.poll() is not None, 180.0, (decider,))
             finally:
                 stop(replay)
             wall = time.monotonic() - t0

@@ -271,7 +271,7 @@ def _main(argv=None) -> int:
                                   input_remaps("decider")), env, logs / "decider.log")
         gate = _start(node_cmd("scene_decider.nodes.safety_gate", "safety_gate",
                                config_file("safety_gate.param.yaml"), {"use_sim_time": "true"},
-                               input_remaps("safety_gate") + ["-r", "safety_gate:~/input/proposal:=/decider/output/proposal"]),
+                               input_remaps("safety_gate") + ["-r", f"safety_gate:~/input/proposal:={PROPOSAL}"]),
                       env, logs / "safety_gate.log")
         print(f"[closed_loop] run 1/2: {args.scenario}, {args.n_vehicles} vehicles, seed {args.seed}, "
               f"{args.duration:.0f} s simulated, learned policy through the safety gate ({args.mode} mode)", flush=True)
