@@ -34,6 +34,7 @@ Bags are rosbag2 directories (``metadata.yaml`` + MCAP or SQLite files: what ``b
 from __future__ import annotations
 
 import argparse
+import bisect
 import dataclasses
 import itertools
 import math
@@ -201,7 +202,7 @@ def choose_topics(path: Path, available: dict[str, str], config: BagConversionCo
 class BagContents:
     """What one bag holds for the conversion, in stamp order."""
 
-    scenes: list[Scene]  # complete, valid scenes (set stamp order)
+    scenes: list[tuple[int, Scene]]  # (stamp ns of the set, scene): complete, valid scenes in stamp order
     egos: list[tuple[int, int, bool, int]]  # every ego message: (stamp ns, lane, lc in progress, lc direction)
     commands: dict[int, int]  # scene stamp ns -> commanded action (first command received for it)
     counts: dict[str, int]
@@ -252,7 +253,7 @@ def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig
                 counts["invalid_scenes"] += 1
                 continue
             last_stamp = matched.stamp_ns
-            scenes.append(scene)
+            scenes.append((matched.stamp_ns, scene))
             counts["scenes"] += 1
     finally:
         reader.close()
@@ -267,19 +268,21 @@ def _ns(t: float) -> int:
     return seconds_to_ns(t)
 
 
-def decision_segments(scenes: Sequence[Scene], config: BagConversionConfig) -> list[list[Scene]]:
+Stamped = tuple[int, Scene]  # (stamp ns, scene): exact integer stamps (float seconds lose ns at epoch times)
+
+
+def decision_segments(scenes: Sequence[Stamped], config: BagConversionConfig) -> list[list[Stamped]]:
     """The decision scenes of a bag, split into episodes at gaps longer than ``max_gap``."""
     period, tol = _ns(config.decision_period), _ns(config.sync_tolerance)
     gap = _ns(config.max_gap)
-    segments: list[list[Scene]] = []
+    segments: list[list[Stamped]] = []
     last = None
-    for scene in scenes:
-        t = _ns(scene.stamp)
+    for t, scene in scenes:
         if last is not None and t - last < period - tol:
             continue
         if last is None or t - last > gap:
             segments.append([])
-        segments[-1].append(scene)
+        segments[-1].append((t, scene))
         last = t
     return [s for s in segments if len(s) >= 2]
 
@@ -287,8 +290,6 @@ def decision_segments(scenes: Sequence[Scene], config: BagConversionConfig) -> l
 def lane_change_between(egos: Sequence[tuple[int, int, bool, int]], t0: int, t1: int, lane0: int,
                         in_progress0: tuple[bool, int]) -> int:
     """Direction (+1 left, -1 right, 0 none) of the ego's first lane change in (t0, t1]."""
-    import bisect
-
     i = bisect.bisect_right(egos, (t0, 2 ** 31, True, 2))
     while i < len(egos) and egos[i][0] <= t1:
         _, lane, in_progress, direction = egos[i]
@@ -304,21 +305,20 @@ _DIRECTION_ACTION = {0: int(Action.KEEP), 1: int(Action.LEFT), -1: int(Action.RI
 _ACTION_DIRECTION = {v: k for k, v in _DIRECTION_ACTION.items()}
 
 
-def episode_from_scenes(segment: Sequence[Scene], contents: BagContents, config: BagConversionConfig,
+def episode_from_scenes(segment: Sequence[Stamped], contents: BagContents, config: BagConversionConfig,
                         episode: int, terminal: bool, counts: dict) -> Episode:
     """One episode: states at the decision scenes, recorded actions, speed rewards."""
     tol = _ns(config.sync_tolerance)
     stamps = sorted(contents.commands)
-    states = [scene_features(s, config.feature_config) for s in segment]
+    states = [scene_features(s, config.feature_config) for _, s in segment]
     actions, rewards, executed = [], [], []
-    for s0, s1 in itertools.pairwise(segment):
-        t0, t1 = _ns(s0.stamp), _ns(s1.stamp)
+    for (t0, s0), (t1, s1) in itertools.pairwise(segment):
         ego0 = s0.ego
-        direction = lane_change_between(contents.egos, t0, t1, ego0.lane_index,
+        # ego messages up to the next scene's own (stamped up to the tolerance after its vehicles)
+        direction = lane_change_between(contents.egos, t0, t1 + tol, ego0.lane_index,
                                         (ego0.lane_change_in_progress, ego0.lane_change_direction))
         commanded = None
         if config.action_source != "lane" and stamps:
-            import bisect
             j = bisect.bisect_left(stamps, t0 - tol)
             if j < len(stamps) and stamps[j] <= t0 + tol:
                 commanded = contents.commands[stamps[j]]

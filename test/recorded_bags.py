@@ -37,11 +37,12 @@ class BagRecorder:
         cdr = self.store.serialize_cdr(self.store.deserialize_cdr(serialize_message(msg), t), t)
         self.writer.write(self.conns[role], log_ns, cdr)
 
-    def scene(self, scene, skip=()) -> None:
-        from scene_decider.nodes.convert import scene_to_messages, seconds_to_ns
+    def scene(self, scene, skip=(), stamp_ns: int | None = None) -> None:
+        """The four messages of ``scene``, stamped ``stamp_ns`` when given (else the scene's stamp)."""
+        from scene_decider.nodes.convert import ns_to_stamp, scene_to_messages, seconds_to_ns
 
-        msgs = scene_to_messages(scene)
-        t = seconds_to_ns(scene.stamp)
+        t = seconds_to_ns(scene.stamp) if stamp_ns is None else stamp_ns
+        msgs = scene_to_messages(scene, stamp=ns_to_stamp(t))
         for k, role in enumerate(("vehicles", "lanes", "signs", "ego")):
             if role in self.conns and role not in skip:
                 self._write(role, getattr(msgs, role), t + 1_000_000 * (k + 1))

@@ -237,3 +237,18 @@ def test_subcommand_is_registered(capsys):
     with pytest.raises(SystemExit) as exc:
         cli_main(["--help"])
     assert "dataset-from-bag" in capsys.readouterr().out
+
+
+def test_epoch_stamps_keep_nanosecond_exactness(tmp_path):
+    """Stamps of a real car (Unix time): the lane change seen only in the next decision's ego counts."""
+    from scene_decider.scene import EgoState, Lane, Scene
+
+    bag = tmp_path / "epoch"
+    rec = BagRecorder(bag, command=None)
+    t0 = 1_765_000_000_123_456_789  # [ns] float seconds cannot hold these nanoseconds exactly
+    for k, lane in enumerate((1, 0, 0, 1)):
+        rec.scene(Scene(stamp=0.0, ego=EgoState(20.0 * k, lane, 10.0, 10.0), lanes=(Lane(0, True), Lane(1, True))),
+                  stamp_ns=t0 + 2_000_000_001 * k)
+    rec.close()
+    (ep,), _ = episodes_from_bag(bag)
+    assert ep.actions == [2, 0, 1] and ep.executed == [True, False, True]
