@@ -39,7 +39,11 @@ class BagRecorder:
 
     def scene(self, scene, skip=(), stamp_ns: int | None = None) -> None:
         """The four messages of ``scene``, stamped ``stamp_ns`` when given (else the scene's stamp)."""
-        from scene_decider.nodes.convert import ns_to_stamp, scene_to_messages, seconds_to_ns
+        from scene_decider.nodes.convert import (
+            ns_to_stamp,
+            scene_to_messages,
+            seconds_to_ns,
+        )
 
         t = seconds_to_ns(scene.stamp) if stamp_ns is None else stamp_ns
         msgs = scene_to_messages(scene, stamp=ns_to_stamp(t))
