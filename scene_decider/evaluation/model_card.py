@@ -133,13 +133,17 @@ def _decision_quality_lines(df, mine) -> list[str]:
         return []
     pct = lambda x: "-" if math.isnan(x) else f"{100 * x:.1f} %"
     num = lambda x: "not measured" if math.isnan(x) else f"{x:.1f}"
-    rows = [[display_label(r.group, df), r.action_mask, str(r.episodes), pct(r.refused_share), pct(r.sumo_refused_share),
+    speed = mine.groupby("group")["mean_speed"].mean()
+    rows = [[display_label(r.group, df), r.action_mask, str(r.episodes), f"{speed[r.group]:.2f}",
+             pct(r.refused_share), pct(r.sumo_refused_share),
              pct(r.gate_share) if not math.isnan(r.gate_share) else "gate not applied", num(r.stopped_s),
              num(r.stopped_at_lane_end_s), "-" if math.isnan(r.changes_per_km) else f"{r.changes_per_km:.2f}"]
             for r in dq.itertuples()]
-    return (["", "Decision quality (pooled over the episodes above; refused shares of the lane-change requests, "
-             "stops per episode; 'not measured': the table predates the column):", ""]
-            + md_table(["agent", "action mask", "episodes", "refused", "refused by SUMO", "rejected by the gate",
+    return (["", "Decision quality, one row per action mask the policy was evaluated with ('none': the paper's "
+             "argmax, as above), each pooled over its episodes: refused shares of the lane-change requests, stops "
+             "per episode ('not measured': the table predates the column):", ""]
+            + md_table(["agent", "action mask", "episodes", "mean speed [m/s]", "refused", "refused by SUMO",
+                        "rejected by the gate",
                         "stopped [s]", "stopped at lane ends [s]", "lane changes per km"], rows))
 
 
