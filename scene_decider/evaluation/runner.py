@@ -318,6 +318,23 @@ def _lane_end_ahead(scene) -> float | None:
     return None if lane is None else lane.distance_to_end
 
 
+def _offline_gate(gate_fns, gate: str, scene, proposed: int, last_change: float | None,
+                  masked: bool) -> tuple[int, bool, float | None]:
+    """(action sent to the environment, gate rejected it, stamp of the last approved change) for one proposal."""
+    from scene_decider.scene import Action
+
+    if proposed == Action.KEEP:
+        return proposed, False, last_change
+    if gate_fns is None:  # no gate: a masked proposal is approved by construction
+        return proposed, False, scene.stamp if masked else last_change
+    gate_decision, proposal_cls, params = gate_fns
+    res = gate_decision(scene, proposal_cls(Action(proposed), scene.stamp), scene.stamp, params,
+                        last_change_stamp=last_change)
+    if res.approved:
+        return proposed, False, scene.stamp
+    return (int(Action.KEEP) if gate == "enforce" else proposed), True, last_change
+
+
 def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: int, gate: str = "shadow",
                 env=None, agent=None, gate_params_path: str | None = None,
                 lane_end_exit_distance: float | None = None) -> dict:
@@ -330,7 +347,6 @@ def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: in
     """
     from scene_decider.safety.action_mask import LANE_END_EXIT_DISTANCE
 
-    from scene_decider.scene import Action
 
     if gate not in GATE_MODES:
         raise ValueError(f"gate must be one of {GATE_MODES}, got {gate!r}")
@@ -353,19 +369,8 @@ def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: in
     last_change = None  # [s] the gate's last approval (the mask's own choice where no gate runs)
     for _ in range(episode_steps):
         proposed, overridden = _decide(agent, scene, info, mask_params, last_change, exit_distance)
-        action, rejected = proposed, False
-        if gate_fns is not None and proposed != Action.KEEP:
-            gate_decision, proposal_cls, params = gate_fns
-            res = gate_decision(scene, proposal_cls(Action(proposed), scene.stamp), scene.stamp, params,
-                                last_change_stamp=last_change)
-            if res.approved:
-                last_change = scene.stamp
-            else:
-                rejected = True
-                if gate == "enforce":
-                    action = int(Action.KEEP)
-        elif mask_params is not None and proposed != Action.KEEP:
-            last_change = scene.stamp
+        action, rejected, last_change = _offline_gate(gate_fns, gate, scene, proposed, last_change,
+                                                      masked=mask_params is not None)
         s0 = scene.ego.s
         scene, _, terminated, truncated, info = env.step(action)
         speed = odometer_mean_speed(max(0.0, scene.ego.s - s0), DECISION_PERIOD_S)
