@@ -347,7 +347,6 @@ def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: in
     """
     from scene_decider.safety.action_mask import LANE_END_EXIT_DISTANCE
 
-
     if gate not in GATE_MODES:
         raise ValueError(f"gate must be one of {GATE_MODES}, got {gate!r}")
     t0 = time.perf_counter()
