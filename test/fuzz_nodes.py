@@ -1,12 +1,13 @@
 """A seeded fuzzer against the real ``decider`` and ``safety_gate`` processes over DDS (used by
 test/test_nodes_fuzz.py with a few hundred rounds and by bench/fuzz_nodes.py with thousands).
 
-Each round publishes one input set, valid or malformed (about a third malformed: NaN/inf/huge/
+Each round publishes one input set, valid or malformed (malformed: NaN/inf/huge/
 negative values in every field, empty lists, no lanes, 10,000 objects, duplicate ids, unknown enums,
 wrong frames, far-past/future/reordered/duplicated stamps, a topic missing for seconds, bursts of 200
 sets), or a malformed proposal sent straight to the gate, and then a valid *probe* scene with a free
 left lane. The decider runs a policy that always proposes LEFT, so the gate approves every probe
-unless it is broken. Checked per round: the probe is answered with an approved LEFT within
+unless it is broken. Half the rounds are malformed, so a third of all
+sets (bursts aside) is. Checked per round: the probe is answered with an approved LEFT within
 ``RECOVERY`` seconds; no command for a malformed set or proposal is an approved change; the decider
 answers malformed sets with KEEP. At the end: both processes alive, the gate's own KEEP when inputs
 stop, memory growth of each process.
@@ -137,7 +138,7 @@ class Fuzzer:
         self.rng = random.Random(seed)
         self.inject = t.node.create_publisher(Cmd, proposal_topic, common.command_qos(0.1))
         self.bad_stamps: dict[int, str] = {}  # ns stamps of malformed sets and proposals -> what was wrong
-        self.sets = self.malformed = self.bad_proposals = 0
+        self.sets = self.malformed = self.bad_proposals = self.malformed_sets = self.burst_sets = 0
         self.failures: list[str] = []
         self.recovery: list[float] = []
         self.kinds: dict[str, int] = {}
@@ -160,34 +161,37 @@ class Fuzzer:
 
     def _bad(self, stamp_ns: int, what: str = "") -> None:
         self.bad_stamps[stamp_ns] = what or self._current
+        if not what.startswith("proposal"):
+            self.malformed_sets += 1
 
     def _note(self, kind: str) -> None:
         self.kinds[kind] = self.kinds.get(kind, 0) + 1
 
     def probe(self, after: str) -> None:
-        """A valid scene now: its command must be an approved LEFT within RECOVERY seconds."""
+        """Valid scenes (a new one every 0.15 s): one must be an approved LEFT within RECOVERY seconds."""
         t0 = time.monotonic()
-        stamp_ns = self._publish(base_scene(self.t.now()))
-        self.last_valid_ns = stamp_ns
         deadline = t0 + RECOVERY
-        answer = None
+        last = "nothing"
         while time.monotonic() < deadline:
-            self.t.executor.spin_once(timeout_sec=0.005)
-            answer = next((c for c in reversed(self.commands) if stamp_to_ns(c.header.stamp) == stamp_ns), None)
-            if answer is not None:
-                break
-        if answer is None:
-            self.failures.append(f"no command within {RECOVERY} s for the valid scene after {after}")
-        elif not (answer.approved and answer.action == Cmd.LEFT and answer.reason == Cmd.REASON_NONE):
-            self.failures.append(f"valid scene after {after} not decided normally: reason {answer.reason} "
-                                 f"{answer.reason_text!r}")
-        else:
-            self.recovery.append(time.monotonic() - t0)
+            stamp_ns = self._publish(base_scene(self.t.now()))
+            self.last_valid_ns = stamp_ns
+            resend = min(deadline, time.monotonic() + 0.15)
+            answer = None
+            while answer is None and time.monotonic() < resend:
+                self.t.executor.spin_once(timeout_sec=0.005)
+                answer = next((c for c in reversed(self.commands) if stamp_to_ns(c.header.stamp) == stamp_ns), None)
+            if answer is None:
+                continue
+            if answer.approved and answer.action == Cmd.LEFT and answer.reason == Cmd.REASON_NONE:
+                self.recovery.append(time.monotonic() - t0)
+                return
+            last = f"reason {answer.reason} {answer.reason_text!r}"
+        self.failures.append(f"no valid scene decided normally within {RECOVERY} s after {after} (last: {last})")
 
     # -------------------------------------------------------------- rounds
     def round(self) -> None:
         r = self.rng.random()
-        if r < 2 / 3:
+        if r < 0.5:  # half the rounds add one malformed input to their valid probe: a third of all sets
             self._note("valid")
             self.probe("a valid scene")
             return
@@ -214,6 +218,7 @@ class Fuzzer:
             kind = "burst of 200"
             for _ in range(200):
                 self._publish(base_scene(self.t.now()))
+            self.burst_sets += 200
             self.t.spin(0.05)
         else:
             kind = self._bad_proposal()
@@ -249,7 +254,7 @@ class Fuzzer:
         if self.last_valid_ns is None:
             return "no proposal yet"
         stamp_ns = self.last_valid_ns + self.rng.randint(1, 5_000_000)
-        choice = self.rng.randrange(7)
+        choice = self.rng.randrange(8)
         fields = dict(q_values=[0.0, 1.0, 0.0], confidence=0.6)
         action = Cmd.LEFT
         reason = Cmd.REASON_NONE
@@ -265,10 +270,12 @@ class Fuzzer:
             action = self.rng.choice((3, 7, 255))
         elif choice == 5:
             stamp_ns = self.last_valid_ns + int(self.rng.choice((2.0, 60.0)) * 1e9)  # seconds into the future
-        else:
+        elif choice == 6:
             fields["q_values"] = [math.inf, 0.0, 0.0]
         msg = command_msg(0, seconds_to_stamp(stamp_ns / 1e9), "/fuzz", reason=reason, **fields)
         msg.action = action
+        if choice == 7:
+            msg.header.stamp.nanosec += 1_000_000_000  # an unusable stamp: nanosec >= 1e9
         self.inject.publish(msg)
         self._bad(stamp_to_ns(msg.header.stamp), f"proposal {choice}")
         self.bad_proposals += 1

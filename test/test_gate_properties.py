@@ -32,7 +32,7 @@ from scene_decider.safety.rss import LongitudinalDynamics, Proposal, Reason, Rss
 from scene_decider.scene import Action, EgoState, Lane, Scene, Vehicle, VehicleClass
 
 EXAMPLES = int(os.environ.get("GATE_PROPERTY_EXAMPLES", "300"))
-SETTINGS = settings(max_examples=EXAMPLES, deadline=None, derandomize=EXAMPLES <= 1000,
+SETTINGS = settings(max_examples=EXAMPLES, deadline=None, derandomize=EXAMPLES <= 1000, database=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 BAND = F(1, 10_000)  # [m] comparisons closer than this may go either way (the gate then rejects, see soundness)
 NOW = 1000.0

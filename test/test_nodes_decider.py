@@ -69,6 +69,9 @@ def test_bad_input_never_crashes_the_decider_and_yields_keep_plus_diagnostic(ros
     proposals = t.listen(PROPOSAL)
     try:
         t.wait_matched((decider,), outputs=(PROPOSAL,))
+        # configure logs the resolved topics (a remap that matched nothing would show here)
+        t.wait_for("the resolved topics in the log", lambda: "vehicles <- /test/vehicles" in log_text(decider)
+                   and f"proposal -> {PROPOSAL}" in log_text(decider), 30.0, (decider,))
         # stale stamps first (each newer than the one before, all 2 s older than the clock)
         t.prime(proposals, (decider,), make_scene=lambda: simple_scene(t.now() - 2.0))
         stale = [p for p in proposals if "max_input_age" in p.reason_text]
@@ -93,6 +96,13 @@ def test_bad_input_never_crashes_the_decider_and_yields_keep_plus_diagnostic(ros
             return next(d for d in t.diagnostics if d.level == DiagnosticStatus.WARN and text in d.message)
 
         diagnostic_with("stale_input")
+        # stale input keeps the diagnostics WARN (not back to OK after a second)
+        n = len(t.diagnostics)
+        for _ in range(12):
+            t.publish_scene(simple_scene(t.now() - 2.0))
+            t.spin(0.2)
+        assert all(d.level == DiagnosticStatus.WARN for d in t.diagnostics[n:] if d.name.startswith("/decider"))
+        assert len(t.diagnostics) > n
         good = send()
         assert (good.action, good.reason) == (Cmd.LEFT, Cmd.REASON_NONE), good.reason_text
         for name, mutate, text in BAD_INPUTS:

@@ -52,7 +52,8 @@ def run_fuzz(ros_env, ros_context, tmp_path, rounds: int, seed: int = 0, progres
         growth_mb = {p.args[2]: (rss_kb(p.pid) - rss0[p.pid]) / 1024 for p in procs}
         delay = no_input_keep_delay(t, commands, WATCHDOG)
         assert all(p.poll() is None for p in procs)
-        return {"rounds": rounds, "input_sets": fz.sets, "malformed_rounds": fz.malformed,
+        return {"rounds": rounds, "input_sets": fz.sets, "malformed_sets": fz.malformed_sets,
+                "burst_sets": fz.burst_sets, "malformed_rounds": fz.malformed,
                 "malformed_proposals": fz.bad_proposals, "kinds": fz.kinds, "failures": fz.failures,
                 "approved_for_malformed": fz.approved_for_malformed(),
                 "decider_changes_for_malformed": fz.decider_changes_for_malformed(),
@@ -67,7 +68,7 @@ def run_fuzz(ros_env, ros_context, tmp_path, rounds: int, seed: int = 0, progres
 def test_fuzz_decider_and_gate_over_dds(ros_env, ros_context, tmp_path):
     r = run_fuzz(ros_env, ros_context, tmp_path, ROUNDS)
     print({k: v for k, v in r.items() if k != "failures"}, r["failures"][:10])
-    assert r["malformed_rounds"] >= ROUNDS // 5
+    assert r["malformed_rounds"] >= ROUNDS // 4 and r["malformed_sets"] >= (r["input_sets"] - r["burst_sets"]) // 4
     assert r["approved_for_malformed"] == [] and r["decider_changes_for_malformed"] == []
     assert r["failures"] == [], r["failures"][:5]
     assert r["recovery_max_s"] <= RECOVERY

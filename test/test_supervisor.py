@@ -167,6 +167,13 @@ def test_malformed_proposals_are_never_approved(gate):
     assert (c.action, c.result.reason) == (Action.KEEP, Reason.STALE_PROPOSAL)
 
 
+def test_a_proposal_with_an_unusable_stamp_is_invalid(gate):
+    sup, clock = gate
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    c = only(sup.on_proposal(prop(clock.now, stamp_problem="stamp nanosec 1500000000 is not in [0, 1e9)")))
+    assert (c.action, c.result.reason) == (Action.KEEP, Reason.INVALID_INPUT) and "nanosec" in c.result.text
+
+
 def test_decider_fallback_is_passed_on_and_a_fallback_for_no_scene_uses_up_no_stamp(gate):
     sup, clock = gate
     stamp = clock.now

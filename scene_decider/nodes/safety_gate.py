@@ -197,10 +197,11 @@ class SafetyGate(Node):
         received = time.perf_counter()
         self.rates["proposal"].tick(self._now_ns())
         stamp = msg.header.stamp
-        stamp_ns = stamp.sec * 1_000_000_000 + min(stamp.nanosec, 10 ** 12)  # nanosec >= 1e9: future, rejected
+        problem = None if 0 <= stamp.nanosec < 1_000_000_000 else f"stamp nanosec {stamp.nanosec} is not in [0, 1e9)"
         self._publish(self.supervisor.on_proposal(ProposalIn(
-            stamp_ns=stamp_ns, action=msg.action, q_values=tuple(msg.q_values), confidence=msg.confidence,
-            reason=msg.reason, reason_text=msg.reason_text, received_s=received)))
+            stamp_ns=stamp.sec * 1_000_000_000 + stamp.nanosec, action=msg.action, q_values=tuple(msg.q_values),
+            confidence=msg.confidence, reason=msg.reason, reason_text=msg.reason_text, received_s=received,
+            stamp_problem=problem)))
 
     def _on_liveliness(self, info) -> None:
         self._publish(self.supervisor.on_liveliness(info.alive_count))

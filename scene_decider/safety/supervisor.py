@@ -100,6 +100,7 @@ class ProposalIn:
     reason: int = 0
     reason_text: str = ""
     received_s: float = field(default_factory=time.perf_counter)  # [s] perf_counter at receipt (latency)
+    stamp_problem: str | None = None  # the header stamp was unusable (e.g. nanosec >= 1e9): rejected
 
 
 @dataclass(frozen=True)
@@ -193,7 +194,9 @@ class GateSupervisor:
         proposal = Proposal(action=p.action, stamp=p.stamp_ns / NS, q_values=tuple(p.q_values),
                             confidence=p.confidence, fallback=p.reason == DECIDER_FALLBACK, text=p.reason_text)
         last = None if self.last_change_ns is None else self.last_change_ns / NS
-        if self.newest.error is not None and p.action != KEEP:
+        if p.stamp_problem is not None:
+            result = GateResult(False, Reason.INVALID_INPUT, f"proposal {p.stamp_problem}")
+        elif self.newest.error is not None and p.action != KEEP:
             result = gate_decision(None, proposal, now_ns / NS, self.params, last_change_stamp=last)
             if result.reason not in (Reason.INVALID_INPUT, Reason.STALE_PROPOSAL):
                 result = GateResult(False, Reason.INVALID_INPUT, f"newest object lists are invalid: {self.newest.error}")
