@@ -3,6 +3,7 @@
 #
 #   bash docs/results/run.sh            # evaluate (resumes), then rebuild docs/results.md, figures, model cards
 #   bash docs/results/run.sh report     # only rebuild the report from the committed tables
+#   bash docs/results/run.sh masked     # only the masked shipped policies (resumes), then the report
 #
 # Agents: the shipped policies, DeepSets trained with the same recipe and step count
 # (docs/results/policies/, trained by docs/results/train_deepsets.sh; budgets in docs/results.md), SUMO's LC2013, keep lane, random.
@@ -13,7 +14,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 bin=.venv/bin/scene-decider
-if [[ "${1:-}" != report ]]; then
+stage=${1:-all}
+if [[ $stage == all ]]; then
   $bin evaluate --scenario fast_lanes --nice 5 --mask none \
       --agent deep_scene_sets=scene_decider/policies/deepscene_q_fast_lanes \
       --agent deepsets=docs/results/policies/deepsets_fast_lanes \
@@ -22,6 +24,8 @@ if [[ "${1:-}" != report ]]; then
       --agent graph_q_all_close=scene_decider/policies/graph_q_highway \
       --agent deepsets=docs/results/policies/deepsets_highway \
       --agent lc2013 --agent keep --agent random --out docs/results/highway
+fi
+if [[ $stage == all || $stage == masked ]]; then
   for mask in gate gate+lane_end; do  # Highway has no lane ends: gate+lane_end drives as gate there
     $bin evaluate --scenario fast_lanes --nice 5 --mask $mask \
         --agent deep_scene_sets=scene_decider/policies/deepscene_q_fast_lanes --out docs/results/masked/fast_lanes
