@@ -78,3 +78,12 @@ def test_realtime_mode_and_scene_graph_markers(ros_env, ros_domain, ros_context,
     assert boxes and boxes[0].text == "ego" and all(x.type == Marker.CUBE for x in boxes)
     assert any(x.ns == "graph" and x.type == Marker.LINE_LIST and len(x.points) >= 2 for x in m)
     assert all(x.header.frame_id == "road" for x in m)
+
+
+def test_vehicle_counts_outside_the_bridge_range_are_refused_up_front(ros_env):
+    for n in ("0", "144"):
+        res = subprocess.run([sys.executable, "-m", "scene_decider.nodes.closed_loop", "--n-vehicles", n],
+                             env=ros_env, capture_output=True, text=True, timeout=120)
+        assert res.returncode == 2, res.stdout + res.stderr
+        assert f"--n-vehicles must be in [1, 143] (the start slots of the ring), got {n}" in res.stderr
+        assert "ROS_DOMAIN_ID" not in res.stdout  # nothing started
