@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import time
 
+from scene_decider.evaluation.cli import with_masks
 from scene_decider.evaluation.protocol import ScenarioSpec, scenario_seed
 from scene_decider.evaluation.runner import AgentSpec, resolve_agent, run_episode
 
@@ -22,15 +23,17 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=150)
     p.add_argument("--episodes", type=int, default=2)
     p.add_argument("--gate", default="shadow")
+    p.add_argument("--mask", default="gate", choices=("gate", "gate+lane_end", "none", "both", "all"),
+                   help="action mask of the policy agents, as in evaluate (default: %(default)s)")
     args = p.parse_args()
-    for text in args.agent:
-        spec, _ = resolve_agent(AgentSpec.parse(text))
+    for spec0 in with_masks([AgentSpec.parse(text) for text in args.agent], args.mask):
+        spec, _ = resolve_agent(spec0)
         for n in (int(x) for x in args.n.split(",")):
             t0 = time.perf_counter()
             for k in range(args.episodes):
                 run_episode(spec, ScenarioSpec(args.scenario, n, k, scenario_seed(n, k)), args.steps, args.gate)
             dt = (time.perf_counter() - t0) / args.episodes
-            print(f"{spec.label:40s} n={n:3d}: {dt:6.2f} s/episode, {args.steps / dt:7.0f} decisions/s")
+            print(f"{spec.label:60s} n={n:3d}: {dt:6.2f} s/episode, {args.steps / dt:7.0f} decisions/s")
 
 
 if __name__ == "__main__":
