@@ -265,18 +265,19 @@ def serve_bag(view: LiveView, bag: str, inputs: str, proposal: str, command: str
 def _make_node(view: LiveView, inputs: str, proposal: str, command: str, sync_policy: str):
     """The ROS node feeding the view (rclpy imported only here)."""
     from rclpy.node import Node
-    from rclpy.qos import qos_profile_sensor_data
     from scene_decider_msgs.msg import LaneChangeCommand
 
     from scene_decider.nodes import common
     from scene_decider.nodes.convert import INPUT_TYPES
+    from scene_decider.nodes.qos import input_sub_qos
 
     class LiveViewNode(Node):
         def __init__(self) -> None:
             super().__init__("live_view")
             self.feed = SceneFeed(sync_policy)
             for role, msg_type in INPUT_TYPES.items():
-                self.create_subscription(msg_type, f"{inputs}/{role}", self._on_input(role), qos_profile_sensor_data)
+                self.create_subscription(msg_type, f"{inputs}/{role}", self._on_input(role),
+                                         input_sub_qos(role, sync_policy))
             self.create_subscription(LaneChangeCommand, proposal, view.show_proposal, common.command_qos())
             self.create_subscription(LaneChangeCommand, command, view.show_command, common.command_qos())
             self.get_logger().info(f"Foxglove WebSocket server on port {view.port}; inputs {inputs}/*, "
