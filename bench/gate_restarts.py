@@ -35,6 +35,8 @@ def main(argv=None) -> int:
     ap.add_argument("--kills", type=int, default=5)
     ap.add_argument("--hogs", type=int, default=2, help="CPU-spinning processes beside the nodes")
     ap.add_argument("--steady", type=float, default=3.0, help="[s] of scenes after the decider answers")
+    ap.add_argument("--gate-source", type=Path, default=None,
+                    help="run the gate from this source tree instead (e.g. a worktree of an older commit, to compare)")
     args = ap.parse_args(argv)
     import rclpy
     from scene_decider_msgs.msg import LaneChangeCommand as Cmd
@@ -54,9 +56,12 @@ def main(argv=None) -> int:
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.hogs)]
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
+    gate_env = dict(env)
+    if args.gate_source is not None:
+        gate_env["PYTHONPATH"] = f"{args.gate_source.resolve()}{os.pathsep}{env.get('PYTHONPATH', '')}"
     gate = start(node_command("scene_decider.nodes.safety_gate", "--params-file",
                               str(config_file("safety_gate.param.yaml")), *remaps("safety_gate", proposal=PROPOSAL),
-                              "-p", "min_time_between_changes:=0.0"), env, tmp / "gate.log")
+                              "-p", "min_time_between_changes:=0.0"), gate_env, tmp / "gate.log")
     t = RosPeer(ctx)
     commands = t.listen(COMMANDS)
     t0 = time.monotonic()

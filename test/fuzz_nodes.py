@@ -293,16 +293,19 @@ class Fuzzer:
 
 
 def no_input_keep_delay(t: RosPeer, commands: list, watchdog_timeout: float) -> float:
-    """Stop all input; [s] from the last input to the gate's own WATCHDOG KEEP (by its stamp)."""
+    """Stop all input; [s] of wall time from the last input to the receipt of the gate's own WATCHDOG KEEP."""
     t.spin(0.5)  # let the last answers drain
-    t.publish_scene(base_scene(t.now()))
-    t_last = t.now()
+    scene = base_scene(t.now())
+    t.publish_scene(scene)
+    t_last = time.monotonic()
     n = len(commands)
     t.wait_for("the gate's own no-input KEEP",
                lambda: any("own input timeout" in c.reason_text for c in commands[n:]), 10.0)
+    delay = time.monotonic() - t_last
     keep = next(c for c in commands[n:] if "own input timeout" in c.reason_text)
     assert (keep.action, keep.approved, keep.reason) == (Cmd.KEEP, False, Cmd.REASON_WATCHDOG)
-    return stamp_to_ns(keep.header.stamp) / 1e9 - t_last
+    assert stamp_to_ns(keep.header.stamp) == stamp_to_ns(seconds_to_stamp(scene.stamp))  # the world as last seen
+    return delay
 
 
 __all__ = ["Fuzzer", "RECOVERY", "base_scene", "dataclasses", "no_input_keep_delay", "rss_kb"]

@@ -81,13 +81,17 @@ def test_unanswered_object_lists_get_a_watchdog_keep_after_watchdog_timeout(gate
 
 def test_no_input_keep_even_with_a_silent_decider_once_per_silence(gate):
     sup, clock = gate
-    sup.on_input_set(clock.now, scene_at(clock.now))
-    only(sup.on_proposal(prop(clock.now, Action.KEEP)))
+    assert sup.tick() == []
+    clock.advance(0.21)
+    assert only(sup.tick()).stamp_ns == clock.now  # nothing ever arrived: stamped now
+    stamp = clock.now
+    sup.on_input_set(stamp, scene_at(stamp))
+    only(sup.on_proposal(prop(stamp, Action.KEEP)))
     clock.advance(0.15)
     assert sup.tick() == []
     clock.advance(0.06)
-    c = only(sup.tick())
-    assert (c.action, c.stamp_ns, c.result.reason) == (Action.KEEP, clock.now, Reason.WATCHDOG)
+    c = only(sup.tick())  # stamped with the newest object lists, never with a time a later scene could carry
+    assert (c.action, c.stamp_ns, c.result.reason) == (Action.KEEP, stamp, Reason.WATCHDOG)
     assert "own input timeout" in c.result.text and sup.status()[0] == "WARN"
     clock.advance(1.0)
     assert sup.tick() == []  # once per silence
@@ -95,7 +99,7 @@ def test_no_input_keep_even_with_a_silent_decider_once_per_silence(gate):
     only(sup.on_proposal(prop(clock.now, Action.KEEP)))
     clock.advance(0.21)
     assert only(sup.tick()).result.reason == Reason.WATCHDOG
-    assert sup.counts["no_input_keeps"] == 2
+    assert sup.counts["no_input_keeps"] == 3
 
 
 def test_no_input_timeout_runs_on_wall_time_while_sim_time_stands_still(gate):

@@ -29,8 +29,9 @@ Transitions (each returns commands to publish):
   are answered with KEEP (or one KEEP stamped now when none are pending).
 * :meth:`tick` (the node calls it every 10 ms): confirms liveliness losses, answers object lists
   not answered within ``watchdog_timeout`` with KEEP, releases expired deferred proposals, and
-  publishes one KEEP (``WATCHDOG``, stamped now) when no object lists at all arrived for
-  ``watchdog_timeout`` (the gate's own input timeout: it does not rely on the decider).
+  publishes one KEEP (``WATCHDOG``, stamped with the newest object lists, or now before any) when no
+  object lists at all arrived for ``watchdog_timeout`` (the gate's own input timeout: it does not
+  rely on the decider).
 """
 from __future__ import annotations
 
@@ -258,8 +259,11 @@ class GateSupervisor:
         if not self._silence_reported and not self.pending and mono - self._last_input_mono > timeout_ns:
             self._silence_reported = True
             self.counts["no_input_keeps"] += 1
-            out.append(self._watchdog(self.clock.now_ns(), f"no object lists for {cfg.watchdog_timeout:.3f} s "
-                                                           "(the gate's own input timeout)", answer=False))
+            # stamped with the newest object lists (KEEP for the world as last seen): a stamp taken from a
+            # simulation clock could equal the next scene's, and a consumer could take it as that scene's answer
+            stamp = self.newest.stamp_ns if self.newest.stamp_ns is not None else self.clock.now_ns()
+            out.append(self._watchdog(stamp, f"no object lists for {cfg.watchdog_timeout:.3f} s "
+                                             "(the gate's own input timeout)", answer=False))
         return out
 
     # ------------------------------------------------------------------ helpers
