@@ -36,6 +36,7 @@ from typing import Sequence
 
 import numpy as np
 
+from scene_decider import ragged
 from scene_decider.features import LANE_FEATURES, STATIC_FEATURES, VEHICLE_FEATURES, SceneFeatures
 
 FORMAT_VERSION = 1
@@ -95,9 +96,9 @@ def pack_episodes(episodes: Sequence[Episode]) -> dict[str, np.ndarray]:
         base += len(ep.states)
     return {
         "veh": _concat(veh, np.float32).reshape(-1, len(VEHICLE_FEATURES)),
-        "veh_ptr": np.concatenate([[0], np.cumsum(veh_len)]).astype(np.int64),
+        "veh_ptr": ragged.ptr_from_counts(veh_len),
         "lane": _concat(lane, np.float32).reshape(-1, len(LANE_FEATURES)),
-        "lane_ptr": np.concatenate([[0], np.cumsum(lane_len)]).astype(np.int64),
+        "lane_ptr": ragged.ptr_from_counts(lane_len),
         "static": np.array(static, dtype=np.float32).reshape(-1, len(STATIC_FEATURES)),
         "state": _concat(state, np.int64),
         "next_state": _concat(next_state, np.int64),
@@ -191,17 +192,9 @@ class OfflineDataset:
     def gather_states(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Flat rows of the states ``idx``: (veh rows, veh counts, lane rows, lane counts, static)."""
         idx = np.asarray(idx, dtype=np.int64)
-        veh, veh_n = _gather_ragged(self.veh, self.veh_ptr, idx)
-        lane, lane_n = _gather_ragged(self.lane, self.lane_ptr, idx)
+        veh, veh_n = ragged.gather(self.veh, self.veh_ptr, idx)
+        lane, lane_n = ragged.gather(self.lane, self.lane_ptr, idx)
         return veh, veh_n, lane, lane_n, self.static[idx]
-
-
-def _gather_ragged(rows: np.ndarray, ptr: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rows of the ragged segments ``idx`` concatenated, and the segment lengths (vectorized)."""
-    start, counts = ptr[idx], ptr[idx + 1] - ptr[idx]
-    total = int(counts.sum())
-    offsets = np.repeat(start - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
-    return rows[np.arange(total) + offsets], counts
 
 
 def shard_paths(directory: str | Path) -> list[Path]:
@@ -209,14 +202,57 @@ def shard_paths(directory: str | Path) -> list[Path]:
     return sorted(p for p in Path(directory).glob("shard-*.npz") if not p.name.endswith(".tmp.npz"))
 
 
-def load_dataset(directory: str | Path) -> OfflineDataset:
-    """Load every shard of a dataset directory (raises DatasetError naming the bad file)."""
+def check_dataset(directory: str | Path) -> tuple[dict, list[Path]]:
+    """The manifest and shard paths of a dataset, checked against each other without reading the shards.
+
+    A shard the manifest lists (key ``shards``) but the directory lacks, a shard file the manifest
+    does not list, an empty shard file or no shard at all raise DatasetError naming the file.
+    Manifests without a ``shards`` table (hand-made datasets) skip the comparison.
+    """
     directory = Path(directory)
     manifest = read_manifest(directory)
     paths = shard_paths(directory)
+    listed = manifest.get("shards") if isinstance(manifest, dict) else None
+    if isinstance(listed, dict) and listed:
+        names = {str(v.get("file", k)) if isinstance(v, dict) else str(k) for k, v in listed.items()}
+        on_disk = {p.name for p in paths}
+        missing = sorted(names - on_disk)
+        if missing:
+            raise DatasetError(f"{directory / missing[0]}: listed in manifest.json but missing "
+                               f"({len(missing)} of {len(names)} shards missing)")
+        extra = sorted(on_disk - names)
+        if extra:
+            raise DatasetError(f"{directory / extra[0]}: not listed in manifest.json (a collection still running, "
+                               f"or a stray file)")
     if not paths:
         raise DatasetError(f"{directory}: no shard-*.npz files")
-    parts = [read_shard(p) for p in paths]
+    for p in paths:
+        if p.stat().st_size == 0:
+            raise DatasetError(f"{p}: empty shard file")
+    return manifest, paths
+
+
+def _check_counts(path: Path, arrays: dict, manifest: dict) -> None:
+    entry = (manifest.get("shards") or {}).get(path.name) if isinstance(manifest, dict) else None
+    if not isinstance(entry, dict):
+        return
+    for key, n in (("transitions", len(arrays["action"])), ("states", len(arrays["static"]))):
+        if key in entry and int(entry[key]) != n:
+            raise DatasetError(f"{path}: {n} {key}, manifest.json says {entry[key]}")
+
+
+def load_dataset(directory: str | Path) -> OfflineDataset:
+    """Load every shard of a dataset directory (raises DatasetError naming the bad file).
+
+    Shards are checked against the manifest (:func:`check_dataset`, and their transition and state
+    counts against the manifest's).
+    """
+    directory = Path(directory)
+    manifest, paths = check_dataset(directory)
+    parts = []
+    for p in paths:
+        parts.append(read_shard(p))
+        _check_counts(p, parts[-1], manifest)
     out: dict[str, np.ndarray] = {}
     s_base, v_base, l_base = 0, 0, 0
     cols = {k: [] for k in SHARD_KEYS}

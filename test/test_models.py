@@ -163,3 +163,36 @@ def test_prepare_groups_are_views_of_one_pass():
         with torch.no_grad():
             for k in range(2):
                 torch.testing.assert_close(m(p.batch(k)), m(prepare_features(scenes[4 * k:4 * k + 4], cfg)))
+
+
+@pytest.mark.parametrize("cfg", CONFIGS, ids=lambda c: c.arch + ("-mr" if c.multi_rho else "")
+                         + ("-ns" if not c.shared_last else "") + ("-cl" if c.closest_lanes else ""))
+def test_grouped_seeds_equal_each_minibatch_alone(cfg):
+    """K seeds' minibatches side by side (models.grouped, padded rows) through 2K stacked nets give
+    each seed's two nets exactly the result of its own minibatch through a two-net model."""
+    from scene_decider.models.grouped import group_seeds
+
+    rng = np.random.default_rng(1)
+    k, b, steps = 3, 4, 2
+    scenes = [random_scene(rng, k=int(rng.integers(0, 15)), n_lanes=int(rng.integers(2, 6))) for _ in range(steps * k * b)]
+    torch.manual_seed(0)
+    stacked = build_model(cfg, 2 * k).eval()
+    p = prepare(*_flat(scenes), cfg, group_size=b)
+    grouped = group_seeds(p, k, lane_nodes=cfg.graph.lane_nodes)
+    for t in range(steps):
+        with torch.no_grad():
+            q = stacked(grouped.batch(t))
+        assert q.shape == (2 * k, b, 3)
+        for j in range(k):
+            alone = build_model(cfg, 2).eval()
+            alone.load_state_dict({n: v.chunk(k, 0)[j] for n, v in stacked.state_dict().items()})
+            with torch.no_grad():
+                ref = alone(p.batch(t * k + j))
+            torch.testing.assert_close(q[2 * j:2 * j + 2], ref, rtol=1e-5, atol=1e-6)
+
+
+def _flat(scenes):
+    veh = np.concatenate([f.vehicles for f in scenes])
+    lane = np.concatenate([f.lanes for f in scenes])
+    return (veh, np.array([len(f.vehicles) for f in scenes]), lane, np.array([len(f.lanes) for f in scenes]),
+            np.stack([f.static for f in scenes]))

@@ -1,6 +1,7 @@
 """Clipped double-Q trainer: converges on a tiny MDP, runs are independent, resume is exact, CLI."""
 import dataclasses
 import json
+import os
 
 import numpy as np
 import pytest
@@ -178,3 +179,191 @@ def test_cli_trains_resumes_and_saves_policy(tmp_path):
     assert main(args) == 0  # continues the finished run from its checkpoint
     assert json.loads((tmp_path / "run" / "seed-0" / "metrics.json").read_text())["steps_this_call"] == 10
     assert main(["train", "--dataset", str(tmp_path / "nothing"), "--arch", "gcn", "--out", str(tmp_path / "x")]) == 2
+
+
+# ---- K seeds in one process -------------------------------------------------------------------------
+def _solo(ds, cfg, seed, steps):
+    tr = Trainer(ds, dataclasses.replace(cfg, seed=seed))
+    tr.train(steps, progress=False)
+    return tr
+
+
+@pytest.mark.parametrize("arch", ["scene_sets", "gcn", "scene_graphs", "deepsets"])
+def test_k_seeds_together_equal_each_seed_alone(tmp_path, arch):
+    """Seed k of a 3-seed trainer equals seed k trained alone: parameters, targets, optimizer, losses."""
+    ds = load_dataset(synthetic_dataset(tmp_path / "data"))
+    cfg = TrainConfig(model=ModelConfig.paper(arch), steps=300, batch_size=16, chunk_steps=64, log_every=20)
+    seeds = [4, 1, 9]
+    multi = Trainer(ds, cfg, seeds=seeds)
+    multi.train(progress=False)
+    for k, s in enumerate(seeds):
+        solo = _solo(ds, cfg, s, 300)
+        # float rounding differs (other matrix sizes), typically 1e-7; a ReLU at its kink may flip and
+        # Adam then amplifies it, so a few tensors reach ~5e-4: far below the 1e-1..1 between seeds
+        for module, ref in ((multi.online, solo.online), (multi.target, solo.target)):
+            for name, a in multi.seed_state(module, k).items():
+                b = ref.state_dict()[name]
+                assert float((a - b).norm() / b.norm()) < 2e-3, (s, name)
+        losses_multi = np.array([r["loss"] for r in multi.histories[k]])
+        losses_solo = np.array([r["loss"] for r in solo.history])
+        np.testing.assert_allclose(losses_multi, losses_solo, rtol=1e-4)
+    # the seeds really differ, and they learned something (the comparison is not vacuous)
+    assert not torch.equal(multi.seed_state(multi.online, 0)["head.mlp.layers.0.weight"],
+                           multi.seed_state(multi.online, 1)["head.mlp.layers.0.weight"])
+    assert not torch.equal(multi.seed_state(multi.online, 0)["head.mlp.layers.0.weight"],
+                           Trainer(ds, dataclasses.replace(cfg, seed=4)).online.state_dict()["head.mlp.layers.0.weight"])
+
+
+def test_k_seed_resume_is_exact_and_checkpoints_are_per_seed(tmp_path):
+    ds = load_dataset(synthetic_dataset(tmp_path / "data"))
+    cfg = TrainConfig(model=ModelConfig.paper("gcn"), steps=50, batch_size=16, chunk_steps=16, checkpoint_every=7,
+                      log_every=5, lr=1e-3, tau=0.01)
+    full = Trainer(ds, cfg, tmp_path / "full", seeds=[0, 1])
+    full.train(progress=False)
+    part = Trainer(ds, cfg, tmp_path / "part", seeds=[0, 1])
+    part.train(23, progress=False)  # mid-chunk, off the checkpoint grid
+    part.save_checkpoint()
+    again = Trainer(ds, cfg, tmp_path / "part", seeds=[0, 1])
+    assert again.step == 23
+    again.train(progress=False)
+    for a, b in zip(full.online.state_dict().values(), again.online.state_dict().values()):
+        assert torch.equal(a, b)
+    for a, b in zip(full.target.state_dict().values(), again.target.state_dict().values()):
+        assert torch.equal(a, b)
+    # a seed's checkpoint is the one-seed format: seed 1 continues alone, exactly as beside seed 0
+    assert sorted(p.name for p in (tmp_path / "part").iterdir()) == ["seed-0", "seed-1"]
+    solo = Trainer(ds, dataclasses.replace(cfg, seed=1, steps=60), tmp_path / "part" / "seed-1")
+    assert solo.step == 50
+    both = Trainer(ds, dataclasses.replace(cfg, steps=60), tmp_path / "full", seeds=[0, 1])
+    solo.train(progress=False)
+    both.train(progress=False)
+    for name, a in both.seed_state(both.online, 1).items():
+        torch.testing.assert_close(a, solo.online.state_dict()[name], rtol=1e-5, atol=1e-6)
+    # seeds at different steps cannot share a process
+    with pytest.raises(ValueError, match="different steps"):
+        Trainer(ds, cfg, seeds=[1, 2], out_dirs=[tmp_path / "part" / "seed-1", tmp_path / "fresh"])
+
+
+def test_snapshots_cumulative_wall_time_and_noop_rerun(tmp_path):
+    from scene_decider.policy import load
+
+    data = synthetic_dataset(tmp_path / "data")
+    cfg = TrainConfig(model=ModelConfig.paper("scene_sets"), steps=40, batch_size=8, chunk_steps=8, log_every=10)
+    from scene_decider.training.trainer import seed_dirs, train_seeds
+    dirs = seed_dirs(tmp_path / "run", [0, 1])
+    first = train_seeds(data, dataclasses.replace(cfg, steps=20), [0, 1], dirs, progress=False, snapshot_every=10)
+    second = train_seeds(data, cfg, [0, 1], dirs, progress=False, snapshot_every=10)
+    assert first[0]["train_wall_s"] > 0
+    assert second[1]["train_wall_s"] > first[1]["train_wall_s"] + 0.5 * second[1]["wall_time_this_call_s"]
+    snaps = sorted((dirs[1] / "snapshots").iterdir())
+    assert [p.name for p in snaps] == ["step_10", "step_20", "step_30", "step_40"]
+    pol = load(snaps[1])
+    assert pol.metadata["steps"] == 20
+    q = pol.q_values([chain_features(2)])
+    assert q.shape == (1, 3) and np.isfinite(q).all()
+    # the final policy equals the step-40 snapshot
+    np.testing.assert_array_equal(load(dirs[1] / "policy").q_values([chain_features(1)]),
+                                  load(snaps[-1]).q_values([chain_features(1)]))
+    # a no-op rerun keeps the cumulative time and the last losses
+    before = json.loads((dirs[0] / "metrics.json").read_text())
+    train_seeds(data, cfg, [0, 1], dirs, progress=False)
+    after = json.loads((dirs[0] / "metrics.json").read_text())
+    assert after["steps_this_call"] == 0
+    assert after["train_wall_s"] == pytest.approx(before["train_wall_s"], abs=0.05)
+    assert after["final_loss"] == before["final_loss"]
+
+
+def test_ctrl_c_checkpoints_and_writes_the_policy(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    data = synthetic_dataset(tmp_path / "data")
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "scene_decider.cli", "train", "--dataset", str(data), "--arch", "deepsets",
+           "--steps", "1000000", "--seeds", "0..1", "--processes", "1", "--seeds-per-process", "2",
+           "--out", str(out), "--no-progress", "--chunk-steps", "16", "--log-every", "10"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.time() + 120
+    while not list(out.glob("seed-0/tb/*")) and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(2.0)
+    os.killpg(proc.pid, signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr and "interrupted" in stderr
+    from scene_decider.policy import load
+    for s in (0, 1):
+        st = torch.load(out / f"seed-{s}" / CHECKPOINT, weights_only=True)
+        assert 0 < st["step"] < 1_000_000
+        assert load(out / f"seed-{s}" / "policy").metadata["steps"] == st["step"]
+
+
+def test_cli_bad_data_gives_one_line_errors(tmp_path, capsys):
+    from scene_decider.cli import main
+
+    data = synthetic_dataset(tmp_path / "data")
+    manifest = json.loads((data / "manifest.json").read_text())
+    manifest["shards"] = {p: {"file": p, "transitions": 120, "states": 122}
+                          for p in ("shard-00000.npz", "shard-00001.npz")}
+    (data / "manifest.json").write_text(json.dumps(manifest))
+    base = ["train", "--dataset", str(data), "--arch", "deepsets", "--steps", "5", "--out", str(tmp_path / "r"),
+            "--no-progress", "--processes", "2", "--seeds", "0..1"]
+    # a truncated shard: the worker's DatasetError comes back as one line naming the file
+    raw = (data / "shard-00001.npz").read_bytes()
+    (data / "shard-00001.npz").write_bytes(raw[: len(raw) // 2])
+    assert main(base) == 2
+    err = capsys.readouterr().err
+    assert "shard-00001.npz" in err and "Traceback" not in err and len(err.strip().splitlines()) == 2
+    # a deleted shard is an error, not training on fewer transitions
+    (data / "shard-00001.npz").unlink()
+    assert main(base) == 2
+    err = capsys.readouterr().err
+    assert "shard-00001.npz" in err and "missing" in err
+    assert main(base[:1] + ["--dataset", str(tmp_path / "nothing")] + base[3:]) == 2
+
+
+def test_layout_plan():
+    from scene_decider.training.layout import Layout, plan_layout
+
+    lay = plan_layout(10, "scene_sets", cores=2)
+    assert lay.processes == 2 and sum(len(g) for g in lay.groups(range(10))) == 10
+    assert plan_layout(10, "gcn", device="cuda", cores=2) == Layout(1, 10, 1, "cuda")
+    assert plan_layout(1, "gcn", cores=2).processes == 1
+    assert Layout(2, 4).groups(range(10)) == [(0, 1, 2, 3), (4, 5, 6), (7, 8, 9)] or \
+        [len(g) for g in Layout(2, 4).groups(range(10))] == [4, 3, 3]
+    assert plan_layout(3, "deepsets", cores=2, seeds_per_process=3).groups(range(3)) == [(0, 1, 2)]
+
+
+def test_train_options_come_from_the_dataclass(capsys):
+    from scene_decider.training.cli import build_parser
+    from scene_decider.training.config import parse_int_list
+
+    for f in dataclasses.fields(TrainConfig):
+        if f.name not in ("model", "seed"):
+            assert build_parser().parse_args(["--dataset", "d", "--arch", "gcn", "--out", "o"]).__dict__[f.name] == f.default
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--help"])
+    text = capsys.readouterr().out
+    assert "(default: 1250000)" in text and "shipped policies" in text and "--snapshot-every" in text
+    assert parse_int_list(["0..3", "7"]) == (0, 1, 2, 3, 7) and parse_int_list("2,5") == (2, 5)
+    with pytest.raises(ValueError):
+        parse_int_list("3..1")
+    d = TrainConfig().to_dict()
+    assert TrainConfig.from_dict(json.loads(json.dumps(d))) == TrainConfig()
+    with pytest.raises(ValueError, match="unknown"):
+        TrainConfig.from_dict(d | {"stpes": 3})
+
+
+def test_device_option_uses_the_same_path(tmp_path):
+    from scene_decider.cli import main
+
+    data = synthetic_dataset(tmp_path / "data")
+    args = ["train", "--dataset", str(data), "--arch", "gcn", "--steps", "6", "--seeds", "0..1", "--no-progress",
+            "--out", str(tmp_path / "r"), "--device", "cpu", "--chunk-steps", "4", "--log-every", "3"]
+    assert main(args) == 0
+    if not torch.cuda.is_available():
+        args[args.index("--device") + 1] = "cuda"
+        assert main(args) == 2

@@ -59,6 +59,8 @@ PAPER_VARIANTS: dict[str, tuple[str, ...]] = {
                    "deep_scene_graphs", "deepsets", "deepsets_closest_lanes"),
 }
 EXPERIMENT_FILE = "experiment.json"
+#: TrainConfig fields the experiment sets itself (Ray gives every trial one CPU thread)
+TRAIN_NOT_OPTIONS = ("threads",)
 TRIAL_DONE = "trial.json"
 
 
@@ -163,50 +165,91 @@ def best_configs(experiment_dir: Path) -> dict[str, dict]:
 
 
 def run_trial(config: dict) -> None:
-    """Ray Tune trainable: train one network (resuming its checkpoint), save it, evaluate it, report."""
+    """Ray Tune trainable: train one network's seeds (resuming their checkpoints), save, evaluate, report.
+
+    ``config["trial"]`` is one run of :func:`trial_list` or a group ``{"name", "runs": [run, ...]}`` of
+    runs that differ only in their seed, trained stacked in one process (:func:`group_trials`).
+    """
     from ray import tune
 
     from scene_decider.dataset import load_dataset
-    from scene_decider.evaluation.results import machine_description
     from scene_decider.training.config import TrainConfig
     from scene_decider.training.trainer import Trainer
 
     t, exp = config["trial"], config["experiment"]
-    out = Path(exp["storage"]) / exp["name"] / "runs" / t["name"]
-    out.mkdir(parents=True, exist_ok=True)
-    state_path = out / "trial_state.json"
-    state = json.loads(state_path.read_text()) if state_path.exists() else {"train_wall_s": 0.0, "attempts": 0}
-    state["attempts"] += 1
-    state_path.write_text(json.dumps(state))
-    tc = TrainConfig.from_dict(t["train_config"])
-    trainer = Trainer(load_dataset(exp["dataset"]), tc, out, resume=True)
+    runs = t.get("runs", [t])
+    outs = [Path(exp["storage"]) / exp["name"] / "runs" / r["name"] for r in runs]
+    states = []
+    for out in outs:
+        out.mkdir(parents=True, exist_ok=True)
+        state_path = out / "trial_state.json"
+        state = json.loads(state_path.read_text()) if state_path.exists() else {"attempts": 0}
+        state["attempts"] += 1
+        state_path.write_text(json.dumps(state))
+        states.append(state)
+    tc = TrainConfig.from_dict(runs[0]["train_config"])
+    trainer = Trainer(load_dataset(exp["dataset"]), tc, seeds=[r["seed"] for r in runs], out_dirs=outs,
+                      resume=True, device=exp.get("device", "cpu"))
     report_every = max(1, int(exp.get("report_every", 5000)))
     while trainer.step < tc.steps:
-        m = trainer.train(steps=min(tc.steps, (trainer.step // report_every + 1) * report_every), progress=False)
-        state["train_wall_s"] += m["wall_time_s"]
-        state_path.write_text(json.dumps(state))
+        m = trainer.train(steps=min(tc.steps, (trainer.step // report_every + 1) * report_every), progress=False,
+                          catch_sigint=False)
         if trainer.step < tc.steps:
             tune.report({"step": trainer.step, "loss": m["final_loss"], "mean_q": m["final_mean_q"]})
+    metrics = [_finish_run(trainer, k, r, out, st["attempts"], exp) for k, (r, out, st) in
+               enumerate(zip(runs, outs, states))]
+    tune.report({**metrics[0], "done": True})
+
+
+def _finish_run(trainer, k: int, run: dict, out: Path, attempts: int, exp: dict) -> dict:
+    """Save run k's policy, evaluate it, write its done marker; returns its metrics."""
+    from scene_decider.evaluation.results import machine_description
+
     machine = machine_description()
+    wall = trainer.train_wall_s[k]
     policy_dir = trainer.save_policy(out / "policy", {
-        "group": t["variant"], "experiment": exp["name"], "trial": t["name"], "sample": t["sample"],
-        "train_wall_s": state["train_wall_s"], "machine": f"{machine['cpu']}, {machine['cores']} cores",
-        "dataset_path": exp["dataset"]})
-    last = trainer.history[-1] if trainer.history else {}
+        "group": run["variant"], "experiment": exp["name"], "trial": run["name"], "sample": run["sample"],
+        "train_wall_s": wall, "machine": f"{machine['cpu']}, {machine['cores']} cores",
+        "dataset_path": exp["dataset"]}, k)
+    last = trainer.histories[k][-1] if trainer.histories[k] else (trainer._last_log[k] or {})
     metrics = {"step": trainer.step, "loss": last.get("loss"), "mean_q": last.get("mean_q"),
-               "train_wall_s": state["train_wall_s"], "attempts": state["attempts"]}
+               "train_wall_s": wall, "seeds_in_process": trainer.k, "attempts": attempts}
     if exp.get("evaluation"):
         from scene_decider.evaluation.protocol import EvaluationProtocol
         from scene_decider.evaluation.runner import AgentSpec, evaluate
 
         proto = EvaluationProtocol.from_dict(exp["evaluation"])
-        agent = AgentSpec.policy(str(policy_dir), group=t["variant"], training_run=t["name"])
+        agent = AgentSpec.policy(str(policy_dir), group=run["variant"], training_run=run["name"])
         df = evaluate([agent], proto, out / "eval", workers=1, progress=False)
         metrics["eval_mean_speed"] = float(df["mean_speed"].mean())
         top = df[df["n_vehicles"] == df["n_vehicles"].max()]
         metrics["eval_mean_speed_top_n"] = float(top["mean_speed"].mean())
-    (out / TRIAL_DONE).write_text(json.dumps({**t, "metrics": metrics}, indent=2, default=str))
-    tune.report({**metrics, "done": True})
+    (out / TRIAL_DONE).write_text(json.dumps({**run, "metrics": metrics}, indent=2, default=str))
+    return metrics
+
+
+def group_trials(trials: Sequence[dict], device: str = "cpu") -> list[dict]:
+    """The Ray trials: runs of one (variant, sample) grouped by the layout's seeds per process.
+
+    On the CPU the layout trains one seed per process (training/layout.py), so every run is its own
+    trial; on a GPU a configuration's seeds train stacked in one trial ``{"name", "runs"}``.
+    """
+    from scene_decider.training.layout import plan_layout
+
+    by_config: dict[tuple, list[dict]] = {}
+    for t in trials:
+        by_config.setdefault((t["variant"], t["sample"]), []).append(t)
+    out = []
+    for runs in by_config.values():
+        arch = runs[0]["train_config"]["model"]["arch"]
+        layout = plan_layout(len(runs), arch, device)
+        for part in layout.groups(runs):
+            if len(part) == 1:
+                out.append(part[0])
+            else:
+                seeds = "-".join(str(r["seed"]) for r in (part[0], part[-1]))
+                out.append({"name": f"{part[0]['variant']}-c{part[0]['sample']:02d}-seeds{seeds}", "runs": list(part)})
+    return out
 
 
 # ------------------------------------------------------------------------------------- the driver
@@ -230,8 +273,12 @@ def _init_ray(address: str | None, num_cpus: int | None) -> None:
 
 
 def run_experiment(cfg: ExperimentConfig, address: str | None = None, num_cpus: int | None = None,
-                   cpus_per_trial: float = 1.0, max_concurrent: int | None = None, verbose: int = 1):
-    """Run (or resume) the experiment; returns the path of its results table (or trials table)."""
+                   cpus_per_trial: float = 1.0, max_concurrent: int | None = None, verbose: int = 1,
+                   device: str = "cpu"):
+    """Run (or resume) the experiment; returns the path of its results table (or trials table).
+
+    ``device`` (cpu, cuda) is where every trial trains; the seeds of a configuration are grouped into
+    Ray trials by the device's layout (:func:`group_trials`)."""
     from ray import tune
 
     cfg = cfg.resolve()
@@ -253,15 +300,17 @@ def run_experiment(cfg: ExperimentConfig, address: str | None = None, num_cpus: 
     t0 = time.time()
     _init_ray(address, num_cpus)
     exp = {"dataset": cfg.dataset, "storage": cfg.storage, "name": cfg.name, "evaluation": cfg.evaluation,
-           "report_every": cfg.report_every}
-    trainable = tune.with_resources(run_trial, {"cpu": cpus_per_trial})
+           "report_every": cfg.report_every, "device": device}
+    ray_trials = group_trials(trials, device)
+    resources = {"cpu": cpus_per_trial} | ({"gpu": 1} if device.startswith("cuda") else {})
+    trainable = tune.with_resources(run_trial, resources)
     if tune.Tuner.can_restore(str(path)):
         log.info("resuming experiment %s", path)
         tuner = tune.Tuner.restore(str(path), trainable, resume_errored=True)
     else:
         tuner = tune.Tuner(
             trainable,
-            param_space={"trial": tune.grid_search(trials), "experiment": exp},
+            param_space={"trial": tune.grid_search(ray_trials), "experiment": exp},
             tune_config=tune.TuneConfig(trial_name_creator=_trial_name, trial_dirname_creator=_trial_name,
                                         max_concurrent_trials=max_concurrent),
             run_config=tune.RunConfig(storage_path=cfg.storage, name=cfg.name, verbose=verbose,
@@ -341,24 +390,14 @@ def collect(cfg: ExperimentConfig, trials: Sequence[dict], wall_s: float, errors
 # ------------------------------------------------------------------------------------------ CLI
 
 
-def _int_list(text: str) -> tuple[int, ...]:
-    out: list[int] = []
-    for part in text.split(","):
-        part = part.strip()
-        if ".." in part:
-            a, b = part.split("..")
-            out.extend(range(int(a), int(b) + 1))
-        elif part:
-            out.append(int(part))
-    return tuple(out)
-
-
 def build_parser() -> argparse.ArgumentParser:
     from scene_decider.evaluation.cli import add_protocol_arguments
-    from scene_decider.training.config import TrainConfig
+    from scene_decider.training.cli import add_device_argument
+    from scene_decider.training.config import add_train_config_arguments
 
     p = argparse.ArgumentParser(prog="scene-decider experiment", description=__doc__.split("\n\n")[0],
-                                epilog="See docs/evaluation.md for the paper-size experiment commands.")
+                                epilog="See docs/evaluation.md for the paper-size experiment commands.",
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--dataset", required=True, help="offline dataset directory (scene-decider collect)")
     p.add_argument("--scenario", choices=("highway", "fast_lanes"),
                    help="evaluation scenario (default: the dataset manifest's scenario)")
@@ -369,14 +408,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--configs", default="search", help="search | paper | best:<experiment dir> (default: %(default)s)")
     p.add_argument("--samples", type=int, default=20, help="random-search draws per variant (default: %(default)s)")
     p.add_argument("--search-seed", type=int, default=0)
-    d = TrainConfig()  # the trainer's defaults (method.md, Learning)
-    p.add_argument("--steps", type=int, default=d.steps, help="optimization steps per trial (default: %(default)s)")
-    p.add_argument("--batch-size", type=int, default=d.batch_size, help="(default: %(default)s)")
-    p.add_argument("--lr", type=float, default=d.lr, help="(default: %(default)s)")
-    p.add_argument("--gamma", type=float, default=d.gamma, help="(default: %(default)s)")
-    p.add_argument("--tau", type=float, default=d.tau, help="soft target update rate (default: %(default)s)")
-    p.add_argument("--lane-change-penalty", type=float, default=d.lane_change_penalty, help="(default: %(default)s)")
-    p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every, help="(default: %(default)s)")
+    add_train_config_arguments(p, exclude=TRAIN_NOT_OPTIONS)  # the trainer's fields and defaults
+    add_device_argument(p)
     p.add_argument("--no-eval", action="store_true", help="train only (no evaluation of each trial)")
     add_protocol_arguments(p)
     p.add_argument("--name", default=None, help="experiment name (default: <scenario>-<configs>)")
@@ -392,6 +425,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from scene_decider.dataset import DatasetError, read_manifest
     from scene_decider.evaluation.cli import protocol_from_args
+    from scene_decider.training.cli import check_device
+    from scene_decider.training.config import parse_int_list, train_config_kwargs
 
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -402,14 +437,15 @@ def main(argv: list[str] | None = None) -> int:
         variants = tuple(v.strip() for v in args.variants.split(",")) if args.variants else PAPER_VARIANTS[scenario]
         evaluation = None if args.no_eval else protocol_from_args(args, scenario).to_dict()
         cfg = ExperimentConfig(
-            dataset=args.dataset, scenario=scenario, variants=variants, seeds=_int_list(args.seeds),
+            dataset=args.dataset, scenario=scenario, variants=variants, seeds=parse_int_list(args.seeds),
             configs=args.configs, samples=args.samples, search_seed=args.search_seed,
-            train={"steps": args.steps, "batch_size": args.batch_size, "lr": args.lr, "gamma": args.gamma, "tau": args.tau,
-                   "lane_change_penalty": args.lane_change_penalty, "checkpoint_every": args.checkpoint_every},
+            train=train_config_kwargs(args, exclude=TRAIN_NOT_OPTIONS),
             evaluation=evaluation, name=args.name or f"{scenario}-{args.configs.split(':')[0]}",
             storage=args.storage)
+        check_device(args.device)
         out = run_experiment(cfg, address=args.address, num_cpus=args.num_cpus,
-                             cpus_per_trial=args.cpus_per_trial, max_concurrent=args.max_concurrent)
+                             cpus_per_trial=args.cpus_per_trial, max_concurrent=args.max_concurrent,
+                             device=args.device)
     except (ExperimentError, DatasetError, ValueError) as exc:
         print(f"scene-decider experiment: {exc}", file=sys.stderr)
         return 2

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from scene_decider.dataclass_dict import from_dict
 from scene_decider.graphs import GraphConfig
 
 ARCHS = ("deepsets", "gcn", "scene_sets", "scene_graphs", "vbin", "social_cnn")
@@ -81,22 +82,7 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "ModelConfig":
         """Inverse of to_dict (JSON lists back to tuples); unknown keys raise ValueError."""
-        d = dict(d)
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"ModelConfig: unknown field(s) {sorted(unknown)}")
-        graph = d.pop("graph", {}) or {}
-        gnames = {f.name for f in dataclasses.fields(GraphConfig)}
-        if set(graph) - gnames:
-            raise ValueError(f"GraphConfig: unknown field(s) {sorted(set(graph) - gnames)}")
-        for k in ("phi", "rho", "gcn", "head", "cnn_filters"):
-            if k in d:
-                d[k] = tuple(int(x) for x in d[k])
-        for k in ("cnn_kernels", "cnn_strides"):
-            if k in d:
-                d[k] = tuple(tuple(int(y) for y in x) for x in d[k])
-        return cls(graph=GraphConfig(**graph), **d)
+        return from_dict(cls, d)
 
 
 def sample_config(arch: str, rng: np.random.Generator, vehicle_features: int = 4) -> ModelConfig:

@@ -28,5 +28,5 @@ class DeepSetsQ(nn.Module):
         h = segment_sum(self.phi(x.veh), x.veh_seg, x.num_states)
         if self.rho is not None:
             h = self.rho(h)
-        static = torch.cat([x.static, x.extra], 1) if self.closest_lanes else x.static
+        static = torch.cat([x.static, x.extra], -1) if self.closest_lanes else x.static
         return self.head(with_static(h, static))

@@ -23,11 +23,15 @@ class GCNStack(nn.Module):
         self.out_dim = widths[-1]
 
     def forward(self, h, adj):
-        """h [n, N, fin] -> node-major [N, n * out_dim] (ReLU after every layer)."""
+        """h [n, N, fin] -> node-major [N, n * out_dim] (ReLU after every layer); with G input groups
+        [G * N, (n / G) * out_dim]."""
         n, nodes, _ = h.shape
+        g = adj.shape[0] // nodes if nodes else 1  # input groups (seeds), see layers.py
         for i, layer in enumerate(self.layers):
-            if i:
+            if i and g == 1:
                 h = h.view(nodes, n, -1).transpose(0, 1)
+            elif i:
+                h = h.view(g, nodes, n // g, -1).permute(0, 2, 1, 3).reshape(n, nodes, -1)
             h = torch.relu_(layer.forward_node_major(h, adj))
         return h
 

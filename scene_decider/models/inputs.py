@@ -44,7 +44,7 @@ class ModelInput(NamedTuple):
 
     @property
     def num_states(self) -> int:
-        return self.static.shape[0]
+        return self.static.shape[-2]
 
     def adjacency(self) -> torch.Tensor:
         """A_hat [N, N] of the batch as a sparse CSR tensor (A_hat[dst, src] = edge_w)."""

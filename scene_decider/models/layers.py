@@ -3,6 +3,11 @@
 Every parameter carries a leading dimension ``n``: net ``k`` uses ``weight[k]`` only, so the stacked
 module computes exactly the n separate networks (with one batched matmul per layer instead of n).
 Initialization per net equals ``torch.nn.Linear``'s: U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
+
+Input groups (K seeds trained together, scene_decider.training): object rows may carry a leading
+group dimension G that divides n, ``x [G, N, fin]``; group g feeds nets g*m .. g*m + m - 1 (m = n / G,
+2 for the clipped double-Q pair of one seed). Segment ids are then ``[G, N]`` with -1 for padding rows
+(a group's rows are padded to the longest group); padding rows are dropped by the pooling.
 """
 from __future__ import annotations
 
@@ -28,7 +33,17 @@ class StackedLinear(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.n, -1, -1)
+        elif x.shape[0] != self.n:
+            x = expand_groups(x, self.n)
         return torch.baddbmm(self.bias, x, self.weight)
+
+
+def expand_groups(x: torch.Tensor, n: int) -> torch.Tensor:
+    """[G, ...] -> [n, ...]: each group's slice repeated for its n / G nets (a copy)."""
+    g = x.shape[0]
+    if n % g:
+        raise ValueError(f"{g} input groups do not divide {n} stacked nets")
+    return x.unsqueeze(1).expand(g, n // g, *x.shape[1:]).reshape(n, *x.shape[1:])
 
 
 class StackedMLP(nn.Module):
@@ -79,19 +94,56 @@ def scatter_rows(x: torch.Tensor, index: torch.Tensor, num_rows, dim: int) -> to
     return x.new_zeros(shape).index_add_(dim, index, x)
 
 
+def _group_index(seg: torch.Tensor, reps: int, num_segments: int) -> torch.Tensor:
+    """Flat row index into [G * reps * (num_segments + 1)] for grouped segment ids seg [G, N].
+
+    Row r of group g, copy j (0 <= j < reps) goes to ((g * reps + j) * (num_segments + 1) + seg[g, r]);
+    padding (-1) goes to the extra last segment of its block, which the caller drops.
+    """
+    g = seg.shape[0]
+    s = torch.where(seg < 0, num_segments, seg)
+    base = torch.arange(g * reps, device=seg.device).view(g, reps, 1) * (num_segments + 1)
+    return (s.unsqueeze(1) + base).reshape(-1)
+
+
 def segment_sum(x: torch.Tensor, seg: torch.Tensor, num_segments: int) -> torch.Tensor:
-    """Sum rows of x [n, N, d] by segment id seg [N] -> [n, num_segments, d] (empty segments are 0)."""
-    return scatter_rows(x, seg, num_segments, 1)
+    """Sum rows of x [n, N, d] by segment id seg [N] -> [n, num_segments, d] (empty segments are 0).
+
+    Grouped ids seg [G, N] (-1 = padding): net i sums the rows by the ids of its group i // (n / G).
+    """
+    if seg.dim() == 1:
+        return scatter_rows(x, seg, num_segments, 1)
+    n, rows, d = x.shape
+    idx = _group_index(seg, n // seg.shape[0], num_segments)
+    out = x.new_zeros(n * (num_segments + 1), d).index_add_(0, idx, x.reshape(n * rows, d))
+    return out.view(n, num_segments + 1, d)[:, :num_segments]
 
 
 def segment_sum_node_major(x: torch.Tensor, seg: torch.Tensor, num_segments: int, n: int) -> torch.Tensor:
-    """Sum rows of a node-major x [N, n * d] by segment -> net-major [n, num_segments, d]."""
-    out = scatter_rows(x, seg, num_segments, 0)
-    return out.view(num_segments, n, -1).transpose(0, 1)
+    """Sum rows of a node-major x [N, n * d] by segment -> net-major [n, num_segments, d].
+
+    Grouped ids seg [G, N]: x is [G * N, (n / G) * d] (group g's nodes in rows g*N..), see
+    :meth:`StackedGCNConv.forward_node_major`.
+    """
+    if seg.dim() == 1:
+        out = scatter_rows(x, seg, num_segments, 0)
+        return out.view(num_segments, n, -1).transpose(0, 1)
+    g = seg.shape[0]
+    idx = _group_index(seg, 1, num_segments)
+    out = x.new_zeros(g * (num_segments + 1), x.shape[1]).index_add_(0, idx, x)
+    out = out.view(g, num_segments + 1, n // g, -1)[:, :num_segments]
+    return out.permute(0, 2, 1, 3).reshape(n, num_segments, -1)
+
+
+def shift_segments(seg: torch.Tensor, offset: int) -> torch.Tensor:
+    """Segment ids + offset, keeping the padding id -1 of grouped ids."""
+    return seg + offset if seg.dim() == 1 else torch.where(seg < 0, seg, seg + offset)
 
 
 def with_static(h: torch.Tensor, static: torch.Tensor) -> torch.Tensor:
-    """Concatenate the per-state static input [B, s] to every net's features h [n, B, d]."""
+    """Concatenate the per-state static input [B, s] (or grouped [G, B, s]) to every net's h [n, B, d]."""
+    if static.dim() == 3:
+        return torch.cat([h, expand_groups(static, h.shape[0])], dim=2)
     return torch.cat([h, static.unsqueeze(0).expand(h.shape[0], -1, -1)], dim=2)
 
 
@@ -151,12 +203,22 @@ class StackedGCNConv(nn.Module):
 
     def forward_node_major(self, h: torch.Tensor, adj: torch.Tensor) -> torch.Tensor:
         """Same layer, output node-major [N, n * fout] (net k in columns k*fout..), no transposes after
-        the sparse matmul; the pooling of GCNStack reads this layout directly."""
+        the sparse matmul; the pooling of GCNStack reads this layout directly.
+
+        With G input groups (``adj`` block-diagonal over G * N rows, group g's nodes in rows g*N..) the
+        output is [G * N, m * fout], m = n / G: group g's nets side by side in the columns.
+        """
         n, nodes, _ = h.shape
         hw = torch.bmm(h, self.weight)  # [n, N, d]
         d = hw.shape[2]
-        x = hw.transpose(0, 1).reshape(nodes, n * d)
-        return symmetric_spmm(adj, x) + self.bias.transpose(0, 1).reshape(1, n * d)
+        g = adj.shape[0] // nodes if nodes else 1
+        if g == 1:
+            x = hw.transpose(0, 1).reshape(nodes, n * d)
+            return symmetric_spmm(adj, x) + self.bias.transpose(0, 1).reshape(1, n * d)
+        m = n // g
+        x = hw.view(g, m, nodes, d).transpose(1, 2).reshape(g * nodes, m * d)
+        y = symmetric_spmm(adj, x).view(g, nodes, m * d) + self.bias.view(g, 1, m * d)
+        return y.view(g * nodes, m * d)
 
     def forward_edges(self, h: torch.Tensor, src: torch.Tensor, dst: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         """Reference path on the edge list (gather, scale, scatter-add); same result as forward."""

@@ -26,7 +26,7 @@ class DeepSceneGraphsQ(nn.Module):
 
     def forward(self, x: ModelInput) -> torch.Tensor:
         h = self.gcn(self.enc(x.veh, x.lane), x.adjacency())
-        h = segment_sum_node_major(h, torch.cat([x.veh_seg, x.lane_seg]), x.num_states, self.n)
+        h = segment_sum_node_major(h, torch.cat([x.veh_seg, x.lane_seg], -1), x.num_states, self.n)
         if self.rho is not None:
             h = self.rho(h)
         return self.head(with_static(h, x.static))

@@ -12,7 +12,7 @@ from torch import nn
 
 from scene_decider.models.config import ModelConfig
 from scene_decider.models.inputs import ModelInput
-from scene_decider.models.layers import QHead, StackedLinear, StackedMLP, segment_sum, with_static
+from scene_decider.models.layers import QHead, StackedLinear, StackedMLP, segment_sum, shift_segments, with_static
 
 LANE_FEATURES = 4
 
@@ -68,13 +68,13 @@ class DeepSceneSetsQ(nn.Module):
         h = self.enc(x.veh, x.lane)
         b = x.num_states
         if self.multi_rho:  # vehicles pooled into segments 0..B-1, lanes into B..2B-1
-            p = segment_sum(h, torch.cat([x.veh_seg, x.lane_seg + b]), 2 * b)
+            p = segment_sum(h, torch.cat([x.veh_seg, shift_segments(x.lane_seg, b)], -1), 2 * b)
             pv, pl = p[:, :b], p[:, b:]
             if self.rho_veh is not None:
                 pv, pl = self.rho_veh(pv), self.rho_lane(pl)
             h = torch.cat([pv, pl], 2)
         else:
-            h = segment_sum(h, torch.cat([x.veh_seg, x.lane_seg]), b)
+            h = segment_sum(h, torch.cat([x.veh_seg, x.lane_seg], -1), b)
             if self.rho is not None:
                 h = self.rho(h)
         return self.head(with_static(h, x.static))

@@ -10,7 +10,7 @@ from torch import nn
 
 from scene_decider.models.config import ModelConfig
 from scene_decider.models.inputs import ModelInput
-from scene_decider.models.layers import QHead, StackedMLP, scatter_rows, with_static
+from scene_decider.models.layers import QHead, StackedMLP, segment_sum, with_static
 
 
 class SocialCNNQ(nn.Module):
@@ -35,7 +35,7 @@ class SocialCNNQ(nn.Module):
         b, n = x.num_states, self.n
         e = self.phi(x.veh)  # [n, Nv, d]
         d = e.shape[2]
-        grid = scatter_rows(e, x.cell, b * self.cells * self.lanes, 1)
+        grid = segment_sum(e, x.cell, b * self.cells * self.lanes)
         grid = grid.view(n, b, self.cells, self.lanes, d).permute(1, 0, 4, 2, 3).reshape(b, n * d, self.cells, self.lanes)
         for conv in self.convs:
             grid = torch.relu_(conv(grid))

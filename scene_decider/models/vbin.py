@@ -22,7 +22,7 @@ class VBINQ(nn.Module):
 
     def forward(self, x: ModelInput) -> torch.Tensor:
         b = x.num_states
-        h = self.phi(x.extra.reshape(b * VBIN_SLOTS, VBIN_FEATURES))
+        h = self.phi(x.extra.reshape(*x.extra.shape[:-3], b * VBIN_SLOTS, VBIN_FEATURES))
         h = h.reshape(h.shape[0], b, -1)
         if self.rho is not None:
             h = self.rho(h)

@@ -1,54 +1,83 @@
-"""`scene-decider train`: offline clipped double-Q on a dataset, several seeds in parallel.
+"""`scene-decider train`: offline clipped double-Q on a dataset, many seeds at once.
 
-Example (Deep Scene-Sets on Fast Lanes, 2 seeds, one process each)::
+Example (Deep Scene-Sets on Fast Lanes, 10 seeds, a policy snapshot every 50k steps)::
 
-    scene-decider train --dataset data/fast_lanes --arch scene_sets --steps 1250000 \
-        --seeds 0 1 --workers 2 --out runs/deepscene_q
+    scene-decider train --dataset data/fast_lanes --arch scene_sets --steps 1250000 \\
+        --seeds 0..9 --snapshot-every 50000 --out runs/deepscene_q
 
-Each seed writes ``OUT/seed-<s>/`` (checkpoint.pt, tb/ TensorBoard scalars, metrics.json,
-policy/). Re-running the same command resumes every seed from its checkpoint; raising ``--steps``
-continues a finished run.
+Budget: the shipped policies (0.5-0.6M steps, tau 1e-3, about 50 min per seed on one core of the
+2-core development machine) already beat SUMO's LC2013 controller significantly
+(docs/results.md); the paper trains 1.25M steps with tau 1e-4. Fewer than ~100k steps rarely gives
+a useful policy.
+
+The seeds are laid out automatically (docs/learning.md, "Several runs at once"): how many seeds
+train stacked in one process and how many processes run side by side (--seeds-per-process and
+--processes override it). Each seed writes ``OUT/seed-<s>/`` (checkpoint.pt, tb/ TensorBoard
+scalars, metrics.json with the cumulative training wall time, policy/, snapshots/step_<N>/).
+Re-running the same command resumes every seed from its checkpoint; raising ``--steps`` continues a
+finished run. Ctrl-C stops every seed with a checkpoint and its policy.
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 from pathlib import Path
 
-from scene_decider.graphs import EDGE_MODES, GraphConfig
+from scene_decider.graphs import EDGE_MODES
 from scene_decider.models.config import ARCHS, ModelConfig
-from scene_decider.training.config import TrainConfig
+from scene_decider.training.config import TrainConfig, add_train_config_arguments, parse_int_list, train_config_kwargs
+
+PROG = "scene-decider train"
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    pass
+
+
+def default_device() -> str:
+    """cpu; the accelerator where the user asks for it (--device cuda)."""
+    return "cpu"
+
+
+def add_device_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--device", default=default_device(),
+                   help="torch device of the training processes: cpu, or cuda / cuda:N where a GPU is present "
+                        "(the same code path; all seeds then train stacked in one process)")
+
+
+def check_device(device: str) -> None:
+    import torch
+
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"--device {device}: no CUDA device is available here")
+    torch.device(device)  # raises on a malformed name
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="scene-decider train", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=_Formatter)
     p.add_argument("--dataset", required=True, help="dataset directory (manifest.json + shard-*.npz)")
-    p.add_argument("--arch", required=True, choices=ARCHS)
+    p.add_argument("--arch", required=True, choices=ARCHS, help="network")
     p.add_argument("--out", required=True, help="output directory; one seed-<s>/ subdirectory per seed")
-    p.add_argument("--steps", type=int, default=TrainConfig.steps)
-    p.add_argument("--seeds", type=int, nargs="+", default=[0])
-    p.add_argument("--workers", type=int, default=2, help="runs trained at once, one process each")
-    p.add_argument("--threads", type=int, default=1, help="torch threads per run")
-    p.add_argument("--gamma", type=float, default=TrainConfig.gamma)
-    p.add_argument("--lane-change-penalty", type=float, default=TrainConfig.lane_change_penalty)
-    p.add_argument("--lr", type=float, default=TrainConfig.lr)
-    p.add_argument("--tau", type=float, default=TrainConfig.tau)
-    p.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
-    p.add_argument("--checkpoint-every", type=int, default=TrainConfig.checkpoint_every)
-    p.add_argument("--log-every", type=int, default=TrainConfig.log_every)
+    p.add_argument("--seeds", nargs="+", default=["0"], help="training seeds: 0..9, 0,1,2 or 0 1 2")
+    add_train_config_arguments(p)
+    p.add_argument("--snapshot-every", type=int, default=None,
+                   help="also write each seed's policy every N steps to seed-<s>/snapshots/step_<N>/")
     p.add_argument("--vehicle-features", type=int, choices=(3, 4), default=None,
-                   help="3: (dr, dv, dl) DeepSet-Q Highway features; 4: + length (default: 4)")
+                   help="3: (dr, dv, dl) DeepSet-Q Highway features; 4: + length (default of the model: 4)")
     p.add_argument("--edges", choices=EDGE_MODES, default=None, help="graph edge strategy (gcn, scene_graphs)")
     p.add_argument("--edge-weights", action="store_true", help="inverse-distance edge weights")
     p.add_argument("--model-json", default=None,
                    help="JSON object of ModelConfig fields overriding the paper's sizes, e.g. '{\"rho\": [20]}'")
     p.add_argument("--max-minutes", type=float, default=None,
-                   help="stop each run after this wall time with a checkpoint and a policy (resume later)")
+                   help="stop each process after this wall time with a checkpoint and a policy (resume later)")
+    add_device_argument(p)
+    p.add_argument("--seeds-per-process", type=int, default=None,
+                   help="seeds stacked in one process (default: the fastest measured for the device and network)")
+    p.add_argument("--processes", "--workers", dest="processes", type=int, default=None,
+                   help="processes at once (default: one per core on the CPU, one on a GPU)")
     p.add_argument("--nice", type=int, default=0, help="niceness of the worker processes")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
 
@@ -58,7 +87,9 @@ def model_config_from_args(ns) -> ModelConfig:
         try:
             over = json.loads(ns.model_json)
         except json.JSONDecodeError as exc:
-            raise SystemExit(f"--model-json: invalid JSON: {exc}")
+            raise ValueError(f"--model-json: invalid JSON: {exc}") from None
+        if not isinstance(over, dict):
+            raise ValueError("--model-json: expected a JSON object")
         graph_over = over.pop("graph", {})
         base.update(over)
         base["graph"].update(graph_over)
@@ -71,35 +102,59 @@ def model_config_from_args(ns) -> ModelConfig:
     try:
         return ModelConfig.from_dict(base)
     except (ValueError, TypeError) as exc:
-        raise SystemExit(f"invalid model config: {exc}")
+        raise ValueError(f"invalid model config: {exc}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
-    from scene_decider.dataset import DatasetError, read_manifest
-    from scene_decider.training.parallel import train_many
+    from scene_decider.dataset import DatasetError, check_dataset
+    from scene_decider.training.layout import plan_layout
+    from scene_decider.training.parallel import TrainingError, train_many
 
     try:
-        read_manifest(ns.dataset)
-    except DatasetError as exc:
-        print(f"scene-decider train: {exc}", file=sys.stderr)
+        seeds = parse_int_list(ns.seeds)
+        if not seeds or len(set(seeds)) != len(seeds):
+            raise ValueError(f"--seeds: need distinct seeds, got {list(seeds)}")
+        check_dataset(ns.dataset)
+        check_device(ns.device)
+        model = model_config_from_args(ns)
+        configs = [TrainConfig(model=model, seed=s, **train_config_kwargs(ns)) for s in seeds]
+        if ns.snapshot_every is not None and ns.snapshot_every <= 0:
+            raise ValueError("--snapshot-every must be positive")
+        layout = plan_layout(len(seeds), ns.arch, ns.device, seeds_per_process=ns.seeds_per_process,
+                             processes=ns.processes)
+    except (DatasetError, ValueError) as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
         return 2
-    model = model_config_from_args(ns)
-    configs = [TrainConfig(model=model, steps=ns.steps, batch_size=ns.batch_size, lr=ns.lr, tau=ns.tau,
-                           gamma=ns.gamma, lane_change_penalty=ns.lane_change_penalty, seed=s,
-                           checkpoint_every=ns.checkpoint_every, log_every=ns.log_every, threads=ns.threads)
-               for s in ns.seeds]
     out = Path(ns.out)
-    out_dirs = [out / f"seed-{s}" for s in ns.seeds]
+    out_dirs = [out / f"seed-{s}" for s in seeds]
     out.mkdir(parents=True, exist_ok=True)
     (out / "command.json").write_text(json.dumps({"argv": sys.argv if argv is None else ["scene-decider", "train"] + list(argv),
-                                                  "model": model.to_dict()}, indent=2))
-    results = train_many(ns.dataset, configs, out_dirs, workers=ns.workers, progress=not ns.no_progress,
-                         nice=ns.nice, max_seconds=None if ns.max_minutes is None else 60.0 * ns.max_minutes)
-    for s, m in zip(ns.seeds, results):
-        stop = " (stopped by --max-minutes)" if m.get("stopped_by_time_limit") else ""
-        print(f"seed {s}: {m['steps']}/{m['target_steps']} steps{stop}, {m['steps_per_s']:.0f} steps/s, loss {m['final_loss']}, "
-              f"mean Q {m['final_mean_q']}, policy {m.get('policy_path')}")
+                                                  "model": model.to_dict(), "layout": layout.describe()}, indent=2))
+    print(f"{PROG}: {len(seeds)} seed(s) of {ns.arch}, layout {layout.describe()}", file=sys.stderr)
+    try:
+        results = train_many(ns.dataset, configs, out_dirs, progress=not ns.no_progress, nice=ns.nice,
+                             max_seconds=None if ns.max_minutes is None else 60.0 * ns.max_minutes,
+                             layout=layout, snapshot_every=ns.snapshot_every)
+    except (TrainingError, DatasetError, ValueError) as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return 2
+    interrupted = False
+    for s, m in zip(seeds, results):
+        if m is None:
+            print(f"seed {s}: not started (interrupted)")
+            interrupted = True
+            continue
+        interrupted |= bool(m.get("interrupted"))
+        stop = " (interrupted)" if m.get("interrupted") else " (stopped by --max-minutes)" if m.get("stopped_by_time_limit") else ""
+        loss = "-" if m["final_loss"] is None else f"{m['final_loss']:.4g}"
+        q = "-" if m["final_mean_q"] is None else f"{m['final_mean_q']:.4g}"
+        print(f"seed {s}: {m['steps']}/{m['target_steps']} steps{stop}, {m['steps_per_s']:.0f} steps/s this call, "
+              f"{m['train_wall_s'] / 60:.1f} min training in total, loss {loss}, mean Q {q}, policy {m.get('policy_path')}")
+    if interrupted:
+        print(f"{PROG}: interrupted; checkpoints and policies are written, rerun the same command to resume",
+              file=sys.stderr)
+        return 130
     return 0
 
 

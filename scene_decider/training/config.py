@@ -1,10 +1,16 @@
-"""Typed configuration of one offline clipped double-Q training run."""
+"""Typed configuration of one offline clipped double-Q training run, and the CLI options derived from it."""
 from __future__ import annotations
 
+import argparse
 import dataclasses
 from dataclasses import dataclass, field
 
+from scene_decider.dataclass_dict import from_dict
 from scene_decider.models.config import ModelConfig
+
+
+def _f(default, help: str):
+    return field(default=default, metadata={"help": help})
 
 
 @dataclass(frozen=True)
@@ -12,37 +18,77 @@ class TrainConfig:
     """One run: network, optimization and data sampling (method.md, Learning)."""
 
     model: ModelConfig = field(default_factory=ModelConfig)
-    steps: int = 1_250_000  # optimization steps
-    batch_size: int = 64  # transitions per minibatch
-    lr: float = 1e-4  # Adam learning rate
-    tau: float = 1e-4  # soft target update theta' <- tau theta + (1 - tau) theta'
-    gamma: float = 0.99  # discount per decision (2 s)
-    lane_change_penalty: float = 0.05  # p_lc subtracted from the reward of a requested lane change
-    seed: int = 0  # network initialization and minibatch sampling
-    chunk_steps: int = 256  # minibatches prepared (gathered + graphs built) in one vectorized pass
-    checkpoint_every: int = 25_000  # steps between checkpoints (and at the end)
-    log_every: int = 1_000  # steps between TensorBoard scalars / log lines
-    threads: int = 1  # torch intra-op threads of this run
+    steps: int = _f(1_250_000, "optimization steps (the paper's 1.25M take ~1.5-2 h per seed on one core; "
+                               "the shipped policies used 0.5-0.6M)")
+    batch_size: int = _f(64, "transitions per minibatch")
+    lr: float = _f(1e-4, "Adam learning rate")
+    tau: float = _f(1e-4, "soft target update theta' <- tau theta + (1 - tau) theta' (the paper's 1e-4; "
+                          "the shipped policies used 1e-3 with their shorter budget)")
+    gamma: float = _f(0.99, "discount per decision (2 s)")
+    lane_change_penalty: float = _f(0.05, "p_lc subtracted from the reward of a requested lane change")
+    seed: int = _f(0, "network initialization and minibatch sampling")
+    chunk_steps: int = _f(256, "minibatches prepared (gathered + graphs built) in one vectorized pass")
+    checkpoint_every: int = _f(25_000, "steps between checkpoints (and at the end)")
+    log_every: int = _f(1_000, "steps between TensorBoard scalars / log lines")
+    threads: int = _f(1, "torch intra-op threads per process")
 
     def __post_init__(self) -> None:
-        for name in ("steps", "batch_size", "chunk_steps", "checkpoint_every", "log_every", "threads"):
-            if getattr(self, name) <= 0 if name != "steps" else getattr(self, name) < 0:
+        for name in ("batch_size", "chunk_steps", "checkpoint_every", "log_every", "threads"):
+            if getattr(self, name) <= 0:
                 raise ValueError(f"TrainConfig.{name} must be positive, got {getattr(self, name)}")
+        if self.steps < 0:
+            raise ValueError(f"TrainConfig.steps must be >= 0, got {self.steps}")
         if not 0.0 <= self.gamma < 1.0:
             raise ValueError("TrainConfig.gamma must be in [0, 1)")
         if not 0.0 < self.tau <= 1.0:
             raise ValueError("TrainConfig.tau must be in (0, 1]")
+        if not self.lr > 0.0:
+            raise ValueError("TrainConfig.lr must be > 0")
 
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["model"] = self.model.to_dict()
-        return d
+        return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
-        d = dict(d)
-        model = ModelConfig.from_dict(d.pop("model"))
-        names = {f.name for f in dataclasses.fields(cls)}
-        if set(d) - names:
-            raise ValueError(f"TrainConfig: unknown field(s) {sorted(set(d) - names)}")
-        return cls(model=model, **d)
+        """Inverse of to_dict; unknown keys raise ValueError (scene_decider.dataclass_dict)."""
+        return from_dict(cls, d)
+
+
+#: TrainConfig fields that are not command-line options of their own (--arch/--model-json, --seeds)
+NOT_OPTIONS = ("model", "seed")
+
+
+def add_train_config_arguments(parser: argparse.ArgumentParser, exclude: tuple[str, ...] = ()) -> None:
+    """One ``--field-name`` option per TrainConfig field (type, default and help from the dataclass)."""
+    for f in dataclasses.fields(TrainConfig):
+        if f.name in NOT_OPTIONS or f.name in exclude:
+            continue
+        kind = {"int": int, "float": float}[f.type if isinstance(f.type, str) else f.type.__name__]
+        parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=kind, default=f.default,
+                            help=f.metadata.get("help", ""))
+
+
+def train_config_kwargs(ns: argparse.Namespace, exclude: tuple[str, ...] = ()) -> dict:
+    """The TrainConfig fields set by :func:`add_train_config_arguments` options."""
+    return {f.name: getattr(ns, f.name) for f in dataclasses.fields(TrainConfig)
+            if f.name not in NOT_OPTIONS and f.name not in exclude and hasattr(ns, f.name)}
+
+
+def parse_int_list(text: str | list[str]) -> tuple[int, ...]:
+    """``"0..9"``, ``"0,1,5"``, ``"0..2,7"`` or a list of such tokens -> the integers, in order."""
+    tokens = text if isinstance(text, (list, tuple)) else [text]
+    out: list[int] = []
+    for token in tokens:
+        for part in str(token).split(","):
+            part = part.strip()
+            try:
+                if ".." in part:
+                    a, b = part.split("..")
+                    if int(b) < int(a):
+                        raise ValueError
+                    out.extend(range(int(a), int(b) + 1))
+                elif part:
+                    out.append(int(part))
+            except ValueError:
+                raise ValueError(f"not an integer list: {token!r} (use e.g. 0..9 or 0,1,2)") from None
+    return tuple(out)

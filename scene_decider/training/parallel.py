@@ -1,54 +1,159 @@
-"""Several independent runs at once: one process per run, one thread each.
+"""Several independent runs at once: groups of seeds stacked in one process, processes side by side.
 
-Measured on this 2-core machine (docs/learning.md, bench/train.py): N processes x 1 thread beat
-1 process x N threads and beat stacking runs into one model for every network but DeepSets. Each run
-lives in its own process with its own seed, data stream and single-threaded kernels, so its result
-does not depend on what trains beside it (test/test_training.py checks this bit for bit).
+``train_many`` groups the runs that differ only in their seed (and sit at the same checkpoint step),
+splits every group by the :class:`~scene_decider.training.layout.Layout` (seeds per process,
+processes at once; :func:`~scene_decider.training.layout.plan_layout` by default) and trains each
+part with one :class:`~scene_decider.training.trainer.Trainer` in its own process (one thread). A
+seed's result does not depend on what trains beside it: stacked seeds share no parameter and no
+data stream (test/test_training.py checks seed k of a K-seed process against the seed alone).
+
+Ctrl-C: every worker checkpoints at its next step and writes its policies (metrics ``"interrupted":
+True``); the parent waits for them and starts no further job (those runs' metrics are None). An error in a worker (a bad shard, a bad checkpoint) comes back as a
+:class:`TrainingError` with the worker's one-line message.
 """
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import os
+import signal
+import traceback
+from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
 from scene_decider.training.config import TrainConfig
+from scene_decider.training.layout import Layout, plan_layout
 
 # stop glibc from returning memory to the OS after every step (worth ~20 %; training-performance.md)
 MALLOC_TUNABLES = "glibc.malloc.mmap_threshold=33554432:glibc.malloc.trim_threshold=4294967296"
 
 
-def _run(args) -> dict:
-    dataset, config, out_dir, progress, position, max_seconds = args
+class TrainingError(RuntimeError):
+    """A training worker failed; the message is the worker's error (naming the file where there is one)."""
+
+
+def _job(job: dict) -> list[dict]:
     import torch
 
-    from scene_decider.training.trainer import train
+    from scene_decider.training.trainer import train_seeds
 
-    torch.set_num_threads(config.threads)
-    m = train(dataset, config, out_dir, progress=progress, position=position, max_seconds=max_seconds)
-    m.pop("trainer", None)
-    return m
+    torch.set_num_threads(job["config"].threads)
+    ms = train_seeds(job["dataset"], job["config"], job["seeds"], job["out_dirs"], progress=job["progress"],
+                     position=job["position"], max_seconds=job["max_seconds"],
+                     snapshot_every=job["snapshot_every"], device=job["device"])
+    for m in ms:
+        m.pop("trainer", None)
+    return ms
+
+
+def _worker(job: dict, queue, nice: int) -> None:
+    if nice:
+        os.nice(nice)
+    try:
+        queue.put((job["index"], "ok", _job(job)))
+    except KeyboardInterrupt:  # before training started (loading the data): nothing to save
+        queue.put((job["index"], "interrupted", None))
+    except BaseException as exc:  # reported to the parent, which raises it there
+        from scene_decider.dataset import DatasetError
+
+        one_line = isinstance(exc, (DatasetError, ValueError, OSError))
+        queue.put((job["index"], "error", str(exc) if one_line else traceback.format_exc()))
+
+
+def _groups(configs: Sequence[TrainConfig], out_dirs: Sequence[Path]) -> list[list[int]]:
+    """Indices of the runs that can share a process: same config but the seed, same checkpoint step."""
+    from scene_decider.training.trainer import read_checkpoint_step
+
+    keyed: dict[str, list[int]] = {}
+    for i, (c, o) in enumerate(zip(configs, out_dirs)):
+        key = json.dumps(replace(c, seed=0).to_dict(), sort_keys=True) + f"@{read_checkpoint_step(o)}"
+        keyed.setdefault(key, []).append(i)
+    return list(keyed.values())
+
+
+def plan_jobs(dataset: str | Path, configs: Sequence[TrainConfig], out_dirs: Sequence[str | Path],
+              layout: Layout | None = None, progress: bool = True, max_seconds: float | None = None,
+              snapshot_every: int | None = None) -> tuple[list[dict], Layout]:
+    """The jobs (one Trainer each) ``train_many`` runs, and the layout used."""
+    out_dirs = [Path(o) for o in out_dirs]
+    layout = layout or plan_layout(len(configs), configs[0].model.arch)
+    jobs = []
+    for members in _groups(configs, out_dirs):
+        seeds = [configs[i].seed for i in members]
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"train_many: seed {seeds} listed twice for one configuration")
+        for part in layout.groups(members):
+            jobs.append({"index": len(jobs), "members": list(part), "dataset": str(dataset),
+                         "config": replace(configs[part[0]], threads=layout.threads),
+                         "seeds": [configs[i].seed for i in part], "out_dirs": [str(out_dirs[i]) for i in part],
+                         "progress": progress, "position": len(jobs) % max(layout.processes, 1),
+                         "max_seconds": max_seconds, "snapshot_every": snapshot_every, "device": layout.device})
+    return jobs, layout
 
 
 def train_many(dataset: str | Path, configs: Sequence[TrainConfig], out_dirs: Sequence[str | Path],
-               workers: int = 2, progress: bool = True, nice: int = 0,
-               max_seconds: float | None = None) -> list[dict]:
-    """Train ``configs`` (one output directory each), ``workers`` processes at a time.
+               workers: int | None = None, progress: bool = True, nice: int = 0,
+               max_seconds: float | None = None, layout: Layout | None = None,
+               snapshot_every: int | None = None) -> list[dict]:
+    """Train ``configs`` (one output directory each) by ``layout``; returns each run's metrics in order.
 
-    Runs resume from their ``out_dir/checkpoint.pt`` when present; ``max_seconds`` bounds each run's
-    wall time (it stops with a checkpoint). Returns each run's metrics in order.
+    ``workers`` (processes at once) overrides the layout's. Runs resume from their
+    ``out_dir/checkpoint.pt``; ``max_seconds`` bounds each process's wall time (it stops with a
+    checkpoint). One process in total runs in this process.
     """
     if len(configs) != len(out_dirs):
         raise ValueError("train_many: one output directory per config")
-    jobs = [(str(dataset), c, str(o), progress, i % max(workers, 1), max_seconds) for i, (c, o) in enumerate(zip(configs, out_dirs))]
-    if workers <= 1:
-        return [_run(j) for j in jobs]
+    if not configs:
+        return []
+    layout = layout or plan_layout(len(configs), configs[0].model.arch)
+    if workers is not None:
+        layout = replace(layout, processes=max(1, workers))
+    jobs, layout = plan_jobs(dataset, configs, out_dirs, layout, progress, max_seconds, snapshot_every)
+    results: list[dict | None] = [None] * len(configs)
+    if layout.processes <= 1:
+        for job in jobs:
+            for i, m in zip(job["members"], _job(job)):
+                results[i] = m
+        return results
+    for job, ms in _run_processes(jobs, layout.processes, nice):
+        for i, m in zip(job["members"], ms):
+            results[i] = m
+    return results
+
+
+def _run_processes(jobs: list[dict], processes: int, nice: int):
+    """Run ``jobs`` in ``processes`` spawned workers at a time; yields (job, metrics) as they finish."""
     os.environ.setdefault("GLIBC_TUNABLES", MALLOC_TUNABLES)  # inherited by the spawned workers
     ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=_init_worker, initargs=(nice,), maxtasksperchild=1) as pool:
-        return pool.map(_run, jobs, chunksize=1)
-
-
-def _init_worker(nice: int) -> None:
-    if nice:
-        os.nice(nice)
+    queue = ctx.Queue()
+    pending = list(jobs)
+    running: dict[int, mp.Process] = {}
+    interrupted = False
+    errors = []
+    while pending or running:
+        while pending and len(running) < processes and not interrupted:
+            job = pending.pop(0)
+            p = ctx.Process(target=_worker, args=(job, queue, nice))
+            p.start()
+            running[job["index"]] = p
+        if not running:
+            break
+        try:
+            index, status, payload = queue.get()
+        except KeyboardInterrupt:  # the workers got it too (same process group); make sure, then wait
+            interrupted = True
+            for p in running.values():
+                if p.is_alive():
+                    os.kill(p.pid, signal.SIGINT)
+            continue
+        running.pop(index).join()
+        if status == "error":
+            errors.append(payload)
+        elif status == "ok":
+            interrupted |= any(m.get("interrupted") for m in payload)  # a worker got SIGINT alone
+            yield jobs[index], payload
+        else:
+            interrupted = True
+    if errors:
+        raise TrainingError(errors[0].strip())
