@@ -117,6 +117,11 @@ def main(argv: list[str] | None = None) -> int:
     label = "full protocol" if protocol.is_full else "REDUCED protocol"
     summary = df.groupby(["agent", "n_vehicles"])["mean_speed"].mean().unstack()
     print(f"{label}: {len(df)} episodes -> {args.out}\nmean speed [m/s]:\n{summary.round(2).to_string()}")
+    quality = df.groupby("agent").agg(requests=("lane_change_requests", "sum"), refused=("refused_lane_changes", "sum"),
+                                      stopped_at_lane_end_s=("stopped_at_lane_end_s", "mean"))
+    quality["refused_share"] = quality["refused"] / quality["requests"].where(quality["requests"] > 0)
+    print("decision quality (refused share of the requests; stopped at lane ends, s per episode):\n"
+          + quality[["refused_share", "stopped_at_lane_end_s"]].round(3).to_string())
     return 0
 
 
