@@ -25,7 +25,7 @@
     max_proposal_age: 0.5            # [s] proposals older than this -> REASON_STALE_PROPOSAL; 0 disables
     min_time_between_changes: 2.0    # [s] no new lane change this soon after an approved one (a change lasts 2 s)
     min_distance_to_lane_end: 0.0    # [m] a dead-end target lane must continue the ego's RSS stopping distance + this
-    perception_horizon: 80.0         # [m] range the object lists cover, ahead and behind (sumo_bridge states 71.75 m
+    perception_horizon: 80.0         # [m] range the object lists cover, ahead and behind (sumo_bridge states 72.75 m
                                      #     in VehicleArray.perception_range, which lowers this); beyond -> BEYOND_HORIZON
     unseen_speed_factor: 1.2         # [-] an unseen follower beyond the horizon drives this x the target lane's limit
     lateral_speed_threshold: 0.2     # [m/s] lateral speed towards the target lane that counts as changing into it

@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from scene_decider.scene import Action, EgoState, Lane, Scene, SignKind, TrafficSign, Vehicle
+from sumo_bridge.driver_types import MAX_VEHICLE_LENGTH
 from sumo_bridge.scenarios import (EDGES, EGO_ID, Placement, ScenarioSpec, build_scenario, get_scenario,
                                    sample_placement, sumo_binary, vehicles_xml)
 
@@ -218,9 +219,8 @@ class SumoSimulation:
                 self._api.load(args)
         self._info = {v.id: _VehicleInfo(v.params.vehicle_class, v.params.length, v.params.width)
                       for v in self.placement.vehicles}
-        # vehicles are listed by their centre: any part of a vehicle lies within this range only if listed
-        self._perception_range = max(0.0, self.config.sensor_range
-                                     - max(vi.length for vi in self._info.values()) / 2.0)
+        # vehicles are listed by their centre: any part of a vehicle within this range means it is listed
+        self._perception_range = max(0.0, self.config.sensor_range - MAX_VEHICLE_LENGTH / 2.0)
         self._ego = _EgoTrack(ring=self.placement.ego.position)
         self._scene_cache = None
         self.collisions = 0
@@ -407,7 +407,7 @@ class SumoSimulation:
           sign on (200 m before the end). Lane distances are measured from the ego's front bumper.
         * signs: the scenario's signs up to ``sensor_range`` ahead of the ego's centre.
         * ego: odometer ``s``, lane, speed, desired speed, a lane change in progress.
-        * perception_range: ``sensor_range`` minus half the longest vehicle of the scenario (vehicles
+        * perception_range: ``sensor_range`` minus half the longest vehicle type (vehicles
           are listed by their centre, so any part of a vehicle within that range means it is listed);
           each vehicle's lateral speed (SUMO's, positive to the left) and, while it is off its lane's
           centre and moving sideways, its lane-change direction.

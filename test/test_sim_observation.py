@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import pytest
 
+from sumo_bridge.driver_types import MAX_VEHICLE_LENGTH
 from sumo_bridge.sim import SumoSimulation
 
 
@@ -16,10 +17,11 @@ def sim(sumo_cache):
 def test_perception_range_and_lateral_state_of_other_vehicles(sim):
     sim.reset(seed=3, n_vehicles=60)
     longest = max(v.params.length for v in sim.placement.vehicles)
+    assert longest <= MAX_VEHICLE_LENGTH
     changing = 0
     for _ in range(120):
         scene = sim.scene()
-        assert scene.perception_range == pytest.approx(sim.config.sensor_range - longest / 2)
+        assert scene.perception_range == pytest.approx(sim.config.sensor_range - MAX_VEHICLE_LENGTH / 2)
         for v in scene.vehicles:
             assert v.lane_change_direction in (-1, 0, 1)
             if v.lane_change_direction:
