@@ -8,7 +8,7 @@ import pytest
 from scene_decider.safety.decider_supervisor import DeciderConfig, DeciderSupervisor
 from scene_decider.safety.rss import LongitudinalDynamics, Reason, RssParams
 from scene_decider.safety.supervisor import NS, GateConfig, GateSupervisor, ProposalIn, stamp_problem
-from scene_decider.scene import Action, EgoState, Lane, Scene, Vehicle, VehicleClass
+from scene_decider.scene import Action, EgoState, Lane, Scene, Vehicle
 
 SUMO = LongitudinalDynamics(accel_max=2.6, brake_min=4.5, brake_max=4.5, response_time=0.5)
 PARAMS = RssParams(ego=SUMO, other=SUMO, min_time_between_changes=2.0)
