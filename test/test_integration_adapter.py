@@ -39,13 +39,14 @@ def test_objects_become_vehicles_in_the_road_frame():
                TrackedObject("left", 240.0, 3.4, 25.0, 0.0, 4.4, vehicle_class=VehicleClass.MOTORCYCLE),
                TrackedObject("reverse", 230.0, -3.5, -0.3, 0.0, 4.5),  # sensor noise: along-lane speed < 0
                TrackedObject("offroad", 260.0, 12.0, 20.0, 0.0, 4.5),  # on no lane
-               TrackedObject("far", 400.0, 0.0, 20.0, 0.0, 4.5)]  # beyond the 100 m range
+               TrackedObject("far", 400.0, 0.0, 20.0, 0.0, 4.5),  # beyond the 100 m range
+               TrackedObject("edge", 148.0, 0.0, 20.0, 0.0, 4.5)]  # centre 102 m behind, its front 99.75 m
     r = a.scene(12.5, ego, objects)
     s = r.scene
     assert s.frame_id == "road" and s.stamp == 12.5
     assert (s.ego.s, s.ego.lane_index, s.ego.speed) == (pytest.approx(250.0), 2, 20.0)
     v = {x.id: x for x in s.vehicles}
-    assert set(v) == {"lead", "left", "reverse"} and sorted(r.dropped) == ["far", "offroad"]
+    assert set(v) == {"lead", "left", "reverse", "edge"} and sorted(r.dropped) == ["far", "offroad"]
     assert r.clamped_speeds == ["reverse"] and v["reverse"].speed == 0.0 and v["reverse"].lane_index == 1
     assert v["lead"].s == pytest.approx(290.0) and v["lead"].lane_index == 2 and v["lead"].speed == pytest.approx(18.0)
     assert v["left"].lane_index == 3 and v["left"].vehicle_class == VehicleClass.MOTORCYCLE

@@ -129,8 +129,10 @@ class CartesianAdapter:
     """Map-matches Cartesian objects onto lane centrelines and builds the Scene of one instant.
 
     ``lanes``: the map's lanes (any order, any ids). ``reference``: the s axis (default: the
-    longest centreline). ``perception_range`` [m]: vehicles within this distance along s of the
-    ego are listed (and the Scene states it when the Scene type has the field);
+    longest centreline). ``perception_range`` [m]: how far along s, ahead and behind the ego's
+    centre, the tracker sees every vehicle (set it to what the sensors really cover: the gate
+    treats the space beyond it as unknown); vehicles any part of which lies within it are listed
+    and the Scene states it;
     ``lane_horizon`` [m]: lanes beginning further ahead are left out.
     """
 
@@ -216,7 +218,7 @@ class CartesianAdapter:
     def _vehicle(self, o: TrackedObject, ego_s: float, result: MatchResult) -> Vehicle | None:
         g = self.match(o.x, o.y)
         s = self.s_of(Point(o.x, o.y))
-        if g is None or abs(s - ego_s) > self.perception_range:
+        if g is None or abs(s - ego_s) - o.length / 2 > self.perception_range:  # listed if any part is in range
             result.dropped.append(o.id)
             return None
         tx, ty = self._tangent(g.line, g.line.project(Point(o.x, o.y)))
