@@ -1,18 +1,23 @@
-"""Training throughput per architecture: ours vs. a naive baseline, measured in one invocation.
+"""Training throughput per architecture: layouts of many seeds vs. a naive baseline, in one invocation.
 
-For every architecture: steps/s of one run (1 process x 1 thread), of one run on 2 threads, and
-the aggregate run-steps/s of 2 processes x 1 thread (independent runs side by side); FLOPs per
-step (matmul/bmm/conv, forward + backward, both Q-nets and both targets, counted with
-torch.utils.flop_counter) and the share of a fp32 matmul peak this script measures itself
-(512 x 512 mm, 1 thread). The naive baseline (PyG ``Batch.from_data_list`` per step, ``GCNConv
-(normalize=True)``, unstacked nn.Linear nets, plain Adam, a Python loop soft update) runs for GCN,
-Deep Scene-Sets and DeepSets with the same parallel settings, and the ratio is printed.
+For every architecture it measures the aggregate run-steps/s (seeds x steps per second, all
+processes together) of several layouts of independent runs on this machine: one run alone (solo,
+1 process x 1 seed x 1 thread), 1 process with K seeds stacked (the K-seed trainer), 2 processes side
+by side with K seeds each; the best of them; the layout ``scene-decider train --seeds 0..9`` would choose
+(training/layout.py); FLOPs per step (matmul/bmm/conv, forward + backward, both Q-nets and both
+targets, counted with torch.utils.flop_counter, sparse matmuls by their nonzeros) and the share of
+the FLOP bound (cores x the fp32 matmul peak this script measures, 512 x 512 mm, 1 thread); peak RSS
+per process; transitions/s (run-steps/s x batch) at batch 64, 256 and 512 (2 processes x 1 seed).
+The naive baseline (PyG ``Batch.from_data_list`` per step, ``GCNConv(normalize=True)``, unstacked
+nn.Linear nets, plain Adam, a Python loop soft update) runs for DeepSets, GCN and Deep Scene-Sets as
+2 processes x 1 thread, and best / naive is printed.
 
-    .venv/bin/python bench/train.py                      # all archs, synthetic data
+    .venv/bin/python bench/train.py                      # the four set/graph networks, ~5-6 min
+    .venv/bin/python bench/train.py --quick              # a 1-2 minute smoke run for development
     .venv/bin/python bench/train.py --archs gcn scene_sets --seconds 20 --dataset data/highway
 
 Synthetic data: scenes with 0-25 vehicles (uniform) and 3-5 lanes, like training-performance.md's
-probe. Timings on a shared machine vary by 10-20 %; the script prints the machine and load.
+probe. Timings on a shared machine vary by 10-20 %; the script prints the machine and the load.
 """
 from __future__ import annotations
 
@@ -31,7 +36,11 @@ import numpy as np
 os.environ.setdefault("GLIBC_TUNABLES", "glibc.malloc.mmap_threshold=33554432:glibc.malloc.trim_threshold=4294967296")
 
 ARCH_LIST = ("deepsets", "gcn", "scene_sets", "scene_graphs", "vbin", "social_cnn")
+DEFAULT_ARCHS = ("deepsets", "gcn", "scene_sets", "scene_graphs")
 NAIVE = ("deepsets", "gcn", "scene_sets")
+#: (processes, seeds per process, batch) measured per architecture; the full and the --quick set
+LAYOUTS = [(1, 1, 64), (1, 2, 64), (1, 4, 64), (2, 1, 64), (2, 2, 64), (2, 4, 64), (2, 1, 256), (2, 1, 512)]
+LAYOUTS_QUICK = [(1, 1, 64), (1, 2, 64), (2, 1, 64), (2, 2, 64), (2, 1, 256), (2, 1, 512)]
 
 
 def synthetic_dataset(path: Path, states: int = 20_000, seed: int = 0) -> Path:
@@ -176,6 +185,56 @@ def ours_worker(dataset: str, arch: str, seconds: float, threads: int, seed: int
     _timed(step, seconds, q)
 
 
+def layouts_worker(dataset: str, arch: str, seconds: float, specs, rank: int, barrier, q) -> None:
+    """Measure every (seeds, batch) of ``specs`` in turn; the sibling processes time the same spec at
+    the same time (``barrier``). Puts (spec index, run-steps/s, peak RSS [bytes]) per spec."""
+    import resource
+
+    import torch
+
+    from scene_decider.dataset import load_dataset
+    from scene_decider.models import ModelConfig
+    from scene_decider.training import TrainConfig, Trainer
+
+    torch.set_num_threads(1)
+    ds = load_dataset(dataset)
+    for i, (seeds, batch) in enumerate(specs):
+        cfg = TrainConfig(model=ModelConfig.paper(arch), batch_size=batch)
+        tr = Trainer(ds, cfg, seeds=[100 * rank + k for k in range(seeds)])
+        for step in range(20):  # warm-up (allocator, first chunk)
+            tr.update(*tr.batch(step))
+        barrier.wait()
+        t0 = time.perf_counter()
+        n = 0
+        while time.perf_counter() - t0 < seconds:
+            tr.update(*tr.batch(20 + n))
+            n += 1
+        dt = time.perf_counter() - t0
+        q.put((i, seeds * n / dt, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024))
+        del tr
+        barrier.wait()
+
+
+def measure_layouts(dataset: str, arch: str, seconds: float, procs: int, specs) -> list[tuple[float, int]]:
+    """Aggregate run-steps/s and the largest peak RSS of ``procs`` processes for each (seeds, batch)."""
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    barrier = ctx.Barrier(procs)
+    ps = [ctx.Process(target=layouts_worker, args=(dataset, arch, seconds, list(specs), r, barrier, q))
+          for r in range(procs)]
+    for p in ps:
+        p.start()
+    rate = [0.0] * len(specs)
+    rss = [0] * len(specs)
+    for _ in range(procs * len(specs)):
+        i, r, m = q.get()
+        rate[i] += r
+        rss[i] = max(rss[i], m)
+    for p in ps:
+        p.join()
+    return list(zip(rate, rss))
+
+
 def _timed(step, seconds: float, q) -> None:
     for _ in range(30):  # warm-up (allocator, first chunk)
         step()
@@ -267,40 +326,87 @@ def matmul_peak() -> float:
     return best
 
 
+def machine_text() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores"
+
+
+def bench_arch(dataset: str, arch: str, seconds: float, layouts, peak: float, cores: int, naive_on: bool) -> dict:
+    from scene_decider.training.layout import plan_layout
+
+    rates = {}
+    for procs in sorted({p for p, _, _ in layouts}):
+        specs = [(k, b) for p, k, b in layouts if p == procs]
+        for (k, b), (rate, rss) in zip(specs, measure_layouts(dataset, arch, seconds, procs, specs)):
+            rates[(procs, k, b)] = (rate, rss)
+    at64 = {key: v for key, v in rates.items() if key[2] == 64}
+    best_key = max(at64, key=lambda key: at64[key][0])
+    solo = rates[(1, 1, 64)][0]
+    best = at64[best_key][0]
+    fl = flops_per_step(dataset, arch)
+    naive = measure(naive_worker, dataset, arch, seconds, 2, 1) if naive_on and arch in NAIVE else None
+    plan = plan_layout(10, arch, cores=cores)
+    return {"arch": arch, "solo": solo, "best": best, "best_layout": f"{best_key[0]} proc x {best_key[1]} seeds",
+            "planned_layout": plan.describe(), "mflop": fl / 1e6,
+            "solo_peak_share": fl * solo / peak, "best_bound_share": fl * best / (cores * peak),
+            "naive": naive, "ratio": best / naive if naive else None,
+            "peak_rss_mb": max(v[1] for v in rates.values()) / 2**20,
+            "layouts": {f"{p}x{k}@{b}": {"run_steps_per_s": r, "peak_rss_mb": m / 2**20} for (p, k, b), (r, m) in rates.items()},
+            "transitions_per_s": {b: rates[(2, 1, b)][0] * b for b in (64, 256, 512) if (2, 1, b) in rates}}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--archs", nargs="+", default=list(ARCH_LIST), choices=ARCH_LIST)
-    p.add_argument("--seconds", type=float, default=12.0, help="timed seconds per measurement")
+    p.add_argument("--archs", nargs="+", default=list(DEFAULT_ARCHS), choices=ARCH_LIST)
+    p.add_argument("--seconds", type=float, default=None, help="timed seconds per measurement (default 4, --quick 1.5)")
+    p.add_argument("--quick", action="store_true", help="fewer layouts, shorter cells (development)")
     p.add_argument("--dataset", default=None, help="dataset directory (default: synthetic)")
     p.add_argument("--no-naive", action="store_true")
     p.add_argument("--json", default=None, help="also write the results here")
     ns = p.parse_args(argv)
+    seconds = ns.seconds or (1.5 if ns.quick else 4.0)
+    layouts = LAYOUTS_QUICK if ns.quick else LAYOUTS
     t_start = time.time()
+    load0 = os.getloadavg()
     tmp = tempfile.TemporaryDirectory()
     dataset = ns.dataset or str(synthetic_dataset(Path(tmp.name) / "synthetic"))
     peak = matmul_peak()
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"load average {os.getloadavg()[0]:.2f}; fp32 matmul peak (512^3, 1 thread) {peak / 1e9:.0f} GFLOP/s")
-    print(f"data: {dataset}; {ns.seconds:.0f} s per measurement")
-    hdr = ("arch", "1x1 steps/s", "1x2thr", "2x1 agg", "best agg", "MFLOP/step", "% peak", "naive agg", "ratio")
+    from scene_decider.training.layout import available_cores
+
+    cores = available_cores()
+    print(f"machine: {machine_text()} ({cores} usable); load average {load0[0]:.2f} / {load0[1]:.2f} / {load0[2]:.2f} "
+          f"(1/5/15 min) at the start; fp32 matmul peak (512^3, 1 thread) {peak / 1e9:.0f} GFLOP/s, "
+          f"FLOP bound = {cores} x that")
+    print(f"data: {dataset}; {seconds:g} s per measurement; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
+    hdr = ("arch", "solo steps/s", "best agg run-steps/s", "best layout", "chosen for 10 seeds", "MFLOP/step",
+           "% FLOP bound (best)", "naive agg", "best / naive", "peak RSS/proc", "transitions/s b64 / b256 / b512")
     print("| " + " | ".join(hdr) + " |\n|" + "---|" * len(hdr))
     rows = []
     for arch in ns.archs:
-        one = measure(ours_worker, dataset, arch, ns.seconds, 1, 1)
-        two_thr = measure(ours_worker, dataset, arch, ns.seconds, 1, 2)
-        two_proc = measure(ours_worker, dataset, arch, ns.seconds, 2, 1)
-        best = max(one, two_thr, two_proc)
-        fl = flops_per_step(dataset, arch)
-        share = fl * one / peak
-        naive = measure(naive_worker, dataset, arch, ns.seconds, 2, 1) if arch in NAIVE and not ns.no_naive else None
-        row = dict(arch=arch, one=one, two_threads=two_thr, two_procs=two_proc, best=best, mflop=fl / 1e6,
-                   peak_share=share, naive_agg=naive, ratio=(best / naive) if naive else None)
-        rows.append(row)
-        print(f"| {arch} | {one:.0f} | {two_thr:.0f} | {two_proc:.0f} | {best:.0f} | {fl / 1e6:.0f} | {100 * share:.0f} % | "
-              f"{'-' if naive is None else f'{naive:.0f}'} | {'-' if naive is None else f'{best / naive:.1f}x'} |", flush=True)
-    print(f"duration {time.time() - t_start:.0f} s, load average at the end {os.getloadavg()[0]:.2f}")
+        r = bench_arch(dataset, arch, seconds, layouts, peak, cores, not ns.no_naive)
+        rows.append(r)
+        tps = " / ".join(f"{r['transitions_per_s'][b] / 1000:.0f}k" for b in (64, 256, 512) if b in r["transitions_per_s"])
+        naive = "-" if r["naive"] is None else f"{r['naive']:.0f}"
+        ratio = "-" if r["ratio"] is None else f"{r['ratio']:.1f}x"
+        print(f"| {arch} | {r['solo']:.0f} | {r['best']:.0f} | {r['best_layout']} | {r['planned_layout']} | "
+              f"{r['mflop']:.0f} | {100 * r['best_bound_share']:.0f} % | {naive} | {ratio} | {r['peak_rss_mb']:.0f} MB | {tps} |",
+              flush=True)
+    print("\nall layouts (aggregate run-steps/s; processes x seeds per process @ batch):")
+    for r in rows:
+        print(f"  {r['arch']}: " + ", ".join(f"{k} {v['run_steps_per_s']:.0f}" for k, v in r["layouts"].items()))
+    load1 = os.getloadavg()
+    print(f"duration {time.time() - t_start:.0f} s, load average at the end {load1[0]:.2f} / {load1[1]:.2f} / {load1[2]:.2f}")
     if ns.json:
-        Path(ns.json).write_text(json.dumps({"peak_flops": peak, "rows": rows}, indent=2))
+        Path(ns.json).write_text(json.dumps({"peak_flops": peak, "cores": cores, "machine": machine_text(),
+                                             "load_start": load0, "load_end": load1, "rows": rows}, indent=2,
+                                            default=str))
     return 0
 
 

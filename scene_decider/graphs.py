@@ -46,6 +46,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from scene_decider.ragged import gather_rows, local_index, ptr_from_counts, segment_ids, starts_from_counts
+
 EDGE_MODES = ("close_agent", "all_close", "none")
 LANE_EDGE_RULES = ("on_lane", "agent", "adjacent")
 _DL_OFFSET = 32  # lane offsets are clipped to [-31, 31] inside the sort keys
@@ -83,17 +85,6 @@ class GraphArrays(NamedTuple):
     dst: np.ndarray  # int64 [E]   local target node
     weight: np.ndarray  # float32 [E] entry A_hat[dst, src] of D^-1/2 (A + I) D^-1/2
     raw_weight: np.ndarray  # float32 [E] entry of A + I before normalization
-
-
-def _segment_ids(counts: np.ndarray) -> np.ndarray:
-    return np.repeat(np.arange(len(counts), dtype=np.int64), counts)
-
-
-def _local_index(counts: np.ndarray) -> np.ndarray:
-    """0..n_i-1 for every segment, concatenated."""
-    total = int(counts.sum())
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
-    return np.arange(total, dtype=np.int64) - np.repeat(starts, counts)
 
 
 def neighbour_nodes(dr: np.ndarray, dl: np.ndarray, seg: np.ndarray, local: np.ndarray,
@@ -154,8 +145,8 @@ def build_graphs(veh: np.ndarray, veh_n: np.ndarray, lane: np.ndarray | None, la
     num_nodes = nveh_nodes + lane_n
 
     # vehicle-type nodes of all states: agent first, then vehicles
-    seg = _segment_ids(nveh_nodes)
-    local = _local_index(nveh_nodes)
+    seg = segment_ids(nveh_nodes)
+    local = local_index(nveh_nodes)
     is_agent = local == 0
     dr = np.zeros(len(seg), np.float64)
     dl = np.zeros(len(seg), np.float64)
@@ -176,8 +167,8 @@ def build_graphs(veh: np.ndarray, veh_n: np.ndarray, lane: np.ndarray | None, la
 
     if config.lane_nodes:
         rules = set(config.lane_edges.split("+")) if config.lane_edges else set()
-        lseg = _segment_ids(lane_n)
-        llocal = _local_index(lane_n) + nveh_nodes[lseg]  # lane nodes follow the vehicle nodes
+        lseg = segment_ids(lane_n)
+        llocal = local_index(lane_n) + nveh_nodes[lseg]  # lane nodes follow the vehicle nodes
         ldl = np.rint(lane[:, 3]).astype(np.int64) if len(lane) else np.zeros(0, np.int64)
         pairs = []  # (vehicle-type local, lane local, state)
         if "on_lane" in rules and len(lseg):
@@ -208,8 +199,8 @@ def normalize(num_nodes: np.ndarray, src_l, dst_l, seg_e, w_e) -> GraphArrays:
     """Remove duplicate edges, add self-loops (weight 1) and compute D^-1/2 (A + I) D^-1/2."""
     s = len(num_nodes)
     nmax = int(num_nodes.max()) if s else 1
-    self_seg = _segment_ids(num_nodes)
-    self_loc = _local_index(num_nodes)
+    self_seg = segment_ids(num_nodes)
+    self_loc = local_index(num_nodes)
     src = np.concatenate(src_l + [self_loc]).astype(np.int64)
     dst = np.concatenate(dst_l + [self_loc]).astype(np.int64)
     seg = np.concatenate(seg_e + [self_seg]).astype(np.int64)
@@ -219,14 +210,13 @@ def normalize(num_nodes: np.ndarray, src_l, dst_l, seg_e, w_e) -> GraphArrays:
     key_u, first = np.unique(key, return_index=True)
     src, dst, seg, w = src[first], dst[first], seg[first], w[first]
     w = np.where(w < 0, 1.0, w)
-    node_base = np.concatenate([[0], np.cumsum(num_nodes)[:-1]]).astype(np.int64)
+    node_base = starts_from_counts(num_nodes)
     gdst = node_base[seg] + dst
     deg = np.bincount(gdst, weights=w, minlength=int(num_nodes.sum()))
     dinv = 1.0 / np.sqrt(deg)
     gsrc = node_base[seg] + src
     norm = dinv[gdst] * w * dinv[gsrc]
-    counts = np.bincount(seg, minlength=s)
-    edge_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    edge_ptr = ptr_from_counts(np.bincount(seg, minlength=s))
     return GraphArrays(num_nodes.astype(np.int64), edge_ptr, src, dst, norm.astype(np.float32),
                        w.astype(np.float32))
 
@@ -253,12 +243,9 @@ def dense_adjacency(g: GraphArrays, state: int) -> np.ndarray:
 def gather_graphs(g: GraphArrays, idx: np.ndarray) -> GraphArrays:
     """The graphs of states ``idx`` (any order, repeats allowed) from precomputed graphs."""
     idx = np.asarray(idx, np.int64)
-    start, counts = g.edge_ptr[idx], g.edge_ptr[idx + 1] - g.edge_ptr[idx]
-    total = int(counts.sum())
-    offsets = np.repeat(start - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
-    rows = np.arange(total, dtype=np.int64) + offsets
-    return GraphArrays(g.num_nodes[idx], np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
-                       g.src[rows], g.dst[rows], g.weight[rows], g.raw_weight[rows])
+    rows, counts = gather_rows(g.edge_ptr, idx)
+    return GraphArrays(g.num_nodes[idx], ptr_from_counts(counts), g.src[rows], g.dst[rows], g.weight[rows],
+                       g.raw_weight[rows])
 
 
 def build_graphs_chunked(veh: np.ndarray, veh_ptr: np.ndarray, lane: np.ndarray, lane_ptr: np.ndarray,
@@ -273,6 +260,5 @@ def build_graphs_chunked(veh: np.ndarray, veh_ptr: np.ndarray, lane: np.ndarray,
     if not parts:
         return build_graphs(veh[:0], np.zeros(0, np.int64), lane[:0], np.zeros(0, np.int64), config, d_max)
     counts = np.concatenate([np.diff(p.edge_ptr) for p in parts])
-    return GraphArrays(np.concatenate([p.num_nodes for p in parts]),
-                       np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+    return GraphArrays(np.concatenate([p.num_nodes for p in parts]), ptr_from_counts(counts),
                        *(np.concatenate([getattr(p, f) for p in parts]) for f in ("src", "dst", "weight", "raw_weight")))

@@ -18,8 +18,9 @@ import numpy as np
 import torch
 
 from scene_decider.features import FeatureConfig
-from scene_decider.graphs import GraphArrays, build_graphs, neighbour_nodes, _segment_ids, _local_index
+from scene_decider.graphs import GraphArrays, build_graphs, neighbour_nodes
 from scene_decider.models.config import ModelConfig
+from scene_decider.ragged import group_ptr, local_index, ptr_from_counts, segment_ids, starts_from_counts
 
 warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
 VBIN_SLOTS = 6  # leader/follower on right (-1), own (0), left (+1) lane (graphs.neighbour_nodes order)
@@ -72,10 +73,6 @@ class Prepared(NamedTuple):
     crow_ptr: np.ndarray
     group_size: int
 
-    @property
-    def num_groups(self) -> int:
-        return len(self.veh_ptr) - 1
-
     def batch(self, k: int) -> ModelInput:
         """Group ``k`` as a ModelInput (views, no copies)."""
         g = self.group_size
@@ -89,9 +86,21 @@ class Prepared(NamedTuple):
                           self.adj_crow[cr])
 
 
-def _group_ptr(counts: np.ndarray, group_size: int) -> np.ndarray:
-    per_group = np.add.reduceat(counts, np.arange(0, len(counts), group_size)) if len(counts) else counts
-    return np.concatenate([[0], np.cumsum(per_group)]).astype(np.int64)
+class _Rows(NamedTuple):
+    """Object rows of S states for one input kind: rows, state within its group, rows per state."""
+
+    rows: np.ndarray
+    seg: np.ndarray  # state of every row, local to its group (0..group_size-1)
+    counts: np.ndarray  # [S]
+
+
+class _Graph(NamedTuple):
+    src: np.ndarray  # batch node numbers inside each group
+    dst: np.ndarray
+    w: np.ndarray
+    counts: np.ndarray  # edges per state [S]
+    crow: np.ndarray  # CSR row pointers of every group, concatenated
+    crow_counts: np.ndarray  # [G] length of each group's crow (nodes + 1)
 
 
 def prepare(veh: np.ndarray, veh_n: np.ndarray, lane: np.ndarray, lane_n: np.ndarray, static: np.ndarray,
@@ -101,6 +110,9 @@ def prepare(veh: np.ndarray, veh_n: np.ndarray, lane: np.ndarray, lane_n: np.nda
 
     ``group_size`` (default S) must divide S; the result holds S / group_size minibatches.
     ``graphs``: the states' graphs if precomputed (``graphs.gather_graphs``), else built here.
+    One builder per input kind: object rows (:func:`_vehicle_rows`, :func:`_graph_nodes`,
+    :func:`_grid_rows`), graph (:func:`_graph`), fixed per-state extras (:func:`_vbin_slots`,
+    :func:`_closest_lanes`).
     """
     veh = np.asarray(veh, np.float32).reshape(-1, 4)
     lane = np.asarray(lane, np.float32).reshape(-1, 4)
@@ -111,109 +123,130 @@ def prepare(veh: np.ndarray, veh_n: np.ndarray, lane: np.ndarray, lane_n: np.nda
     g = s if group_size is None else int(group_size)
     if g <= 0 or s % g:
         raise ValueError(f"prepare: group_size {g} must divide the number of states {s}")
-    f = config.vehicle_features
     state_local = np.arange(s, dtype=np.int64) % g
-    empty_f = np.zeros(0, np.float32)
-    empty_i = np.zeros(0, np.int64)
 
-    veh_seg_global = _segment_ids(veh_n)
-    lane_seg_global = _segment_ids(lane_n)
-    out_veh, out_veh_seg, veh_counts = veh[:, :f], state_local[veh_seg_global], veh_n
-    out_lane, out_lane_seg, lane_counts = (lane, state_local[lane_seg_global], lane_n) if config.uses_lanes \
-        else (np.zeros((0, 4), np.float32), empty_i, np.zeros(s, np.int64))
-    edge_src = edge_dst = empty_i
-    edge_w = empty_f
-    edge_counts = np.zeros(s, np.int64)
-    crow = np.zeros(0, np.int64)
-    crow_counts = np.zeros(s // g, np.int64)
+    vehicles = _vehicle_rows(veh, veh_n, state_local, config.vehicle_features)
+    lanes = _Rows(lane, state_local[segment_ids(lane_n)], lane_n) if config.uses_lanes \
+        else _Rows(np.zeros((0, 4), np.float32), np.zeros(0, np.int64), np.zeros(s, np.int64))
+    graph = _Graph(*(np.zeros(0, np.int64),) * 2, np.zeros(0, np.float32), np.zeros(s, np.int64),
+                   np.zeros(0, np.int64), np.zeros(s // g, np.int64))
     extra = np.zeros((s, 0), np.float32)
-    cell = empty_i
-
+    cell = np.zeros(0, np.int64)
     if config.uses_graph:
         gr = graphs if graphs is not None else build_graphs(veh, veh_n, lane, lane_n, config.graph, features.d_max)
         if len(gr.num_nodes) != s:
             raise ValueError(f"prepare: {len(gr.num_nodes)} precomputed graphs for {s} states")
-        # node rows: agent (0, 0, 0, ego_length / length_scale) then the vehicles, per state
-        nv = veh_n + 1
-        local = _local_index(nv)
-        nodes = np.zeros((int(nv.sum()), 4), np.float32)
-        nodes[local == 0, 3] = config.graph.ego_length / features.length_scale
-        nodes[local != 0] = veh
-        out_veh, out_veh_seg, veh_counts = nodes[:, :f], state_local[_segment_ids(nv)], nv
-        # map local node numbers to batch node numbers: vehicle nodes of the group first, then lanes
-        vgp = _group_ptr(nv, g)
-        lgp = _group_ptr(lane_n if config.graph.lane_nodes else np.zeros(s, np.int64), g)
-        grp = np.arange(s) // g
-        v_base = np.concatenate([[0], np.cumsum(nv)[:-1]]) - vgp[grp]  # first vehicle node of state in group
-        l_base = (np.concatenate([[0], np.cumsum(lane_n)[:-1]]) - lgp[grp]) if config.graph.lane_nodes else np.zeros(s, np.int64)
-        n_veh_group = np.diff(vgp)[grp]
-        eseg = _segment_ids(np.diff(gr.edge_ptr))
-
-        e_vbase = v_base[eseg]
-        if config.graph.lane_nodes:
-            e_nv = nv[eseg]
-            e_lbase = n_veh_group[eseg] + l_base[eseg] - e_nv
-
-            def to_batch(local_idx):
-                return np.where(local_idx < e_nv, e_vbase + local_idx, e_lbase + local_idx)
-        else:
-            def to_batch(local_idx):
-                return e_vbase + local_idx
-
-        edge_src, edge_dst, edge_w = to_batch(gr.src), to_batch(gr.dst), gr.weight
-        edge_counts = np.diff(gr.edge_ptr)
-        egrp = grp[eseg]
-        if config.graph.lane_nodes:
-            # CSR needs each group's edges sorted by (dst, src); lane nodes sit after the vehicle nodes
-            nmax = int(np.diff(vgp).max() + np.diff(lgp).max()) + 1
-            order = np.argsort((egrp * nmax + edge_dst) * nmax + edge_src, kind="stable")
-            edge_src, edge_dst, edge_w = edge_src[order], edge_dst[order], edge_w[order]
-        # (without lane nodes the graphs' (state, dst, src) order is already the batch's CSR order)
-        n_group = np.diff(vgp) + np.diff(lgp)
-        node_base = np.concatenate([[0], np.cumsum(n_group)[:-1]]).astype(np.int64)
-        per_node = np.bincount(node_base[egrp] + edge_dst, minlength=int(n_group.sum()))
-        edge_base = np.concatenate([[0], np.cumsum(np.bincount(egrp, minlength=len(n_group)))[:-1]])
-        within = np.cumsum(per_node) - np.repeat(edge_base, n_group)
-        crow = np.insert(within, node_base, 0).astype(np.int64)
-        crow_counts = n_group + 1
-
+        vehicles = _graph_nodes(veh, veh_n, state_local, config, features)
+        graph = _graph(gr, veh_n + 1, lane_n if config.graph.lane_nodes else np.zeros(s, np.int64), g,
+                       config.graph.lane_nodes)
     if config.arch == "vbin":
-        nv = veh_n + 1
-        seg = _segment_ids(nv)
-        local = _local_index(nv)
-        dr = np.zeros(len(seg)); dl = np.zeros(len(seg)); dv = np.zeros(len(seg))
-        dr[local != 0], dv[local != 0], dl[local != 0] = veh[:, 0], veh[:, 1], veh[:, 2]
-        q, nb, slot = neighbour_nodes(dr, dl, seg, local, np.flatnonzero(local == 0))
-        slots = np.zeros((s, VBIN_SLOTS, VBIN_FEATURES), np.float32)
-        slots[:, 0::2, 0] = 1.0
-        slots[:, 1::2, 0] = -1.0
-        slots[seg[q], slot, 0] = dr[nb]
-        slots[seg[q], slot, 1] = dv[nb]
-        extra = slots
+        extra = _vbin_slots(veh, veh_n)
     if config.arch == "deepsets" and config.closest_lanes:
-        cl = np.zeros((s, len(CLOSEST_LANE_OFFSETS), 4), np.float32)
-        dl = np.rint(lane[:, 3]).astype(np.int64)
-        for j, o in enumerate(CLOSEST_LANE_OFFSETS):
-            hit = dl == o
-            cl[lane_seg_global[hit], j] = lane[hit]
-        extra = cl.reshape(s, -1)
+        extra = _closest_lanes(lane, lane_n)
     if config.arch == "social_cnn":
-        c, nl = config.grid_cells, config.grid_lanes
-        col = np.clip(np.floor((veh[:, 0] + 1.0) * 0.5 * c).astype(np.int64), 0, c - 1)
-        lane_col = np.rint(veh[:, 2]).astype(np.int64) + nl // 2
-        keep = (lane_col >= 0) & (lane_col < nl) & (np.abs(veh[:, 0]) <= 1.0)
-        out_veh = veh[keep, :f]
-        out_veh_seg = state_local[veh_seg_global[keep]]
-        cell = (out_veh_seg * c + col[keep]) * nl + lane_col[keep]
-        veh_counts = np.bincount(veh_seg_global[keep], minlength=s)
+        vehicles, cell = _grid_rows(veh, veh_n, state_local, config)
 
     t = torch.from_numpy
-    return Prepared(t(np.ascontiguousarray(static)), t(np.ascontiguousarray(out_veh)), t(out_veh_seg),
-                    t(np.ascontiguousarray(out_lane)), t(out_lane_seg), t(np.asarray(edge_src, np.int64)),
-                    t(np.asarray(edge_dst, np.int64)), t(np.asarray(edge_w, np.float32)),
-                    t(np.ascontiguousarray(extra)), t(np.asarray(cell, np.int64)), t(crow),
-                    _group_ptr(veh_counts, g), _group_ptr(lane_counts, g), _group_ptr(edge_counts, g),
-                    np.concatenate([[0], np.cumsum(crow_counts)]).astype(np.int64), g)
+    return Prepared(t(np.ascontiguousarray(static)), t(np.ascontiguousarray(vehicles.rows)), t(vehicles.seg),
+                    t(np.ascontiguousarray(lanes.rows)), t(lanes.seg), t(np.asarray(graph.src, np.int64)),
+                    t(np.asarray(graph.dst, np.int64)), t(np.asarray(graph.w, np.float32)),
+                    t(np.ascontiguousarray(extra)), t(np.asarray(cell, np.int64)), t(graph.crow),
+                    group_ptr(vehicles.counts, g), group_ptr(lanes.counts, g), group_ptr(graph.counts, g),
+                    ptr_from_counts(graph.crow_counts), g)
+
+
+def _vehicle_rows(veh, veh_n, state_local, f: int) -> _Rows:
+    """The vehicle rows (first f features) of set networks."""
+    return _Rows(veh[:, :f], state_local[segment_ids(veh_n)], veh_n)
+
+
+def _graph_nodes(veh, veh_n, state_local, config: ModelConfig, features: FeatureConfig) -> _Rows:
+    """Vehicle-type node rows of graph networks: per state the agent (0, 0, 0, ego_length / length_scale)
+    then its vehicles."""
+    nv = veh_n + 1
+    local = local_index(nv)
+    nodes = np.zeros((int(nv.sum()), 4), np.float32)
+    nodes[local == 0, 3] = config.graph.ego_length / features.length_scale
+    nodes[local != 0] = veh
+    return _Rows(nodes[:, :config.vehicle_features], state_local[segment_ids(nv)], nv)
+
+
+def _graph(gr: GraphArrays, nv: np.ndarray, nl: np.ndarray, g: int, lane_nodes: bool) -> _Graph:
+    """Each group's edges in batch node numbers (the group's vehicle nodes, then its lane nodes) and
+    its A_hat as CSR rows (edges sorted by (dst, src))."""
+    s = len(nv)
+    vgp, lgp = group_ptr(nv, g), group_ptr(nl, g)
+    grp = np.arange(s) // g
+    v_base = starts_from_counts(nv) - vgp[grp]  # first vehicle node of every state inside its group
+    eseg = segment_ids(np.diff(gr.edge_ptr))
+    e_vbase = v_base[eseg]
+    if lane_nodes:
+        l_base = starts_from_counts(nl) - lgp[grp]
+        e_nv = nv[eseg]
+        e_lbase = np.diff(vgp)[grp][eseg] + l_base[eseg] - e_nv
+
+        def to_batch(local_idx):
+            return np.where(local_idx < e_nv, e_vbase + local_idx, e_lbase + local_idx)
+    else:
+        def to_batch(local_idx):
+            return e_vbase + local_idx
+
+    src, dst, w = to_batch(gr.src), to_batch(gr.dst), gr.weight
+    egrp = grp[eseg]
+    if lane_nodes:  # lane nodes sit after the group's vehicle nodes: sort each group by (dst, src) again
+        nmax = int(np.diff(vgp).max() + np.diff(lgp).max()) + 1
+        order = np.argsort((egrp * nmax + dst) * nmax + src, kind="stable")
+        src, dst, w = src[order], dst[order], w[order]
+    # (without lane nodes the graphs' (state, dst, src) order is already the batch's CSR order)
+    n_group = np.diff(vgp) + np.diff(lgp)
+    node_base = starts_from_counts(n_group)
+    per_node = np.bincount(node_base[egrp] + dst, minlength=int(n_group.sum()))
+    edge_base = starts_from_counts(np.bincount(egrp, minlength=len(n_group)))
+    within = np.cumsum(per_node) - np.repeat(edge_base, n_group)
+    crow = np.insert(within, node_base, 0).astype(np.int64)
+    return _Graph(src, dst, w, np.diff(gr.edge_ptr), crow, n_group + 1)
+
+
+def _vbin_slots(veh, veh_n) -> np.ndarray:
+    """[S, 6, 2] (dr, dv) of the leader/follower on the right, own and left lane; missing: (+-1, 0)."""
+    s = len(veh_n)
+    nv = veh_n + 1
+    seg = segment_ids(nv)
+    local = local_index(nv)
+    dr, dl, dv = np.zeros(len(seg)), np.zeros(len(seg)), np.zeros(len(seg))
+    dr[local != 0], dv[local != 0], dl[local != 0] = veh[:, 0], veh[:, 1], veh[:, 2]
+    q, nb, slot = neighbour_nodes(dr, dl, seg, local, np.flatnonzero(local == 0))
+    slots = np.zeros((s, VBIN_SLOTS, VBIN_FEATURES), np.float32)
+    slots[:, 0::2, 0] = 1.0
+    slots[:, 1::2, 0] = -1.0
+    slots[seg[q], slot, 0] = dr[nb]
+    slots[seg[q], slot, 1] = dv[nb]
+    return slots
+
+
+def _closest_lanes(lane, lane_n) -> np.ndarray:
+    """[S, 12] features of the own, left and right lane (zeros where a lane is missing)."""
+    s = len(lane_n)
+    lane_seg = segment_ids(lane_n)
+    cl = np.zeros((s, len(CLOSEST_LANE_OFFSETS), 4), np.float32)
+    dl = np.rint(lane[:, 3]).astype(np.int64)
+    for j, o in enumerate(CLOSEST_LANE_OFFSETS):
+        hit = dl == o
+        cl[lane_seg[hit], j] = lane[hit]
+    return cl.reshape(s, -1)
+
+
+def _grid_rows(veh, veh_n, state_local, config: ModelConfig) -> tuple[_Rows, np.ndarray]:
+    """Social-CNN: the vehicles inside the grid and their flat cell index (state, cell, lane) per group."""
+    s = len(veh_n)
+    c, nl = config.grid_cells, config.grid_lanes
+    seg = segment_ids(veh_n)
+    col = np.clip(np.floor((veh[:, 0] + 1.0) * 0.5 * c).astype(np.int64), 0, c - 1)
+    lane_col = np.rint(veh[:, 2]).astype(np.int64) + nl // 2
+    keep = (lane_col >= 0) & (lane_col < nl) & (np.abs(veh[:, 0]) <= 1.0)
+    out_seg = state_local[seg[keep]]
+    cell = (out_seg * c + col[keep]) * nl + lane_col[keep]
+    return _Rows(veh[keep, :config.vehicle_features], out_seg, np.bincount(seg[keep], minlength=s)), cell
 
 
 def prepare_features(features_list, config: ModelConfig, features: FeatureConfig = FeatureConfig()) -> ModelInput:

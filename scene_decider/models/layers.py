@@ -111,9 +111,15 @@ def segment_sum(x: torch.Tensor, seg: torch.Tensor, num_segments: int) -> torch.
 
     Grouped ids seg [G, N] (-1 = padding): net i sums the rows by the ids of its group i // (n / G).
     """
-    if seg.dim() == 1:
-        return scatter_rows(x, seg, num_segments, 1)
     n, rows, d = x.shape
+    if seg.dim() == 1:
+        if torch.onnx.is_in_onnx_export():
+            return scatter_rows(x, seg, num_segments, 1)
+        # one index_add over the flat [n * N, d] rows (2-3x faster than index_add along dim 1; the
+        # same additions in the same order)
+        idx = (seg.unsqueeze(0) + torch.arange(n, device=seg.device).unsqueeze(1) * num_segments).view(-1)
+        out = x.new_zeros(n * num_segments, d).index_add_(0, idx, x.reshape(n * rows, d))
+        return out.view(n, num_segments, d)
     idx = _group_index(seg, n // seg.shape[0], num_segments)
     out = x.new_zeros(n * (num_segments + 1), d).index_add_(0, idx, x.reshape(n * rows, d))
     return out.view(n, num_segments + 1, d)[:, :num_segments]
