@@ -35,6 +35,7 @@ def main(argv=None) -> int:
     ap.add_argument("--kills", type=int, default=5)
     ap.add_argument("--hogs", type=int, default=2, help="CPU-spinning processes beside the nodes")
     ap.add_argument("--steady", type=float, default=3.0, help="[s] of scenes after the decider answers")
+    ap.add_argument("--fresh-gate", action="store_true", help="start a new gate together with each decider")
     ap.add_argument("--gate-source", type=Path, default=None,
                     help="run the gate from this source tree instead (e.g. a worktree of an older commit, to compare)")
     args = ap.parse_args(argv)
@@ -57,17 +58,23 @@ def main(argv=None) -> int:
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
     gate_env = dict(env)
-    if args.gate_source is not None:
+    gate_cmd = node_command("scene_decider.nodes.safety_gate", "--params-file",
+                            str(config_file("safety_gate.param.yaml")), *remaps("safety_gate", proposal=PROPOSAL),
+                            "-p", "min_time_between_changes:=0.0")
+    if args.gate_source is not None:  # -P: not the working directory's package, PYTHONPATH's
         gate_env["PYTHONPATH"] = f"{args.gate_source.resolve()}{os.pathsep}{env.get('PYTHONPATH', '')}"
-    gate = start(node_command("scene_decider.nodes.safety_gate", "--params-file",
-                              str(config_file("safety_gate.param.yaml")), *remaps("safety_gate", proposal=PROPOSAL),
-                              "-p", "min_time_between_changes:=0.0"), gate_env, tmp / "gate.log")
+        gate_cmd.insert(1, "-P")
+    gate = start(gate_cmd, gate_env, tmp / "gate_0.log")
     t = RosPeer(ctx)
     commands = t.listen(COMMANDS)
     t0 = time.monotonic()
     results = {"starts": [], "kill_to_keep_ms": []}
 
     def run_decider(i: int):
+        nonlocal gate
+        if args.fresh_gate and i > 0:
+            stop(gate)
+            gate = start(gate_cmd, gate_env, tmp / f"gate_{i}.log")
         decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
                                      params={"autostart": "true", "policy_path": str(policy)}),
                         env, tmp / f"decider_{i}.log")
