@@ -335,3 +335,12 @@ def test_decision_periods_longer_than_input_timeout_lose_no_decision_with_sim_ti
         assert sup.on_matched(clock.now, False, None) is None
         sup.decided()
     assert sup.decisions == 20 and sum(sup.fallbacks.values()) == 0
+
+
+def test_the_supervision_and_the_deployed_policy_are_ros_free():
+    import subprocess
+    import sys
+
+    code = ("import sys, scene_decider.safety.supervisor, scene_decider.safety.decider_supervisor, "
+            "scene_decider.deployed_policy; assert 'rclpy' not in sys.modules, 'rclpy imported'")
+    subprocess.run([sys.executable, "-c", code], check=True)
