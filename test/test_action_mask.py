@@ -107,7 +107,9 @@ def test_the_choice_is_the_best_action_the_gate_approves(sc, q, last, exit_withi
         assert q[c.action] == max(q[a] for a in approved)
     assert set(c.masked) == set(Action) - set(approved)
     assert c.argmax == max(Action, key=lambda a: (q[a], -int(a)))
-    assert c.overridden == (c.argmax not in approved)
+    assert c.overridden == (c.action != c.argmax)
+    if not c.lane_end_exit:
+        assert c.overridden == (c.argmax not in approved)
 
 
 def test_leaving_a_lane_that_ends_soon():

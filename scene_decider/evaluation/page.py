@@ -355,10 +355,12 @@ def _fast_lane_section(ctx: _Context, summary_rows: list) -> list[str]:
         res = welch_of_values(sub[sub["group"] == g]["fast_lane_share"].to_numpy(), ref)
         v = verdict(res)
         trows.append([display_label(g, df), f"{100 * res.mean_a:.1f} % vs {100 * res.mean_b:.1f} %", fmt_p(res.p), v])
+        if "+" in g:  # a masked curve: not the paper's setting, so not one of its claims
+            continue
         summary_rows.append(["Fast Lanes: time on a fast lane",
                              f"{display_label(g, df)} uses the fast lanes more than rule-based (SUMO LC2013)",
                              "all", fmt_p(res.p), v])
-    for g in learned:
+    for g in [g for g in learned if "+" not in g]:
         x = sub[sub["group"] == g]["fast_lane_share"]
         summary_rows.append(["Fast Lanes: time on a fast lane",
                              f"the learned agent is on a fast lane {100 * PAPER_FAST_LANE_SHARE:.1f} % of the time",
@@ -409,6 +411,10 @@ def _decision_quality_section(df: pd.DataFrame) -> list[str]:
     return lines + _mask_comparison(df, dq)
 
 
+def _significantly_slower(res) -> bool:
+    return res is not None and res.mean_a < res.mean_b and not math.isnan(res.p) and res.p < SIGNIFICANCE
+
+
 def _mask_comparison(df: pd.DataFrame, dq: pd.DataFrame) -> list[str]:
     """Each masked curve against the same policy without a mask: speed (Welch), refused share, stops, goals."""
     rows = []
@@ -420,23 +426,26 @@ def _mask_comparison(df: pd.DataFrame, dq: pd.DataFrame) -> list[str]:
         p = plain.iloc[0]
         sub = df[df["scenario"] == r.scenario]
         res = welch_of_values(sub[sub["group"] == r.group]["mean_speed"], sub[sub["group"] == base]["mean_speed"])
+        top = welch_test(df, r.scenario, r.group, base, int(sub["n_vehicles"].max()))
         met = lambda ok: "met" if ok else "not met"
         goals = [f"refused <= {100 * GOAL_REFUSED_SHARE:.0f} %: {met(r.refused_share <= GOAL_REFUSED_SHARE)}",
                  f"stopped at lane ends <= {GOAL_STOPPED_AT_LANE_END_S:.0f} s: "
                  + (NOT_MEASURED if math.isnan(r.stopped_at_lane_end_s)
                     else met(r.stopped_at_lane_end_s <= GOAL_STOPPED_AT_LANE_END_S)),
-                 "speed not below the unmasked: " + ("met" if res.mean_a >= res.mean_b or res.p >= SIGNIFICANCE
-                                                     else "not met")]
+                 "speed not below the unmasked: " + ("met" if not _significantly_slower(res)
+                                                     and not _significantly_slower(top) else "not met")]
         rows.append([r.scenario, display_label(r.group, df), f"{res.mean_a:.3f} vs {res.mean_b:.3f}",
                      f"{res.size_a} vs {res.size_b} {res.unit}", fmt_p(res.p),
+                     f"{top.mean_a:.3f} vs {top.mean_b:.3f}, p = {fmt_p(top.p)}" if top else "-",
                      f"{_pct(r.refused_share, '-')} vs {_pct(p.refused_share, '-')}",
                      f"{_num(r.stopped_at_lane_end_s)} vs {_num(p.stopped_at_lane_end_s)}", "; ".join(goals)])
     if not rows:
         return []
     return (["Action mask against the paper's plain argmax (same policy, same scenarios; Welch's t-test of the "
-             "per-episode mean speed over all traffic levels; the speed goal counts as met unless the masked "
-             f"policy is significantly slower, p < {SIGNIFICANCE}):", ""]
+             "per-episode mean speed over all traffic levels and at the largest; the speed goal counts as met "
+             f"unless the masked policy is significantly slower in either, p < {SIGNIFICANCE}):", ""]
             + md_table(["scenario", "masked policy", "mean speed [m/s] masked vs plain", "samples", "p",
+                        "at the largest n: masked vs plain [m/s], Welch p",
                         "refused masked vs plain", "stopped at lane ends [s] masked vs plain", "goals"], rows)
             + [""])
 
