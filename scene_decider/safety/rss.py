@@ -292,6 +292,9 @@ def check_input_age(scene: Scene, now: float, params: RssParams) -> GateResult |
     return None
 
 
+_last_valid: list[Scene | None] = [None]  # the last scene that passed validate_scene (by identity)
+
+
 def gate_decision(scene: Scene | None, proposal: Proposal, now: float, params: RssParams = RssParams(), *,
                   last_change_stamp: float | None = None) -> GateResult:
     """Check one proposal against the newest scene; returns (approved, reason, text). Never raises.
@@ -325,10 +328,12 @@ def _decide(scene: Scene | None, proposal: Proposal, now: float, params: RssPara
         return GateResult(True, Reason.NONE, "keep lane")
     if scene is None:
         return GateResult(False, Reason.STALE_INPUT, "no object lists received yet")
-    try:
-        validate_scene(scene, max_objects=len(scene.vehicles) + len(scene.lanes) + len(scene.signs))
-    except SceneValidationError as exc:
-        return GateResult(False, Reason.INVALID_INPUT, f"invalid object lists: {exc}")
+    if scene is not _last_valid[0]:  # Scenes are frozen: one that passed once passes again (the node asks per proposal)
+        try:
+            validate_scene(scene, max_objects=len(scene.vehicles) + len(scene.lanes) + len(scene.signs))
+        except SceneValidationError as exc:
+            return GateResult(False, Reason.INVALID_INPUT, f"invalid object lists: {exc}")
+        _last_valid[0] = scene
     stale = check_input_age(scene, now, params)
     if stale is not None:
         return stale
