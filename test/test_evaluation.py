@@ -240,7 +240,8 @@ def test_cli_evaluates_agents_in_sumo_and_resumes(tmp_path, capsys):
     assert (pol["agent_kind"] == "policy").all() and (pol["training_steps"] == 20).all()
     # the default --mask gate: the policy proposes only what the (shadow) gate approves
     assert (pol["action_mask"] == "gate").all() and (pol["gate_rejections"] == 0).all()
-    assert pol["agent"].str.endswith("+ gate mask").all() and (df[df.group != "deepsets"]["action_mask"] == "none").all()
+    assert pol["agent"].str.endswith("+ gate mask").all()
+    assert (df[df.group != "deepsets"]["action_mask"] == "none").all()
     assert (pol["training_run"] == "run").all()
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["protocol"]["is_full"] is False and manifest["episodes"] == 12

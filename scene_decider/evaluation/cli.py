@@ -109,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         protocol = protocol_from_args(args, args.scenario)
         agents = with_masks([AgentSpec.parse(a) for a in args.agents], args.mask)
-        df = evaluate(agents, protocol, args.out, workers=args.workers, gate=args.gate, gate_params_path=args.gate_params, nice=args.nice,
+        df = evaluate(agents, protocol, args.out, workers=args.workers, gate=args.gate,
+                      gate_params_path=args.gate_params, nice=args.nice,
                       command=["scene-decider", "evaluate", *(argv if argv is not None else sys.argv[2:])])
     except (ProtocolError, ValueError) as exc:
         print(f"scene-decider evaluate: {exc}", file=sys.stderr)

@@ -79,7 +79,7 @@ class DecisionRecord:
     on_fast_lane: bool | None = None  # None where the scenario has no fast lanes
     gate_rejected: bool = False  # the offline safety gate rejected the request (shadow: counted only)
     sent_to_env: bool = True  # the request reached the environment (False: an enforcing gate made it KEEP)
-    lane_end_ahead: float | None = None  # [m] own lane's end ahead of the ego's front after the interval; None: no end known
+    lane_end_ahead: float | None = None  # [m] own lane's end ahead of the ego's front after the interval (None: unknown)
     mask_override: bool = False  # the action mask replaced the policy's argmax
 
     def __post_init__(self) -> None:
@@ -92,7 +92,8 @@ class DecisionRecord:
         if not self.sent_to_env and not self.gate_rejected:
             raise ValueError("DecisionRecord: only a request the gate rejected can be kept from the environment")
         if self.lane_end_ahead is not None and not (math.isfinite(self.lane_end_ahead) and self.lane_end_ahead >= 0):
-            raise ValueError(f"DecisionRecord.lane_end_ahead must be None or finite and >= 0, got {self.lane_end_ahead!r}")
+            raise ValueError(f"DecisionRecord.lane_end_ahead must be None or finite and >= 0, "
+                             f"got {self.lane_end_ahead!r}")
 
 
 @dataclass(frozen=True)

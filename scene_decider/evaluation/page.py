@@ -290,7 +290,8 @@ def _overview_section(ctx: _Context, scen: str) -> list[str]:
         for r in refs:
             res = welch_test(df, scen, g, r, ctx.n_top[scen])
             if res is not None:
-                trows.append([f"{display_label(g, df)} vs {display_label(r, df)}", f"{res.mean_a:.3f} vs {res.mean_b:.3f}",
+                trows.append([f"{display_label(g, df)} vs {display_label(r, df)}",
+                              f"{res.mean_a:.3f} vs {res.mean_b:.3f}",
                               f"{res.size_a} vs {res.size_b} {res.unit}", fmt(res.t, 2), fmt_p(res.p)])
     if trows:
         lines += [f"Learned agents against the references at {ctx.n_top[scen]} vehicles (Welch's t-test; a "
@@ -342,7 +343,8 @@ def _fast_lane_section(ctx: _Context, summary_rows: list) -> list[str]:
     lines = ["## Fast Lanes: time on a fast lane", "", f"![fast-lane share]({ctx.rel(fig)})", "",
              "**Paper:** the learned agent drives on a fast lane 39.0 % of the time; the rule-based "
              "controller rarely uses it.", ""]
-    rows = [[display_label(g, df), f"{100 * r['mean']:.1f} %", f"{100 * (r['std'] if not math.isnan(r['std']) else 0):.1f} %",
+    rows = [[display_label(g, df), f"{100 * r['mean']:.1f} %",
+             f"{100 * (r['std'] if not math.isnan(r['std']) else 0):.1f} %",
              str(int(r["size"]))] for g, r in overall.sort_values("mean", ascending=False).iterrows()]
     lines += md_table(["agent", "share of time on a fast lane (all n)", "std over episodes", "episodes"], rows)
     lines.append("")
