@@ -367,3 +367,17 @@ def test_device_option_uses_the_same_path(tmp_path):
     if not torch.cuda.is_available():
         args[args.index("--device") + 1] = "cuda"
         assert main(args) == 2
+
+
+def test_chunk_prepared_in_pieces_gives_the_same_run(tmp_path, monkeypatch):
+    """Many seeds x a large batch prepare a chunk in pieces (memory); the minibatches stay the same."""
+    ds = load_dataset(synthetic_dataset(tmp_path / "data"))
+    cfg = TrainConfig(model=ModelConfig.paper("scene_graphs"), steps=30, batch_size=8, chunk_steps=16, log_every=10)
+    whole = Trainer(ds, cfg, seeds=[0, 1])
+    whole.train(progress=False)
+    monkeypatch.setattr(Trainer, "PREPARE_STATES", 2 * 8 * 5)  # pieces of 5 steps, not dividing the chunk
+    pieces = Trainer(ds, cfg, seeds=[0, 1])
+    assert pieces._piece_steps() == 5
+    pieces.train(progress=False)
+    for a, b in zip(whole.online.state_dict().values(), pieces.online.state_dict().values()):
+        assert torch.equal(a, b)

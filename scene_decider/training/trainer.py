@@ -139,6 +139,8 @@ class Trainer:
         self._action = torch.from_numpy(dataset.action.astype(np.int64))
         self._chunk_id = None
         self._chunk = None
+        self._indices_id = None
+        self._indices = None
         self._graphs = None
         if config.model.uses_graph:  # every state's graph, built and normalized once (vectorized)
             from scene_decider.graphs import build_graphs_chunked
@@ -175,12 +177,24 @@ class Trainer:
         rng = np.random.default_rng([self.config.seed if seed is None else seed, c])
         return rng.integers(0, self.ds.num_transitions, size=(self.config.chunk_steps, self.config.batch_size))
 
-    def _prepare_chunk(self, c: int):
-        idx = np.stack([self.chunk_indices(c, s) for s in self.seeds], 1).ravel()  # [T, K, B], step-major
+    #: states prepared in one pass at most (chunk_steps x batch x seeds beyond it go in pieces)
+    PREPARE_STATES = 256 * 64
+
+    def _piece_steps(self) -> int:
+        """Steps per prepared piece: the whole chunk unless K seeds x batch make it too large (memory)."""
+        return max(1, min(self.config.chunk_steps, self.PREPARE_STATES // (self.k * self.config.batch_size)))
+
+    def _prepare_piece(self, c: int, piece: int):
+        """Steps [piece * P, (piece + 1) * P) of chunk c, all seeds (the stream is still per chunk)."""
+        if self._indices_id != c:
+            self._indices = np.stack([self.chunk_indices(c, s) for s in self.seeds], 1)  # [T, K, B]
+            self._indices_id = c
+        p = self._piece_steps()
+        idx = self._indices[piece * p:(piece + 1) * p].ravel()  # step-major
         s = self._prepare_states(self.ds.state[idx])
         s2 = self._prepare_states(self.ds.next_state[idx])
         t = torch.from_numpy(idx)
-        shape = (self.config.chunk_steps, self.k, self.config.batch_size)
+        shape = (len(idx) // (self.k * self.config.batch_size), self.k, self.config.batch_size)
         dev = self.device
         return (s, s2, self._action[t].view(shape).to(dev), self._reward[t].view(shape).to(dev),
                 self._discount[t].view(shape).to(dev))
@@ -199,8 +213,10 @@ class Trainer:
     def batch(self, step: int):
         """(s, s2, action, reward, discount) of ``step``: one seed plain, K seeds grouped ([K, B] targets)."""
         c, t = divmod(step, self.config.chunk_steps)
-        if c != self._chunk_id:
-            self._chunk, self._chunk_id = self._prepare_chunk(c), c
+        piece, t = divmod(t, self._piece_steps())
+        if (c, piece) != self._chunk_id:
+            self._chunk = None  # free the previous piece first
+            self._chunk, self._chunk_id = self._prepare_piece(c, piece), (c, piece)
         s, s2, a, r, d = self._chunk
         if self.k == 1:
             return s.batch(t), s2.batch(t), a[t, 0], r[t, 0], d[t, 0]
