@@ -54,9 +54,9 @@ def main(argv=None) -> int:
         rclpy.try_shutdown(context=ctx)
     r["wall_s"] = round(time.monotonic() - t0, 1)
     r["failures_first"] = r.pop("failures")[:20]
-    print(json.dumps(r, indent=1, default=str))
     r["over_recovery_goal_count"] = len(r["over_recovery_goal"])
     r["over_recovery_goal"] = r["over_recovery_goal"][:20]
+    print(json.dumps(r, indent=1, default=str))
     ok = (not r["failures_first"] and not r["approved_for_malformed"] and not r["decider_changes_for_malformed"]
           and not r["over_recovery_goal_count"] and WATCHDOG <= r["no_input_keep_s"] <= WATCHDOG + 0.3
           and all(g < 50 for g in r["memory_growth_mb"].values()))

@@ -175,13 +175,16 @@ class Fuzzer:
         deadline = t0 + GIVE_UP
         last = "nothing"
         while time.monotonic() < deadline:
+            seen = len(self.commands)  # the answer comes after the publication: scan only what is new
             stamp_ns = self._publish(base_scene(self.t.now()))
             self.last_valid_ns = stamp_ns
             resend = min(deadline, time.monotonic() + 0.15)
             answer = None
             while answer is None and time.monotonic() < resend:
                 self.t.executor.spin_once(timeout_sec=0.005)
-                answer = next((c for c in reversed(self.commands) if stamp_to_ns(c.header.stamp) == stamp_ns), None)
+                new = self.commands[seen:]
+                seen += len(new)
+                answer = next((c for c in new if stamp_to_ns(c.header.stamp) == stamp_ns), None)
             if answer is None:
                 continue
             if answer.approved and answer.action == Cmd.LEFT and answer.reason == Cmd.REASON_NONE:
