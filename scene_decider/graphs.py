@@ -81,7 +81,7 @@ class GraphArrays(NamedTuple):
 
     num_nodes: np.ndarray  # int64 [S]   nodes per state (1 + K [+ L])
     edge_ptr: np.ndarray  # int64 [S+1] edges of state i are [edge_ptr[i], edge_ptr[i+1])
-    src: np.ndarray  # int64 [E]   local source node (self-loops included)
+    src: np.ndarray  # int64 [E]   local source node (self-loops included; int32 from build_graphs_chunked)
     dst: np.ndarray  # int64 [E]   local target node
     weight: np.ndarray  # float32 [E] entry A_hat[dst, src] of D^-1/2 (A + I) D^-1/2
     raw_weight: np.ndarray  # float32 [E] entry of A + I before normalization
@@ -250,13 +250,18 @@ def gather_graphs(g: GraphArrays, idx: np.ndarray) -> GraphArrays:
 
 def build_graphs_chunked(veh: np.ndarray, veh_ptr: np.ndarray, lane: np.ndarray, lane_ptr: np.ndarray,
                          config: GraphConfig, d_max: float, chunk: int = 50_000) -> GraphArrays:
-    """build_graphs over all states of a flat store (rows + pointers), ``chunk`` states at a time."""
+    """build_graphs over all states of a flat store (rows + pointers), ``chunk`` states at a time.
+
+    The local node numbers are stored as int32 (a state has far fewer than 2^31 nodes): the graphs of
+    a whole dataset are the largest arrays a graph network's trainer holds (~24 -> 16 bytes per edge).
+    """
     s = len(veh_ptr) - 1
     parts = []
     for a in range(0, s, chunk):
         b = min(a + chunk, s)
-        parts.append(build_graphs(veh[veh_ptr[a]:veh_ptr[b]], np.diff(veh_ptr[a:b + 1]),
-                                  lane[lane_ptr[a]:lane_ptr[b]], np.diff(lane_ptr[a:b + 1]), config, d_max))
+        g = build_graphs(veh[veh_ptr[a]:veh_ptr[b]], np.diff(veh_ptr[a:b + 1]),
+                         lane[lane_ptr[a]:lane_ptr[b]], np.diff(lane_ptr[a:b + 1]), config, d_max)
+        parts.append(g._replace(src=g.src.astype(np.int32), dst=g.dst.astype(np.int32)))
     if not parts:
         return build_graphs(veh[:0], np.zeros(0, np.int64), lane[:0], np.zeros(0, np.int64), config, d_max)
     counts = np.concatenate([np.diff(p.edge_ptr) for p in parts])
