@@ -29,6 +29,7 @@ setup(
             "closed_loop = scene_decider.nodes.closed_loop:main",
             "bag_record = scene_decider.nodes.bag_record:main",
             "bag_replay = scene_decider.nodes.bag_replay:main",
+            "live_view = scene_decider.nodes.live_view:main",
             "scene-decider = scene_decider.cli:main",
         ],
     },

@@ -236,3 +236,56 @@ def test_ros_node_serves_live_topics(ros_env, ros_context, tmp_path):
     assert gate["action_name"] == "RIGHT" and gate["approved"] is True
     update = decode_protobuf(out["channels"][TOPIC_SCENE]["schema"], "foxglove.SceneUpdate", out["scene"])
     assert [e.id for e in update.entities][:1] == ["vehicle/ego"]
+
+
+def test_closed_loop_foxglove_serves_the_learned_run(ros_env, ros_domain, tmp_path):
+    """closed_loop --foxglove PORT: a WebSocket client sees the gate's decisions while the loop runs."""
+    import subprocess
+    import sys
+    import time
+
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "scene_decider.nodes.closed_loop", "--duration", "40",
+                             "--no-baseline", "--n-vehicles", "40", "--mode", "realtime", "--realtime-factor", "8",
+                             "--foxglove", str(port), "--domain-id", str(ros_domain), "--keep-logs", str(tmp_path)],
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+    async def session() -> dict:
+        import websockets
+
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
+                break
+            except OSError:
+                if time.monotonic() > deadline or proc.poll() is not None:
+                    raise AssertionError("live_view did not come up") from None
+                await asyncio.sleep(0.2)
+        async with ws:
+            channels = {}
+            while len(channels) < 4:
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 30))
+                if msg["op"] == "advertise":
+                    channels.update({c["topic"]: c for c in msg["channels"]})
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": 1, "channelId": channels[TOPIC_PROPOSAL]["id"]}, {"id": 2, "channelId": channels[TOPIC_GATE]["id"]}]}))
+            got: dict[int, bytes] = {}
+            while len(got) < 2:
+                frame = await asyncio.wait_for(ws.recv(), 60)
+                if isinstance(frame, bytes) and frame[0] == 0x01:
+                    got.setdefault(struct.unpack_from("<I", frame, 1)[0], frame[13:])
+            return {"proposal": json.loads(got[1]), "gate": json.loads(got[2])}
+
+    try:
+        out = asyncio.run(session())
+        stdout, _ = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stdout[-3000:]
+    assert out["proposal"]["source"].endswith("decider") and set(out["proposal"]) >= {"q_keep", "q_left", "q_right"}
+    from scene_decider.nodes.live_view import reason_names
+
+    assert out["gate"]["reason_name"] in reason_names().values() and out["gate"]["action_name"] in (
+        "KEEP", "LEFT", "RIGHT")

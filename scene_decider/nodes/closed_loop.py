@@ -11,6 +11,7 @@ ego, and prints both side by side.
     closed_loop --n-vehicles 90 --seed 3 --duration 300 --policy path/to/policy
     closed_loop --domain-id 42 --keep-logs logs/    # watch it: ROS_DOMAIN_ID=42, topics /sumo_bridge/output/*
     closed_loop --record bags/run1 --no-baseline    # also record inputs, proposals and commands (bag_record)
+    closed_loop --foxglove --mode realtime          # watch it live in Foxglove: ws://localhost:8765 (live_view)
 
 The bridge starts the simulation only once the decider and the gate (and, with ``--record``, the
 recorder) subscribe to its outputs (``wait_for_nodes``), so recording does not change the run.
@@ -217,6 +218,9 @@ def parse_args(argv):
     p.add_argument("--record", type=Path, default=None, metavar="DIR",
                    help="record the learned run (bridge outputs, proposals, commands) into the bag directory DIR "
                         "(bag_record; replay with bag_replay)")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve a live Foxglove view of the learned run on this WebSocket port (default 8765; "
+                        "live_view, layout config/foxglove_layout.json); with --mode realtime to watch at real speed")
     p.add_argument("--startup-timeout", type=float, default=120.0, help="[s] for the nodes to come up")
     p.add_argument("--timeout", type=float, default=900.0, help="[s] wall-time limit of one run")
     args = p.parse_args(argv)
@@ -259,8 +263,11 @@ def _main(argv=None) -> int:
 
     name = policy_name(pol.model_config)
     del pol
-    decider = gate = recorder = None
+    decider = gate = recorder = viewer = None
     try:
+        if args.foxglove is not None:
+            viewer = _start([sys.executable, "-m", "scene_decider.nodes.live_view", "--port", str(args.foxglove),
+                             "--ros-args", "-p", "use_sim_time:=true"], env, logs / "live_view.log")
         if args.record is not None:  # --all-at-once: once the bridge sees it subscribed, it records all topics
             recorder = _start([sys.executable, "-m", "scene_decider.nodes.bag_record", "-o", str(args.record),
                                "--topics", *RECORDED_TOPICS, "--all-at-once", "--ros-args", "-p",
@@ -276,12 +283,14 @@ def _main(argv=None) -> int:
         print(f"[closed_loop] run 1/2: {args.scenario}, {args.n_vehicles} vehicles, seed {args.seed}, "
               f"{args.duration:.0f} s simulated, learned policy through the safety gate ({args.mode} mode)", flush=True)
         peers = [("decider", decider), ("safety_gate", gate)] + ([("bag_record", recorder)] if recorder else [])
+        peers += [("live_view", viewer)] if viewer else []
         learned = run_bridge(args, env, logs, "external", logs / "metrics_learned.json", peers)
     except NodeFailed as exc:
         print(f"[closed_loop] error: {exc}", file=sys.stderr)
         return 1
     finally:
         _stop(recorder)  # SIGINT: the recorder finalizes the bag
+        _stop(viewer)
         _stop(decider)
         _stop(gate)
     if recorder is not None:
