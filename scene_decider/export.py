@@ -51,7 +51,8 @@ def onnx_inputs(policy, features_list) -> tuple[torch.Tensor, ...]:
     """The ONNX graph's inputs for a list of SceneFeatures (dense A_hat for graph models)."""
     from scene_decider.models import prepare_features
 
-    x = prepare_features(list(features_list), policy.model_config, policy.feature_config)
+    clip = policy.feature_ranges.clip  # the features the policy reads (clipped to its training range)
+    x = prepare_features([clip(f) for f in features_list], policy.model_config, policy.feature_config)
     if policy.model_config.uses_graph:
         n = len(x.adj_crow) - 1
         adj = torch.zeros(n, n)

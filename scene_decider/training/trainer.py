@@ -468,7 +468,18 @@ class Trainer:
                 "train_wall_s": self.train_wall_s[k], "seeds_in_process": self.k,
                 "dataset": self.ds.manifest.get("scenario") if isinstance(self.ds.manifest, dict) else None}
         meta.update(metadata or {})
-        return policy.save(path, self.seed_model(k), self.config.model, self.features, meta)
+        return policy.save(path, self.seed_model(k), self.config.model, self.features, meta,
+                           feature_ranges=self.feature_ranges())
+
+    def feature_ranges(self):
+        """The training range of every feature: [min, max] over the dataset (computed once)."""
+        if getattr(self, "_feature_ranges", None) is None:
+            from scene_decider.features import FeatureRanges
+
+            name = self.ds.manifest.get("scenario") if isinstance(self.ds.manifest, dict) else None
+            self._feature_ranges = FeatureRanges.of_arrays(self.ds.veh, self.ds.lane, self.ds.static,
+                                                           source=f"training dataset ({name}, {self.ds.num_states} states)")
+        return self._feature_ranges
 
     def save_snapshots(self, metadata: dict | None = None) -> list[Path]:
         """Every seed's policy at the current step into ``<seed dir>/snapshots/step_<step>/``."""
