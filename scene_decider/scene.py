@@ -136,6 +136,7 @@ class SceneLimits:
     max_distance: float = 1e9  # [m] lane distances to start/end, sign distances, perception range
     max_lateral_speed: float = 20.0  # [m/s] |lateral_velocity|
     max_lane_index: int = 1000
+    max_abs_stamp: float = 1e12  # [s] |stamp| (Unix time or simulation time; 1e12 s is ~31,700 years)
 
 
 DEFAULT_LIMITS = SceneLimits()
@@ -168,7 +169,7 @@ def _direction(name: str, value: int) -> None:
 def validate_scene(scene: Scene, max_objects: int = 1000, limits: SceneLimits = DEFAULT_LIMITS) -> None:
     """Raise SceneValidationError naming the first field that is NaN/inf, out of range, duplicated or unknown.
 
-    Checks: every number finite and within ``limits``; speeds >= 0; lengths, widths, desired speed
+    Checks: every number (the stamp included) finite and within ``limits``; speeds >= 0; lengths, widths, desired speed
     and speed limits > 0; lane indices in [0, max_lane_index], unique in ``lanes`` and the ego's
     among them; vehicle ids unique; known vehicle classes and sign kinds; lane-change directions
     in {-1, 0, +1}; at most ``max_objects`` vehicles + lanes + signs. The decider (through
@@ -176,7 +177,7 @@ def validate_scene(scene: Scene, max_objects: int = 1000, limits: SceneLimits = 
     call this before using a scene; a failure makes them fall back to KEEP and say why.
     """
     lim = limits
-    _finite("stamp", scene.stamp)
+    _in_range("stamp", scene.stamp, -lim.max_abs_stamp, lim.max_abs_stamp)
     _in_range("perception_range", scene.perception_range, 0.0, lim.max_distance)
     n_obj = len(scene.vehicles) + len(scene.lanes) + len(scene.signs)
     if n_obj > max_objects:

@@ -231,7 +231,8 @@ BAD_INTS = [("vehicle", "lane_change_direction", 2), ("vehicle", "lane_index", -
             ("vehicle", "vehicle_class", 9), ("ego", "lane_change_direction", -2), ("lane", "index", -1)]
 # values that are fine for these fields (negative positions, 0 speed, huge distances stay in range)
 ALLOWED = {("ego", "s"): (-1.0, -0.0001), ("vehicle", "s"): (-1.0, -0.0001),
-           ("vehicle", "lateral_velocity"): (-1.0, -0.0001)}
+           ("vehicle", "lateral_velocity"): (-1.0, -0.0001),
+           ("scene", "stamp"): (-1.0, -0.0001)}  # an old stamp, stale only when max_input_age > 0
 
 
 def _corrupt(scene: Scene, where: str, name: str, value) -> Scene:

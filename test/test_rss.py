@@ -212,6 +212,7 @@ FAR = car("far", 600.0, 2)  # a harmless vehicle whose fields the cases below br
     ("nan lane end", lambda: scene(lanes=(Lane(0, True), Lane(1, True), Lane(2, True, distance_to_end=math.nan)))),
     ("nan speed limit", lambda: scene(lanes=(Lane(0, True), Lane(1, True), Lane(2, True, speed_limit=math.nan)))),
     ("nan stamp", lambda: scene(stamp=math.nan)),
+    ("huge negative stamp", lambda: scene(stamp=-1e300)),
     ("nan perception range", lambda: dataclasses.replace(scene(), perception_range=math.nan)),
     ("unknown class", lambda: _veh(scene(FAR), vehicle_class=42)),
 ])
