@@ -288,7 +288,6 @@ def measure(worker, dataset: str, arch: str, seconds: float, procs: int, threads
 
 
 def flops_per_step(dataset: str, arch: str) -> float:
-    import torch
     from torch.utils.flop_counter import FlopCounterMode
 
     from scene_decider.dataset import load_dataset

@@ -163,7 +163,10 @@ def build_graphs(veh: np.ndarray, veh_n: np.ndarray, lane: np.ndarray | None, la
             w = 1.0 / dist
         else:
             w = np.ones(len(a))
-        src_l.append(local[a]); dst_l.append(local[b]); seg_e.append(seg[a]); w_e.append(w)
+        src_l.append(local[a])
+        dst_l.append(local[b])
+        seg_e.append(seg[a])
+        w_e.append(w)
 
     if config.lane_nodes:
         rules = set(config.lane_edges.split("+")) if config.lane_edges else set()
@@ -190,7 +193,10 @@ def build_graphs(veh: np.ndarray, veh_n: np.ndarray, lane: np.ndarray | None, la
             hit = (pos < len(order)) & (lkey[order][posv] == lkey + 1)
             pairs.append((llocal[hit], llocal[order[posv[hit]]], lseg[hit]))
         for u, v, g in pairs:
-            src_l += [u, v]; dst_l += [v, u]; seg_e += [g, g]; w_e += [np.ones(len(u)), np.ones(len(u))]
+            src_l += [u, v]
+            dst_l += [v, u]
+            seg_e += [g, g]
+            w_e += [np.ones(len(u)), np.ones(len(u))]
 
     return normalize(num_nodes, src_l, dst_l, seg_e, w_e)
 

@@ -6,7 +6,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
 import rclpy
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from scene_decider_msgs.msg import (EgoState, Lane, LaneArray, LaneChangeCommand, TrafficSign,

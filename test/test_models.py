@@ -157,7 +157,8 @@ def test_prepare_groups_are_views_of_one_pass():
         cfg = ModelConfig.paper(arch)
         torch.manual_seed(0)
         m = build_model(cfg, 2)
-        veh = np.concatenate([f.vehicles for f in scenes]); lane = np.concatenate([f.lanes for f in scenes])
+        veh = np.concatenate([f.vehicles for f in scenes])
+        lane = np.concatenate([f.lanes for f in scenes])
         p = prepare(veh, [len(f.vehicles) for f in scenes], lane, [len(f.lanes) for f in scenes],
                     np.stack([f.static for f in scenes]), cfg, group_size=4)
         with torch.no_grad():
