@@ -4,6 +4,8 @@
     policy_path: ""           # policy directory (policy.json + policy.safetensors); "" = shipped deepscene_q_fast_lanes
     frame_id: "road"          # road frame every input header must carry; "" accepts any (all four equal)
     sync_tolerance: 0.01      # [s] inputs whose stamps differ by at most this form one scene
+    sync_policy: "exact"      # how inputs form a scene: exact (all four stamps within sync_tolerance) or latest_map
+    map_max_age: 1.0          # [s] latest_map: oldest lanes/signs message accepted, relative to the scene (docs/integration.md)
     max_input_age: 0.5        # [s] inputs older than this (node clock) -> KEEP fallback; 0 disables
     input_timeout: 3.0        # [s] of wall time without a complete input set -> KEEP fallback + diagnostic
     max_future_stamp: 0.05    # [s] inputs stamped further ahead of the node clock are dropped before matching

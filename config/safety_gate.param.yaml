@@ -6,6 +6,8 @@
   ros__parameters:
     frame_id: "road"                 # road frame every input header must carry
     sync_tolerance: 0.01             # [s] inputs whose stamps differ by at most this form one scene
+    sync_policy: "exact"             # how inputs form a scene: exact (all four stamps within sync_tolerance) or latest_map
+    map_max_age: 1.0                 # [s] latest_map: oldest lanes/signs message accepted, relative to the scene (docs/integration.md)
     max_objects: 1000                # [-] most vehicles + lanes + signs in one scene
     rss:
       ego:                           # the ego as the rear vehicle (to its new leader) / front vehicle (to its new follower)

@@ -40,6 +40,8 @@ from scene_decider_msgs.msg import LaneChangeCommand
 from visualization_msgs.msg import MarkerArray
 
 from scene_decider.nodes import common
+from scene_decider.nodes.qos import MAP_PUB_QOS
+from scene_decider.nodes.sync import MAP_TOPICS
 from scene_decider.nodes.convert import INPUT_TYPES, scene_to_messages, seconds_to_stamp, stamp_to_ns
 from scene_decider.scene import Action, Scene
 from sumo_bridge.drive_metrics import N_VEHICLES_RANGE, DriveMetrics
@@ -98,7 +100,10 @@ class SumoBridge(Node):
         self.metrics = DriveMetrics(scenario=self.p["scenario"], controller=self.p["controller"],
                                     seed=int(self.p["seed"]), n_vehicles=int(self.p["n_vehicles"]))
 
-        self.pubs = {t: self.create_publisher(msg_type, f"~/output/{t}", common.INPUT_PUB_QOS)
+        # lanes and signs latched (reliable, transient-local, depth 1): serves the latest_map sync policy's
+        # transient-local subscriptions and the exact policy's sensor-data ones alike
+        self.pubs = {t: self.create_publisher(msg_type, f"~/output/{t}",
+                                              MAP_PUB_QOS if t in MAP_TOPICS else common.INPUT_PUB_QOS)
                      for t, msg_type in INPUT_TYPES.items()}
         self.marker_pub = self.create_publisher(MarkerArray, "~/output/markers", 1)
         self.clock_pub = self.create_publisher(Clock, "/clock", 10)

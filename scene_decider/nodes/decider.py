@@ -41,6 +41,7 @@ from scene_decider_msgs.msg import LaneChangeCommand
 from scene_decider.nodes import common
 from scene_decider.nodes.convert import (DEFAULT_NEGATIVE_SPEED_TOLERANCE, INPUT_TYPES, InputError, command_msg,
                                          ns_to_stamp, scene_from_messages)
+from scene_decider.nodes.qos import input_sub_qos
 from scene_decider.nodes.sync import TOPICS, MatchedSet, SceneSynchronizer
 from scene_decider.safety.decider_supervisor import FALLBACK_KINDS, DeciderConfig, DeciderSupervisor, Fallback
 from scene_decider.deployed_policy import (DEFAULT_POLICY, OnnxRuntimePolicy, load_checked_policy, probe_scene,
@@ -63,6 +64,11 @@ class Decider(LifecycleNode):
           read_only=True)
         d("sync_tolerance", 0.01, "[s] inputs whose stamps differ by at most this form one scene",
           min_value=0.0, max_value=1.0)
+        d("sync_policy", "exact", "how the inputs form a scene: exact (all four stamps within sync_tolerance) or "
+                                  "latest_map (vehicles + ego define it; lanes/signs: the newest within "
+                                  "map_max_age, subscribed reliable + transient-local)", read_only=True)
+        d("map_max_age", 1.0, "[s] sync_policy latest_map: oldest lanes/signs message accepted, relative to the "
+                              "scene's stamp", min_value=0.001, max_value=3600.0, read_only=True)
         d("max_input_age", 0.5, "[s] inputs older than this (vs. the node clock) -> KEEP fallback; 0 disables",
           min_value=0.0, max_value=3600.0)
         d("input_timeout", 3.0, "[s] of wall time without a complete input set -> KEEP fallback + diagnostic",
@@ -150,7 +156,14 @@ class Decider(LifecycleNode):
             self.get_logger().error(f"configure failed: cannot load policy {path}: {exc}")
             self._policy = None
             return TransitionCallbackReturn.FAILURE
-        self._sync = SceneSynchronizer(tolerance_ns=int(self._param("sync_tolerance") * 1e9))
+        try:
+            self._sync = SceneSynchronizer(tolerance_ns=int(self._param("sync_tolerance") * 1e9),
+                                           policy=self._param("sync_policy"),
+                                           map_max_age_ns=int(self._param("map_max_age") * 1e9))
+        except ValueError as exc:  # an unknown sync_policy
+            self.get_logger().error(f"configure failed: parameter sync_policy: {exc}")
+            self._policy = None
+            return TransitionCallbackReturn.FAILURE
         self._reset_stats()
         lease = float(self._param("liveliness_lease"))
         self._pub = self.create_lifecycle_publisher(LaneChangeCommand, "~/output/proposal", common.command_qos(lease))
@@ -158,7 +171,7 @@ class Decider(LifecycleNode):
         for topic, msg_type in INPUT_TYPES.items():
             self._entities.append(self.create_subscription(
                 msg_type, f"~/input/{topic}", lambda msg, topic=topic: self._on_input(topic, msg),
-                common.INPUT_SUB_QOS))
+                input_sub_qos(topic, self._param("sync_policy"))))
         self._entities.append(self.create_timer(float(self._param("diagnostics_period")), self._publish_diagnostics))
         self._entities.append(self.create_timer(0.05, self._check_missing))
         self.get_logger().info(f"configured: policy {self._policy.source} ({self._policy!r})")

@@ -32,6 +32,7 @@ from scene_decider_msgs.msg import LaneChangeCommand
 from scene_decider.nodes import common
 from scene_decider.nodes.convert import (DEFAULT_NEGATIVE_SPEED_TOLERANCE, INPUT_TYPES, InputError, command_msg,
                                          ns_to_stamp, scene_from_messages)
+from scene_decider.nodes.qos import input_sub_qos
 from scene_decider.nodes.sync import TOPICS, SceneSynchronizer
 from scene_decider.safety.rss import LongitudinalDynamics, RssParams
 from scene_decider.safety.supervisor import GateCommand, GateConfig, GateSupervisor, ProposalIn, SystemClock
@@ -78,6 +79,11 @@ class SafetyGate(Node):
         for field, (doc, lo, hi) in _GATE_DOC.items():
             name = f"rss.{field}" if field == "min_distance" else field
             d(name, float(getattr(defaults, field)), doc, min_value=lo, max_value=hi)
+        d("sync_policy", "exact", "how the inputs form a scene: exact (all four stamps within sync_tolerance) or "
+                                  "latest_map (vehicles + ego define it; lanes/signs: the newest within "
+                                  "map_max_age, subscribed reliable + transient-local)", read_only=True)
+        d("map_max_age", 1.0, "[s] sync_policy latest_map: oldest lanes/signs message accepted, relative to the "
+                              "scene's stamp", min_value=0.001, max_value=3600.0, read_only=True)
         d("watchdog_timeout", 0.2, "[s] object lists not answered by a valid proposal within this -> KEEP",
           min_value=0.001, max_value=60.0)
         d("decider_liveliness_lease", 0.1, "[s] liveliness lease requested from ~/input/proposal (>= the "
@@ -95,7 +101,10 @@ class SafetyGate(Node):
         self.params = self._read_params()
         self._cache: dict[str, object] = {}
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._sync = SceneSynchronizer(tolerance_ns=int(self.get_parameter("sync_tolerance").value * 1e9))
+        sync_policy = self.get_parameter("sync_policy").value
+        self._sync = SceneSynchronizer(tolerance_ns=int(self.get_parameter("sync_tolerance").value * 1e9),
+                                       policy=sync_policy,
+                                       map_max_age_ns=int(self.get_parameter("map_max_age").value * 1e9))
         self.supervisor = GateSupervisor(self.params, self._gate_config(), SystemClock(self._now_ns))
         self.rates = {t: common.RateMeter() for t in (*TOPICS, "proposal")}
         self.latency = common.LatencyStats()
@@ -105,7 +114,7 @@ class SafetyGate(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         for topic, msg_type in INPUT_TYPES.items():
             self.create_subscription(msg_type, f"~/input/{topic}", lambda m, t=topic: self._on_input(t, m),
-                                     common.INPUT_SUB_QOS)
+                                     input_sub_qos(topic, sync_policy))
         lease = float(self.get_parameter("decider_liveliness_lease").value)
         self.create_subscription(
             LaneChangeCommand, "~/input/proposal", self._on_proposal, common.command_qos(lease),
