@@ -15,4 +15,6 @@
     diagnostics_period: 1.0   # [s] /diagnostics summary period
     torch_threads: 1          # [-] policy intra-op threads (1 is fastest for one scene)
     backend: "torch"          # forward pass: torch, or onnxruntime (same network exported at configure, checked vs torch)
+    action_mask: "gate"       # gate (best action the gate's own check approves), gate+lane_end, or none (plain argmax)
+    gate_params_file: ""      # safety_gate parameter file the mask checks with; "" = the shipped config/safety_gate.param.yaml
     autostart: true           # configure + activate at start-up (false: drive it with `ros2 lifecycle set`)

@@ -57,7 +57,7 @@ def test_realtime_mode_and_scene_graph_markers(ros_env, ros_domain, ros_context,
     t0 = time.monotonic()
     proc = start([sys.executable, "-m", "scene_decider.nodes.closed_loop", "--mode", "realtime", "--realtime-factor",
                   "10", "--duration", "40", "--no-baseline", "--n-vehicles", "40", "--seed", "2", "--policy",
-                  str(policy), "--domain-id", str(ros_domain), "--json", str(out)],
+                  str(policy), "--action-mask", "none", "--domain-id", str(ros_domain), "--json", str(out)],
                  ros_env, tmp_path / "closed_loop.log")
     try:
         peer.wait_for("closed_loop to finish", lambda: proc.poll() is not None, 300.0)

@@ -63,7 +63,7 @@ BAD_INPUTS = [
 def test_bad_input_never_crashes_the_decider_and_yields_keep_plus_diagnostic(ros_env, ros_context, tmp_path):
     policy = make_policy(tmp_path / "left_policy", action=Cmd.LEFT)
     decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
-                                 params={"autostart": "true", "policy_path": str(policy), "input_timeout": 1.0}),
+                                 params={"autostart": "true", "policy_path": str(policy), "input_timeout": 1.0, "action_mask": "none"}),
                     ros_env, tmp_path / "decider.log")
     t = RosPeer(ros_context)
     proposals = t.listen(PROPOSAL)
@@ -263,3 +263,40 @@ def test_onnxruntime_backend_matches_torch(tmp_path):
         a_t, q_t = torch_policy(scene)
         a_o, q_o = ort_policy(scene)
         assert a_o == a_t and np.allclose(q_o, q_t, atol=1e-5), (q_o, q_t)
+
+
+def test_action_mask_proposes_what_the_gate_check_approves(ros_env, ros_context, tmp_path):
+    """action_mask (default gate): a policy that always wants LEFT proposes KEEP where the gate's own check
+    rejects LEFT (no lane there; a car beside the ego), says why in reason_text, and LEFT where it is free."""
+    policy = make_policy(tmp_path / "left_policy", action=Cmd.LEFT)
+    decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
+                                 params={"autostart": "true", "policy_path": str(policy)}),
+                    ros_env, tmp_path / "decider.log")
+    t = RosPeer(ros_context)
+    proposals = t.listen(PROPOSAL)
+    try:
+        t.wait_matched((decider,), outputs=(PROPOSAL,))
+        t.wait_for("the mask in the log", lambda: "action mask gate: gate parameters from" in log_text(decider),
+                   30.0, (decider,))
+
+        def decide(scene) -> Cmd:
+            t.publish_scene(scene)
+            stamp = stamp_to_seconds(seconds_to_stamp(scene.stamp))
+            t.wait_for(f"a proposal for {stamp}", lambda: any(stamp_of(p) == stamp for p in proposals), 30.0,
+                       (decider,))
+            return next(p for p in proposals if stamp_of(p) == stamp)
+
+        top = decide(simple_scene(t.now(), ego_lane=2))  # no lane 3
+        assert (top.action, top.reason) == (Cmd.KEEP, Cmd.REASON_NONE), top.reason_text
+        assert "argmax LEFT rejected by the gate check" in top.reason_text and "NO_TARGET_LANE" in top.reason_text
+        beside = decide(simple_scene(t.now() + 0.01, vehicles=(car("side", 100.0, 2),)))
+        assert beside.action == Cmd.KEEP and "UNSAFE" in beside.reason_text, beside.reason_text
+        free = decide(simple_scene(t.now() + 0.02))
+        assert (free.action, free.reason_text) == (Cmd.LEFT, ""), free.reason_text
+        # the change just let through counts as the gate's last change: the next LEFT waits min_time_between_changes
+        soon = decide(simple_scene(t.now() + 0.03))
+        assert soon.action == Cmd.KEEP and "CHANGE_IN_PROGRESS" in soon.reason_text, soon.reason_text
+        assert decider.poll() is None
+    finally:
+        t.close()
+        stop(decider)

@@ -19,7 +19,7 @@ WATCHDOG = 0.2
 
 def start_nodes(ros_env, tmp_path, policy):
     decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
-                                 params={"autostart": "true", "policy_path": str(policy)}),
+                                 params={"autostart": "true", "policy_path": str(policy), "action_mask": "none"}),
                     ros_env, tmp_path / "decider.log")
     gate = start(node_command("scene_decider.nodes.safety_gate", "--params-file",
                               str(config_file("safety_gate.param.yaml")), *remaps("safety_gate", proposal=PROPOSAL),

@@ -116,7 +116,7 @@ def test_gate_rejects_unsafe_proposals_with_the_right_reason(ros_env, ros_contex
 def test_decider_to_gate_chain_and_watchdog_after_killing_the_decider(ros_env, ros_context, tmp_path):
     policy = make_policy(tmp_path / "left_policy", action=Cmd.LEFT)
     decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
-                                 params={"autostart": "true", "policy_path": str(policy)}),
+                                 params={"autostart": "true", "policy_path": str(policy), "action_mask": "none"}),
                     ros_env, tmp_path / "decider.log")
     gate = start(gate_cmd(("min_time_between_changes", 0.0), proposal="/decider/output/proposal"), ros_env,
                  tmp_path / "gate.log")

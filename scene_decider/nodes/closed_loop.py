@@ -180,7 +180,8 @@ def print_table(learned: dict, rule: dict, policy: str, name: str = "learned pol
     if learned.get("gate_rejections_by_reason"):
         print(f"{'  rejections by reason':34}{json.dumps(learned['gate_rejections_by_reason'])}")
     print(f"\nscenario {learned['scenario']}, {learned['n_vehicles']} vehicles, seed {learned['seed']}, "
-          f"{learned['sim_time_s']:.0f} s simulated per run; policy {policy}")
+          f"{learned['sim_time_s']:.0f} s simulated per run; policy {policy}"
+          + (f", action mask {learned['action_mask']}" if learned.get("action_mask") else ""))
     print("decision latency: wall time from the bridge publishing the object lists to the gate's command "
           "arriving (3 processes over DDS)")
 
@@ -207,6 +208,8 @@ def parse_args(argv):
     p.add_argument("--duration", type=float, default=1000.0, help="simulated seconds per run (default 1000)")
     p.add_argument("--policy", default=str(shipped_policy(DEFAULT_POLICY)),
                    help=f"policy directory (default: the shipped {DEFAULT_POLICY})")
+    p.add_argument("--action-mask", default="gate", choices=("gate", "gate+lane_end", "none"),
+                   help="the decider's gate-check action mask (default gate; none: the paper's plain argmax)")
     p.add_argument("--mode", default="sync", choices=("sync", "realtime"),
                    help="sync: as fast as the nodes answer (default); realtime: wall-clock pacing")
     p.add_argument("--realtime-factor", type=float, default=1.0,
@@ -274,7 +277,8 @@ def _main(argv=None) -> int:
                                "use_sim_time:=true"],
                               env, logs / "bag_record.log")
         decider = _start(node_cmd("scene_decider.nodes.decider", "decider", config_file("decider.param.yaml"),
-                                  {"policy_path": args.policy, "use_sim_time": "true", "autostart": "true"},
+                                  {"policy_path": args.policy, "use_sim_time": "true", "autostart": "true",
+                                   "action_mask": args.action_mask},
                                   input_remaps("decider")), env, logs / "decider.log")
         gate = _start(node_cmd("scene_decider.nodes.safety_gate", "safety_gate",
                                config_file("safety_gate.param.yaml"), {"use_sim_time": "true"},
@@ -309,6 +313,7 @@ def _main(argv=None) -> int:
             print(f"[closed_loop] error: {exc}", file=sys.stderr)
             return 1
     learned["policy"], learned["policy_arch"] = args.policy, name
+    learned["action_mask"] = args.action_mask
     print_table(learned, rule, args.policy, name)
     print(f"[closed_loop] done in {time.monotonic() - t0:.1f} s wall time")
     if args.json is not None:

@@ -46,6 +46,8 @@ from scene_decider.nodes.sync import TOPICS, MatchedSet, SceneSynchronizer
 from scene_decider.safety.decider_supervisor import FALLBACK_KINDS, DeciderConfig, DeciderSupervisor, Fallback
 from scene_decider.deployed_policy import (DEFAULT_POLICY, OnnxRuntimePolicy, load_checked_policy, probe_scene,
                                            probe_scenes, shipped_policy, softmax_confidence)
+from scene_decider.safety.action_mask import LANE_END_EXIT_DISTANCE, MASK_MODES, best_approved_action
+from scene_decider.safety.gate_params import default_gate_params_file, gate_params
 from scene_decider.safety.supervisor import SystemClock
 
 __all__ = ["DEFAULT_POLICY", "FALLBACK_KINDS", "Decider", "OnnxRuntimePolicy", "load_checked_policy", "main",
@@ -88,6 +90,13 @@ class Decider(LifecycleNode):
           max_value=256, read_only=True)
         d("backend", "torch", "forward pass: torch (the training code) or onnxruntime (the same network "
                               "exported to ONNX, checked against torch at configure)", read_only=True)
+        d("action_mask", "gate", "gate-check action mask: gate (propose the best action the safety gate's own "
+                                 "check approves on this scene), gate+lane_end (also leave an ending lane "
+                                 "within 100 m when the gate approves), none (the paper's plain argmax)",
+          read_only=True)
+        d("gate_params_file", "", "safety_gate parameter file the action mask checks with (read like the gate "
+                                  "node reads it); empty: the shipped config/safety_gate.param.yaml",
+          read_only=True)
         d("autostart", False, "configure and activate at start-up", read_only=True)
         self._cache: dict[str, object] = {}
         self._sync = None
@@ -97,6 +106,7 @@ class Decider(LifecycleNode):
         self._entities: list = []
         self._pub = None
         self._diag_pub = None
+        self._mask = None
         self._reset_stats()
 
     # ------------------------------------------------------------------ parameters
@@ -130,6 +140,8 @@ class Decider(LifecycleNode):
         self.supervisor = DeciderSupervisor(self._decider_config(), SystemClock(self._now_ns))
         self._last_diag_mono = 0.0
         self._last_matched_ns = None
+        self._last_change_stamp: float | None = None  # [s] stamp of the last change the mask let through
+        self.mask_overrides = 0  # proposals where the mask replaced the argmax
 
     @property
     def decisions(self) -> int:
@@ -154,6 +166,12 @@ class Decider(LifecycleNode):
                 raise ValueError(f"parameter backend must be 'torch' or 'onnxruntime', got {backend!r}")
         except Exception as exc:  # noqa: BLE001 - any failure to load is a configure failure
             self.get_logger().error(f"configure failed: cannot load policy {path}: {exc}")
+            self._policy = None
+            return TransitionCallbackReturn.FAILURE
+        try:
+            self._mask = self._configure_mask()
+        except ValueError as exc:
+            self.get_logger().error(f"configure failed: {exc}")
             self._policy = None
             return TransitionCallbackReturn.FAILURE
         try:
@@ -259,12 +277,52 @@ class Decider(LifecycleNode):
                 raise ValueError(f"policy returned action {action!r}, Q-values {q.tolist()}")
         except Exception as exc:  # noqa: BLE001 - a policy failure must not stop the node
             return self._publish_fallback(self.supervisor.fallback("policy_error", m.stamp_ns, f"policy error: {exc}"))
-        action = int(action)
+        action, mask_text = self._apply_mask(int(action), q, scene)
         self._pub.publish(command_msg(action, m.messages.vehicles.header.stamp, self.get_fully_qualified_name(),
-                                      q_values=q, confidence=softmax_confidence(q, action),
+                                      q_values=q, confidence=softmax_confidence(q, action), reason_text=mask_text,
                                       frame_id=m.messages.vehicles.header.frame_id))
         self.supervisor.decided()
         self.latency.add(time.perf_counter() - t0)
+
+    # ------------------------------------------------------------------ action mask
+    def _configure_mask(self):
+        """(mode, RssParams, lane-end exit distance) of the action mask, or None for ``action_mask:=none``."""
+        mode = self._param("action_mask")
+        if mode not in MASK_MODES:
+            raise ValueError(f"parameter action_mask must be one of {', '.join(MASK_MODES)}, got {mode!r}")
+        if mode == "none":
+            return None
+        path = self._param("gate_params_file") or None
+        try:
+            params = gate_params(path)
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"action mask: cannot read the gate's parameters "
+                             f"({path or default_gate_params_file()}): {exc}") from exc
+        exit_distance = LANE_END_EXIT_DISTANCE if mode == "gate+lane_end" else 0.0
+        self.get_logger().info(f"action mask {mode}: gate parameters from {path or default_gate_params_file() or 'RssParams defaults'}")
+        return mode, params, exit_distance
+
+    def _apply_mask(self, action: int, q: np.ndarray, scene) -> tuple[int, str]:
+        """The action to propose and a note for ``reason_text`` (empty when the mask changed nothing).
+
+        Mirrors the gate: a change the mask lets through counts as the last change (the gate approves
+        the same scene with the same parameters), so the next one waits ``min_time_between_changes``.
+        """
+        if self._mask is None:
+            return action, ""
+        _, params, exit_distance = self._mask
+        choice = best_approved_action(q, scene, self._now_ns() * 1e-9, params, last_change_stamp=self._last_change_stamp,
+                                      leave_ending_lane_within=exit_distance)
+        chosen = int(choice.action)
+        if chosen != LaneChangeCommand.KEEP:
+            self._last_change_stamp = scene.stamp
+        if not choice.overridden:
+            return chosen, ""
+        self.mask_overrides += 1
+        if choice.lane_end_exit:
+            return chosen, f"action mask: leaving the ending lane ({choice.action.name}) instead of {choice.argmax.name}"
+        why = ", ".join(f"{a.name} {r.name}" for a, r in zip(choice.masked, choice.reasons))
+        return chosen, f"action mask: argmax {choice.argmax.name} rejected by the gate check ({why})"
 
     def _publish_fallback(self, f: Fallback) -> None:
         self._pub.publish(command_msg(LaneChangeCommand.KEEP, ns_to_stamp(f.stamp_ns), self.get_fully_qualified_name(),
@@ -312,6 +370,8 @@ class Decider(LifecycleNode):
         values["screened inputs"] = sup.screened_inputs
         values["last screened"] = sup.last_screened
         values["clamped speeds"] = sup.clamped_speeds
+        values["action mask"] = self._mask[0] if getattr(self, "_mask", None) else "none"
+        values["mask overrides"] = self.mask_overrides
         status = common.diagnostic_status(f"{self.get_fully_qualified_name()}: decision", level, message, values)
         self._diag_pub.publish(common.diagnostic_array(self, [status]))
 
