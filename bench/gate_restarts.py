@@ -114,7 +114,7 @@ def main(argv=None) -> int:
             t_kill = time.time()
             os.killpg(decider.pid, signal.SIGKILL)
             decider.wait(timeout=10)
-            t.wait_for("the liveliness KEEP", lambda: any("liveliness" in c.reason_text for c in commands[n:]), 30.0)
+            t.wait_for("the liveliness KEEP", lambda n=n: any("liveliness" in c.reason_text for c in commands[n:]), 30.0)
             keep = next(c for c in commands[n:] if "liveliness" in c.reason_text)
             results["kill_to_keep_ms"].append(round((stamp_of(keep) - t_kill) * 1e3, 1))
             stop(decider)

@@ -8,7 +8,8 @@ sets), or a malformed proposal sent straight to the gate, and then a valid *prob
 left lane. The decider runs a policy that always proposes LEFT, so the gate approves every probe
 unless it is broken. Half the rounds are malformed, so a third of all
 sets (bursts aside) is. Checked per round: the probe is answered with an approved LEFT (a new probe every
-0.15 s until one is; the time it takes is recorded against the ``RECOVERY`` goal of 1 s); no command for a malformed set or proposal is an approved change; the decider
+0.15 s until one is; the time it takes is recorded against the ``RECOVERY`` goal of 1 s); no command for a
+malformed set or proposal is an approved change; the decider
 answers malformed sets with KEEP. At the end: both processes alive, the gate's own KEEP when inputs
 stop, memory growth of each process.
 """

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scene_decider.dataset import SHARD_KEYS, load_dataset, read_shard
+from scene_decider.dataset import SHARD_KEYS, DatasetError, load_dataset, read_shard
 from sumo_bridge import collect as col
 from sumo_bridge.agents import RandomLaneChangeAgent
 from sumo_bridge.env import SceneDeciderEnv
@@ -88,7 +88,10 @@ def test_resume_after_interruption_loses_and_duplicates_nothing(reference, tmp_p
     del manifest["shards"]["shard-00000.npz"]
     (out / "manifest.json").write_text(json.dumps(manifest))
     (out / "shard-00002.npz.tmp.npz").write_bytes(b"half a shard")
-    assert load_dataset(out).num_transitions == 12  # the loader skips the temporary file
+    # the loader refuses the crashed directory (the manifest lists a shard that is gone), naming the shard;
+    # the half-written temporary file is not what it complains about
+    with pytest.raises(DatasetError, match=r"shard-00001\.npz: listed in manifest.json but missing"):
+        load_dataset(out)
     mtime0 = (out / "shard-00000.npz").stat().st_mtime_ns
     done = col.collect(out, 36, SMALL, workers=1, progress=False)
     assert done["complete"] and done["totals"]["transitions"] == 36

@@ -154,8 +154,8 @@ def test_invalid_newest_object_lists_reject_changes_but_keep_passes(gate):
 
 def test_malformed_proposals_are_never_approved(gate):
     sup, clock = gate
-    for i, bad in enumerate([dict(q_values=(float("nan"), 0.0, 0.0)), dict(q_values=(1.0,)), dict(confidence=5.0),
-                             dict(action=int(Action.RIGHT), reason=int(Reason.DECIDER_FALLBACK)), dict(action=7)]):
+    for bad in [dict(q_values=(float("nan"), 0.0, 0.0)), dict(q_values=(1.0,)), dict(confidence=5.0),
+                dict(action=int(Action.RIGHT), reason=int(Reason.DECIDER_FALLBACK)), dict(action=7)]:
         clock.advance(0.1)
         sup.on_input_set(clock.now, scene_at(clock.now))
         fields = dict(stamp_ns=clock.now, action=int(Action.LEFT), q_values=(0.0, 1.0, 0.0), confidence=0.5)
