@@ -231,8 +231,9 @@ def _finish_run(trainer, k: int, run: dict, out: Path, attempts: int, exp: dict)
 def group_trials(trials: Sequence[dict], device: str = "cpu") -> list[dict]:
     """The Ray trials: runs of one (variant, sample) grouped by the layout's seeds per process.
 
-    On the CPU the layout trains one seed per process (training/layout.py), so every run is its own
-    trial; on a GPU a configuration's seeds train stacked in one trial ``{"name", "runs"}``.
+    The layout (training/layout.py) decides how many of a configuration's seeds train stacked in one
+    trial ``{"name", "runs"}``: on the CPU one per trial for the graph networks, up to 4 for DeepSets
+    and Deep Scene-Sets; on a GPU all of them.
     """
     from scene_decider.training.layout import plan_layout
 
