@@ -170,8 +170,9 @@ def load(path: str | Path) -> Policy:
         raise PolicyError(f"{w_path}: policy weights not found") from exc
     except (SafetensorError, OSError, ValueError) as exc:
         raise PolicyError(f"{w_path}: cannot read safetensors weights: {exc}") from exc
-    torch.manual_seed(0)  # initial values are overwritten; keeps the caller's RNG use predictable
-    model = build_model(model_config, n)
+    with torch.random.fork_rng(devices=[]):  # the initial values are overwritten: leave the caller's RNG alone
+        torch.manual_seed(0)
+        model = build_model(model_config, n)
     expected = model.state_dict()
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))

@@ -127,12 +127,6 @@ def sample_vehicle(rng: np.random.Generator, driver_type: str | DriverType) -> V
         sigma=t.sigma)
 
 
-def sample_driver_types(rng: np.random.Generator, n: int, mix: TrafficMix) -> list[str]:
-    """Type names of ``n`` traffic vehicles, drawn independently with the shares of ``mix``."""
-    names, p = _mix_table(mix)
-    return [names[int(np.searchsorted(p, u, side="right"))] for u in rng.uniform(size=n)]
-
-
 def sample_traffic(rng: np.random.Generator, n: int, mix: TrafficMix) -> list[VehicleParams]:
     """``n`` traffic vehicles, one after the other (type, then its values).
 

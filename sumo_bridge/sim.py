@@ -390,11 +390,6 @@ class SumoSimulation:
 
     # ---------------------------------------------------------------- observation
 
-    def ring_distance(self, a: float, b: float) -> float:
-        """Signed distance [m] from ring position ``a`` to ``b`` along the driving direction, in [-L/2, L/2)."""
-        half = self.spec.ring_length / 2.0
-        return (b - a + half) % self.spec.ring_length - half
-
     def scene(self, with_xy: bool = False) -> Scene:
         """The Scene the agent sees now (cached until the simulation moves).
 

@@ -184,3 +184,16 @@ def test_ranges_markdown_lists_every_feature():
     pol = policy_mod.load(Path(policy_mod.__file__).parent / "policies" / SHIPPED[0])
     md = policy_mod.ranges_markdown(pol)
     assert "| lane | d_end | 0 | 1 |" in md and "| vehicle | dv | -1 | 1.2 |" in md and "derived" in md
+
+
+def test_load_leaves_the_callers_torch_rng_alone():
+    import torch
+
+    from scene_decider import policy
+    from scene_decider.deployed_policy import shipped_policy
+
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    policy.load(shipped_policy())
+    assert torch.equal(torch.rand(3), expected)

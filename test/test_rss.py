@@ -7,8 +7,7 @@ import math
 import pytest
 from scene_decider_msgs.msg import LaneChangeCommand
 
-from scene_decider.safety.rss import (LongitudinalDynamics, Proposal, Reason, RssParams, gate_decision, neighbours,
-                                      safe_longitudinal_distance)
+from scene_decider.safety.rss import (LongitudinalDynamics, Proposal, Reason, RssParams, gate_decision, safe_longitudinal_distance)
 from scene_decider.scene import Action, EgoState, Lane, Scene, Vehicle, VehicleClass
 
 SUMO = LongitudinalDynamics(accel_max=2.6, brake_min=4.5, brake_max=4.5, response_time=0.5)
@@ -158,13 +157,6 @@ def test_order_of_checks():
     assert gate_decision(bad, left(), 100.0, PARAMS).reason == Reason.CHANGE_IN_PROGRESS
     bad = dataclasses.replace(bad, ego=dataclasses.replace(bad.ego, lane_change_in_progress=False))
     assert gate_decision(bad, left(), 100.0, PARAMS).reason == Reason.UNSAFE_LEADER
-
-
-def test_neighbours():
-    s = scene(car("a", 520.0, 2), car("b", 540.0, 2), car("c", 480.0, 2), car("d", 450.0, 2), car("e", 510.0, 1))
-    leader, follower = neighbours(s, 2)
-    assert (leader.id, follower.id) == ("a", "c")
-    assert neighbours(s, 0) == (None, None)
 
 
 @pytest.mark.parametrize("field,value", [("min_distance", -1.0), ("max_input_age", math.nan),

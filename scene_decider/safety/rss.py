@@ -217,21 +217,6 @@ def stopping_distance(speed: float, dyn: LongitudinalDynamics, extra_response_ti
     return safe_longitudinal_distance(speed, 0.0, dyn, dyn, 0.0, extra_response_time)
 
 
-def neighbours(scene: Scene, lane_index: int) -> tuple[Vehicle | None, Vehicle | None]:
-    """The (leader, follower) of the ego on ``lane_index``: nearest vehicle with s >= ego.s / s < ego.s."""
-    ego_s = scene.ego.s
-    leader = follower = None
-    for v in scene.vehicles:
-        if v.lane_index != lane_index:
-            continue
-        if v.s >= ego_s:
-            if leader is None or v.s < leader.s:
-                leader = v
-        elif follower is None or v.s > follower.s:
-            follower = v
-    return leader, follower
-
-
 def occupied_lanes(v: Vehicle, lateral_speed_threshold: float) -> set[int]:
     """Lanes a vehicle occupies for the gate: its own, plus the one it is changing into (by either signal)."""
     lanes = {v.lane_index}
