@@ -23,11 +23,11 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 from typing import Iterator
 
-#: scenario name -> Gymnasium environment id (registered on ``import sumo_bridge``)
-ENV_IDS: dict[str, str] = {
-    "highway": "SceneDecider/Highway-v0",
-    "fast_lanes": "SceneDecider/FastLanes-v0",
-}
+from sumo_bridge.registration import ENV_IDS as _REGISTERED_IDS
+
+#: scenario name -> Gymnasium environment id (the inverse of sumo_bridge.registration.ENV_IDS, where
+#: the ids are defined and registered on ``import sumo_bridge``)
+ENV_IDS: dict[str, str] = {scenario: env_id for env_id, scenario in _REGISTERED_IDS.items()}
 
 #: method.md: n = 30, 35, ..., 90
 PAPER_VEHICLE_COUNTS: tuple[int, ...] = tuple(range(30, 95, 5))
