@@ -25,6 +25,7 @@ import tempfile
 import time
 from dataclasses import replace
 
+from scene_decider.machine import cpu_model
 from sumo_bridge import collect as col
 
 
@@ -33,16 +34,6 @@ def _cpu_seconds() -> float:
     own = resource.getrusage(resource.RUSAGE_SELF)
     kids = resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
-
-
-def _cpu_model() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def single_process(backend: str, n: int, episodes: int, episode_length: int, scenario: str) -> dict:
@@ -96,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", help="also write the figures to this file")
     args = p.parse_args(argv)
 
-    info = {"cpu": _cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
+    info = {"cpu": cpu_model("unknown"), "cores": os.cpu_count(), "python": platform.python_version(),
             "versions": col.package_versions(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     print(f"machine: {info['cpu']}, {info['cores']} cores; load average {os.getloadavg()[0]:.2f} at start")
     t_start = time.perf_counter()

@@ -31,18 +31,13 @@ from pathlib import Path
 
 import numpy as np
 
+from scene_decider.machine import cpu_model
+
 REPO = Path(__file__).resolve().parent.parent
 
 
 def machine() -> str:
-    model = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    model = cpu_model("unknown CPU")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     return f"{model}, {os.cpu_count()} cores, load {load:.2f}, Python {platform.python_version()}"
 

@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from scene_decider.machine import cpu_model
+
 os.environ.setdefault("GLIBC_TUNABLES", "glibc.malloc.mmap_threshold=33554432:glibc.malloc.trim_threshold=4294967296")
 
 ARCH_LIST = ("deepsets", "gcn", "scene_sets", "scene_graphs", "vbin", "social_cnn")
@@ -326,14 +328,7 @@ def matmul_peak() -> float:
 
 
 def machine_text() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model(platform.machine())
     return f"{cpu}, {os.cpu_count()} cores"
 
 

@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import subprocess
 from collections.abc import Iterable
 from pathlib import Path
@@ -47,6 +46,7 @@ from pathlib import Path
 import pandas as pd
 
 from scene_decider.evaluation.metrics import METRIC_COLUMNS
+from scene_decider.machine import machine_description  # noqa: F401  (re-exported: manifests import it from here)
 
 IDENTITY_COLUMNS: tuple[str, ...] = (
     "agent", "group", "agent_kind", "training_run", "policy_path", "training_steps", "training_seed",
@@ -177,20 +177,6 @@ def read_manifest(directory: str | Path) -> dict:
         return {}
     except json.JSONDecodeError as exc:
         raise ResultsError(f"{path}: invalid JSON: {exc}") from exc
-
-
-def machine_description() -> dict:
-    """The machine a run used: CPU model, cores, OS, Python (for the budget of every number)."""
-    cpu = platform.processor() or ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
-            "python": platform.python_version(), "hostname": platform.node()}
 
 
 def git_commit(repo: str | Path | None = None) -> str:

@@ -1,0 +1,23 @@
+"""The machine a run used, for the budget next to every figure (pure standard library, no ROS)."""
+from __future__ import annotations
+
+import os
+import platform
+from pathlib import Path
+
+
+def cpu_model(fallback: str = "") -> str:
+    """The CPU's model name from /proc/cpuinfo; ``platform.processor()`` or ``fallback`` where absent."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or fallback
+
+
+def machine_description() -> dict:
+    """The machine a run used: CPU model, cores, OS, Python (for the budget of every number)."""
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "hostname": platform.node()}
