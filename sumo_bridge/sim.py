@@ -2,6 +2,8 @@
 
 This is the one place that talks to SUMO. The Gymnasium environment (:mod:`sumo_bridge.env`), the
 data collector and the ROS bridge node (``sumo_bridge/node.py``) all drive it; it imports no rclpy.
+It owns libsumo (or the TraCI connection) and the ego's odometer; the Scene itself is built from the
+context-subscription results by the pure :class:`sumo_bridge.observe.RingSensor`.
 
 Typical use::
 
@@ -39,16 +41,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from scene_decider.scene import Action, EgoState, Lane, Scene, SignKind, TrafficSign, Vehicle
-from sumo_bridge.driver_types import MAX_VEHICLE_LENGTH
-from sumo_bridge.scenarios import (EDGES, EGO_ID, Placement, ScenarioSpec, build_scenario, get_scenario,
-                                   sample_placement, sumo_binary, vehicles_xml)
+from traci.constants import CMD_GET_VEHICLE_VARIABLE
 
-# TraCI variable ids (traci.constants is a pure-Python module shared by libsumo and TraCI)
-from traci.constants import (CMD_GET_VEHICLE_VARIABLE, VAR_LANE_INDEX, VAR_LANEPOSITION,  # noqa: E402
-                             VAR_LANEPOSITION_LAT, VAR_ROAD_ID, VAR_SPEED, VAR_SPEED_LAT)
-
-CONTEXT_VARS = (VAR_ROAD_ID, VAR_LANEPOSITION, VAR_LANE_INDEX, VAR_SPEED, VAR_SPEED_LAT, VAR_LANEPOSITION_LAT)
+from scene_decider.scene import Action, Scene
+from sumo_bridge.observe import CONTEXT_VARS, EgoReading, RingSensor, VehicleInfo
+from sumo_bridge.scenarios import (EGO_ID, Placement, ScenarioSpec, build_scenario, get_scenario, sample_placement,
+                                   sumo_binary, vehicles_xml)
 
 LANE_CHANGE_MODE_AGENT = 768  # no autonomous changes; TraCI requests respect others' gaps
 LANE_CHANGE_MODE_SUMO = 1621  # SUMO's default: LC2013 decides (rule-based controller)
@@ -119,13 +117,6 @@ atexit.register(_close_libsumo_at_exit)
 
 
 @dataclass
-class _VehicleInfo:
-    vehicle_class: Any
-    length: float
-    width: float
-
-
-@dataclass
 class _EgoTrack:
     ring: float = 0.0  # [m] centre ring position at the last update
     laps: int = 0
@@ -147,13 +138,9 @@ class SumoSimulation:
         self._closed = False
         self._displaced = False
         self.placement: Placement | None = None
-        self._info: dict[str, _VehicleInfo] = {}
+        self._info: dict[str, VehicleInfo] = {}
         self._ego = _EgoTrack()
-        self._offsets = {e: k * self.spec.edge_length for k, e in enumerate(EDGES)}
-        # (section, sign distance before its start, before its end) of every fast lane
-        self._fast = tuple((f, _sign_distance(self.spec, f.lane_index, f.start, SignKind.LANE_STARTS),
-                            _sign_distance(self.spec, f.lane_index, f.end, SignKind.LANE_ENDS))
-                           for f in self.spec.fast_lanes)
+        self.sensor = RingSensor(self.spec, config.sensor_range)  # the pure observation (sumo_bridge.observe)
         self._sumo_drives_ego = False
         self._scene_cache: tuple[float, bool, Scene] | None = None
         self.collisions = 0  # vehicles in collisions since reset (counted per step)
@@ -217,10 +204,8 @@ class SumoSimulation:
                 self._api = traci.getConnection(self._traci_label)
             else:
                 self._api.load(args)
-        self._info = {v.id: _VehicleInfo(v.params.vehicle_class, v.params.length, v.params.width)
+        self._info = {v.id: VehicleInfo(v.params.vehicle_class, v.params.length, v.params.width)
                       for v in self.placement.vehicles}
-        # vehicles are listed by their centre: any part of a vehicle within this range means it is listed
-        self._perception_range = max(0.0, self.config.sensor_range - MAX_VEHICLE_LENGTH / 2.0)
         self._ego = _EgoTrack(ring=self.placement.ego.position)
         self._scene_cache = None
         self.collisions = 0
@@ -314,8 +299,7 @@ class SumoSimulation:
 
     def _update_ego(self) -> None:
         v = self._api.vehicle
-        ring = (self._offsets[v.getRoadID(EGO_ID)] + v.getLanePosition(EGO_ID)
-                - self._info[EGO_ID].length / 2.0) % self.spec.ring_length
+        ring = self.sensor.centre_ring(v.getRoadID(EGO_ID), v.getLanePosition(EGO_ID), self._info[EGO_ID].length)
         if ring < self._ego.ring - self.spec.ring_length / 2.0:
             self._ego.laps += 1
         elif ring > self._ego.ring + self.spec.ring_length / 2.0:
@@ -393,96 +377,25 @@ class SumoSimulation:
     def scene(self, with_xy: bool = False) -> Scene:
         """The Scene the agent sees now (cached until the simulation moves).
 
-        * vehicles: every vehicle whose centre is within ``sensor_range`` along the ring (ahead or
-          behind, any lane); ``s`` = ego.s + signed ring distance; ``x``/``y`` (map frame, centre)
-          only if ``with_xy``.
-        * lanes: the base lanes (always passable, no known start or end) and a fast lane once the
-          ego's front has passed the sign announcing its start (200 m before: ``passable`` False
-          and ``distance_to_start`` until it begins); its ``distance_to_end`` is known from the end
-          sign on (200 m before the end). Lane distances are measured from the ego's front bumper.
-        * signs: the scenario's signs up to ``sensor_range`` ahead of the ego's centre.
-        * ego: odometer ``s``, lane, speed, desired speed, a lane change in progress.
-        * perception_range: ``sensor_range`` minus half the longest vehicle type (vehicles
-          are listed by their centre, so any part of a vehicle within that range means it is listed);
-          each vehicle's lateral speed (SUMO's, positive to the left) and, while it is off its lane's
-          centre and moving sideways, its lane-change direction.
+        Built by :meth:`sumo_bridge.observe.RingSensor.scene` from the context subscription: every
+        vehicle whose centre is within ``sensor_range`` along the ring, the lanes and signs at the
+        ego, the ego's odometer ``s``, lane, speed and lane change, and ``perception_range``
+        (``sensor_range`` minus half the longest vehicle type). ``x``/``y`` (map frame, centre) only
+        if ``with_xy``.
         """
         api = self.api
         t = float(api.simulation.getTime())
         if self._scene_cache is not None and self._scene_cache[0] == t and self._scene_cache[1] == with_xy:
             return self._scene_cache[2]
-        ring_len = self.spec.ring_length
-        half = ring_len / 2.0
-        d_max = self.config.sensor_range
-        offsets = self._offsets
-        info = self._info
-        results = api.vehicle.getContextSubscriptionResults(EGO_ID)
-        ego_r = results[EGO_ID]
-        ego_info = info[EGO_ID]
-        ego_front = offsets[ego_r[VAR_ROAD_ID]] + ego_r[VAR_LANEPOSITION]
-        ego_ring = (ego_front - ego_info.length / 2.0) % ring_len
-        ego_s = ego_ring + self._ego.laps * ring_len
-        # the odometer is updated after every advance(); guard against a wrap since then
-        if ego_ring < self._ego.ring - half:
-            ego_s += ring_len
-        elif ego_ring > self._ego.ring + half:
-            ego_s -= ring_len
-        ego_lane = ego_r[VAR_LANE_INDEX]
-        vehicles = []
-        for vid, r in results.items():
-            if vid == EGO_ID:
-                continue
-            vi = info[vid]
-            ring = offsets[r[VAR_ROAD_ID]] + r[VAR_LANEPOSITION] - vi.length / 2.0
-            ds = (ring - ego_ring + half) % ring_len - half
-            if -d_max <= ds <= d_max:
-                x = y = None
-                if with_xy:
-                    x, y = self._centre_xy(vid, vi.length)
-                lat_speed = r[VAR_SPEED_LAT]  # SUMO: positive to the left, as REP-103
-                direction = 0
-                if abs(r[VAR_LANEPOSITION_LAT]) > 1e-6 and lat_speed != 0.0:  # off the centre and moving
-                    direction = 1 if lat_speed > 0 else -1
-                vehicles.append(Vehicle(vid, vi.vehicle_class, ego_s + ds, r[VAR_LANE_INDEX], r[VAR_SPEED],
-                                        vi.length, vi.width, x, y, lat_speed, direction))
-        lanes = self._lanes(ego_front % ring_len)
-        signs = []
-        for sign in self.spec.signs:
-            ahead = (sign.position - ego_ring) % ring_len
-            if ahead <= d_max:
-                signs.append(TrafficSign(sign.id, SignKind(sign.kind), ego_s + ahead, sign.lane_index,
-                                         sign.distance))
-        lat = api.vehicle.getLateralLanePosition(EGO_ID)
-        lat_speed = api.vehicle.getLateralSpeed(EGO_ID)
-        in_progress = abs(lat) > 1e-6  # off the lane's centre: mid-manoeuvre (0 again when it ends)
-        direction = 0
-        if in_progress:
-            direction = 1 if lat_speed > 0 else (-1 if lat_speed < 0 else self._ego.lane_change_dir)
-        ego = EgoState(s=ego_s, lane_index=ego_lane, speed=ego_r[VAR_SPEED],
-                       desired_speed=self.placement.ego.params.max_speed, length=ego_info.length,
-                       width=ego_info.width, lane_change_in_progress=in_progress,
-                       lane_change_direction=direction)
-        scene = Scene(stamp=t, ego=ego, vehicles=tuple(vehicles), lanes=lanes, signs=tuple(signs),
-                      perception_range=self._perception_range)
+        v = api.vehicle
+        ego = EgoReading(laps=self._ego.laps, last_ring=self._ego.ring,
+                         lateral_position=v.getLateralLanePosition(EGO_ID), lateral_speed=v.getLateralSpeed(EGO_ID),
+                         requested_direction=self._ego.lane_change_dir,
+                         desired_speed=self.placement.ego.params.max_speed)
+        scene = self.sensor.scene(v.getContextSubscriptionResults(EGO_ID), self._info, ego, t,
+                                  self._centre_xy if with_xy else None)
         self._scene_cache = (t, with_xy, scene)
         return scene
-
-    def _lanes(self, front: float) -> tuple[Lane, ...]:
-        """Lanes at the ego's front ring position ``front`` (see :meth:`scene`)."""
-        spec = self.spec
-        limit = spec.speed_limit
-        lanes = [Lane(i, True, 0.0, None, limit) for i in range(spec.base_lanes)]
-        ring_len = spec.ring_length
-        for section, start_sign, end_sign in self._fast:
-            past_start = (front - section.start) % ring_len
-            if past_start < section.length:
-                to_end = section.length - past_start
-                lanes.append(Lane(section.lane_index, True, 0.0, to_end if to_end <= end_sign else None, limit))
-            else:
-                to_start = (section.start - front) % ring_len
-                if to_start <= start_sign:
-                    lanes.append(Lane(section.lane_index, False, to_start, None, limit))
-        return tuple(lanes)
 
     def _centre_xy(self, vid: str, length: float) -> tuple[float, float]:
         v = self._api.vehicle
@@ -490,11 +403,3 @@ class SumoSimulation:
         heading = math.radians(v.getAngle(vid))  # navigational: 0 = north, clockwise
         return fx - 0.5 * length * math.sin(heading), fy - 0.5 * length * math.cos(heading)
 
-
-def _sign_distance(spec: ScenarioSpec, lane_index: int, point: float, kind: SignKind) -> float:
-    """[m] how far before ring position ``point`` the sign of ``kind`` for that lane stands (0: no sign)."""
-    for sign in spec.signs:
-        gap = (sign.position + sign.distance - point) % spec.ring_length
-        if sign.kind == kind and sign.lane_index == lane_index and min(gap, spec.ring_length - gap) < 1e-6:
-            return sign.distance
-    return 0.0
