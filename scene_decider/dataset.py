@@ -29,7 +29,6 @@ gathered by index with numpy, without a Python loop per transition.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -37,6 +36,7 @@ from typing import Sequence
 import numpy as np
 
 from scene_decider import ragged
+from scene_decider.atomic_write import write_atomically, write_text_atomically
 from scene_decider.features import LANE_FEATURES, STATIC_FEATURES, VEHICLE_FEATURES, SceneFeatures
 
 FORMAT_VERSION = 1
@@ -112,11 +112,8 @@ def pack_episodes(episodes: Sequence[Episode]) -> dict[str, np.ndarray]:
 
 def write_shard(path: str | Path, episodes: Sequence[Episode]) -> Path:
     """Write episodes to ``path`` (an .npz) atomically; returns the path."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, **pack_episodes(episodes))
-    os.replace(tmp, path)
-    return path
+    arrays = pack_episodes(episodes)
+    return write_atomically(path, lambda tmp: np.savez_compressed(tmp, **arrays), suffix=".tmp.npz")
 
 
 def read_shard(path: str | Path) -> dict[str, np.ndarray]:
@@ -143,13 +140,15 @@ def read_shard(path: str | Path) -> dict[str, np.ndarray]:
 
 def write_manifest(directory: str | Path, manifest: dict) -> None:
     """Write manifest.json atomically."""
-    directory = Path(directory)
-    tmp = directory / "manifest.json.tmp"
-    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True))
-    os.replace(tmp, directory / "manifest.json")
+    write_text_atomically(Path(directory) / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True))
 
 
 def read_manifest(directory: str | Path) -> dict:
+    """A dataset directory's manifest.json; a :class:`DatasetError` where it is missing or broken.
+
+    A dataset cannot be used without it (scenario, feature config, shard list), unlike a results
+    table's manifest (:func:`scene_decider.evaluation.results.read_manifest_if_any`).
+    """
     path = Path(directory) / "manifest.json"
     try:
         return json.loads(path.read_text())

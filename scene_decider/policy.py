@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from pathlib import Path
 from typing import Sequence
 
@@ -36,6 +35,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from scene_decider.atomic_write import write_atomically, write_text_atomically
 from scene_decider.features import (FeatureConfig, FeatureRangeError, FeatureRanges, SceneFeatures, scene_features,
                                     sumo_training_ranges)
 from scene_decider.scene import Scene
@@ -79,12 +79,8 @@ def save(path: str | Path, model: nn.Module, model_config, feature_config: Featu
     doc = {"format": FORMAT, "version": VERSION, "model": model_config.to_dict(),
            "features": dataclasses.asdict(feature_config), "feature_ranges": feature_ranges.to_dict(),
            "num_nets": n, "q_reduction": "mean", "metadata": metadata or {}}
-    tmp_w = w_path.with_name(w_path.name + ".tmp")
-    save_file(state, str(tmp_w), metadata={"format": FORMAT})
-    os.replace(tmp_w, w_path)
-    tmp_c = cfg_path.with_name(cfg_path.name + ".tmp")
-    tmp_c.write_text(json.dumps(doc, indent=2, sort_keys=True))
-    os.replace(tmp_c, cfg_path)
+    write_atomically(w_path, lambda tmp: save_file(state, str(tmp), metadata={"format": FORMAT}))
+    write_text_atomically(cfg_path, json.dumps(doc, indent=2, sort_keys=True))
     return cfg_path.parent
 
 

@@ -39,6 +39,7 @@ from rosgraph_msgs.msg import Clock
 from scene_decider_msgs.msg import LaneChangeCommand
 from visualization_msgs.msg import MarkerArray
 
+from scene_decider.atomic_write import write_text_atomically
 from scene_decider.nodes import common
 from scene_decider.nodes.qos import MAP_PUB_QOS
 from scene_decider.nodes.sync import MAP_TOPICS
@@ -295,9 +296,7 @@ class SumoBridge(Node):
         path = self.p["metrics_file"]
         if path:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
-            tmp = Path(str(path) + ".tmp")
-            tmp.write_text(json.dumps(summary, indent=2))
-            tmp.replace(path)
+            write_text_atomically(path, json.dumps(summary, indent=2))
         self.get_logger().info("metrics: " + json.dumps(summary))
         return summary
 

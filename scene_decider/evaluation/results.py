@@ -45,6 +45,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from scene_decider.atomic_write import write_atomically, write_text_atomically
 from scene_decider.evaluation.metrics import METRIC_COLUMNS
 from scene_decider.machine import machine_description  # noqa: F401  (re-exported: manifests import it from here)
 
@@ -130,13 +131,9 @@ def write_table(df: pd.DataFrame, path: str | Path) -> Path:
     path = Path(path)
     df = check_table(complete_older_table(df), str(path))
     df = df[list(RESULT_COLUMNS)].sort_values(list(ROW_KEY)).reset_index(drop=True)
-    tmp = path.with_name(path.name + ".tmp")
     if path.suffix == ".parquet":
-        df.to_parquet(tmp, index=False)
-    else:
-        df.to_csv(tmp, index=False, float_format="%.6g")
-    os.replace(tmp, path)
-    return path
+        return write_atomically(path, lambda tmp: df.to_parquet(tmp, index=False))
+    return write_atomically(path, lambda tmp: df.to_csv(tmp, index=False, float_format="%.6g"))
 
 
 def read_partial(directory: str | Path) -> list[dict]:
@@ -161,11 +158,8 @@ def append_partial(directory: str | Path, rows: Iterable[dict]) -> None:
 
 
 def write_manifest(directory: str | Path, manifest: dict) -> Path:
-    path = Path(directory) / MANIFEST_FILE
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True, default=str) + "\n")
-    os.replace(tmp, path)
-    return path
+    return write_text_atomically(Path(directory) / MANIFEST_FILE,
+                                 json.dumps(manifest, indent=2, sort_keys=True, default=str) + "\n")
 
 
 def read_manifest(directory: str | Path) -> dict:

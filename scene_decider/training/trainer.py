@@ -26,7 +26,6 @@ import copy
 import dataclasses
 import json
 import logging
-import os
 import signal
 import threading
 import time
@@ -36,6 +35,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from scene_decider.atomic_write import write_atomically
 from scene_decider.dataclass_dict import from_dict
 from scene_decider.dataset import DatasetError, OfflineDataset, load_dataset
 from scene_decider.features import FeatureConfig
@@ -409,9 +409,7 @@ class Trainer:
             raise ValueError("save_checkpoint: a path is only accepted for a one-seed trainer")
         for k, p in enumerate(paths):
             p.parent.mkdir(parents=True, exist_ok=True)
-            tmp = p.with_name(p.name + ".tmp")
-            torch.save(self.state_dict(k), tmp)
-            os.replace(tmp, p)
+            write_atomically(p, lambda tmp, state=self.state_dict(k): torch.save(state, tmp))
 
     def _resume(self) -> None:
         paths = [d / CHECKPOINT for d in self.out_dirs]
