@@ -39,7 +39,7 @@ from scene_decider.evaluation.protocol import (
     PAPER_SCENARIOS_PER_COUNT,
     PAPER_VEHICLE_COUNTS,
 )
-from scene_decider.evaluation.results import ResultsError, read_manifest, read_table
+from scene_decider.evaluation.results import ResultsError, read_manifest_if_any, read_table
 from scene_decider.evaluation.stats import (
     SIGNIFICANCE,
     curve_stats,
@@ -154,7 +154,7 @@ def load_inputs(paths: Sequence[str | Path]) -> ReportInputs:
     frames, sources, protocols = [], [], {}
     for p in paths:
         df = read_table(p)
-        manifest = read_manifest(p)
+        manifest = read_manifest_if_any(p)
         for scen in sorted(set(df["scenario"])):
             key = protocol_key(manifest, df[df["scenario"] == scen], str(p))
             protocols.setdefault(scen, {}).setdefault(key, []).append(str(p))

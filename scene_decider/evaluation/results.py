@@ -162,7 +162,13 @@ def write_manifest(directory: str | Path, manifest: dict) -> Path:
                                  json.dumps(manifest, indent=2, sort_keys=True, default=str) + "\n")
 
 
-def read_manifest(directory: str | Path) -> dict:
+def read_manifest_if_any(directory: str | Path) -> dict:
+    """The manifest of a results directory (or of the table ``directory`` names); ``{}`` where there is none.
+
+    A table copied without its manifest still reports (the manifest only adds provenance); a
+    manifest that is there but broken is a :class:`ResultsError`. Unlike
+    :func:`scene_decider.dataset.read_manifest`, which a dataset cannot do without.
+    """
     path = Path(directory)
     path = path / MANIFEST_FILE if path.is_dir() else path.with_name(MANIFEST_FILE)
     try:
