@@ -1,4 +1,4 @@
-"""Non-learned agents with one interface, and a rollout helper for evaluation.
+"""Non-learned agents with one interface.
 
 Every agent has ``name``, ``ego_lane_changes`` ('agent': the environment applies the returned
 actions; 'sumo': SUMO's LC2013 drives the ego and the action is ignored), ``reset(seed)`` and
@@ -16,12 +16,10 @@ dict (``can_change_left`` / ``can_change_right`` are SUMO's verdicts for this de
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
-from scene_decider.evaluation.metrics import odometer_mean_speed
 from scene_decider.scene import Action, Scene
 
 
@@ -107,53 +105,3 @@ def make_agent(name: str, seed: int | None = None) -> Agent:
     except KeyError:
         raise ValueError(f"unknown agent {name!r}; choose one of {sorted(AGENTS)}") from None
     return cls(seed) if name in ("random", "random_lane_change") else cls()
-
-
-@dataclass
-class EpisodeStats:
-    """What one episode of an agent produced."""
-
-    seed: int | None
-    n_vehicles: int
-    speeds: np.ndarray  # [T] m/s, the speed at the end of every decision period
-    rewards: np.ndarray  # [T]
-    actions: np.ndarray  # [T] requested
-    executed: np.ndarray  # [T] bool
-    lanes: np.ndarray  # [T] ego lane index after each decision
-    terminated: bool
-    distance_m: float = 0.0  # [m] driven along the road (odometer at the end minus at the start)
-    duration_s: float = 0.0  # [s] simulated time of the T decisions
-    extra: dict = field(default_factory=dict)
-
-    @property
-    def mean_speed(self) -> float:
-        """[m/s] :func:`~scene_decider.evaluation.metrics.odometer_mean_speed` of the episode (the
-        paper's metric, as in ``scene-decider evaluate``); NaN for an episode without decisions."""
-        return odometer_mean_speed(self.distance_m, self.duration_s) if self.duration_s > 0 else float("nan")
-
-    @property
-    def lane_changes(self) -> int:
-        return int(np.count_nonzero(self.executed))
-
-
-def rollout(env: Any, agent: Agent, seed: int | None = None, options: dict | None = None) -> EpisodeStats:
-    """Run one episode of ``agent`` in a SceneDecider environment (Scene observations)."""
-    options = dict(options or {})
-    options.setdefault("ego_lane_changes", agent.ego_lane_changes)
-    agent.reset(seed)
-    scene, info = env.reset(seed=seed, options=options)
-    start_s = scene.ego.s
-    speeds, rewards, actions, executed, lanes = [], [], [], [], []
-    terminated = truncated = False
-    while not (terminated or truncated):
-        action = agent.act(scene, info)
-        scene, reward, terminated, truncated, info = env.step(action)
-        speeds.append(info["speed"])
-        rewards.append(reward)
-        actions.append(info["requested"])
-        executed.append(info["executed"])
-        lanes.append(scene.ego.lane_index)
-    return EpisodeStats(seed, info["n_vehicles"], np.array(speeds), np.array(rewards), np.array(actions, np.int64),
-                        np.array(executed, bool), np.array(lanes, np.int64), terminated,
-                        distance_m=max(0.0, scene.ego.s - start_s),
-                        duration_s=len(speeds) * env.config.sim.decision_interval)

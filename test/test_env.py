@@ -6,6 +6,7 @@ import math
 import subprocess
 import sys
 from dataclasses import replace
+from types import SimpleNamespace
 
 import gymnasium
 import numpy as np
@@ -277,21 +278,38 @@ def test_gymnasium_checker_and_feature_wrapper():
     assert "not a scene" not in space
 
 
+def _episode(env, agent, seed):
+    """The test's own episode loop: requested actions, executed flags, ego lanes, mean speed [m/s] (odometer)."""
+    agent.reset(seed)
+    scene, info = env.reset(seed=seed, options={"ego_lane_changes": agent.ego_lane_changes})
+    start_s = scene.ego.s
+    actions, executed, lanes = [], [], []
+    terminated = truncated = False
+    while not (terminated or truncated):
+        scene, _, terminated, truncated, info = env.step(agent.act(scene, info))
+        actions.append(info["requested"])
+        executed.append(info["executed"])
+        lanes.append(scene.ego.lane_index)
+    mean_speed = (scene.ego.s - start_s) / (len(actions) * env.config.sim.decision_interval)
+    return SimpleNamespace(actions=np.array(actions), lane_changes=int(np.count_nonzero(executed)), lanes=lanes,
+                           mean_speed=mean_speed)
+
+
 def test_agents_share_one_interface():
     env = SceneDeciderEnv("highway", n_vehicles=45, episode_length=40)
     try:
-        keep = agents.rollout(env, agents.make_agent("keep_lane"), seed=5)
-        assert keep.lane_changes == 0 and len(set(keep.lanes)) == 1 and len(keep.speeds) == 40
+        keep = _episode(env, agents.make_agent("keep_lane"), seed=5)
+        assert keep.lane_changes == 0 and len(set(keep.lanes)) == 1 and len(keep.actions) == 40
         assert env.sim.api.vehicle.getLaneChangeMode("ego") == LANE_CHANGE_MODE_AGENT
-        rule = agents.rollout(env, agents.make_agent("rule_based"), seed=5)
+        rule = _episode(env, agents.make_agent("rule_based"), seed=5)
         assert env.sim.api.vehicle.getLaneChangeMode("ego") == LANE_CHANGE_MODE_SUMO
         assert np.all(rule.actions == 0) and 0.0 < rule.mean_speed <= 10.0
-        data = agents.rollout(env, agents.make_agent("random_lane_change", seed=1), seed=5)
+        data = _episode(env, agents.make_agent("random_lane_change", seed=1), seed=5)
         assert data.lane_changes > 0
         # the data agent only asks for changes SUMO said were possible
         assert np.count_nonzero(data.actions) - data.lane_changes <= 0.1 * max(1, np.count_nonzero(data.actions))
-        rnd = agents.rollout(env, agents.make_agent("random", seed=1), seed=5)
-        assert set(np.unique(rnd.actions)) <= {0, 1, 2} and len(rnd.speeds) == 40
+        rnd = _episode(env, agents.make_agent("random", seed=1), seed=5)
+        assert set(np.unique(rnd.actions)) <= {0, 1, 2} and len(rnd.actions) == 40
     finally:
         env.close()
     with pytest.raises(ValueError, match="rule_based"):

@@ -38,16 +38,3 @@ def test_decision_quality_metrics_of_hand_built_records():
         DecisionRecord(1.0, 0, False, lane_end_ahead=-1.0)
 
 
-def test_rollout_stats_use_the_odometer_mean_speed():
-    import numpy as np
-
-    from sumo_bridge.agents import EpisodeStats
-
-    # end-of-period speeds 10 and 0 m/s, but 30 m driven in 4 s: the mean speed is 7.5 m/s, not 5
-    st = EpisodeStats(seed=1, n_vehicles=30, speeds=np.array([10.0, 0.0]), rewards=np.zeros(2),
-                      actions=np.zeros(2, np.int64), executed=np.zeros(2, bool), lanes=np.zeros(2, np.int64),
-                      terminated=False, distance_m=30.0, duration_s=4.0)
-    assert st.mean_speed == 7.5
-    empty = EpisodeStats(None, 30, np.zeros(0), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, bool),
-                         np.zeros(0, np.int64), False)
-    assert math.isnan(empty.mean_speed)
