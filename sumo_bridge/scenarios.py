@@ -290,13 +290,6 @@ def _seed_streams(seed: int | None) -> list[np.random.Generator | int]:
             int(sumo_ss.generate_state(1)[0] % (2 ** 31 - 1))]
 
 
-def draw_n(spec: ScenarioSpec, seed: int | None) -> int:
-    """The number of traffic vehicles that ``seed`` draws from the scenario's training range."""
-    rng_n = _seed_streams(seed)[0]
-    lo, hi = spec.n_range
-    return int(rng_n.integers(lo, hi + 1))
-
-
 def sample_placement(spec: ScenarioSpec, seed: int | None, n: int | None = None) -> Placement:
     """Positions and driver types of ``n`` traffic vehicles and the ego, a pure function of ``seed``.
 

@@ -125,7 +125,8 @@ def test_placement_is_a_function_of_the_seed(spec):
     lo, hi = spec.n_range
     ns = [len(sc.sample_placement(spec, s).traffic) for s in range(200)]
     assert lo <= min(ns) and max(ns) <= hi and len(set(ns)) > 10
-    assert len(a.traffic) == sc.draw_n(spec, 11)
+    # n has its own random stream: asking for the drawn n explicitly gives the same placement
+    assert sc.sample_placement(spec, 11, len(a.traffic)) == a
     # only n changes: the ego and the first vehicles stay where they are, with their values
     small, big = sc.sample_placement(spec, 5, 30), sc.sample_placement(spec, 5, 60)
     assert small.ego == big.ego and small.traffic == big.traffic[:30] and small.sumo_seed == big.sumo_seed
