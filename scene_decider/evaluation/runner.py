@@ -237,11 +237,9 @@ _GATE_PARAMS: dict = {}
 
 
 def _gate(params_path: str | None = None):
-    """(gate_decision, Proposal, params) or None when the safety module is not available."""
-    try:
-        from scene_decider.safety.rss import Proposal, gate_decision
-    except ImportError:
-        return None
+    """(gate_decision, Proposal, params) of the offline safety gate (params loaded once per path)."""
+    from scene_decider.safety.rss import Proposal, gate_decision
+
     if params_path not in _GATE_PARAMS:
         _GATE_PARAMS[params_path] = gate_params(params_path)
     return gate_decision, Proposal, _GATE_PARAMS[params_path]
