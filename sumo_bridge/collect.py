@@ -220,7 +220,7 @@ def _totals(shards: dict) -> dict:
 def _check_resume(old: dict, new: dict, out: Path) -> None:
     for key in RESUME_KEYS:
         if old.get(key) != new.get(key):
-            raise SystemExit(f"error: {out / 'manifest.json'} belongs to a different collection "
+            raise DatasetError(f"{out / 'manifest.json'} belongs to a different collection "
                              f"({key}: {old.get(key)!r} there, {new.get(key)!r} now); use another --out "
                              f"or the options of that collection")
 
@@ -335,12 +335,16 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    if args.workers < 1 or args.episode_length < 1 or args.episodes_per_shard < 1 or args.transitions < 1:
-        raise SystemExit("error: --workers, --episode-length, --episodes-per-shard and --transitions must be >= 1")
-    config = CollectConfig(scenario=args.scenario, base_seed=args.seed, episode_length=args.episode_length,
-                           episodes_per_shard=args.episodes_per_shard)
     t0 = time.perf_counter()
-    manifest = collect(args.out, args.transitions, config, workers=args.workers, progress=not args.no_progress)
+    try:
+        if args.workers < 1 or args.episode_length < 1 or args.episodes_per_shard < 1 or args.transitions < 1:
+            raise ValueError("--workers, --episode-length, --episodes-per-shard and --transitions must be >= 1")
+        config = CollectConfig(scenario=args.scenario, base_seed=args.seed, episode_length=args.episode_length,
+                               episodes_per_shard=args.episodes_per_shard)
+        manifest = collect(args.out, args.transitions, config, workers=args.workers, progress=not args.no_progress)
+    except (DatasetError, ValueError) as exc:  # one line and exit status 2, like the other subcommands
+        print(f"scene-decider collect: {exc}", file=sys.stderr)
+        return 2
     wall = time.perf_counter() - t0
     run = manifest["runs"][-1]
     tot = manifest["totals"]

@@ -116,8 +116,19 @@ def test_loader_ignores_a_shard_being_written(reference, tmp_path):
 def test_resume_refuses_a_different_collection(reference):
     out, _ = reference
     other = col.CollectConfig(scenario="highway", base_seed=501, episode_length=6, episodes_per_shard=2)
-    with pytest.raises(SystemExit, match="base_seed"):
+    with pytest.raises(DatasetError, match="base_seed"):
         col.collect(out, 36, other, workers=1, progress=False)
+
+
+def test_cli_errors_are_one_line_with_exit_status_2(reference, capsys):
+    out, _ = reference
+    base = ["--scenario", "highway", "--transitions", "36", "--out", str(out), "--episode-length", "6",
+            "--episodes-per-shard", "2", "--workers", "1", "--no-progress"]
+    for extra, reason in ((["--seed", "501"], "belongs to a different collection (base_seed: 500 there, 501 now)"),
+                          (["--seed", "500", "--workers", "0"], "must be >= 1")):
+        assert col.main(base + extra) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("scene-decider collect: ") and reason in err and err.count("\n") == 1, err
 
 
 def test_cli_two_workers_interrupted_and_resumed(reference, tmp_path):
