@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import platform
+from collections.abc import Iterable
 from pathlib import Path
 
 
@@ -21,3 +22,19 @@ def machine_description() -> dict:
     """The machine a run used: CPU model, cores, OS, Python (for the budget of every number)."""
     return {"cpu": cpu_model(), "cores": os.cpu_count(), "platform": platform.platform(),
             "python": platform.python_version(), "hostname": platform.node()}
+
+
+EVALUATION_PACKAGES = ("torch", "torch_geometric", "libsumo", "gymnasium", "ray", "numpy", "pandas", "scipy", "matplotlib")
+
+
+def package_versions(names: Iterable[str] = EVALUATION_PACKAGES, missing: str = "") -> dict[str, str]:
+    """Installed version of each distribution in ``names`` (``missing`` for one not installed)."""
+    from importlib import metadata
+
+    out = {}
+    for name in names:
+        try:
+            out[name] = metadata.version(name.replace("_", "-"))
+        except metadata.PackageNotFoundError:
+            out[name] = missing
+    return out

@@ -30,12 +30,12 @@ import platform
 import sys
 import time
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
+from scene_decider import machine
 from scene_decider.dataset import (FORMAT_VERSION, DatasetError, Episode, read_manifest, write_manifest,
                                    write_shard)
 from scene_decider.features import (LANE_FEATURES, STATIC_FEATURES, VEHICLE_FEATURES, FeatureConfig,
@@ -169,13 +169,10 @@ def _summary_from_file(path: Path, shard: int) -> dict:
 
 
 def package_versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
-    for name in ("scene_decider", "eclipse-sumo", "libsumo", "traci", "numpy", "gymnasium"):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
+    """Python and the collection's packages, for the dataset manifest ("not installed" where absent)."""
+    return {"python": platform.python_version(),
+            **machine.package_versions(("scene_decider", "eclipse-sumo", "libsumo", "traci", "numpy", "gymnasium"),
+                                       missing="not installed")}
 
 
 def _base_manifest(config: CollectConfig) -> dict:

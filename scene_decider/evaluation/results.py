@@ -47,7 +47,7 @@ import pandas as pd
 
 from scene_decider.atomic_write import write_atomically, write_text_atomically
 from scene_decider.evaluation.metrics import METRIC_COLUMNS
-from scene_decider.machine import machine_description  # noqa: F401  (re-exported: manifests import it from here)
+from scene_decider.machine import machine_description, package_versions  # noqa: F401  (re-exported: manifests import them from here)
 
 IDENTITY_COLUMNS: tuple[str, ...] = (
     "agent", "group", "agent_kind", "training_run", "policy_path", "training_steps", "training_seed",
@@ -189,16 +189,3 @@ def git_commit(repo: str | Path | None = None) -> str:
         return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "") if out.returncode == 0 else ""
     except (OSError, subprocess.SubprocessError):
         return ""
-
-
-def package_versions(names: Iterable[str] = ("torch", "torch_geometric", "libsumo", "gymnasium", "ray",
-                                             "numpy", "pandas", "scipy", "matplotlib")) -> dict[str, str]:
-    from importlib import metadata
-
-    out = {}
-    for name in names:
-        try:
-            out[name] = metadata.version(name.replace("_", "-"))
-        except metadata.PackageNotFoundError:
-            out[name] = ""
-    return out

@@ -57,13 +57,12 @@ from scene_decider.evaluation.results import (
     append_partial,
     complete_older_table,
     git_commit,
-    package_versions,
     read_partial,
     read_table,
     write_manifest,
     write_table,
 )
-from scene_decider.machine import machine_description
+from scene_decider.machine import machine_description, package_versions
 from scene_decider.safety.gate_params import DEFAULT_GATE_PARAMS, gate_params  # re-exported: the one loader
 
 log = logging.getLogger(__name__)
