@@ -34,8 +34,9 @@ from pathlib import Path
 import numpy as np
 
 from scene_decider.machine import cpu_model
+from scene_decider.training.parallel import MALLOC_TUNABLES
 
-os.environ.setdefault("GLIBC_TUNABLES", "glibc.malloc.mmap_threshold=33554432:glibc.malloc.trim_threshold=4294967296")
+os.environ.setdefault("GLIBC_TUNABLES", MALLOC_TUNABLES)  # inherited by the measured worker processes
 
 ARCH_LIST = ("deepsets", "gcn", "scene_sets", "scene_graphs", "vbin", "social_cnn")
 DEFAULT_ARCHS = ("deepsets", "gcn", "scene_sets", "scene_graphs")

@@ -16,7 +16,9 @@ import os
 import sys
 import time
 
-os.environ.setdefault("GLIBC_TUNABLES", "glibc.malloc.mmap_threshold=33554432:glibc.malloc.trim_threshold=4294967296")
+from scene_decider.training.parallel import MALLOC_TUNABLES
+
+os.environ.setdefault("GLIBC_TUNABLES", MALLOC_TUNABLES)  # inherited by the measured worker processes
 
 
 def _one(dataset: str, arch: str, k: int, steps: int, vehicle_features: int | None, q) -> None:
