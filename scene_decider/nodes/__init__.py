@@ -2,6 +2,7 @@
 
 Modules:
     convert       messages <-> :class:`scene_decider.scene.Scene`, validation of incoming messages
+    input_topics  the names of the four input topics (no ROS imports)
     sync          matching of the four input topics into one scene per stamp (no rclpy)
     common        QoS profiles, parameter declaration, meters, diagnostics, main() shared by all nodes
     decider       lifecycle node: object lists -> policy -> LaneChangeCommand proposal

@@ -31,17 +31,17 @@ import tempfile
 import time
 from pathlib import Path
 
+from scene_decider.nodes.input_topics import INPUT_TOPICS
 from scene_decider.ros_env import ros_environment
 from sumo_bridge.drive_metrics import N_VEHICLES_RANGE
 
 REPO_CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
 BRIDGE = "/sumo_bridge"
 #: remappings wiring the three nodes together (also used by launch/scene_decider.launch.py)
-INPUTS = ("vehicles", "lanes", "signs", "ego")
 PROPOSAL = "/decider/output/proposal"
 COMMAND = "/safety_gate/output/command"
 #: what ``--record`` records: the bridge's four outputs, the decider's proposals, the gate's commands
-RECORDED_TOPICS = (*(f"{BRIDGE}/output/{t}" for t in INPUTS), PROPOSAL, COMMAND)
+RECORDED_TOPICS = (*(f"{BRIDGE}/output/{t}" for t in INPUT_TOPICS), PROPOSAL, COMMAND)
 
 
 def config_file(name: str) -> Path:
@@ -56,7 +56,7 @@ def config_file(name: str) -> Path:
 
 def input_remaps(node: str) -> list[str]:
     args = []
-    for t in INPUTS:
+    for t in INPUT_TOPICS:
         args += ["-r", f"{node}:~/input/{t}:={BRIDGE}/output/{t}"]
     return args
 

@@ -42,7 +42,8 @@ from scene_decider.nodes import common
 from scene_decider.nodes.convert import (DEFAULT_NEGATIVE_SPEED_TOLERANCE, INPUT_TYPES, InputError, command_msg,
                                          ns_to_stamp, scene_from_messages)
 from scene_decider.nodes.qos import input_sub_qos
-from scene_decider.nodes.sync import TOPICS, MatchedSet, SceneSynchronizer
+from scene_decider.nodes.input_topics import INPUT_TOPICS
+from scene_decider.nodes.sync import MatchedSet, SceneSynchronizer
 from scene_decider.safety.decider_supervisor import FALLBACK_KINDS, DeciderConfig, DeciderSupervisor, Fallback
 from scene_decider.deployed_policy import (DEFAULT_POLICY, OnnxRuntimePolicy, load_checked_policy, probe_scene,
                                            probe_scenes, shipped_policy, softmax_confidence)
@@ -135,7 +136,7 @@ class Decider(LifecycleNode):
         return value
 
     def _reset_stats(self) -> None:
-        self.rates = {t: common.RateMeter() for t in TOPICS}
+        self.rates = {t: common.RateMeter() for t in INPUT_TOPICS}
         self.latency = common.LatencyStats()
         self.supervisor = DeciderSupervisor(self._decider_config(), SystemClock(self._now_ns))
         self._last_diag_mono = 0.0
@@ -361,7 +362,7 @@ class Decider(LifecycleNode):
         level = DiagnosticStatus.OK if level_name == "OK" else DiagnosticStatus.WARN
         values: dict[str, object] = {"policy": self._policy.source if self._policy else "",
                                      "decisions": sup.decisions}
-        for t in TOPICS:
+        for t in INPUT_TOPICS:
             values[f"rate {t} [Hz]"] = f"{self.rates[t].rate(now):.2f}"
         values.update({f"decision latency {k}": v for k, v in self.latency.summary_ms().items()})
         values["fallbacks"] = sum(sup.fallbacks.values())

@@ -34,6 +34,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from scene_decider.nodes.input_topics import INPUT_TOPICS
 from scene_decider.scene import Scene
 
 LANE_WIDTH_VIS = 3.2  # [m] lateral spacing of lanes in the view (as sumo_bridge.markers)
@@ -241,7 +242,7 @@ def serve_bag(view: LiveView, bag: str, inputs: str, proposal: str, command: str
     """Replay a bag into the view at ``rate`` x its recorded speed (``rate`` <= 0: as fast as possible)."""
     from scene_decider.recorded_dataset import iter_bag_messages
 
-    roles = {f"{inputs}/{t}": t for t in ("vehicles", "lanes", "signs", "ego")}
+    roles = {f"{inputs}/{t}": t for t in INPUT_TOPICS}
     feed = SceneFeed(sync_policy)
     t0_bag = t0_wall = None
     for topic, _, log_ns, msg in iter_bag_messages(bag, [*roles, proposal, command]):

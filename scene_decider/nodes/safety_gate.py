@@ -33,7 +33,8 @@ from scene_decider.nodes import common
 from scene_decider.nodes.convert import (DEFAULT_NEGATIVE_SPEED_TOLERANCE, INPUT_TYPES, InputError, command_msg,
                                          ns_to_stamp, scene_from_messages)
 from scene_decider.nodes.qos import input_sub_qos
-from scene_decider.nodes.sync import TOPICS, SceneSynchronizer
+from scene_decider.nodes.input_topics import INPUT_TOPICS
+from scene_decider.nodes.sync import SceneSynchronizer
 from scene_decider.safety.rss import LongitudinalDynamics, RssParams
 from scene_decider.safety.supervisor import GateCommand, GateConfig, GateSupervisor, ProposalIn, SystemClock
 
@@ -106,7 +107,7 @@ class SafetyGate(Node):
                                        policy=sync_policy,
                                        map_max_age_ns=int(self.get_parameter("map_max_age").value * 1e9))
         self.supervisor = GateSupervisor(self.params, self._gate_config(), SystemClock(self._now_ns))
-        self.rates = {t: common.RateMeter() for t in (*TOPICS, "proposal")}
+        self.rates = {t: common.RateMeter() for t in (*INPUT_TOPICS, "proposal")}
         self.latency = common.LatencyStats()
         self.clamped_speeds = 0
 

@@ -32,8 +32,8 @@ from collections import deque
 from dataclasses import dataclass
 
 from scene_decider.nodes.convert import SceneMessages, stamp_to_ns
+from scene_decider.nodes.input_topics import INPUT_TOPICS
 
-TOPICS = ("vehicles", "lanes", "signs", "ego")
 #: topics that define the scene in the "latest_map" policy; the others are map data
 SCENE_TOPICS = ("vehicles", "ego")
 MAP_TOPICS = ("lanes", "signs")
@@ -74,22 +74,22 @@ class SceneSynchronizer:
         self.tolerance_ns = int(tolerance_ns)
         self.policy = policy
         self.map_max_age_ns = int(map_max_age_ns)
-        self.queues: dict[str, deque] = {t: deque(maxlen=queue_size) for t in TOPICS}
+        self.queues: dict[str, deque] = {t: deque(maxlen=queue_size) for t in INPUT_TOPICS}
         self.last_stamp_ns: int | None = None
-        self.last_seen_ns: dict[str, int | None] = {t: None for t in TOPICS}  # receive times
-        self.counts: dict[str, int] = {t: 0 for t in TOPICS}
+        self.last_seen_ns: dict[str, int | None] = {t: None for t in INPUT_TOPICS}  # receive times
+        self.counts: dict[str, int] = {t: 0 for t in INPUT_TOPICS}
 
     def add(self, topic: str, msg, receive_ns: int) -> MatchedSet | None:
         """Queue ``msg`` (received at ``receive_ns`` on the caller's clock); the completed set or None."""
         if topic not in self.queues:
-            raise KeyError(f"unknown input topic {topic!r}, expected one of {TOPICS}")
+            raise KeyError(f"unknown input topic {topic!r}, expected one of {INPUT_TOPICS}")
         stamp = stamp_to_ns(msg.header.stamp)
         self.queues[topic].append((stamp, msg))
         self.last_seen_ns[topic] = receive_ns
         self.counts[topic] += 1
         if self.policy == "exact":
             chosen = self._match_exact(topic, (stamp, msg))
-            consumed = TOPICS
+            consumed = INPUT_TOPICS
         else:
             chosen = self._match_latest_map()
             consumed = SCENE_TOPICS
@@ -97,7 +97,7 @@ class SceneSynchronizer:
             return None
         for t in consumed:  # drop the matched messages and everything older
             self._drop_until(t, chosen[t][0], inclusive=True)
-        for t in TOPICS:
+        for t in INPUT_TOPICS:
             if t not in consumed:  # map data: keep the chosen message, drop what is older
                 self._drop_until(t, chosen[t][0], inclusive=False)
         set_stamp = chosen["vehicles"][0]
@@ -105,8 +105,8 @@ class SceneSynchronizer:
         reordered = previous is not None and set_stamp <= previous
         if not reordered:
             self.last_stamp_ns = set_stamp
-        msgs = SceneMessages(*(chosen[t][1] for t in TOPICS))
-        ages = {t: set_stamp - chosen[t][0] for t in TOPICS}
+        msgs = SceneMessages(*(chosen[t][1] for t in INPUT_TOPICS))
+        ages = {t: set_stamp - chosen[t][0] for t in INPUT_TOPICS}
         return MatchedSet(msgs, set_stamp, receive_ns, reordered, previous, ages)
 
     # ------------------------------------------------------------------ policies
@@ -121,7 +121,7 @@ class SceneSynchronizer:
 
     def _match_exact(self, topic: str, pivot: tuple[int, object]) -> dict[str, tuple[int, object]] | None:
         chosen = {topic: pivot}
-        for other in TOPICS:
+        for other in INPUT_TOPICS:
             if other != topic:
                 best = self._closest(other, pivot[0])
                 if best is None:
