@@ -11,7 +11,7 @@ import argparse
 import time
 
 from scene_decider.evaluation.cli import with_masks
-from scene_decider.evaluation.protocol import ScenarioSpec, scenario_seed
+from scene_decider.evaluation.protocol import EvaluationScenario, scenario_seed
 from scene_decider.evaluation.runner import AgentSpec, resolve_agent, run_episode
 
 
@@ -31,7 +31,7 @@ def main() -> None:
         for n in (int(x) for x in args.n.split(",")):
             t0 = time.perf_counter()
             for k in range(args.episodes):
-                run_episode(spec, ScenarioSpec(args.scenario, n, k, scenario_seed(n, k)), args.steps, args.gate)
+                run_episode(spec, EvaluationScenario(args.scenario, n, k, scenario_seed(n, k)), args.steps, args.gate)
             dt = (time.perf_counter() - t0) / args.episodes
             print(f"{spec.label:60s} n={n:3d}: {dt:6.2f} s/episode, {args.steps / dt:7.0f} decisions/s")
 

@@ -10,7 +10,7 @@ import pytest
 
 from scene_decider.evaluation import cli
 from scene_decider.evaluation.metrics import DecisionRecord, episode_metrics
-from scene_decider.evaluation.protocol import EvaluationProtocol, ProtocolError, ScenarioSpec, scenario_seed
+from scene_decider.evaluation.protocol import EvaluationProtocol, EvaluationScenario, ProtocolError, scenario_seed
 from scene_decider.evaluation.runner import AgentSpec, run_episode
 from scene_decider.scene import EgoState, Lane, Scene, Vehicle, VehicleClass
 
@@ -130,7 +130,7 @@ def test_metrics_of_hand_built_records():
 @pytest.mark.parametrize("gate", ["shadow", "enforce", "off"])
 def test_scripted_episode_metrics_equal_hand_computed(gate):
     env = ScriptedEnv(blocker_at_t2=True)
-    sc = ScenarioSpec("fast_lanes", 60, 3, scenario_seed(60, 3))
+    sc = EvaluationScenario("fast_lanes", 60, 3, scenario_seed(60, 3))
     row = run_episode(AgentSpec("keep", group="scripted"), sc, 4, gate=gate, env=env, agent=ScriptedAgent())
     assert env.resets == [(906_003, {"n_vehicles": 60, "episode_length": 4, "ego_lane_changes": "agent"})]
     # speeds from the odometer: 20/2, 18/2, 16/2, 16/2 m/s
@@ -161,7 +161,7 @@ class ScriptedQAgent(ScriptedAgent):
 
 def test_the_action_mask_proposes_the_best_action_the_gate_approves():
     env = ScriptedEnv(blocker_at_t2=True)
-    sc = ScenarioSpec("fast_lanes", 60, 3, scenario_seed(60, 3))
+    sc = EvaluationScenario("fast_lanes", 60, 3, scenario_seed(60, 3))
     spec = AgentSpec("policy", path="scripted", group="scripted", mask="gate")
     row = run_episode(spec, sc, 4, gate="shadow", env=env, agent=ScriptedQAgent())
     # t0 LEFT to lane 3; t1 LEFT masked (no lane 4) -> RIGHT; t2 RIGHT masked (car beside) -> KEEP; t3 RIGHT
@@ -175,7 +175,7 @@ def test_the_action_mask_proposes_the_best_action_the_gate_approves():
 
 def test_decision_quality_columns_of_a_scripted_episode():
     env = ScriptedEnv(blocker_at_t2=True)
-    sc = ScenarioSpec("fast_lanes", 60, 3, scenario_seed(60, 3))
+    sc = EvaluationScenario("fast_lanes", 60, 3, scenario_seed(60, 3))
     for gate, sumo in (("shadow", 1), ("enforce", 0)):  # enforce keeps the rejected request from SUMO
         row = run_episode(AgentSpec("keep", group="scripted"), sc, 4, gate=gate, env=env, agent=ScriptedAgent())
         assert row["sumo_refusals"] == sumo and row["refused_lane_changes"] == 1

@@ -25,11 +25,11 @@ def _episode(args):
     import torch
 
     torch.set_num_threads(1)
-    from scene_decider.evaluation.protocol import ScenarioSpec
+    from scene_decider.evaluation.protocol import EvaluationScenario
     from scene_decider.evaluation.runner import AgentSpec, run_episode
 
     spec = AgentSpec.policy(POLICY, group="deep_scene_sets", mask="gate+lane_end")
-    row = run_episode(spec, ScenarioSpec("fast_lanes", n, k, VALIDATION_SEED_BASE + 100 * n + k), steps,
+    row = run_episode(spec, EvaluationScenario("fast_lanes", n, k, VALIDATION_SEED_BASE + 100 * n + k), steps,
                       lane_end_exit_distance=distance)
     return {"distance": distance, **row}
 

@@ -56,7 +56,7 @@ def scenario_seed(n_vehicles: int, index: int) -> int:
 
 
 @dataclass(frozen=True)
-class ScenarioSpec:
+class EvaluationScenario:
     """One evaluation episode's traffic: which scenario, how many vehicles, which seed."""
 
     scenario: str  # "highway" or "fast_lanes"
@@ -112,11 +112,11 @@ class EvaluationProtocol:
                 and self.scenarios_per_count == PAPER_SCENARIOS_PER_COUNT
                 and self.episode_steps == DEFAULT_EPISODE_STEPS)
 
-    def scenarios(self) -> Iterator[ScenarioSpec]:
+    def scenarios(self) -> Iterator[EvaluationScenario]:
         """All scenarios, by n then k; the same sequence for every agent."""
         for n in self.vehicle_counts:
             for k in range(self.scenarios_per_count):
-                yield ScenarioSpec(self.scenario, n, k, scenario_seed(n, k))
+                yield EvaluationScenario(self.scenario, n, k, scenario_seed(n, k))
 
     def __len__(self) -> int:
         return len(self.vehicle_counts) * self.scenarios_per_count

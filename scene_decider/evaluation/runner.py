@@ -46,7 +46,7 @@ from scene_decider.evaluation.metrics import (
 from scene_decider.evaluation.protocol import (
     DECISION_PERIOD_S,
     EvaluationProtocol,
-    ScenarioSpec,
+    EvaluationScenario,
 )
 from scene_decider.evaluation.results import (
     MANIFEST_FILE,
@@ -278,7 +278,7 @@ def _offline_gate(gate_fns, gate: str, scene, proposed: int, last_change: float 
     return (int(Action.KEEP) if gate == "enforce" else proposed), True, last_change
 
 
-def run_episode(agent_spec: AgentSpec, scenario: ScenarioSpec, episode_steps: int, gate: str = "shadow",
+def run_episode(agent_spec: AgentSpec, scenario: EvaluationScenario, episode_steps: int, gate: str = "shadow",
                 env=None, agent=None, gate_params_path: str | None = None,
                 lane_end_exit_distance: float | None = None) -> dict:
     """One episode of one agent on one scenario; returns the row (identity columns + metrics).

@@ -66,10 +66,10 @@ def done_rows(path: Path) -> set[tuple[int, int]]:
 
 def _episode(args) -> dict:
     policy_dir, scenario, n, k, group = args
-    from scene_decider.evaluation.protocol import ScenarioSpec
+    from scene_decider.evaluation.protocol import EvaluationScenario
     from scene_decider.evaluation.runner import AgentSpec, run_episode
 
-    spec = ScenarioSpec(scenario, n, k, VALIDATION_SEED_BASE + 100 * n + k)
+    spec = EvaluationScenario(scenario, n, k, VALIDATION_SEED_BASE + 100 * n + k)
     return run_episode(AgentSpec.policy(str(policy_dir), group=group), spec, EPISODE_STEPS, gate="shadow")
 
 
