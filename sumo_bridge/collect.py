@@ -226,17 +226,10 @@ def _check_resume(old: dict, new: dict, out: Path) -> None:
 # driver
 
 
-def collect(out: str | Path, transitions: int, config: CollectConfig = CollectConfig(), workers: int = 2,
-            progress: bool = True, max_shards: int | None = None) -> dict:
-    """Collect (or resume) a dataset in ``out`` until it holds at least ``transitions``; returns the manifest.
-
-    ``max_shards`` stops after writing that many new shards (for tests of the resume).
-    """
-    from tqdm import tqdm
-
-    if transitions < 1:
-        raise ValueError("transitions must be >= 1")
-    out = Path(out)
+def _prepare_output(out: Path, config: CollectConfig, transitions: int) -> dict:
+    """The manifest to continue from: a new one, or the one in ``out`` (checked to be the same
+    collection), with the shards actually on disk (half-written ``*.tmp.npz`` removed, shards the
+    manifest misses summarized from their files); written back with ``complete`` false."""
     out.mkdir(parents=True, exist_ok=True)
     manifest = _base_manifest(config)
     if (out / "manifest.json").exists():
@@ -254,7 +247,56 @@ def collect(out: str | Path, transitions: int, config: CollectConfig = CollectCo
     manifest["shards"] = dict(sorted(shards.items()))
     manifest.update(transitions_requested=transitions, complete=False, totals=_totals(manifest["shards"]))
     write_manifest(out, manifest)
+    return manifest
 
+
+def _missing_shards(manifest: dict, start: int, need: int) -> tuple[list[int], int]:
+    """The next ``need`` shard numbers from ``start`` on that the manifest does not hold, and where to go on."""
+    todo = []
+    while len(todo) < need:
+        if shard_name(start) not in manifest["shards"]:
+            todo.append(start)
+        start += 1
+    return todo, start
+
+
+def _shard_summaries(todo: list[int], out: Path, config: CollectConfig, workers: int, pool):
+    """(iterator over the summaries of the shards ``todo``, the worker pool or None): in this process
+    when ``workers`` <= 1, else on a spawned pool created on first use."""
+    if workers <= 1:
+        if _WORKER.get("config") != config:
+            if "env" in _WORKER:
+                _WORKER["env"].close()
+            _init_worker(config)
+        return (_collect_shard((k, str(out))) for k in todo), pool
+    if pool is None:
+        pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(config,))
+    return pool.imap_unordered(_collect_shard, [(k, str(out)) for k in todo]), pool
+
+
+def _record_shard(manifest: dict, run: dict, summary: dict, out: Path, t0: float) -> None:
+    """Add one written shard to the manifest and this run's record, and write the manifest."""
+    manifest["shards"][summary["file"]] = summary
+    manifest["shards"] = dict(sorted(manifest["shards"].items()))
+    manifest["totals"] = _totals(manifest["shards"])
+    run["shards_written"] += 1
+    run["transitions_written"] += summary["transitions"]
+    run["wall_s"] = round(time.perf_counter() - t0, 2)
+    write_manifest(out, manifest)
+
+
+def collect(out: str | Path, transitions: int, config: CollectConfig = CollectConfig(), workers: int = 2,
+            progress: bool = True, max_shards: int | None = None) -> dict:
+    """Collect (or resume) a dataset in ``out`` until it holds at least ``transitions``; returns the manifest.
+
+    ``max_shards`` stops after writing that many new shards (for tests of the resume).
+    """
+    from tqdm import tqdm
+
+    if transitions < 1:
+        raise ValueError("transitions must be >= 1")
+    out = Path(out)
+    manifest = _prepare_output(out, config, transitions)
     per_shard = config.episode_length * config.episodes_per_shard
     run = {"started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "workers": workers, "shards_written": 0,
            "transitions_written": 0, "wall_s": None, "host_cpus": os.cpu_count()}
@@ -264,38 +306,16 @@ def collect(out: str | Path, transitions: int, config: CollectConfig = CollectCo
     bar = tqdm(total=transitions, initial=min(done, transitions), unit="tr", disable=not progress,
                desc=f"collect {config.scenario}", mininterval=0.5 if sys.stderr.isatty() else 10.0, smoothing=0.1)
     pool = None
-    written = 0
     try:
         next_shard = 0
-        while done < transitions and (max_shards is None or written < max_shards):
-            # shards still to compute: the missing ones, fewest needed for the target
-            need = math.ceil((transitions - done) / per_shard)
+        while done < transitions and (max_shards is None or run["shards_written"] < max_shards):
+            need = math.ceil((transitions - done) / per_shard)  # the fewest shards that reach the target
             if max_shards is not None:
-                need = min(need, max_shards - written)
-            todo = []
-            while len(todo) < need:
-                if shard_name(next_shard) not in manifest["shards"]:
-                    todo.append(next_shard)
-                next_shard += 1
-            if workers <= 1:
-                if _WORKER.get("config") != config:
-                    if "env" in _WORKER:
-                        _WORKER["env"].close()
-                    _init_worker(config)
-                results = (_collect_shard((k, str(out))) for k in todo)
-            else:
-                if pool is None:
-                    pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(config,))
-                results = pool.imap_unordered(_collect_shard, [(k, str(out)) for k in todo])
+                need = min(need, max_shards - run["shards_written"])
+            todo, next_shard = _missing_shards(manifest, next_shard, need)
+            results, pool = _shard_summaries(todo, out, config, workers, pool)
             for summary in results:
-                manifest["shards"][summary["file"]] = summary
-                manifest["shards"] = dict(sorted(manifest["shards"].items()))
-                manifest["totals"] = _totals(manifest["shards"])
-                written += 1
-                run["shards_written"] = written
-                run["transitions_written"] += summary["transitions"]
-                run["wall_s"] = round(time.perf_counter() - t0, 2)
-                write_manifest(out, manifest)
+                _record_shard(manifest, run, summary, out, t0)
                 bar.update(min(summary["transitions"], max(0, transitions - done)))
                 done += summary["transitions"]
     except KeyboardInterrupt:
@@ -303,7 +323,8 @@ def collect(out: str | Path, transitions: int, config: CollectConfig = CollectCo
             pool.terminate()
             pool = None
         bar.close()
-        print(f"\ninterrupted after {written} new shards; rerun the same command to resume", file=sys.stderr)
+        print(f"\ninterrupted after {run['shards_written']} new shards; rerun the same command to resume",
+              file=sys.stderr)
         raise
     finally:
         if pool is not None:
