@@ -85,4 +85,8 @@ repository, not in the installed package: `{TOOLS}/{name}/train_checkpoint.pt`.
 
 
 if __name__ == "__main__":
+    names = sorted(p.name for p in SHIPPED.iterdir() if (p / "policy.json").is_file())
+    if len(sys.argv) != 2 or sys.argv[1] not in names:
+        print(f"usage: make_model_card.py NAME  (NAME: {' | '.join(names)})", file=sys.stderr)
+        sys.exit(0 if len(sys.argv) == 2 and sys.argv[1] in ("-h", "--help") else 2)
     sys.exit(main(sys.argv[1]))
