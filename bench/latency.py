@@ -67,7 +67,7 @@ def bench_policy(policy_path: str, scenes, repeat: int, paced_n: int = 100) -> N
 
     from scene_decider.models import prepare_features
     from scene_decider.nodes.convert import scene_from_messages, scene_to_messages
-    from scene_decider.nodes.decider import load_checked_policy
+    from scene_decider.deployed_policy import load_checked_policy
 
     torch.set_num_threads(1)
     pol = load_checked_policy(policy_path)
@@ -235,7 +235,7 @@ def bench_dds(policy_path: str, scenes, n: int, rate: float, domain: int, backen
 
 
 def main(argv=None) -> int:
-    from scene_decider.nodes.decider import shipped_policy
+    from scene_decider.deployed_policy import shipped_policy
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--policy", default=str(shipped_policy()), help="policy directory (default: the shipped one)")

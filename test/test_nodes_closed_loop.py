@@ -9,7 +9,7 @@ import sys
 from scene_decider_msgs.msg import LaneChangeCommand as Cmd
 
 from node_harness import make_policy
-from scene_decider.nodes.decider import shipped_policy
+from scene_decider.deployed_policy import shipped_policy
 
 DURATION = 200.0  # [s] simulated per run
 
@@ -87,3 +87,10 @@ def test_vehicle_counts_outside_the_bridge_range_are_refused_up_front(ros_env):
         assert res.returncode == 2, res.stdout + res.stderr
         assert f"--n-vehicles must be in [1, 143] (the start slots of the ring), got {n}" in res.stderr
         assert "ROS_DOMAIN_ID" not in res.stdout  # nothing started
+
+
+def test_closed_loop_options_need_no_rclpy():
+    """closed_loop finds the default policy in the ROS-free core (scene_decider.deployed_policy)."""
+    code = ("import sys; import scene_decider.nodes.closed_loop as c; c.parse_args([]); "
+            "sys.exit(1 if 'rclpy' in sys.modules else 0)")
+    assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0

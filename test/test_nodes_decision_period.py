@@ -9,7 +9,7 @@ import pytest
 
 from node_harness import log_text, start, stop
 from scene_decider.nodes.closed_loop import COMMAND, config_file, input_remaps, node_cmd
-from scene_decider.nodes.decider import shipped_policy
+from scene_decider.deployed_policy import shipped_policy
 
 
 @pytest.mark.parametrize("decision_steps", [8, 16])

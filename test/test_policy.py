@@ -112,7 +112,7 @@ def sumo_like_scene(seed):
 def test_shipped_policies_unchanged_in_range_and_clipped_out_of_range(name):
     from pathlib import Path
 
-    from scene_decider.nodes.decider import probe_scenes
+    from scene_decider.deployed_policy import probe_scenes
 
     d = Path(policy_mod.__file__).parent / "policies" / name
     pol = policy_mod.load(d)
@@ -171,7 +171,7 @@ def test_feature_ranges_recorded_derived_or_refused(tmp_path):
     with pytest.raises(policy_mod.PolicyError, match="invalid feature_ranges"):
         policy_mod.load(d)
     # the decider's configure check refuses it with the same message
-    from scene_decider.nodes.decider import load_checked_policy
+    from scene_decider.deployed_policy import load_checked_policy
     del doc["feature_ranges"]
     (d / "policy.json").write_text(json.dumps(doc))
     with pytest.raises(ValueError, match="training range"):

@@ -194,7 +194,7 @@ def _bag_message_count(bag: Path) -> int:
 
 
 def parse_args(argv):
-    from scene_decider.nodes.decider import DEFAULT_POLICY, shipped_policy
+    from scene_decider.deployed_policy import DEFAULT_POLICY, shipped_policy
 
     p = argparse.ArgumentParser(prog="closed_loop", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -247,7 +247,7 @@ def main(argv=None) -> int:
 
 def _main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
-    from scene_decider.nodes.decider import load_checked_policy
+    from scene_decider.deployed_policy import load_checked_policy
 
     t0 = time.monotonic()
     try:
