@@ -169,19 +169,29 @@ def _call(t: RosPeer, client, request, proc, timeout=STARTUP_TIMEOUT):
     return future.result()
 
 
-@pytest.mark.parametrize("problem", ["missing", "corrupt_json", "corrupt_weights"])
+@pytest.mark.parametrize("problem", ["missing", "corrupt_json", "corrupt_weights", "unknown_action_mask",
+                                     "bad_gate_params_file", "missing_gate_params_file"])
 def test_missing_or_corrupt_model_fails_configure_naming_the_file(problem, ros_env, ros_context, tmp_path):
+    """A broken model file, action_mask value or gate parameter file (the mask's) fails configure, naming it."""
     policy = make_policy(tmp_path / "policy")
+    extra = {}
     if problem == "missing":
         path, bad_file = tmp_path / "no_such_policy", tmp_path / "no_such_policy"
     elif problem == "corrupt_json":
         path, bad_file = policy, policy / "policy.json"
         bad_file.write_text('{"format": "scene_decider.policy", "version": 1, "model": {')
-    else:
+    elif problem == "corrupt_weights":
         path, bad_file = policy, policy / "policy.safetensors"
         bad_file.write_bytes(b"\x00garbage" * 100)
+    elif problem == "unknown_action_mask":
+        path, bad_file, extra = policy, "parameter action_mask must be one of", {"action_mask": "bogus"}
+    else:
+        path, bad_file = policy, tmp_path / "gate.param.yaml"
+        if problem == "bad_gate_params_file":
+            bad_file.write_text("/**:\n  ros__parameters:\n    rss:\n      ego:\n        brake_min: hard\n")
+        extra = {"gate_params_file": str(bad_file)}
     decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
-                                 params={"autostart": "false", "policy_path": str(path)}),
+                                 params={"autostart": "false", "policy_path": str(path), **extra}),
                     ros_env, tmp_path / "decider.log")
     t = RosPeer(ros_context)
     try:
