@@ -15,6 +15,10 @@ resumes exactly) and evaluates only snapshots that have no rows yet. Output:
   the cumulative training wall time, policy/, snapshots/step_<S>/)
 - runs/learning_curves/<curve>/train.log      the trainer's log
 - docs/results/learning_curves/<curve>.csv    one row per (seed, step, validation episode)
+- docs/results/learning_curves/checkpoints/<curve>/seed-<k>/  the trainer checkpoints kept in the
+  repository between sessions (runs/ is not committed): `--stash` copies them there from runs/
+  (stop the trainer with Ctrl-C first: it checkpoints on SIGINT); a run without a checkpoint in
+  runs/ starts from the stashed one.
 
 Recipe: the shipped policies' (batch 64, Adam 1e-4, gamma 0.99, lane-change penalty 0.05, tau 1e-3;
 docs/learning.md). Validation protocol: n = 30, 60, 90, 4 scenarios each, 150 decisions (300 s),
@@ -27,6 +31,7 @@ import csv
 import json
 import multiprocessing as mp
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -110,12 +115,40 @@ def start_training(curve: str, seeds: list[int], until: int, log_path: Path) -> 
     return subprocess.Popen(cmd, cwd=REPO, stdout=log_path.open("a"), stderr=subprocess.STDOUT)
 
 
+STASH = HERE / "checkpoints"
+STASHED_FILES = ("checkpoint.pt", "metrics.json")
+
+
+def stash(curve: str, seeds: list[int]) -> None:
+    """Copy each seed's checkpoint (and metrics with the cumulative training time) from runs/ into the repository."""
+    for s in seeds:
+        src, dst = RUNS / curve / f"seed-{s}", STASH / curve / f"seed-{s}"
+        if not (src / "checkpoint.pt").is_file():
+            raise SystemExit(f"run.py --stash: {src / 'checkpoint.pt'} does not exist")
+        dst.mkdir(parents=True, exist_ok=True)
+        for name in STASHED_FILES:
+            shutil.copy2(src / name, dst / name)
+        log(f"{curve} seed {s}: stashed {src} -> {dst}")
+
+
+def unstash(curve: str, seeds: list[int]) -> None:
+    """Start a seed that has no checkpoint in runs/ from its stashed one (a fresh checkout)."""
+    for s in seeds:
+        src, dst = STASH / curve / f"seed-{s}", RUNS / curve / f"seed-{s}"
+        if (src / "checkpoint.pt").is_file() and not (dst / "checkpoint.pt").exists():
+            dst.mkdir(parents=True, exist_ok=True)
+            for name in STASHED_FILES:
+                shutil.copy2(src / name, dst / name)
+            log(f"{curve} seed {s}: resuming from the stashed checkpoint {src}")
+
+
 def run_curve(curve: str, seeds: list[int], until: int, poll_s: float = 60.0) -> None:
     c = CURVES[curve]
     while not _complete(REPO / c["dataset"]):
         log(f"waiting for dataset {c['dataset']}")
         time.sleep(60)
     (RUNS / curve).mkdir(parents=True, exist_ok=True)
+    unstash(curve, seeds)
     trainer = start_training(curve, seeds, until, RUNS / curve / "train.log")
     ctx = mp.get_context("spawn")
     with ctx.Pool(2, initializer=_init_worker) as pool:
@@ -196,9 +229,16 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--until-steps", type=int, default=1_250_000)
     p.add_argument("--plot", action="store_true", help="write table.md and docs/figures/learning_curves.png")
+    p.add_argument("--stash", action="store_true",
+                   help="copy the curve's checkpoints from runs/ into docs/results/learning_curves/checkpoints/")
     ns = p.parse_args(argv)
     if ns.plot:
         plot()
+        return 0
+    if ns.stash:
+        if ns.curve is None:
+            p.error("--stash needs --curve")
+        stash(ns.curve, ns.seeds)
         return 0
     if ns.curve is None:
         p.error("--curve or --plot is required")
