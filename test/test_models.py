@@ -197,3 +197,52 @@ def _flat(scenes):
     lane = np.concatenate([f.lanes for f in scenes])
     return (veh, np.array([len(f.vehicles) for f in scenes]), lane, np.array([len(f.lanes) for f in scenes]),
             np.stack([f.static for f in scenes]))
+
+
+def _social_cnn_dense_reference(model, x):
+    """The Social-CNN as written in the paper: the dense occupancy grid (embeddings summed per cell),
+    every convolution with F.conv2d over the whole grid; independent of SocialCNNQ._first_conv."""
+    import torch.nn.functional as F
+
+    n, b, c, w = model.n, x.num_states, model.cells, model.lanes
+    e = model.phi(x.veh)
+    d = e.shape[2]
+    grid = torch.zeros(n, b * c * w, d)
+    for r in range(e.shape[1]):  # one vehicle at a time into its cell
+        grid[:, int(x.cell[r])] += e[:, r]
+    grid = grid.view(n, b, c, w, d).permute(1, 0, 4, 2, 3).reshape(b, n * d, c, w)
+    for conv in model.convs:
+        grid = torch.relu(F.conv2d(grid, conv.weight, conv.bias, stride=conv.stride, groups=n))
+    h = grid.reshape(b, n, -1).transpose(0, 1)
+    if model.rho is not None:
+        h = model.rho(h)
+    return model.head(torch.cat([h, x.static.unsqueeze(0).expand(n, -1, -1)], 2))
+
+
+@pytest.mark.parametrize("kernels,strides", [
+    (((3, 1), (3, 1)), ((2, 1), (2, 1))),  # the paper's
+    (((3, 2), (2, 1)), ((1, 1), (2, 1))),  # taps across lanes, stride 1
+    (((5, 1), (3, 3)), ((3, 1), (1, 1))),  # stride 3: taps that land between output rows
+    (((4, 5),), ((4, 2),)),  # one layer, the kernel spans all lanes
+])
+def test_social_cnn_sparse_first_layer_equals_the_dense_grid_convolution(kernels, strides):
+    """The first convolution from the occupied cells only equals the dense convolution of the grid:
+    Q-values and every parameter's gradient, including vehicles at the grid's edges and stacked cells."""
+    rng = np.random.default_rng(7)
+    cfg = dataclasses.replace(ModelConfig.paper("social_cnn"), cnn_filters=(6,) * len(kernels),
+                              cnn_kernels=kernels, cnn_strides=strides)
+    scenes = [random_scene(rng, k=int(rng.integers(0, 20))) for _ in range(5)]
+    # a vehicle exactly at the grid's longitudinal ends and lanes, and two in one cell
+    scenes[0] = SceneFeatures(np.array([[-0.999, 0, -2, .5], [0.999, 0, 2, .5], [.3, .1, 0, .4], [.3005, -.1, 0, .6]],
+                                       np.float32), scenes[0].lanes, scenes[0].static)
+    x = prepare_features(scenes, cfg)
+    assert len(x.cell) > 20
+    torch.manual_seed(3)
+    model = build_model(cfg, 2)
+    q = model(x)
+    grads = torch.autograd.grad(q.square().sum(), list(model.parameters()))
+    q_ref = _social_cnn_dense_reference(model, x)
+    grads_ref = torch.autograd.grad(q_ref.square().sum(), list(model.parameters()))
+    torch.testing.assert_close(q, q_ref, rtol=1e-5, atol=1e-5)
+    for g, g_ref in zip(grads, grads_ref):
+        torch.testing.assert_close(g, g_ref, rtol=1e-4, atol=1e-5)
