@@ -4,8 +4,8 @@ K seeds of one configuration can train in one process (stacked networks, one bat
 for all K x 2 Q-networks, scene_decider.training.trainer) or in separate processes (one thread
 each). Which is faster depends on the device and the network: on a GPU one process with every seed
 wins (one kernel launch per layer for all of them); on the quiet 2-core CPU bench/train.py measured
-4 stacked seeds per process (one process per core) fastest for DeepSets and Deep Scene-Sets and one
-seed per process for the graph networks (their activations outgrow the L2 cache when stacked,
+4 stacked seeds per process (one process per core) fastest for DeepSets, Deep Scene-Sets and VBIN
+and one seed per process for the graph networks and Social-CNN (their activations outgrow the L2 cache when stacked,
 docs/learning.md): SEEDS_PER_PROCESS_CPU.
 :func:`plan_layout` turns that into the seed groups a command runs; bench/train.py prints it.
 """
@@ -20,7 +20,7 @@ from typing import Sequence
 #: machine, 2026-12-14 23:44, docs/learning.md: 2 processes x 4 stacked seeds beat 2 x 1 by 1.7x for
 #: DeepSets and 1.4x for Deep Scene-Sets; for the graph networks stacking gained nothing or lost)
 SEEDS_PER_PROCESS_CPU: dict[str, int] = {"deepsets": 4, "gcn": 1, "scene_sets": 4, "scene_graphs": 1,
-                                         "vbin": 1, "social_cnn": 1}
+                                         "vbin": 4, "social_cnn": 1}
 #: on a GPU all seeds go into one process, up to this many
 MAX_SEEDS_PER_PROCESS_GPU = 64
 
