@@ -1,0 +1,105 @@
+"""The paper's experiment over training runs (issue #13, item 2): every variant of both figures, the
+paper's network sizes, several training seeds each, every run evaluated on the full protocol.
+
+    nice -n 19 .venv/bin/python docs/results/paper_experiment/run.py            # run / resume all four
+    .venv/bin/python docs/results/paper_experiment/run.py --status              # how far it got
+    .venv/bin/python docs/results/paper_experiment/run.py --print-commands      # the commands it runs
+
+Four `scene-decider experiment` commands, one after the other (each resumes where it stopped: rerun
+this script after an interruption, Ctrl-C or a killed session; finished trials are not run again,
+a running one restarts from its trainer checkpoint, every 10,000 steps):
+
+- highway-paper-10seeds: Graph-Q (all-close edges) and Deep Sets, seeds 0..9;
+- fast_lanes-paper-10seeds: Deep Scene-Sets (shared), Deep Scene-Graphs and Deep Sets, seeds 0..9;
+- highway-paper-5seeds: Graph-Q (agent-only edges), VBIN and Social-CNN, seeds 0..4;
+- fast_lanes-paper-5seeds: Deep Scene-Sets separate and multiple rho, Deep Sets (closest lanes), seeds 0..4.
+
+Recipe: the learning curves' (docs/results/learning_curves/run.py: batch 64, Adam 1e-4, gamma 0.99,
+lane-change penalty 0.05, tau 1e-3) and STEPS steps per run, the budget chosen from the learning
+curves (docs/results.md, "Learning curves"). Evaluation: the full protocol (n = 30..90 in steps of 5,
+20 scenarios each, 150 decisions, seeds 900000 + 100 n + k), the paper's setting (plain argmax, the
+offline gate in shadow mode). Output: runs/experiments/<name>/ (experiment.json, runs/<trial>/ with
+checkpoint, policy/, eval/, trial.json; trials.csv, results_all.csv and results.csv when an experiment
+finishes). `scene-decider report runs/experiments/<name> ...` turns the results into tables.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[3]
+STORAGE = REPO / "runs" / "experiments"
+STEPS = 200_000
+RECIPE = ["--configs", "paper", "--steps", str(STEPS), "--tau", "1e-3", "--gamma", "0.99",
+          "--lane-change-penalty", "0.05", "--batch-size", "64", "--lr", "1e-4", "--checkpoint-every", "10000"]
+EXPERIMENTS = [
+    ("highway-paper-10seeds", "data/highway", ("graph_q_all_close", "deepsets"), "0..9"),
+    ("fast_lanes-paper-10seeds", "data/fast_lanes", ("deep_scene_sets", "deep_scene_graphs", "deepsets"), "0..9"),
+    ("highway-paper-5seeds", "data/highway", ("graph_q_agent_only", "vbin", "social_cnn"), "0..4"),
+    ("fast_lanes-paper-5seeds", "data/fast_lanes",
+     ("deep_scene_sets_separate", "deep_scene_sets_multi_rho", "deepsets_closest_lanes"), "0..4"),
+]
+
+
+def log(msg: str) -> None:
+    print(f"[paper_experiment {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def command(name: str, dataset: str, variants, seeds: str, num_cpus: int) -> list[str]:
+    return [str(REPO / ".venv" / "bin" / "scene-decider"), "experiment", "--dataset", str(REPO / dataset),
+            "--variants", ",".join(variants), "--seeds", seeds, *RECIPE, "--name", name,
+            "--storage", str(STORAGE), "--num-cpus", str(num_cpus)]
+
+
+def status() -> int:
+    """Per experiment: finished runs / all runs, and the step of every run that has a checkpoint."""
+    from scene_decider.training.trainer import read_checkpoint_step
+
+    for name, _, variants, seeds in EXPERIMENTS:
+        exp = STORAGE / name / "experiment.json"
+        if not exp.is_file():
+            print(f"{name}: not started")
+            continue
+        trials = json.loads(exp.read_text()).get("trials", [])
+        done, partial = 0, []
+        for t in trials:
+            d = STORAGE / name / "runs" / t["name"]
+            if (d / "trial.json").is_file():
+                done += 1
+            elif (d / "checkpoint.pt").is_file():
+                partial.append(f"{t['name']} {read_checkpoint_step(d):,}")
+        print(f"{name}: {done}/{len(trials)} runs finished" + (f"; in progress: {', '.join(partial)}" if partial else ""))
+    return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--status", action="store_true", help="print how far every experiment got")
+    p.add_argument("--print-commands", action="store_true", help="print the four commands and exit")
+    p.add_argument("--only", choices=[e[0] for e in EXPERIMENTS], action="append",
+                   help="run only this experiment (repeatable)")
+    p.add_argument("--num-cpus", type=int, default=2, help="trials at a time (one CPU each)")
+    ns = p.parse_args(argv)
+    if ns.status:
+        return status()
+    for name, dataset, variants, seeds in EXPERIMENTS:
+        if ns.only and name not in ns.only:
+            continue
+        cmd = command(name, dataset, variants, seeds, ns.num_cpus)
+        if ns.print_commands:
+            print(" ".join(cmd))
+            continue
+        log(f"{name}: {' '.join(cmd)}")
+        rc = subprocess.call(cmd, cwd=REPO)
+        log(f"{name}: exit {rc}")
+        if rc != 0:
+            return rc
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
