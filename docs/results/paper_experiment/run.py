@@ -59,7 +59,7 @@ def status() -> int:
     """Per experiment: finished runs / all runs, and the step of every run that has a checkpoint."""
     from scene_decider.training.trainer import read_checkpoint_step
 
-    for name, _, variants, seeds in EXPERIMENTS:
+    for name, *_ in EXPERIMENTS:
         exp = STORAGE / name / "experiment.json"
         if not exp.is_file():
             print(f"{name}: not started")
