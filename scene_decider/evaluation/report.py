@@ -46,6 +46,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model-card", dest="model_cards", action="append", default=[], metavar="POLICY_DIR",
                         help="also rewrite the evaluation-summary section (only) of POLICY_DIR/MODEL_CARD.md "
                              "from this policy's rows (repeatable)")
+    parser.add_argument("--section", dest="sections", action="append", default=[], metavar="MARKDOWN",
+                        help="append this generated Markdown page (e.g. docs/results/learning_curves/table.md) "
+                             "before 'Not evaluated' (repeatable)")
     args = parser.parse_args(argv)
     command = "scene-decider report " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     try:
@@ -53,7 +56,14 @@ def main(argv: list[str] | None = None) -> int:
     except ResultsError as exc:
         print(f"scene-decider report: {exc}", file=sys.stderr)
         return 2
-    build_report(inputs, Path(args.out), Path(args.figures), command)
+    sections = []
+    for path in args.sections:
+        try:
+            sections.append((path, Path(path).read_text()))
+        except (OSError, UnicodeDecodeError) as exc:
+            print(f"scene-decider report: --section {path}: {exc}", file=sys.stderr)
+            return 2
+    build_report(inputs, Path(args.out), Path(args.figures), command, sections)
     print(f"wrote {args.out} and figures in {args.figures}")
     for policy_dir in args.model_cards:
         card = Path(policy_dir) / "MODEL_CARD.md"
