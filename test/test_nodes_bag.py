@@ -235,6 +235,29 @@ def test_a_deliberately_interleaved_bag_replays_exactly_the_live_decisions(ros_e
     assert f"published {4 * n_scenes} of {4 * n_scenes} messages; {n_scenes} of {n_scenes} stamps answered" in out
     assert [decision(p) for p in answers] == live  # 100 % identical, in the same order
 
+    # the same bag into a decider with sync_policy latest_map, whose map subscriptions are
+    # transient-local: the replay's map publishers must be too, else nothing matches and no scene forms
+    peer = RosPeer(ros_context, "replay_listener_latest_map", inputs={})
+    answers = peer.listen(PROPOSAL)
+    decider = start(module("scene_decider.nodes.decider", "--ros-args", *decider_args, "-p", "sync_policy:=latest_map",
+                           *remaps("decider")), ros_env, tmp_path / "replay_decider_latest_map.log")
+    try:
+        peer.wait_for("the decider", lambda: peer.node.count_publishers(PROPOSAL) > 0, 60.0, (decider,))
+        replay = start(module("scene_decider.nodes.bag_replay", str(interleaved), "--fast", "--await", PROPOSAL,
+                              "--await-timeout", "5"), ros_env, tmp_path / "replay_latest_map.log")
+        try:
+            peer.wait_for("the replay to finish", lambda: replay.poll() is not None, 180.0, (decider,))
+        finally:
+            stop(replay)
+        peer.spin(0.3)
+    finally:
+        stop(decider)
+        peer.close()
+    out = log_text(replay)
+    assert replay.returncode == 0, out
+    assert f"{n_scenes} of {n_scenes} stamps answered" in out, out
+    assert [decision(p) for p in answers] == live
+
 
 def test_replay_says_when_nobody_listened_and_fails_when_no_answer_came(ros_env, tmp_path):
     from rclpy.serialization import serialize_message

@@ -24,6 +24,12 @@ the replay waits for a LaneChangeCommand with the previous group's stamp on TOPI
 every time. Messages without a header ride with the group of the stamped message before them.
 Without ``--await`` and ``--clock stamps`` messages are replayed in recorded (log-time) order.
 
+QoS: every topic is published reliable with a history of 100; the map topics (``LaneArray``,
+``TrafficSignArray``) also transient-local, as the SUMO bridge publishes them, so a decider or gate
+with ``sync_policy:=latest_map`` (whose map subscriptions are transient-local and match no volatile
+publisher) gets them, and so does a node that subscribes after the map was published. Volatile
+subscribers (``sync_policy:=exact``) match both.
+
 Exit status: 0; 1 when nobody subscribed to any replayed topic, or when ``--await`` got no answer
 at all; 2 for a bag that cannot be read; 130 on Ctrl-C.
 
@@ -37,6 +43,9 @@ import time
 from pathlib import Path
 
 import yaml
+
+#: message types published transient-local (the map topics of the "latest_map" sync policy)
+MAP_TYPES = ("LaneArray", "TrafficSignArray")
 
 
 def mcap_file(path: str | Path) -> Path:
@@ -186,9 +195,11 @@ class Replay:
         self.node = rclpy.create_node("bag_replay")
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
-        self.pubs = {t: self.node.create_publisher(cls, self.remap.get(t, t), qos) for t, cls in classes.items()}
+        qos = {latched: QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                                   durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+               for latched in (False, True)}
+        self.pubs = {t: self.node.create_publisher(cls, self.remap.get(t, t), qos[cls.__name__ in MAP_TYPES])
+                     for t, cls in classes.items()}
         self.clock_pub = self.node.create_publisher(Clock, "/clock", 10) if args.clock else None
         self.answered: set[int] = set()
         if args.await_topic:
