@@ -213,3 +213,29 @@ def test_small_negative_speeds_are_clamped_and_noted():
         scene_from_messages(**m)
     m["ego"].speed = -0.3
     assert scene_from_messages(**m, negative_speed_tolerance=0.5).ego.speed == 0.0
+
+
+def test_scene_from_node_inputs_reads_the_three_input_parameters():
+    """The decider's and the gate's one scene builder: "" frame_id accepts any common frame,
+    max_objects and negative_speed_tolerance come from the node's parameters."""
+    from scene_decider.nodes.convert import scene_from_node_inputs
+
+    def messages(scene):
+        m = scene_to_messages(scene)
+        return (m.vehicles, m.lanes, m.signs, m.ego)
+
+    params = {"frame_id": "", "max_objects": 100, "negative_speed_tolerance": 0.5}
+    scene = full_scene()
+    msgs = messages(scene)
+    for x in msgs:
+        x.header.frame_id = "map"
+    assert scene_from_node_inputs(msgs, params.__getitem__) == scene_from_messages(*msgs, frame_id=None)
+    with pytest.raises(InputError, match="road"):
+        scene_from_node_inputs(msgs, {**params, "frame_id": "road"}.__getitem__)
+    with pytest.raises(InputError, match="10 objects"):
+        scene_from_node_inputs(msgs, {**params, "max_objects": 9}.__getitem__)
+    msgs[0].vehicles[0].speed = -0.25
+    clamped: list[str] = []
+    assert scene_from_node_inputs(msgs, params.__getitem__, clamped).vehicles[0].speed == 0.0 and len(clamped) == 1
+    with pytest.raises(InputError, match="speed"):
+        scene_from_node_inputs(msgs, {**params, "negative_speed_tolerance": 0.1}.__getitem__)

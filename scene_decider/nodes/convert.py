@@ -303,6 +303,17 @@ def scene_from_messages(vehicles: VehicleArray, lanes: LaneArray, signs: Traffic
 
 # ---------------------------------------------------------------------------- commands
 
+def scene_from_node_inputs(messages: Sequence, param, clamped: list[str] | None = None) -> sc.Scene:
+    """:func:`scene_from_messages` of a matched input set with a node's input parameters.
+
+    ``param(name)`` reads the node's parameter ``frame_id`` ("" accepts any common frame),
+    ``max_objects`` and ``negative_speed_tolerance``: the decider and the safety gate build their
+    scenes through this one call, so both validate the same set the same way.
+    """
+    return scene_from_messages(*messages, frame_id=param("frame_id") or None, max_objects=int(param("max_objects")),
+                               negative_speed_tolerance=float(param("negative_speed_tolerance")), clamped=clamped)
+
+
 def command_msg(action: int, stamp: Time, source: str, *, q_values: Sequence[float] = (), confidence: float = 0.0,
                 approved: bool = False, proposed_action: int | None = None,
                 reason: int = LaneChangeCommand.REASON_NONE, reason_text: str = "",

@@ -40,7 +40,7 @@ from scene_decider_msgs.msg import LaneChangeCommand
 
 from scene_decider.nodes import common
 from scene_decider.nodes.convert import (DEFAULT_NEGATIVE_SPEED_TOLERANCE, INPUT_TYPES, InputError, command_msg,
-                                         ns_to_stamp, scene_from_messages)
+                                         ns_to_stamp, scene_from_node_inputs)
 from scene_decider.nodes.qos import input_sub_qos
 from scene_decider.nodes.input_topics import INPUT_TOPICS
 from scene_decider.nodes.sync import MatchedSet, SceneSynchronizer
@@ -262,10 +262,7 @@ class Decider(LifecycleNode):
             return self._publish_fallback(fallback)
         clamped: list[str] = []
         try:
-            scene = scene_from_messages(*m.messages, frame_id=self._param("frame_id") or None,
-                                        max_objects=int(self._param("max_objects")),
-                                        negative_speed_tolerance=float(self._param("negative_speed_tolerance")),
-                                        clamped=clamped)
+            scene = scene_from_node_inputs(m.messages, self._param, clamped)
         except InputError as exc:
             return self._publish_fallback(self.supervisor.fallback("invalid_input", m.stamp_ns,
                                                                    f"invalid input: {exc}"))

@@ -31,7 +31,7 @@ from scene_decider_msgs.msg import LaneChangeCommand
 
 from scene_decider.nodes import common
 from scene_decider.nodes.convert import (DEFAULT_NEGATIVE_SPEED_TOLERANCE, INPUT_TYPES, InputError, command_msg,
-                                         ns_to_stamp, scene_from_messages)
+                                         ns_to_stamp, scene_from_node_inputs)
 from scene_decider.nodes.qos import input_sub_qos
 from scene_decider.nodes.input_topics import INPUT_TOPICS
 from scene_decider.nodes.sync import SceneSynchronizer
@@ -193,10 +193,7 @@ class SafetyGate(Node):
         if not m.reordered:
             clamped: list[str] = []
             try:
-                scene = scene_from_messages(*m.messages, frame_id=self._p("frame_id") or None,
-                                            max_objects=int(self._p("max_objects")),
-                                            negative_speed_tolerance=float(self._p("negative_speed_tolerance")),
-                                            clamped=clamped)
+                scene = scene_from_node_inputs(m.messages, self._p, clamped)
             except InputError as exc:
                 error = str(exc)
             self.clamped_speeds += len(clamped)
