@@ -1,6 +1,7 @@
 """Evaluation protocol: fixed seeds shared by every agent, metrics of a scripted episode, runner + CLI."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -277,3 +278,31 @@ def test_cli_evaluates_agents_in_sumo_and_resumes(tmp_path, capsys):
     assert same[third.group != "deepsets"].all() and not same[third.group == "deepsets"].any()
     # a different protocol in the same directory is refused
     assert cli.main(argv[:-4] + ["--episode-steps", "7", "--out", str(out)]) == 2
+
+
+def test_validation_protocol_never_meets_an_evaluation_seed():
+    """The validation seeds (for choosing budgets and the policy to ship) are disjoint from every
+    evaluation seed the protocol can use, survive the manifest round trip, and are not 'full'."""
+    import argparse
+
+    from scene_decider.evaluation.cli import protocol_from_args
+    from scene_decider.evaluation.protocol import EVAL_SEED_BASE, MAX_SCENARIOS_PER_COUNT, VALIDATION_SEED_BASE
+
+    full = EvaluationProtocol("highway").reduced(scenarios_per_count=MAX_SCENARIOS_PER_COUNT)
+    val = EvaluationProtocol("highway", full.vehicle_counts, MAX_SCENARIOS_PER_COUNT, seed_base=VALIDATION_SEED_BASE)
+    eval_seeds, val_seeds = {s.seed for s in full.scenarios()}, {s.seed for s in val.scenarios()}
+    assert len(val_seeds) == len(eval_seeds) == 13 * MAX_SCENARIOS_PER_COUNT and not eval_seeds & val_seeds
+    small = EvaluationProtocol.validation("fast_lanes")
+    assert [s.seed for s in small.scenarios()][:5] == [703_000, 703_001, 703_002, 703_003, 704_000]
+    assert not small.is_full and not dataclasses.replace(full.reduced(scenarios_per_count=20),
+                                                         seed_base=VALIDATION_SEED_BASE).is_full
+    d = small.to_dict()
+    assert d["seed_formula"] == "700000 + 100 * n_vehicles + index" and EvaluationProtocol.from_dict(d) == small
+    d.pop("seed_base")  # a manifest written before the field existed: the evaluation seeds
+    assert EvaluationProtocol.from_dict(d).seed_base == EVAL_SEED_BASE
+    with pytest.raises(ProtocolError, match="seed_base"):
+        EvaluationProtocol("highway", seed_base=800_000)
+    ns = argparse.Namespace(n=(30, 60), scenarios=2, episode_steps=5, quick=False, validation=True)
+    assert {s.seed for s in protocol_from_args(ns, "highway").scenarios()} == {703_000, 703_001, 706_000, 706_001}
+    ns.validation = False
+    assert {s.seed for s in protocol_from_args(ns, "highway").scenarios()} == {903_000, 903_001, 906_000, 906_001}

@@ -299,3 +299,22 @@ def test_report_section_option_includes_the_page_and_names_a_missing_one(tmp_pat
     out.unlink()
     assert report.main(args + ["--section", str(tmp_path / "missing.md")]) == 2
     assert "missing.md" in capsys.readouterr().err and not out.exists()
+
+
+def test_a_validation_table_is_not_mixed_with_evaluation_tables(tables, tmp_path):
+    """Same traffic levels, scenarios and episode length, but the validation seeds: another protocol,
+    named as such (with and without a manifest)."""
+    from scene_decider.evaluation.protocol import VALIDATION_SEED_BASE
+
+    rng = np.random.default_rng(2)
+    d = tmp_path / "fl_validation"
+    d.mkdir()
+    rows = _rows("deepsets", "fast_lanes", ["v1"], 9.0, rng)
+    for r in rows:
+        r["seed"] = scenario_seed(r["n_vehicles"], r["scenario_index"], VALIDATION_SEED_BASE)
+    write_table(pd.DataFrame(rows), d / "results.csv")
+    proto = EvaluationProtocol("fast_lanes", (30, 60, 90), 4, 10, seed_base=VALIDATION_SEED_BASE)
+    write_manifest(d, {"protocol": proto.to_dict()})
+    for inputs in ([tables[0], d], [tables[0] / "results.csv", d / "results.csv"]):
+        with pytest.raises(ResultsError, match="not the evaluation seeds"):
+            page.load_inputs(inputs)

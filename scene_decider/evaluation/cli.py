@@ -27,7 +27,8 @@ import argparse
 import sys
 
 from scene_decider.evaluation.protocol import (DEFAULT_EPISODE_STEPS, PAPER_SCENARIOS_PER_COUNT,
-                                               PAPER_VEHICLE_COUNTS, EvaluationProtocol, ProtocolError)
+                                               PAPER_VEHICLE_COUNTS, VALIDATION_SEED_BASE, EVAL_SEED_BASE,
+                                               EvaluationProtocol, ProtocolError)
 
 QUICK = {"n": (30, 60, 90), "scenarios": 2, "episode_steps": 20}
 
@@ -59,10 +60,15 @@ def add_protocol_arguments(parser: argparse.ArgumentParser, prefix: str = "") ->
     g.add_argument(f"--{prefix}quick", dest="quick", action="store_true",
                    help=f"reduced protocol for a quick check: n = {QUICK['n']}, {QUICK['scenarios']} scenarios, "
                         f"{QUICK['episode_steps']} decisions (explicit options override it)")
+    g.add_argument(f"--{prefix}validation", dest="validation", action="store_true",
+                   help=f"the validation seeds ({VALIDATION_SEED_BASE} + 100 n + k) instead of the evaluation "
+                        "seeds: for choosing among policies (budgets, the run to ship) without looking at the "
+                        "evaluation scenarios")
 
 
 def protocol_from_args(args: argparse.Namespace, scenario: str) -> EvaluationProtocol:
-    base = EvaluationProtocol(scenario=scenario)
+    base = EvaluationProtocol(scenario=scenario,
+                              seed_base=VALIDATION_SEED_BASE if getattr(args, "validation", False) else EVAL_SEED_BASE)
     quick = getattr(args, "quick", False)
     pick = lambda value, key, default: value if value is not None else (QUICK[key] if quick else default)
     return base.reduced(vehicle_counts=pick(args.n, "n", PAPER_VEHICLE_COUNTS),

@@ -36,6 +36,7 @@ from scene_decider.evaluation.paper_claims import (
 )
 from scene_decider.evaluation.protocol import (
     DEFAULT_EPISODE_STEPS,
+    EVAL_SEED_BASE,
     PAPER_SCENARIOS_PER_COUNT,
     PAPER_VEHICLE_COUNTS,
 )
@@ -125,22 +126,24 @@ class ReportInputs:
 
 
 def protocol_key(manifest: dict, df: pd.DataFrame, source: str) -> tuple:
-    """(scenario, traffic levels, scenarios per level, decisions per episode) of one table."""
+    """(scenario, traffic levels, scenarios per level, decisions per episode, seed base) of one table."""
     p = manifest.get("protocol") or {}
     if p.get("vehicle_counts"):
         return (p.get("scenario"), tuple(sorted(p["vehicle_counts"])), int(p.get("scenarios_per_count", -1)),
-                int(p.get("episode_steps", -1)))
+                int(p.get("episode_steps", -1)), int(p.get("seed_base", EVAL_SEED_BASE)))
     steps = sorted(set(df["episode_steps"]))
     if len(steps) > 1:
         raise ResultsError(f"{source}: episodes of different lengths {steps} in one table")
     scen = sorted(set(df["scenario"]))
+    bases = sorted(set((df["seed"] - 100 * df["n_vehicles"] - df["scenario_index"]).astype(int))) if len(df) else []
     return (scen[0] if len(scen) == 1 else tuple(scen), tuple(sorted({int(n) for n in df["n_vehicles"]})),
-            int(df["scenario_index"].nunique()), int(steps[0]))
+            int(df["scenario_index"].nunique()), int(steps[0]), bases[0] if len(bases) == 1 else tuple(bases))
 
 
 def _describe(key: tuple) -> str:
-    scen, ns, k, steps = key
-    return f"{scen}: n = {', '.join(map(str, ns))}, {k} scenarios per n, {steps} decisions"
+    scen, ns, k, steps, base = key
+    seeds = "" if base == EVAL_SEED_BASE else f", seeds {base} + 100 n + k (not the evaluation seeds)"
+    return f"{scen}: n = {', '.join(map(str, ns))}, {k} scenarios per n, {steps} decisions{seeds}"
 
 
 def load_inputs(paths: Sequence[str | Path]) -> ReportInputs:

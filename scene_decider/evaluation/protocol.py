@@ -11,6 +11,11 @@ training data, whose episode seeds count up from ``scene-decider collect``'s bas
 default, or 0; 500,000 transitions are a few thousand episodes). The same formula is used for
 Highway and Fast Lanes (different scenarios, so sharing seeds between them is harmless).
 
+Validation: selecting among trained policies (a training step budget, the best training run to ship)
+must not look at these seeds. ``EvaluationProtocol.validation(...)`` gives the same protocol on
+``VALIDATION_SEED_BASE`` = 700,000 (seeds in [703,000, 709,100)), disjoint from the evaluation seeds
+and from the training data's; the learning curves and the policy selection use it.
+
 Episode length (the paper does not give one): ``episode_steps = 150`` decisions of 2 s, i.e. 300 s of
 simulated driving after the environment's own warm-up. At the agent's desired 10 m/s that is three
 laps of the 1000 m ring: long enough for the agent to reach and use (or miss) the fast-lane
@@ -37,6 +42,8 @@ PAPER_SCENARIOS_PER_COUNT = 20
 DEFAULT_EPISODE_STEPS = 150
 #: first evaluation seed; training collection counts episode seeds up from 0 or 1,000,000
 EVAL_SEED_BASE = 900_000
+#: first seed of the validation protocol (selection of budgets and of policies to ship), disjoint from the above
+VALIDATION_SEED_BASE = 700_000
 #: k must stay below this so seeds of different n never collide
 MAX_SCENARIOS_PER_COUNT = 100
 DECISION_PERIOD_S = 2.0  # [s] one action every 2 s (4 SUMO steps of 0.5 s)
@@ -46,13 +53,13 @@ class ProtocolError(ValueError):
     """An evaluation protocol is inconsistent; the message names the field."""
 
 
-def scenario_seed(n_vehicles: int, index: int) -> int:
+def scenario_seed(n_vehicles: int, index: int, base: int = EVAL_SEED_BASE) -> int:
     """The a-priori fixed seed of scenario ``index`` at ``n_vehicles`` (independent of the agent)."""
     if not 0 <= index < MAX_SCENARIOS_PER_COUNT:
         raise ProtocolError(f"scenario index must be in [0, {MAX_SCENARIOS_PER_COUNT}), got {index}")
     if n_vehicles < 1:
         raise ProtocolError(f"n_vehicles must be >= 1, got {n_vehicles}")
-    return EVAL_SEED_BASE + 100 * n_vehicles + index
+    return base + 100 * n_vehicles + index
 
 
 @dataclass(frozen=True)
@@ -81,6 +88,7 @@ class EvaluationProtocol:
     vehicle_counts: tuple[int, ...] = PAPER_VEHICLE_COUNTS
     scenarios_per_count: int = PAPER_SCENARIOS_PER_COUNT
     episode_steps: int = DEFAULT_EPISODE_STEPS  # decisions of DECISION_PERIOD_S per episode
+    seed_base: int = EVAL_SEED_BASE  # seeds seed_base + 100 n + k; VALIDATION_SEED_BASE for selection
 
     def __post_init__(self) -> None:
         if self.scenario not in ENV_IDS:
@@ -94,6 +102,9 @@ class EvaluationProtocol:
                                 f"got {self.scenarios_per_count}")
         if self.episode_steps < 1:
             raise ProtocolError(f"episode_steps must be >= 1, got {self.episode_steps}")
+        if self.seed_base not in (EVAL_SEED_BASE, VALIDATION_SEED_BASE):
+            raise ProtocolError(f"seed_base must be {EVAL_SEED_BASE} (evaluation) or {VALIDATION_SEED_BASE} "
+                                f"(validation), got {self.seed_base!r}")
         object.__setattr__(self, "vehicle_counts", tuple(sorted(int(n) for n in self.vehicle_counts)))
 
     @property
@@ -110,13 +121,19 @@ class EvaluationProtocol:
         """True for the paper's full protocol (all n, 20 scenarios each, the documented length)."""
         return (self.vehicle_counts == PAPER_VEHICLE_COUNTS
                 and self.scenarios_per_count == PAPER_SCENARIOS_PER_COUNT
-                and self.episode_steps == DEFAULT_EPISODE_STEPS)
+                and self.episode_steps == DEFAULT_EPISODE_STEPS and self.seed_base == EVAL_SEED_BASE)
+
+    @classmethod
+    def validation(cls, scenario: str, vehicle_counts: tuple[int, ...] = (30, 40, 50, 60, 70, 80, 90),
+                   scenarios_per_count: int = 4, episode_steps: int = DEFAULT_EPISODE_STEPS) -> "EvaluationProtocol":
+        """A protocol on the validation seeds (VALIDATION_SEED_BASE), for choosing among policies."""
+        return cls(scenario, tuple(vehicle_counts), scenarios_per_count, episode_steps, VALIDATION_SEED_BASE)
 
     def scenarios(self) -> Iterator[EvaluationScenario]:
         """All scenarios, by n then k; the same sequence for every agent."""
         for n in self.vehicle_counts:
             for k in range(self.scenarios_per_count):
-                yield EvaluationScenario(self.scenario, n, k, scenario_seed(n, k))
+                yield EvaluationScenario(self.scenario, n, k, scenario_seed(n, k, self.seed_base))
 
     def __len__(self) -> int:
         return len(self.vehicle_counts) * self.scenarios_per_count
@@ -134,13 +151,14 @@ class EvaluationProtocol:
         d = asdict(self)
         d["vehicle_counts"] = list(self.vehicle_counts)
         d.update(env_id=self.env_id, episode_duration_s=self.episode_duration_s, is_full=self.is_full,
-                 seed_formula=f"{EVAL_SEED_BASE} + 100 * n_vehicles + index")
+                 seed_formula=f"{self.seed_base} + 100 * n_vehicles + index")
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "EvaluationProtocol":
         try:
             return cls(scenario=d["scenario"], vehicle_counts=tuple(d["vehicle_counts"]),
-                       scenarios_per_count=int(d["scenarios_per_count"]), episode_steps=int(d["episode_steps"]))
+                       scenarios_per_count=int(d["scenarios_per_count"]), episode_steps=int(d["episode_steps"]),
+                       seed_base=int(d.get("seed_base", EVAL_SEED_BASE)))  # older manifests: the evaluation seeds
         except KeyError as exc:
             raise ProtocolError(f"protocol is missing field {exc}") from exc

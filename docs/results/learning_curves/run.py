@@ -37,10 +37,11 @@ import sys
 import time
 from pathlib import Path
 
+from scene_decider.evaluation.protocol import VALIDATION_SEED_BASE  # 700000 + 100 n + k
+
 REPO = Path(__file__).resolve().parents[3]
 HERE = Path(__file__).resolve().parent
 RUNS = REPO / "runs" / "learning_curves"
-VALIDATION_SEED_BASE = 700_000  # full protocol: 900000 + 100 n + k; training data: episode seeds from 0 / 1e6
 N_LEVELS = (30, 60, 90)
 SCENARIOS_PER_LEVEL = 4
 EPISODE_STEPS = 150
