@@ -140,3 +140,16 @@ def test_tiny_experiment_runs_on_local_ray_and_resumes_after_interrupt(tmp_path)
     bad = subprocess.run(cmd[:-1] + ["tiny"] + ["--seeds", "0"], cwd=REPO, env=env, capture_output=True, text=True,
                          timeout=150)
     assert bad.returncode == 2 and "different trial list" in bad.stderr
+
+
+def test_a_stored_evaluation_written_before_seed_base_existed_still_resumes():
+    """experiment.json of an experiment started before EvaluationProtocol.seed_base: the same protocol."""
+    from scene_decider.evaluation.experiment import same_evaluation
+    from scene_decider.evaluation.protocol import EvaluationProtocol
+
+    full = EvaluationProtocol("highway").to_dict()
+    old = {k: v for k, v in full.items() if k != "seed_base"}
+    assert same_evaluation(old, full) and same_evaluation(None, None)
+    assert not same_evaluation(old, EvaluationProtocol.validation("highway", EvaluationProtocol().vehicle_counts,
+                                                                   20).to_dict())
+    assert not same_evaluation(None, full) and not same_evaluation(full, None)

@@ -291,7 +291,7 @@ def run_experiment(cfg: ExperimentConfig, address: str | None = None, num_cpus: 
     spec_path = path / EXPERIMENT_FILE
     if spec_path.exists():
         stored = json.loads(spec_path.read_text())
-        if stored["trials"] != trials or stored["config"]["evaluation"] != json.loads(json.dumps(cfg.evaluation)):
+        if stored["trials"] != trials or not same_evaluation(stored["config"]["evaluation"], cfg.evaluation):
             raise ExperimentError(
                 f"{spec_path}: an experiment named {cfg.name!r} with a different trial list or evaluation "
                 "exists; rerun the same command to resume it, or choose another --name")
@@ -320,6 +320,16 @@ def run_experiment(cfg: ExperimentConfig, address: str | None = None, num_cpus: 
     wall = time.time() - t0
     errors = [str(e) for e in grid.errors]
     return collect(cfg, trials, wall, errors)
+
+
+def same_evaluation(stored: dict | None, wanted: dict | None) -> bool:
+    """The stored and the requested evaluation protocol are the same protocol (compared as
+    EvaluationProtocol, so a manifest written before a field existed still matches its default)."""
+    if stored is None or wanted is None:
+        return stored is wanted
+    from scene_decider.evaluation.protocol import EvaluationProtocol
+
+    return EvaluationProtocol.from_dict(stored) == EvaluationProtocol.from_dict(wanted)
 
 
 def _trial_name(trial) -> str:
