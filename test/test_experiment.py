@@ -153,3 +153,44 @@ def test_a_stored_evaluation_written_before_seed_base_existed_still_resumes():
     assert not same_evaluation(old, EvaluationProtocol.validation("highway", EvaluationProtocol().vehicle_counts,
                                                                    20).to_dict())
     assert not same_evaluation(None, full) and not same_evaluation(full, None)
+
+
+def test_selection_picks_the_fastest_finished_run_on_validation_rows(tmp_path):
+    """selection: the finished runs of the variant only, scored per run; the fastest wins, a tie
+    goes to the lower refused share, then the name; an empty experiment is a SelectionError."""
+    import json
+
+    import pandas as pd
+
+    from scene_decider.evaluation.selection import SelectionError, choose_run, finished_runs, score_runs
+
+    exp = tmp_path / "exp"
+    with pytest.raises(SelectionError, match="experiment.json"):
+        finished_runs(exp, "deepsets")
+    (exp / "runs").mkdir(parents=True)
+    (exp / "experiment.json").write_text("{}")
+    for name, variant, done in (("a-seed0", "deepsets", True), ("a-seed1", "deepsets", True),
+                                ("a-seed2", "deepsets", False), ("v-seed0", "vbin", True)):
+        d = exp / "runs" / name
+        (d / "policy").mkdir(parents=True)
+        (d / "policy" / "policy.json").write_text("{}")
+        if done:
+            (d / "trial.json").write_text(json.dumps({"name": name, "variant": variant, "seed": 0, "metrics": {}}))
+    assert [r["name"] for r in finished_runs(exp, "deepsets")] == ["a-seed0", "a-seed1"]
+    with pytest.raises(SelectionError, match="no finished run"):
+        finished_runs(exp, "social_cnn")
+
+    def rows(run, speeds, requests, refused):
+        return [{"training_run": run, "mean_speed": s, "lane_change_requests": requests, "refused_lane_changes": refused,
+                 "collisions": 0} for s in speeds]
+
+    df = pd.DataFrame(rows("a-seed0", [8.0, 9.0], 10, 5) + rows("a-seed1", [9.0, 8.0], 10, 1)
+                      + rows("a-seed2", [8.0, 9.0], 0, 0))
+    scores = score_runs(df)
+    assert scores.loc["a-seed0", "mean_speed"] == pytest.approx(8.5) and scores.loc["a-seed0", "refused_share"] == 0.5
+    assert pd.isna(scores.loc["a-seed2", "refused_share"])  # no requests at all
+    assert choose_run(scores) == "a-seed2"  # 8.5 for all three: no requests (0 refused) beats 10 % and 50 %
+    assert choose_run(scores.drop("a-seed2")) == "a-seed1"
+    assert choose_run(score_runs(pd.DataFrame(rows("b", [9.0], 1, 1) + rows("a", [9.0], 1, 1)))) == "a"
+    with pytest.raises(SelectionError):
+        score_runs(df.iloc[:0])
