@@ -35,6 +35,9 @@ def main(argv=None) -> int:
     p.add_argument("--experiment", required=True, help="experiment directory (runs/experiments/<name>)")
     p.add_argument("--variant", required=True, help="e.g. graph_q_all_close, deep_scene_sets")
     p.add_argument("--out", default=None, help="default: docs/results/shipped/selection/<variant>")
+    p.add_argument("--reference", action="append", default=[], metavar="POLICY_DIR",
+                   help="also score this policy (e.g. the one shipped now) on the same validation episodes; "
+                        "shown beside the runs, never chosen (repeatable)")
     p.add_argument("--workers", type=int, default=2)
     ns = p.parse_args(argv)
     exp = Path(ns.experiment)
@@ -47,18 +50,21 @@ def main(argv=None) -> int:
     out = Path(ns.out or REPO / "docs" / "results" / "shipped" / "selection" / ns.variant)
     protocol = EvaluationProtocol.validation(scenario)
     agents = [AgentSpec.policy(r["policy"], group=ns.variant, training_run=r["name"]) for r in runs]
+    refs = {f"reference:{Path(r).name}": r for r in ns.reference}
+    agents += [AgentSpec.policy(path, group=ns.variant, training_run=name) for name, path in refs.items()]
     t0 = time.time()
     df = evaluate(agents, protocol, out, workers=ns.workers)
     try:
         scores = score_runs(df)
-        chosen = choose_run(scores)
+        chosen = choose_run(scores.drop(index=list(refs)))
     except SelectionError as exc:
         print(f"select_policy: {exc}", file=sys.stderr)
         return 2
     by_name = {r["name"]: r for r in runs}
     record = {"variant": ns.variant, "experiment": str(exp), "chosen": chosen,
               "policy": by_name[chosen]["policy"], "protocol": protocol.to_dict(),
-              "validation_wall_s": time.time() - t0,
+              "validation_wall_s": time.time() - t0, "references": refs,
+              "beats_references": {n: bool(scores.loc[chosen, "mean_speed"] > scores.loc[n, "mean_speed"]) for n in refs},
               "scores": {k: {c: (None if v != v else v) for c, v in row.items()}
                          for k, row in scores.to_dict("index").items()},
               "experiment_metrics": {r["name"]: r["metrics"] for r in runs}}
