@@ -194,3 +194,57 @@ def test_selection_picks_the_fastest_finished_run_on_validation_rows(tmp_path):
     assert choose_run(score_runs(pd.DataFrame(rows("b", [9.0], 1, 1) + rows("a", [9.0], 1, 1)))) == "a"
     with pytest.raises(SelectionError):
         score_runs(df.iloc[:0])
+
+
+def test_ship_from_selection_copies_the_run_and_writes_a_card_with_its_selection(tmp_path):
+    """ship_from_selection.py: the chosen run's policy, metrics and cumulative wall time into the
+    package, the checkpoint outside it, provenance + a model card with the validation scores; a
+    selection whose run lacks files is refused naming them."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    from node_harness import make_policy
+
+    from scene_decider.evaluation.protocol import EvaluationProtocol
+    from scene_decider.policy import load
+
+    tools = Path(__file__).resolve().parents[1] / "docs" / "results" / "shipped"
+    spec = importlib.util.spec_from_file_location("ship_from_selection", tools / "ship_from_selection.py")
+    ship_mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ship_mod)
+    run = tmp_path / "exp" / "runs" / "deep_scene_sets-c00-seed3"
+    make_policy(run / "policy", seed=3)
+    pol = json.loads((run / "policy" / "policy.json").read_text())
+    pol["metadata"]["dataset_path"] = "/somewhere/else/data/fast_lanes"
+    (run / "policy" / "policy.json").write_text(json.dumps(pol))
+    config = {"seed": 3, "batch_size": 64, "lr": 1e-4, "gamma": 0.99, "lane_change_penalty": 0.05, "tau": 1e-3,
+              "model": json.loads((run / "policy" / "policy.json").read_text())["model"]}
+    (run / "metrics.json").write_text(json.dumps({"steps": 200000, "final_loss": 0.3, "final_mean_q": 80.0,
+                                                  "train_wall_s": 5400.0, "config": config}))
+    (run / "checkpoint.pt").write_bytes(b"ckpt")
+    (run / "trial.json").write_text(json.dumps({"name": run.name, "seed": 3, "metrics": {"seeds_in_process": 4}}))
+    proto = EvaluationProtocol.validation("fast_lanes").to_dict()
+    sel = {"variant": "deep_scene_sets", "experiment": str(tmp_path / "exp"), "chosen": run.name,
+           "policy": str(run / "policy"), "protocol": proto,
+           "scores": {run.name: {"episodes": 28, "mean_speed": 8.4, "refused_share": 0.7, "collisions": 0},
+                      "deep_scene_sets-c00-seed1": {"episodes": 28, "mean_speed": 8.1, "refused_share": None,
+                                                    "collisions": 0},
+                      "reference:old": {"episodes": 28, "mean_speed": 8.2, "refused_share": 0.72, "collisions": 0}},
+           "references": {"reference:old": "/p/old"}, "beats_references": {"reference:old": True}}
+    (tmp_path / "selection.json").write_text(json.dumps(sel))
+    ship_root, keep_root = tmp_path / "policies", tmp_path / "keep"
+    assert ship_mod.main(["new_policy", "--selection", str(tmp_path / "selection.json"),
+                          "--ship-root", str(ship_root), "--keep-root", str(keep_root)]) == 0
+    dest = ship_root / "new_policy"
+    assert load(dest).model_config == load(run / "policy").model_config
+    assert json.loads((dest / "policy.json").read_text())["metadata"]["dataset_path"] == "data/fast_lanes"
+    assert json.loads((dest / "train_wall.json").read_text())["wall_s"] == 5400.0
+    assert (keep_root / "new_policy" / "train_checkpoint.pt").read_bytes() == b"ckpt"
+    card = (dest / "MODEL_CARD.md").read_text()
+    assert "**90.0 min summed over every call and resume**" in card and "4 seed(s) stacked" in card
+    assert f"| {run.name} (shipped) | 8.400 | 70.0% | 28 |" in card and "| reference:old (reference) | 8.200 |" in card
+    assert "700000 + 100 * n_vehicles + index" in card and "reference:old: beaten" in card
+    (run / "checkpoint.pt").unlink()
+    assert ship_mod.main(["again", "--selection", str(tmp_path / "selection.json"),
+                          "--ship-root", str(ship_root), "--keep-root", str(keep_root)]) == 2

@@ -19,12 +19,12 @@ EVAL_PLACEHOLDER = ("_To be filled by the evaluation (scene_decider/evaluation):
                     "vehicles against the rule-based LC2013 controller on the fixed-seed protocol._")
 
 
-def main(name: str) -> int:
+def main(name: str, shipped: Path = SHIPPED) -> int:
     from scene_decider.evaluation.groups import DISPLAY_NAMES, SCENARIO_TITLES, group_of
     from scene_decider.features import VEHICLE_FEATURES
     from scene_decider.policy import load, ranges_markdown
 
-    d = SHIPPED / name
+    d = shipped / name
     pol = json.loads((d / "policy.json").read_text())
     met = json.loads((d / "train_metrics.json").read_text())
     wall = json.loads((d / "train_wall.json").read_text())
@@ -44,6 +44,23 @@ def main(name: str) -> int:
     cmd = ["scene-decider"] + cmd[1:] if cmd and cmd[0].endswith("scene-decider") else cmd
     stopped = met.get("stopped_by_time_limit")
     ranges_section = ranges_markdown(load(d))
+    prov_file = d / "provenance.json"
+    if prov_file.is_file():
+        training = _training_from_experiment(json.loads(prov_file.read_text()), tc, met, wall, name)
+    else:
+        training = f"""## Training
+- offline clipped double Q, seed {tc['seed']}, batch {tc['batch_size']}, Adam lr {tc['lr']}, gamma {tc['gamma']},
+  lane-change penalty {tc['lane_change_penalty']}, tau {tc['tau']} (the paper: 1e-4; raised 10x so that the target networks converge within
+  the budget one session allows, a fraction of the paper's 1.25M steps).
+- **steps: {met['steps']:,} of the 1,250,000 target**{' (stopped by the wall-time limit of this session)' if stopped else ''};
+  final loss {met['final_loss']:.4f}, final mean Q {met['final_mean_q']:.2f}.
+- wall time {wall['wall_s'] / 60:.1f} min ({met['steps_per_s']:.0f} steps/s) on {wall['host']}, 1 thread, while other jobs
+  (dataset collection, a second training, tests) shared the 2 cores; finished {wall['finished']}.
+- command: `{TOOLS}/train_shipped.sh {name} {cmd[cmd.index('--max-minutes') + 1] if '--max-minutes' in cmd else ''}`, which ran
+  `{' '.join(cmd)}`. To finish the 1.25M steps, run it again without a time limit:
+  `nohup nice {TOOLS}/train_shipped.sh {name} &` — it resumes from
+  `{TOOLS}/{name}/train_checkpoint.pt` (bit-identical continuation) and re-ships the result.
+"""
     card = f"""# {title}
 
 {what}. Files: `policy.json` + `policy.safetensors` (load with `scene_decider.policy.load`),
@@ -60,19 +77,7 @@ repository, not in the installed package: `{TOOLS}/{name}/train_checkpoint.pt`.
   head {m['head']}, shared last layer {m['shared_last'] if m['arch'].startswith('scene') else '-'}, graph edges {m['graph']['edges'] if m['arch'] in ('gcn', 'scene_graphs') else '-'}
   (edge weights {m['graph']['edge_weights'] if m['arch'] in ('gcn', 'scene_graphs') else '-'}). Q-values = mean of the two online nets.
 
-## Training
-- offline clipped double Q, seed {tc['seed']}, batch {tc['batch_size']}, Adam lr {tc['lr']}, gamma {tc['gamma']},
-  lane-change penalty {tc['lane_change_penalty']}, tau {tc['tau']} (the paper: 1e-4; raised 10x so that the target networks converge within
-  the budget one session allows, a fraction of the paper's 1.25M steps).
-- **steps: {met['steps']:,} of the 1,250,000 target**{' (stopped by the wall-time limit of this session)' if stopped else ''};
-  final loss {met['final_loss']:.4f}, final mean Q {met['final_mean_q']:.2f}.
-- wall time {wall['wall_s'] / 60:.1f} min ({met['steps_per_s']:.0f} steps/s) on {wall['host']}, 1 thread, while other jobs
-  (dataset collection, a second training, tests) shared the 2 cores; finished {wall['finished']}.
-- command: `{TOOLS}/train_shipped.sh {name} {cmd[cmd.index('--max-minutes') + 1] if '--max-minutes' in cmd else ''}`, which ran
-  `{' '.join(cmd)}`. To finish the 1.25M steps, run it again without a time limit:
-  `nohup nice {TOOLS}/train_shipped.sh {name} &` — it resumes from
-  `{TOOLS}/{name}/train_checkpoint.pt` (bit-identical continuation) and re-ships the result.
-
+{training}
 {ranges_section}
 ## Evaluation against the rule-based controller
 {EVAL_START}
@@ -82,6 +87,36 @@ repository, not in the installed package: `{TOOLS}/{name}/train_checkpoint.pt`.
     (d / "MODEL_CARD.md").write_text(card)
     print(f"wrote {d / 'MODEL_CARD.md'}")
     return 0
+
+
+def _training_from_experiment(prov: dict, tc: dict, met: dict, wall: dict, name: str) -> str:
+    """The Training section of a policy shipped from an experiment run (ship_from_selection.py)."""
+    proto = prov["selection_protocol"]
+    rows = []
+    for run, sc in sorted(prov["scores"].items(), key=lambda kv: -kv[1]["mean_speed"]):
+        refused = "-" if sc.get("refused_share") is None else f"{sc['refused_share']:.1%}"
+        mark = " (shipped)" if run == prov["run"] else (" (reference)" if run in prov.get("references", {}) else "")
+        rows.append(f"| {run}{mark} | {sc['mean_speed']:.3f} | {refused} | {int(sc['episodes'])} |")
+    refs = "; ".join(f"{r}: {'beaten' if b else 'NOT beaten'}" for r, b in prov.get("beats_references", {}).items())
+    return f"""## Training
+- offline clipped double Q, seed {tc['seed']}, batch {tc['batch_size']}, Adam lr {tc['lr']}, gamma {tc['gamma']},
+  lane-change penalty {tc['lane_change_penalty']}, tau {tc['tau']} (the paper: 1e-4; the learning curves' recipe, see
+  docs/evaluation.md "The experiment over training runs").
+- **steps: {met['steps']:,}** (the budget chosen from the learning curves; the paper: 1,250,000); final loss
+  {met['final_loss']:.4f}, final mean Q {met['final_mean_q']:.2f}.
+- training wall time **{wall['wall_s'] / 60:.1f} min summed over every call and resume** on {wall['host']}, 1 thread
+  ({wall.get('seeds_in_process') or 1} seed(s) stacked in the process); finished {wall['finished']}.
+- one of the runs of experiment `{Path(prov['experiment']).name}` (run `{prov['run']}`), command
+  `{prov['command']}`; chosen as the fastest on the validation protocol (n = {', '.join(map(str, proto['vehicle_counts']))},
+  {proto['scenarios_per_count']} scenarios each, {proto['episode_steps']} decisions, seeds {proto['seed_formula']}, never an
+  evaluation seed) among the finished runs of its variant{'; against the references: ' + refs if refs else ''}:
+
+| run | validation mean speed [m/s] | refused share | episodes |
+|---|---|---|---|
+""" + "\n".join(rows) + f"""
+
+  The trainer checkpoint to continue it: `{TOOLS}/{name}/train_checkpoint.pt`.
+"""
 
 
 if __name__ == "__main__":
