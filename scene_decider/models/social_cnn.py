@@ -1,14 +1,16 @@
 """Social-CNN baseline: phi per vehicle, placed into an occupancy grid (grid_cells longitudinal cells
 over [-d_max, d_max] x grid_lanes relative lanes, embeddings of vehicles in one cell summed, empty
-cells 0) -> Conv2D layers (ReLU) -> flatten -> concat x_static -> Q head. The n stacked nets run as
-one grouped convolution (groups = n), which equals n separate convolutions.
+cells 0) -> Conv2D layers (ReLU) -> flatten -> concat x_static -> Q head. The n stacked nets' kernels
+are held as grouped nn.Conv2d modules (groups = n: net k's filters in block k), which equal n
+separate convolutions; the forward pass computes them as below.
 
 The grid is almost empty (at most 25 vehicles in 80 x 5 cells), so the first convolution is computed
 from the occupied cells only: a linear map of a cell-wise sum, it equals the bias plus, for every
 vehicle and kernel tap, that vehicle's embedding times the tap's weights added at the output cell
 the tap reaches (``_first_conv``). That is the same arithmetic as the dense convolution over the
 grid (test: equal to ``F.conv2d`` on the materialized grid, values and gradients) without the
-[B, n * 80, 80, 5] grid: 10x fewer FLOPs and no 16 MB tensors per minibatch. The later layers are
+[B, n * 80, 80, 5] grid (16 MB per minibatch; bench/train.py counts 542 instead of 1,489 MFLOP per
+training step). The later layers are
 dense convolutions of the first layer's small output, computed channels-last as one batched matmul
 of the kernel windows for the n nets (``_conv_channels_last``; mkldnn's grouped convolution backward
 was the slowest op left).
