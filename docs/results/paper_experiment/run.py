@@ -4,6 +4,7 @@ paper's network sizes, several training seeds each, every run evaluated on the f
     nice -n 19 .venv/bin/python docs/results/paper_experiment/run.py            # run / resume all four
     .venv/bin/python docs/results/paper_experiment/run.py --status              # how far it got
     .venv/bin/python docs/results/paper_experiment/run.py --print-commands      # the commands it runs
+    .venv/bin/python docs/results/paper_experiment/run.py --stash --report      # results so far -> the repo
 
 Four `scene-decider experiment` commands, one after the other (each resumes where it stopped: rerun
 this script after an interruption, Ctrl-C or a killed session; finished trials are not run again,
@@ -21,6 +22,13 @@ curves (docs/results.md, "Learning curves"). Evaluation: the full protocol (n = 
 offline gate in shadow mode). Output: runs/experiments/<name>/ (experiment.json, runs/<trial>/ with
 checkpoint, policy/, eval/, trial.json; trials.csv, results_all.csv and results.csv when an experiment
 finishes). `scene-decider report runs/experiments/<name> ...` turns the results into tables.
+
+`--stash` copies every finished run's evaluation (eval/results.csv, eval/manifest.json) and
+trial.json into docs/results/paper_experiment/<name>/<run>/ (runs/ is not committed), `--report`
+writes docs/results/paper_experiment/progress.md from the stashed runs and the rule-based baselines
+(lc2013, keep, random rows of the committed full-protocol tables docs/results/<scenario>/, same
+seeds): mean ± std over training runs per n and Welch t-tests over training runs, for the runs
+finished so far.
 """
 from __future__ import annotations
 
@@ -55,6 +63,59 @@ def command(name: str, dataset: str, variants, seeds: str, num_cpus: int) -> lis
             "--storage", str(STORAGE), "--num-cpus", str(num_cpus)]
 
 
+HERE = Path(__file__).resolve().parent
+BASELINES = ("lc2013", "keep", "random")
+
+
+def stash() -> int:
+    """Copy each finished run's evaluation and trial record into the repository."""
+    import shutil
+
+    n = 0
+    for name, *_ in EXPERIMENTS:
+        for done in sorted((STORAGE / name / "runs").glob("*/trial.json")):
+            run = done.parent
+            if not (run / "eval" / "results.csv").is_file():
+                continue
+            dst = HERE / name / run.name
+            dst.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(done, dst / "trial.json")
+            for f in ("results.csv", "manifest.json"):
+                shutil.copy2(run / "eval" / f, dst / f)
+            n += 1
+        if (STORAGE / name / "experiment.json").is_file():
+            shutil.copy2(STORAGE / name / "experiment.json", HERE / name / "experiment.json")
+    log(f"stashed {n} finished runs into {HERE}")
+    return 0
+
+
+def report() -> int:
+    """docs/results/paper_experiment/progress.md from the stashed runs and the baselines' rows."""
+    import pandas as pd
+
+    tables = sorted(str(d.relative_to(REPO)) for d in HERE.glob("*/*") if (d / "results.csv").is_file())
+    if not tables:
+        raise SystemExit("run.py --report: nothing stashed yet (run.py --stash)")
+    for scenario in ("highway", "fast_lanes"):
+        if not any(f"/{scenario}-" in t for t in tables):
+            continue
+        src = REPO / "docs" / "results" / scenario
+        df = pd.read_csv(src / "results.csv")
+        manifest = json.loads((src / "manifest.json").read_text())
+        manifest["agents"] = [a for a in manifest["agents"] if a.get("group") in BASELINES]
+        manifest["derived_from"] = f"docs/results/{scenario} (the rows of {', '.join(BASELINES)} only)"
+        out = HERE / "baselines" / scenario
+        out.mkdir(parents=True, exist_ok=True)
+        df[df["group"].isin(BASELINES)].to_csv(out / "results.csv", index=False)
+        (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
+        tables.append(str(out.relative_to(REPO)))
+    cmd = [str(REPO / ".venv" / "bin" / "scene-decider"), "report", *tables,
+           "--out", str((HERE / "progress.md").relative_to(REPO)),
+           "--figures", str((HERE / "figures").relative_to(REPO))]
+    log(" ".join(cmd[1:]))
+    return subprocess.call(cmd, cwd=REPO)
+
+
 def status() -> int:
     """Per experiment: finished runs / all runs, and the step of every run that has a checkpoint."""
     from scene_decider.training.trainer import read_checkpoint_step
@@ -77,15 +138,23 @@ def status() -> int:
 
 
 def main(argv=None) -> int:
+    global STORAGE
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--status", action="store_true", help="print how far every experiment got")
     p.add_argument("--print-commands", action="store_true", help="print the four commands and exit")
     p.add_argument("--only", choices=[e[0] for e in EXPERIMENTS], action="append",
                    help="run only this experiment (repeatable)")
     p.add_argument("--num-cpus", type=int, default=2, help="trials at a time (one CPU each)")
+    p.add_argument("--storage", type=Path, default=STORAGE,
+                   help="experiments root (default: runs/experiments of this checkout)")
+    p.add_argument("--stash", action="store_true", help="copy finished runs' evaluations into the repository")
+    p.add_argument("--report", action="store_true", help="write progress.md from the stashed runs")
     ns = p.parse_args(argv)
+    STORAGE = ns.storage.resolve()
     if ns.status:
         return status()
+    if ns.stash or ns.report:
+        return (stash() if ns.stash else 0) or (report() if ns.report else 0)
     for name, dataset, variants, seeds in EXPERIMENTS:
         if ns.only and name not in ns.only:
             continue
