@@ -217,13 +217,12 @@ def test_ship_from_selection_copies_the_run_and_writes_a_card_with_its_selection
     make_policy(run / "policy", seed=3)
     pol = json.loads((run / "policy" / "policy.json").read_text())
     pol["metadata"]["dataset_path"] = "/somewhere/else/data/fast_lanes"
+    pol["metadata"]["train_config"] = {"seed": 3, "batch_size": 64, "lr": 1e-4, "gamma": 0.99,
+                                       "lane_change_penalty": 0.05, "tau": 1e-3, "model": pol["model"]}
     (run / "policy" / "policy.json").write_text(json.dumps(pol))
-    config = {"seed": 3, "batch_size": 64, "lr": 1e-4, "gamma": 0.99, "lane_change_penalty": 0.05, "tau": 1e-3,
-              "model": json.loads((run / "policy" / "policy.json").read_text())["model"]}
-    (run / "metrics.json").write_text(json.dumps({"steps": 200000, "final_loss": 0.3, "final_mean_q": 80.0,
-                                                  "train_wall_s": 5400.0, "config": config}))
     (run / "checkpoint.pt").write_bytes(b"ckpt")
-    (run / "trial.json").write_text(json.dumps({"name": run.name, "seed": 3, "metrics": {"seeds_in_process": 4}}))
+    (run / "trial.json").write_text(json.dumps({"name": run.name, "seed": 3, "metrics": {
+        "step": 200000, "loss": 0.3, "mean_q": 80.0, "train_wall_s": 5400.0, "seeds_in_process": 4}}))
     proto = EvaluationProtocol.validation("fast_lanes").to_dict()
     sel = {"variant": "deep_scene_sets", "experiment": str(tmp_path / "exp"), "chosen": run.name,
            "policy": str(run / "policy"), "protocol": proto,
@@ -243,6 +242,7 @@ def test_ship_from_selection_copies_the_run_and_writes_a_card_with_its_selection
     assert (keep_root / "new_policy" / "train_checkpoint.pt").read_bytes() == b"ckpt"
     card = (dest / "MODEL_CARD.md").read_text()
     assert "**90.0 min summed over every call and resume**" in card and "4 seed(s) stacked" in card
+    assert "**steps: 200,000**" in card and "final mean Q 80.00" in card
     assert f"| {run.name} (shipped) | 8.400 | 70.0% | 28 |" in card and "| reference:old (reference) | 8.200 |" in card
     assert "700000 + 100 * n_vehicles + index" in card and "reference:old: beaten" in card
     (run / "checkpoint.pt").unlink()

@@ -3,8 +3,9 @@
     .venv/bin/python docs/results/shipped/ship_from_selection.py graph_q_highway \
         --selection docs/results/shipped/selection/graph_q_all_close/selection.json
 
-Copies the run's policy (policy.json, policy.safetensors) into the installed package, its trainer
-metrics (train_metrics.json, with the training wall time summed over every call and resume) and a
+Copies the run's policy (policy.json, policy.safetensors) into the installed package, its training
+record (train_metrics.json from the run's trial.json and the policy's metadata: steps, final loss
+and mean Q, the training wall time summed over every call and resume, the configuration) and a
 train_wall.json with that cumulative time, writes provenance.json (experiment, run, seed, the
 validation scores of every candidate and the reference policies), keeps the trainer checkpoint
 outside the package (docs/results/shipped/<NAME>/train_checkpoint.pt) and rewrites MODEL_CARD.md
@@ -29,8 +30,7 @@ def ship(name: str, selection_path: Path, ship_root: Path, keep_root: Path) -> P
     sel = json.loads(selection_path.read_text())
     policy_dir = Path(sel["policy"])
     run_dir = policy_dir.parent
-    needed = [policy_dir / f for f in POLICY_FILES] + [run_dir / "metrics.json", run_dir / "checkpoint.pt",
-                                                       run_dir / "trial.json"]
+    needed = [policy_dir / f for f in POLICY_FILES] + [run_dir / "checkpoint.pt", run_dir / "trial.json"]
     missing = [str(p) for p in needed if not p.is_file()]
     if missing:
         raise FileNotFoundError(f"{selection_path}: the chosen run lacks {', '.join(missing)}")
@@ -43,10 +43,13 @@ def ship(name: str, selection_path: Path, ship_root: Path, keep_root: Path) -> P
         pol["metadata"]["dataset_path"] = f"data/{ds.name}"  # the checkout's data/, wherever it was trained
     (dest / "policy.json").write_text(json.dumps(pol, indent=2))
     shutil.copy2(policy_dir / "policy.safetensors", dest / "policy.safetensors")
-    metrics = json.loads((run_dir / "metrics.json").read_text())
-    (dest / "train_metrics.json").write_text(json.dumps(metrics, indent=2))
     trial = json.loads((run_dir / "trial.json").read_text())
-    wall = metrics.get("train_wall_s", metrics.get("wall_time_s"))
+    meta, tm = pol.get("metadata", {}), trial.get("metrics", {})
+    wall = tm.get("train_wall_s", meta.get("train_wall_s"))
+    metrics = {"steps": tm.get("step", meta.get("steps")), "final_loss": tm.get("loss"), "final_mean_q": tm.get("mean_q"),
+               "train_wall_s": wall, "seeds_in_process": tm.get("seeds_in_process"), "config": meta["train_config"],
+               "source": f"{run_dir.name}/trial.json and policy.json metadata"}
+    (dest / "train_metrics.json").write_text(json.dumps(metrics, indent=2))
     finished = time.strftime("%Y-%m-%dT%H:%M:%S+00:00", time.gmtime((run_dir / "trial.json").stat().st_mtime))
     (dest / "train_wall.json").write_text(json.dumps({
         "wall_s": wall, "cumulative": True, "finished": finished,
