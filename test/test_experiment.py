@@ -248,3 +248,38 @@ def test_ship_from_selection_copies_the_run_and_writes_a_card_with_its_selection
     (run / "checkpoint.pt").unlink()
     assert ship_mod.main(["again", "--selection", str(tmp_path / "selection.json"),
                           "--ship-root", str(ship_root), "--keep-root", str(keep_root)]) == 2
+
+
+@pytest.mark.timeout(300)
+def test_runs_trained_ahead_of_the_queue_are_taken_over_by_the_experiment(tmp_path):
+    """paper_experiment/run.py --ahead trains and evaluates a variant's runs outside Ray into their run
+    directories; the experiment then neither retrains nor re-evaluates them (same rows), and runs the rest."""
+    data = tiny_dataset(tmp_path / "data")
+    exp_dir = tmp_path / "exp" / "tiny"
+    env = dict(os.environ, PYTHONUNBUFFERED="1", RAY_DEDUP_LOGS="0")
+    cmd = _command(tmp_path, data)
+    dry = subprocess.run(cmd + ["--dry-run"], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert dry.returncode == 0 and "4 runs in" in dry.stdout, dry.stdout + dry.stderr
+    assert (exp_dir / "experiment.json").is_file() and not list(exp_dir.glob("runs/*"))
+    runner = REPO / "docs" / "results" / "paper_experiment" / "run.py"
+    ahead = subprocess.run([sys.executable, str(runner), "--storage", str(tmp_path / "exp"), "--ahead", "tiny:deepsets"],
+                           cwd=REPO, env=env, capture_output=True, text=True, timeout=180)
+    assert ahead.returncode == 0, ahead.stdout[-3000:] + ahead.stderr[-3000:]
+    early = {}
+    for s in (0, 1):
+        run = exp_dir / "runs" / f"deepsets-c00-seed{s}"
+        assert (run / "checkpoint.pt").is_file() and (run / "eval" / "results.csv").is_file()
+        early[s] = pd.read_csv(run / "eval" / "results.csv")
+    assert not (exp_dir / "runs" / "vbin-c00-seed0").exists()
+    out = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=200)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    done = _done(exp_dir)
+    assert sorted(done) == ["deepsets-c00-seed0", "deepsets-c00-seed1", "vbin-c00-seed0", "vbin-c00-seed1"]
+    for s in (0, 1):
+        later = pd.read_csv(exp_dir / "runs" / f"deepsets-c00-seed{s}" / "eval" / "results.csv")
+        pd.testing.assert_frame_equal(later, early[s])  # the same episodes, not recomputed (wall_s included)
+        assert done[f"deepsets-c00-seed{s}"]["metrics"]["step"] == 400
+    # a second --ahead skips what the experiment finished
+    again = subprocess.run([sys.executable, str(runner), "--storage", str(tmp_path / "exp"), "--ahead", "tiny:deepsets"],
+                           cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0 and "skipped" in again.stdout, again.stdout + again.stderr

@@ -273,6 +273,26 @@ def _init_ray(address: str | None, num_cpus: int | None) -> None:
                  log_to_driver=False, runtime_env=runtime_env)
 
 
+def write_spec(cfg: ExperimentConfig) -> list[dict]:
+    """Check the dataset and write ``<storage>/<name>/experiment.json`` (configuration + trial list), or
+    check that the stored one is this experiment; returns the trial list as stored."""
+    cfg = cfg.resolve()
+    if not Path(cfg.dataset).is_dir():
+        raise ExperimentError(f"--dataset {cfg.dataset}: not a directory")
+    trials = json.loads(json.dumps(trial_list(cfg)))  # tuples -> lists, as stored on disk
+    spec_path = cfg.path / EXPERIMENT_FILE
+    if spec_path.exists():
+        stored = json.loads(spec_path.read_text())
+        if stored["trials"] != trials or not same_evaluation(stored["config"]["evaluation"], cfg.evaluation):
+            raise ExperimentError(
+                f"{spec_path}: an experiment named {cfg.name!r} with a different trial list or evaluation "
+                "exists; rerun the same command to resume it, or choose another --name")
+    else:
+        cfg.path.mkdir(parents=True, exist_ok=True)
+        spec_path.write_text(json.dumps({"config": dataclasses.asdict(cfg), "trials": trials}, indent=2))
+    return trials
+
+
 def run_experiment(cfg: ExperimentConfig, address: str | None = None, num_cpus: int | None = None,
                    cpus_per_trial: float = 1.0, max_concurrent: int | None = None, verbose: int = 1,
                    device: str = "cpu"):
@@ -283,21 +303,8 @@ def run_experiment(cfg: ExperimentConfig, address: str | None = None, num_cpus: 
     from ray import tune
 
     cfg = cfg.resolve()
-    if not Path(cfg.dataset).is_dir():
-        raise ExperimentError(f"--dataset {cfg.dataset}: not a directory")
-    trials = json.loads(json.dumps(trial_list(cfg)))  # tuples -> lists, as stored on disk
+    trials = write_spec(cfg)
     path = cfg.path
-    spec = {"config": dataclasses.asdict(cfg), "trials": trials}
-    spec_path = path / EXPERIMENT_FILE
-    if spec_path.exists():
-        stored = json.loads(spec_path.read_text())
-        if stored["trials"] != trials or not same_evaluation(stored["config"]["evaluation"], cfg.evaluation):
-            raise ExperimentError(
-                f"{spec_path}: an experiment named {cfg.name!r} with a different trial list or evaluation "
-                "exists; rerun the same command to resume it, or choose another --name")
-    else:
-        path.mkdir(parents=True, exist_ok=True)
-        spec_path.write_text(json.dumps(spec, indent=2))
     t0 = time.time()
     _init_ray(address, num_cpus)
     exp = {"dataset": cfg.dataset, "storage": cfg.storage, "name": cfg.name, "evaluation": cfg.evaluation,
@@ -430,6 +437,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray (default: all)")
     p.add_argument("--cpus-per-trial", type=float, default=1.0)
     p.add_argument("--max-concurrent", type=int, default=None)
+    p.add_argument("--dry-run", action="store_true",
+                   help="write (or check) experiment.json and list the Ray trials; train nothing")
     return p
 
 
@@ -454,6 +463,13 @@ def main(argv: list[str] | None = None) -> int:
             evaluation=evaluation, name=args.name or f"{scenario}-{args.configs.split(':')[0]}",
             storage=args.storage)
         check_device(args.device)
+        if args.dry_run:
+            trials = write_spec(cfg)
+            for t in group_trials(trials, args.device):
+                print(t["name"])
+            print(f"{len(trials)} runs in {len(group_trials(trials, args.device))} Ray trials; "
+                  f"{cfg.resolve().path / EXPERIMENT_FILE}")
+            return 0
         out = run_experiment(cfg, address=args.address, num_cpus=args.num_cpus,
                              cpus_per_trial=args.cpus_per_trial, max_concurrent=args.max_concurrent,
                              device=args.device)

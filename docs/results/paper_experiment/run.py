@@ -5,6 +5,7 @@ paper's network sizes, several training seeds each, every run evaluated on the f
     .venv/bin/python docs/results/paper_experiment/run.py --status              # how far it got
     .venv/bin/python docs/results/paper_experiment/run.py --print-commands      # the commands it runs
     .venv/bin/python docs/results/paper_experiment/run.py --stash --report      # results so far -> the repo
+    nice -n 19 .venv/bin/python docs/results/paper_experiment/run.py --ahead highway-paper-10seeds:deepsets:1
 
 Four `scene-decider experiment` commands, one after the other (each resumes where it stopped: rerun
 this script after an interruption, Ctrl-C or a killed session; finished trials are not run again,
@@ -116,6 +117,48 @@ def report() -> int:
     return subprocess.call(cmd, cwd=REPO)
 
 
+def run_ahead(spec: str) -> int:
+    """Train and evaluate one variant's runs of an experiment now, outside Ray, into their run
+    directories (the experiment's own Trainer call, configuration, seeds, grouping and evaluation), so
+    that results for a comparison exist before the experiment's queue reaches them; when it does,
+    its trial resumes at the budget (nothing left to train) and finds the evaluation done (same
+    protocol, same weights: evaluate() resumes). Groups the experiment has started (trial_state.json)
+    or finished are skipped. ``spec``: NAME:VARIANT, optionally :N for the first N groups only."""
+    from scene_decider.dataset import load_dataset
+    from scene_decider.evaluation.experiment import group_trials
+    from scene_decider.evaluation.protocol import EvaluationProtocol
+    from scene_decider.evaluation.runner import AgentSpec, evaluate
+    from scene_decider.training.config import TrainConfig
+    from scene_decider.training.trainer import Trainer
+
+    name, variant, *limit = spec.split(":")
+    exp = json.loads((STORAGE / name / "experiment.json").read_text())
+    groups = group_trials([t for t in exp["trials"] if t["variant"] == variant])
+    if not groups:
+        raise SystemExit(f"run.py --ahead: experiment {name} has no runs of variant {variant!r}")
+    protocol = EvaluationProtocol.from_dict(exp["config"]["evaluation"])
+    ds = None
+    for g in groups[:int(limit[0]) if limit else None]:
+        runs = g.get("runs", [g])
+        outs = [STORAGE / name / "runs" / r["name"] for r in runs]
+        if any((o / "trial_state.json").exists() or (o / "trial.json").exists() for o in outs):
+            log(f"{g['name']}: started or finished by the experiment, skipped")
+            continue
+        ds = ds or load_dataset(exp["config"]["dataset"])
+        tc = TrainConfig.from_dict(runs[0]["train_config"])
+        trainer = Trainer(ds, tc, seeds=[r["seed"] for r in runs], out_dirs=outs, resume=True)
+        log(f"{g['name']}: training {len(runs)} seed(s) from step {trainer.step:,} to {tc.steps:,}")
+        trainer.train(progress=False)
+        for k, (r, o) in enumerate(zip(runs, outs)):
+            policy = trainer.save_policy(o / "policy", {"group": variant, "experiment": name, "trial": r["name"],
+                                                        "sample": r["sample"], "train_wall_s": trainer.train_wall_s[k],
+                                                        "dataset_path": exp["config"]["dataset"]}, k)
+            evaluate([AgentSpec.policy(str(policy), group=variant, training_run=r["name"])], protocol, o / "eval",
+                     workers=1, progress=False)
+            log(f"{r['name']}: trained and evaluated (the experiment's trial will find both done)")
+    return 0
+
+
 def status() -> int:
     """Per experiment: finished runs / all runs, and the step of every run that has a checkpoint."""
     from scene_decider.training.trainer import read_checkpoint_step
@@ -147,12 +190,16 @@ def main(argv=None) -> int:
     p.add_argument("--num-cpus", type=int, default=2, help="trials at a time (one CPU each)")
     p.add_argument("--storage", type=Path, default=STORAGE,
                    help="experiments root (default: runs/experiments of this checkout)")
+    p.add_argument("--ahead", metavar="NAME:VARIANT[:N]",
+                   help="train + evaluate that variant's runs now, outside Ray, ahead of the experiment's queue")
     p.add_argument("--stash", action="store_true", help="copy finished runs' evaluations into the repository")
     p.add_argument("--report", action="store_true", help="write progress.md from the stashed runs")
     ns = p.parse_args(argv)
     STORAGE = ns.storage.resolve()
     if ns.status:
         return status()
+    if ns.ahead:
+        return run_ahead(ns.ahead)
     if ns.stash or ns.report:
         return (stash() if ns.stash else 0) or (report() if ns.report else 0)
     for name, dataset, variants, seeds in EXPERIMENTS:
