@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -180,6 +181,15 @@ def status() -> int:
     return 0
 
 
+def _with_malloc_tunables() -> dict:
+    """This environment plus the trainer's glibc malloc tunables (training/parallel.py; read by glibc at
+    process start, so they must be in the environment of the training processes: Ray's workers inherit
+    the experiment driver's)."""
+    from scene_decider.training.parallel import MALLOC_TUNABLES
+
+    return dict(os.environ, GLIBC_TUNABLES=MALLOC_TUNABLES)
+
+
 def main(argv=None) -> int:
     global STORAGE
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -199,6 +209,9 @@ def main(argv=None) -> int:
     if ns.status:
         return status()
     if ns.ahead:
+        env = _with_malloc_tunables()
+        if os.environ.get("GLIBC_TUNABLES") != env["GLIBC_TUNABLES"]:  # this process trains: restart with them
+            os.execve(sys.executable, [sys.executable, *sys.argv], env)
         return run_ahead(ns.ahead)
     if ns.stash or ns.report:
         return (stash() if ns.stash else 0) or (report() if ns.report else 0)
@@ -210,7 +223,7 @@ def main(argv=None) -> int:
             print(" ".join(cmd))
             continue
         log(f"{name}: {' '.join(cmd)}")
-        rc = subprocess.call(cmd, cwd=REPO)
+        rc = subprocess.call(cmd, cwd=REPO, env=_with_malloc_tunables())
         log(f"{name}: exit {rc}")
         if rc != 0:
             return rc
