@@ -262,6 +262,19 @@ def test_runs_trained_ahead_of_the_queue_are_taken_over_by_the_experiment(tmp_pa
     assert dry.returncode == 0 and "4 runs in" in dry.stdout, dry.stdout + dry.stderr
     assert (exp_dir / "experiment.json").is_file() and not list(exp_dir.glob("runs/*"))
     runner = REPO / "docs" / "results" / "paper_experiment" / "run.py"
+    # interrupted (SIGINT) while training: a checkpoint, but no policy and no evaluation of a half-trained run
+    first = subprocess.Popen([sys.executable, str(runner), "--storage", str(tmp_path / "exp"), "--ahead",
+                              "tiny:deepsets"], cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                             text=True)
+    run0 = exp_dir / "runs" / "deepsets-c00-seed0"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (run0 / "checkpoint.pt").exists() and first.poll() is None:
+        time.sleep(0.05)
+    first.send_signal(signal.SIGINT)
+    text, _ = first.communicate(timeout=120)
+    if "interrupted at step" in text:  # (a fast machine may have finished the 400 steps first)
+        assert first.returncode == 130, text
+        assert not (run0 / "policy").exists() and not (run0 / "eval").exists(), text
     ahead = subprocess.run([sys.executable, str(runner), "--storage", str(tmp_path / "exp"), "--ahead", "tiny:deepsets"],
                            cwd=REPO, env=env, capture_output=True, text=True, timeout=180)
     assert ahead.returncode == 0, ahead.stdout[-3000:] + ahead.stderr[-3000:]

@@ -150,6 +150,9 @@ def run_ahead(spec: str) -> int:
         trainer = Trainer(ds, tc, seeds=[r["seed"] for r in runs], out_dirs=outs, resume=True)
         log(f"{g['name']}: training {len(runs)} seed(s) from step {trainer.step:,} to {tc.steps:,}")
         trainer.train(progress=False)
+        if trainer.step < tc.steps:  # Ctrl-C / SIGINT: the checkpoint is written; no policy, no evaluation
+            log(f"{g['name']}: interrupted at step {trainer.step:,}; rerun --ahead to continue")
+            return 130
         for k, (r, o) in enumerate(zip(runs, outs)):
             policy = trainer.save_policy(o / "policy", {"group": variant, "experiment": name, "trial": r["name"],
                                                         "sample": r["sample"], "train_wall_s": trainer.train_wall_s[k],
