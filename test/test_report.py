@@ -318,3 +318,23 @@ def test_a_validation_table_is_not_mixed_with_evaluation_tables(tables, tmp_path
     for inputs in ([tables[0], d], [tables[0] / "results.csv", d / "results.csv"]):
         with pytest.raises(ResultsError, match="not the evaluation seeds"):
             page.load_inputs(inputs)
+
+
+def test_compute_line_counts_each_training_run_once_and_stacked_seeds_as_shared_time(tables):
+    """The page's total compute: distinct training runs (a run evaluated in two tables counts once),
+    their wall time and its process-time share when K seeds trained stacked in one process."""
+    inputs = page.load_inputs(tables)
+    run = {"agent_kind": "policy"}
+    m1 = {"wall_s": 1800.0, "agents": [
+        {**run, "training_run": "a", "training": {"wall_s": 3600.0, "seeds_in_process": 4, "weights_sha256": "x"}},
+        {**run, "training_run": "b", "training": {"wall_s": 3600.0, "seeds_in_process": 4, "weights_sha256": "y"}},
+        {"agent_kind": "lc2013", "training_run": "-", "training": {}}]}
+    m2 = {"wall_s": 1800.0, "agents": [  # run a again, and a run of an older policy without seeds_in_process
+        {**run, "training_run": "a", "training": {"wall_s": 3600.0, "seeds_in_process": 4, "weights_sha256": "x"}},
+        {**run, "training_run": "c", "training": {"wall_s": 1800.0, "weights_sha256": "z"}}]}
+    fake = page.ReportInputs(inputs.table, [("t1", m1, None), ("t2", m2, None)])
+    assert page.compute_line(fake) == ("Compute behind this page: 3 training run(s), 2.50 h of training wall time "
+                                       "(1.00 h of process time: runs trained stacked in one process share it), "
+                                       "1.00 h of evaluation wall time over 2 table(s).")
+    text = page.build_report(inputs, tables[0].parent / "r.md", tables[0].parent / "f", "test")
+    assert "Compute behind this page: 1 training run(s)" in text

@@ -230,8 +230,25 @@ def _budget_section(inputs: ReportInputs) -> list[str]:
                            "training wall time", "training machine", "hyperparameters"], arows)
     else:
         lines.append("(no manifest lists its agents)")
-    lines.append("")
+    lines += ["", compute_line(inputs), ""]
     return lines
+
+
+def compute_line(inputs: ReportInputs) -> str:
+    """The compute behind the page: training wall time of every distinct training run (and as process
+    time: runs trained stacked in one process share its wall time) and the evaluations' wall time."""
+    runs: dict = {}
+    for _, manifest, _ in inputs.sources:
+        for agent in manifest.get("agents", []):
+            tr = agent.get("training") or {}
+            if agent.get("agent_kind") == "policy" and isinstance(tr.get("wall_s"), (int, float)):
+                runs[(agent.get("training_run"), tr.get("weights_sha256"))] = tr
+    train_s = sum(t["wall_s"] for t in runs.values())
+    process_s = sum(t["wall_s"] / max(1, int(t.get("seeds_in_process") or 1)) for t in runs.values())
+    eval_s = sum(float(m.get("wall_s") or 0.0) for _, m, _ in inputs.sources)
+    return (f"Compute behind this page: {len(runs)} training run(s), {train_s / 3600:.2f} h of training wall time "
+            f"({process_s / 3600:.2f} h of process time: runs trained stacked in one process share it), "
+            f"{eval_s / 3600:.2f} h of evaluation wall time over {len(inputs.sources)} table(s).")
 
 
 def _budget_row(agent: dict, key: tuple) -> list[str]:

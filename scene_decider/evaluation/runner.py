@@ -165,6 +165,7 @@ def resolve_agent(agent: AgentSpec) -> tuple[AgentSpec, dict]:
                 "steps": int(meta.get("steps", metrics.get("steps", tc.get("steps", -1)))),
                 "seed": int(tc.get("seed", -1)),
                 "dataset": dataset, "wall_s": wall,
+                "seeds_in_process": int(meta.get("seeds_in_process") or metrics.get("seeds_in_process") or 1),
                 "machine": meta.get("machine") or wall_doc.get("host") or "?", "arch": pol.model_config.arch,
                 "tau": tc.get("tau"), "lr": tc.get("lr"), "batch_size": tc.get("batch_size"),
                 "lane_change_penalty": tc.get("lane_change_penalty"), "gamma": tc.get("gamma")}

@@ -95,7 +95,8 @@ def report() -> int:
     """docs/results/paper_experiment/progress.md from the stashed runs and the baselines' rows."""
     import pandas as pd
 
-    tables = sorted(str(d.relative_to(REPO)) for d in HERE.glob("*/*") if (d / "results.csv").is_file())
+    tables = sorted(str(d.relative_to(REPO)) for d in HERE.glob("*/*")
+                    if (d / "results.csv").is_file() and d.parent.name != "baselines")
     if not tables:
         raise SystemExit("run.py --report: nothing stashed yet (run.py --stash)")
     for scenario in ("highway", "fast_lanes"):
