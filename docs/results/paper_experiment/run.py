@@ -24,8 +24,8 @@ offline gate in shadow mode). Output: runs/experiments/<name>/ (experiment.json,
 checkpoint, policy/, eval/, trial.json; trials.csv, results_all.csv and results.csv when an experiment
 finishes). `scene-decider report runs/experiments/<name> ...` turns the results into tables.
 
-`--stash` copies every finished run's evaluation (eval/results.csv, eval/manifest.json) and
-trial.json into docs/results/paper_experiment/<name>/<run>/ (runs/ is not committed), `--report`
+`--stash` copies every finished evaluation of a run (eval/results.csv, eval/manifest.json; the run's
+trial.json once the experiment has finished it) into docs/results/paper_experiment/<name>/<run>/ (runs/ is not committed), `--report`
 writes docs/results/paper_experiment/progress.md from the stashed runs and the rule-based baselines
 (lc2013, keep, random rows of the committed full-protocol tables docs/results/<scenario>/, same
 seeds): mean ± std over training runs per n and Welch t-tests over training runs, for the runs
@@ -75,13 +75,15 @@ def stash() -> int:
 
     n = 0
     for name, *_ in EXPERIMENTS:
-        for done in sorted((STORAGE / name / "runs").glob("*/trial.json")):
-            run = done.parent
-            if not (run / "eval" / "results.csv").is_file():
+        for results in sorted((STORAGE / name / "runs").glob("*/eval/results.csv")):
+            run = results.parent.parent
+            manifest = json.loads((run / "eval" / "manifest.json").read_text())
+            if "finished" not in manifest:  # an evaluation still running
                 continue
             dst = HERE / name / run.name
             dst.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(done, dst / "trial.json")
+            if (run / "trial.json").is_file():  # runs evaluated by --ahead get theirs when the experiment takes over
+                shutil.copy2(run / "trial.json", dst / "trial.json")
             for f in ("results.csv", "manifest.json"):
                 shutil.copy2(run / "eval" / f, dst / f)
             n += 1
