@@ -10,6 +10,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
+from rcl_interfaces.srv import DescribeParameters
 from scene_decider_msgs.msg import LaneChangeCommand as Cmd
 from scene_decider_msgs.msg import Vehicle
 
@@ -162,11 +163,32 @@ def test_bad_input_never_crashes_the_decider_and_yields_keep_plus_diagnostic(ros
         stop(decider)
 
 
-def _call(t: RosPeer, client, request, proc, timeout=STARTUP_TIMEOUT):
+#: requests that may be sent again when no answer came (they change nothing)
+IDEMPOTENT = (GetState.Request, DescribeParameters.Request)
+
+
+def _call(t: RosPeer, client, request, proc, timeout=STARTUP_TIMEOUT, resend_s: float = 5.0):
+    """Call a service of ``proc`` and wait for its answer. A server that has not yet matched this
+    client's response reader drops the answer ("failed to send response (timeout)", seen on a loaded
+    machine), so a read-only request is sent again every ``resend_s`` until answered."""
     t.wait_for(f"service {client.srv_name}", lambda: client.service_is_ready(), timeout, (proc,))
     future = client.call_async(request)
-    t.wait_for(f"answer of {client.srv_name}", future.done, timeout, (proc,))
+    deadline = time.monotonic() + timeout
+    while isinstance(request, IDEMPOTENT) and time.monotonic() + resend_s < deadline:
+        try:
+            t.wait_for(f"answer of {client.srv_name}", future.done, resend_s, (proc,))
+            return future.result()
+        except AssertionError:
+            if proc.poll() is not None:
+                raise
+            future = client.call_async(request)
+    t.wait_for(f"answer of {client.srv_name}", future.done, max(1.0, deadline - time.monotonic()), (proc,))
     return future.result()
+
+
+def _lifecycle_ready(t: RosPeer, get, proc) -> None:
+    """One answered get_state: the service path works both ways before a non-repeatable request."""
+    _call(t, get, GetState.Request(), proc)
 
 
 @pytest.mark.parametrize("problem", ["missing", "corrupt_json", "corrupt_weights", "unknown_action_mask",
@@ -221,6 +243,7 @@ def test_configure_and_activate_through_the_lifecycle_services(ros_env, ros_cont
     try:
         change = t.node.create_client(ChangeState, "/decider/change_state")
         get = t.node.create_client(GetState, "/decider/get_state")
+        _lifecycle_ready(t, get, decider)
         for transition, state in ((Transition.TRANSITION_CONFIGURE, State.PRIMARY_STATE_INACTIVE),
                                   (Transition.TRANSITION_ACTIVATE, State.PRIMARY_STATE_ACTIVE)):
             assert _call(t, change, ChangeState.Request(transition=Transition(id=transition)), decider).success
@@ -229,7 +252,7 @@ def test_configure_and_activate_through_the_lifecycle_services(ros_env, ros_cont
         t.prime(proposals, (decider,))
         # parameters: described, ranges and read_only enforced
         from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-        from rcl_interfaces.srv import DescribeParameters, SetParameters
+        from rcl_interfaces.srv import SetParameters
 
         describe = t.node.create_client(DescribeParameters, "/decider/describe_parameters")
         desc = _call(t, describe, DescribeParameters.Request(names=["max_input_age", "policy_path"]), decider)
