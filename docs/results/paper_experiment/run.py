@@ -25,7 +25,8 @@ checkpoint, policy/, eval/, trial.json; trials.csv, results_all.csv and results.
 finishes). `scene-decider report runs/experiments/<name> ...` turns the results into tables.
 
 `--stash` copies every finished evaluation of a run (eval/results.csv, eval/manifest.json; the run's
-trial.json once the experiment has finished it) into docs/results/paper_experiment/<name>/<run>/ (runs/ is not committed), `--report`
+trial.json once the experiment has finished it; a manifest written before the evaluation recorded
+seeds_in_process gets it from the run's policy metadata) into docs/results/paper_experiment/<name>/<run>/ (runs/ is not committed), `--report`
 writes docs/results/paper_experiment/progress.md from the stashed runs and the rule-based baselines
 (lc2013, keep, random rows of the committed full-protocol tables docs/results/<scenario>/, same
 seeds): mean ± std over training runs per n and Welch t-tests over training runs, for the runs
@@ -84,8 +85,14 @@ def stash() -> int:
             dst.mkdir(parents=True, exist_ok=True)
             if (run / "trial.json").is_file():  # runs evaluated by --ahead get theirs when the experiment takes over
                 shutil.copy2(run / "trial.json", dst / "trial.json")
-            for f in ("results.csv", "manifest.json"):
-                shutil.copy2(run / "eval" / f, dst / f)
+            shutil.copy2(run / "eval" / "results.csv", dst / "results.csv")
+            pol = run / "policy" / "policy.json"
+            meta = json.loads(pol.read_text()).get("metadata", {}) if pol.is_file() else {}
+            for agent in manifest.get("agents", []):  # evaluations written before the field existed
+                tr = agent.get("training") or {}
+                if "seeds_in_process" not in tr and "seeds_in_process" in meta:
+                    tr["seeds_in_process"] = meta["seeds_in_process"]
+            (dst / "manifest.json").write_text(json.dumps(manifest, indent=2))
             n += 1
         if (STORAGE / name / "experiment.json").is_file():
             shutil.copy2(STORAGE / name / "experiment.json", HERE / name / "experiment.json")
