@@ -214,37 +214,30 @@ def test_a_deliberately_interleaved_bag_replays_exactly_the_live_decisions(ros_e
     assert logged.index((INPUT_TOPICS["vehicles"], stamps[2])) < ego_1  # really interleaved
 
     # replay into a fresh decider, as fast as it answers
-    peer = RosPeer(ros_context, "replay_listener", inputs={})
-    answers = peer.listen(PROPOSAL)
-    decider = start(module("scene_decider.nodes.decider", "--ros-args", *decider_args, *remaps("decider")),
-                    ros_env, tmp_path / "replay_decider.log")
-    try:
-        peer.wait_for("the decider", lambda: peer.node.count_publishers(PROPOSAL) > 0, 60.0, (decider,))
-        replay = start(module("scene_decider.nodes.bag_replay", str(interleaved), "--fast", "--await", PROPOSAL),
-                       ros_env, tmp_path / "replay.log")
-        try:
-            peer.wait_for("the replay to finish", lambda: replay.poll() is not None, 180.0, (decider,))
-        finally:
-            stop(replay)
-        peer.spin(0.3)
-    finally:
-        stop(decider)
-        peer.close()
-    out = log_text(replay)
-    assert replay.returncode == 0, out
+    answers, out = _replay_fast(ros_context, ros_env, tmp_path, interleaved, decider_args, "exact")
     assert f"published {4 * n_scenes} of {4 * n_scenes} messages; {n_scenes} of {n_scenes} stamps answered" in out
     assert [decision(p) for p in answers] == live  # 100 % identical, in the same order
 
     # the same bag into a decider with sync_policy latest_map, whose map subscriptions are
     # transient-local: the replay's map publishers must be too, else nothing matches and no scene forms
-    peer = RosPeer(ros_context, "replay_listener_latest_map", inputs={})
+    answers, out = _replay_fast(ros_context, ros_env, tmp_path, interleaved,
+                                decider_args + ["-p", "sync_policy:=latest_map"], "latest_map")
+    assert f"{n_scenes} of {n_scenes} stamps answered" in out, out
+    assert [decision(p) for p in answers] == live
+
+
+def _replay_fast(ros_context, ros_env, tmp_path, bag, decider_args, tag):
+    """Replay ``bag`` --fast --await into a fresh decider; returns (its proposals, the replay's log)."""
+    from node_harness import remaps
+
+    peer = RosPeer(ros_context, f"replay_listener_{tag}", inputs={})
     answers = peer.listen(PROPOSAL)
-    decider = start(module("scene_decider.nodes.decider", "--ros-args", *decider_args, "-p", "sync_policy:=latest_map",
-                           *remaps("decider")), ros_env, tmp_path / "replay_decider_latest_map.log")
+    decider = start(module("scene_decider.nodes.decider", "--ros-args", *decider_args, *remaps("decider")),
+                    ros_env, tmp_path / f"replay_decider_{tag}.log")
     try:
         peer.wait_for("the decider", lambda: peer.node.count_publishers(PROPOSAL) > 0, 60.0, (decider,))
-        replay = start(module("scene_decider.nodes.bag_replay", str(interleaved), "--fast", "--await", PROPOSAL,
-                              "--await-timeout", "5"), ros_env, tmp_path / "replay_latest_map.log")
+        replay = start(module("scene_decider.nodes.bag_replay", str(bag), "--fast", "--await", PROPOSAL,
+                              "--await-timeout", "5"), ros_env, tmp_path / f"replay_{tag}.log")
         try:
             peer.wait_for("the replay to finish", lambda: replay.poll() is not None, 180.0, (decider,))
         finally:
@@ -255,8 +248,7 @@ def test_a_deliberately_interleaved_bag_replays_exactly_the_live_decisions(ros_e
         peer.close()
     out = log_text(replay)
     assert replay.returncode == 0, out
-    assert f"{n_scenes} of {n_scenes} stamps answered" in out, out
-    assert [decision(p) for p in answers] == live
+    return answers, out
 
 
 def test_replay_says_when_nobody_listened_and_fails_when_no_answer_came(ros_env, tmp_path):
