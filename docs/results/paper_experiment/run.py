@@ -100,6 +100,11 @@ def stash() -> int:
     return 0
 
 
+def stashed_runs() -> list[Path]:
+    """The stashed run directories (docs/results/paper_experiment/<experiment>/<run>/), not the baselines."""
+    return sorted(d for d in HERE.glob("*/*") if (d / "results.csv").is_file() and d.parent.name != "baselines")
+
+
 def runs_table() -> str:
     """Markdown: every stashed run with its training outcome; a final mean Q above 1 / (1 - gamma) (the
     largest return rewards <= 1 allow) marks a run whose Q-values diverged."""
@@ -111,9 +116,7 @@ def runs_table() -> str:
              "diverged), its training wall time and its full-protocol mean speed (all n, and at the largest n).",
              "", "| experiment | run | seed | steps | final loss | final mean Q | diverged | training [min] | "
              "mean speed [m/s] | at n = 90 [m/s] |", "|---|---|---|---|---|---|---|---|---|---|"]
-    for d in sorted(HERE.glob("*/*")):
-        if d.parent.name == "baselines" or not (d / "results.csv").is_file():
-            continue
+    for d in stashed_runs():
         m = json.loads((d / "manifest.json").read_text())
         tr = (m.get("agents") or [{}])[0].get("training", {})
         trial = json.loads((d / "trial.json").read_text()).get("metrics", {}) if (d / "trial.json").is_file() else {}
@@ -135,8 +138,7 @@ def report() -> int:
     """docs/results/paper_experiment/progress.md from the stashed runs and the baselines' rows."""
     import pandas as pd
 
-    tables = sorted(str(d.relative_to(REPO)) for d in HERE.glob("*/*")
-                    if (d / "results.csv").is_file() and d.parent.name != "baselines")
+    tables = [str(d.relative_to(REPO)) for d in stashed_runs()]
     if not tables:
         raise SystemExit("run.py --report: nothing stashed yet (run.py --stash)")
     for scenario in ("highway", "fast_lanes"):
