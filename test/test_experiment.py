@@ -296,3 +296,8 @@ def test_runs_trained_ahead_of_the_queue_are_taken_over_by_the_experiment(tmp_pa
     again = subprocess.run([sys.executable, str(runner), "--storage", str(tmp_path / "exp"), "--ahead", "tiny:deepsets"],
                            cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and "skipped" in again.stdout, again.stdout + again.stderr
+    for bad, says in (("tiny", "expected NAME:VARIANT"), ("tiny:deepsets:x", "expected NAME:VARIANT"),
+                      ("nope:deepsets", "does not exist")):
+        res = subprocess.run([sys.executable, str(runner), "--storage", str(tmp_path / "exp"), "--ahead", bad],
+                             cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
+        assert res.returncode == 1 and says in res.stderr and "Traceback" not in res.stderr, res.stderr

@@ -177,8 +177,14 @@ def run_ahead(spec: str) -> int:
     from scene_decider.training.config import TrainConfig
     from scene_decider.training.trainer import Trainer
 
-    name, variant, *limit = spec.split(":")
-    exp = json.loads((STORAGE / name / "experiment.json").read_text())
+    parts = spec.split(":")
+    if len(parts) not in (2, 3) or (len(parts) == 3 and not parts[2].isdigit()):
+        raise SystemExit(f"run.py --ahead: expected NAME:VARIANT or NAME:VARIANT:N, got {spec!r}")
+    name, variant, *limit = parts
+    spec_path = STORAGE / name / "experiment.json"
+    if not spec_path.is_file():
+        raise SystemExit(f"run.py --ahead: {spec_path} does not exist (start the experiment, or its --dry-run, first)")
+    exp = json.loads(spec_path.read_text())
     groups = group_trials([t for t in exp["trials"] if t["variant"] == variant])
     if not groups:
         raise SystemExit(f"run.py --ahead: experiment {name} has no runs of variant {variant!r}")
