@@ -131,3 +131,89 @@ def test_leaving_a_lane_that_ends_soon():
                                 leave_ending_lane_within=100.0).action == Action.KEEP
     with pytest.raises(ValueError, match="leave_ending_lane_within"):
         best_approved_action(q, scene(), 50.0, PARAMS, leave_ending_lane_within=-1.0)
+
+
+# ----------------------------------------------------------------------- MaskSettings: floors over the gate
+
+
+def test_settings_are_floors_over_the_gate_parameters():
+    from dataclasses import replace
+
+    from scene_decider.safety.action_mask import MaskSettings
+
+    params, exit_distance = MaskSettings(2.0, 4.0, 150.0).check_params(PARAMS, "gate")
+    assert (params.min_distance, params.min_time_between_changes, exit_distance) == (2.0, 4.0, 0.0)
+    assert params.min_distance_to_lane_end == PARAMS.min_distance_to_lane_end  # "gate": no lane-end rule
+    assert replace(params, min_distance=0.0, min_time_between_changes=2.0) == PARAMS  # nothing else changes
+    params, exit_distance = MaskSettings(2.0, 4.0, 150.0).check_params(PARAMS, "gate+lane_end")
+    assert (params.min_distance_to_lane_end, exit_distance) == (150.0, 150.0)
+    stricter_gate = replace(PARAMS, min_distance=5.0, min_time_between_changes=6.0, min_distance_to_lane_end=300.0)
+    params, _ = MaskSettings(2.0, 4.0, 150.0).check_params(stricter_gate, "gate+lane_end")
+    assert (params.min_distance, params.min_time_between_changes, params.min_distance_to_lane_end) == (5.0, 6.0, 300.0)
+    assert MaskSettings.gate_exact().check_params(PARAMS, "gate")[0] == PARAMS
+    with pytest.raises(ValueError, match="mode"):
+        MaskSettings().check_params(PARAMS, "none")
+
+
+@pytest.mark.parametrize("field, value", [("min_distance", -1.0), ("min_time_between_changes", math.nan),
+                                          ("lane_end_exit_distance", math.inf), ("min_distance", True),
+                                          ("min_distance", "2")])
+def test_bad_settings_are_refused(field, value):
+    from scene_decider.safety.action_mask import MaskSettings
+
+    with pytest.raises(ValueError, match=f"MaskSettings.{field}"):
+        MaskSettings(**{field: value})
+
+
+def test_the_floors_mask_a_short_gap_and_a_change_soon_after_the_last():
+    from scene_decider.safety.action_mask import MaskSettings
+
+    # a slow leader 6.5 m ahead in the left lane (bumper gap 2 m at 0 m/s): RSS alone needs less than 2 m
+    slow = scene(car("l", 506.5, 2, speed=0.0), stamp=50.0)
+    slow = Scene(stamp=50.0, ego=EgoState(s=500.0, lane_index=1, speed=0.0, desired_speed=10.0),
+                 vehicles=slow.vehicles, lanes=slow.lanes)
+    q = [0.0, 1.0, -1.0]
+    assert best_approved_action(q, slow, 50.0, PARAMS).action == Action.LEFT
+    strict, _ = MaskSettings(2.5, 0.0).check_params(PARAMS, "gate")
+    assert best_approved_action(q, slow, 50.0, strict).action == Action.KEEP
+    # a change 2 s ago: the gate (2 s) allows the next one, the mask's 4 s floor does not
+    assert best_approved_action(q, scene(), 50.0, PARAMS, last_change_stamp=48.0).action == Action.LEFT
+    strict, _ = MaskSettings(0.0, 4.0).check_params(PARAMS, "gate")
+    assert best_approved_action(q, scene(), 50.0, strict, last_change_stamp=48.0).action == Action.KEEP
+    assert best_approved_action(q, scene(), 50.0, strict, last_change_stamp=46.0).action == Action.LEFT
+
+
+def test_gate_lane_end_does_not_enter_a_lane_it_would_leave():
+    from scene_decider.safety.action_mask import MaskSettings
+
+    lanes = (Lane(0, True), Lane(1, True), Lane(2, True, 0.0, 140.0))  # the left lane ends 140 m ahead
+    q = [0.0, 1.0, -1.0]
+    params, exit_distance = MaskSettings(2.0, 4.0, 150.0).check_params(PARAMS, "gate+lane_end")
+    c = best_approved_action(q, scene(lanes=lanes), 50.0, params, leave_ending_lane_within=exit_distance)
+    assert (c.action, c.masked, c.reasons) == (Action.KEEP, (Action.LEFT,), (Reason.LANE_NOT_PASSABLE,))
+    params, exit_distance = MaskSettings(2.0, 4.0, 150.0).check_params(PARAMS, "gate")
+    assert best_approved_action(q, scene(lanes=lanes), 50.0, params).action == Action.LEFT  # "gate" enters it
+    far = (Lane(0, True), Lane(1, True), Lane(2, True, 0.0, 400.0))
+    params, exit_distance = MaskSettings(2.0, 4.0, 150.0).check_params(PARAMS, "gate+lane_end")
+    assert best_approved_action(q, scene(lanes=far), 50.0, params,
+                                leave_ending_lane_within=exit_distance).action == Action.LEFT
+
+
+@st.composite
+def mask_settings(draw):
+    from scene_decider.safety.action_mask import MaskSettings
+
+    return MaskSettings(draw(st.floats(0, 20)), draw(st.floats(0, 10)), draw(st.floats(0, 400)))
+
+
+@settings(max_examples=300, deadline=None)
+@given(scenes(), st.lists(st.floats(-100, 100), min_size=3, max_size=3),
+       st.one_of(st.none(), st.floats(40.0, 50.0)), mask_settings(), st.sampled_from(["gate", "gate+lane_end"]))
+def test_the_mask_with_floors_never_proposes_what_the_gate_rejects(sc, q, last, ms, mode):
+    """Oracle: the gate itself with its own parameters; whatever the floors, the proposal passes it."""
+    from scene_decider.safety.rss import Proposal, gate_decision
+
+    params, exit_distance = ms.check_params(PARAMS, mode)
+    c = best_approved_action(q, sc, 50.0, params, last_change_stamp=last, leave_ending_lane_within=exit_distance)
+    assert gate_decision(sc, Proposal(c.action, sc.stamp), 50.0, PARAMS, last_change_stamp=last).approved
+    assert gate_decision(sc, Proposal(c.action, sc.stamp), 50.0, params, last_change_stamp=last).approved

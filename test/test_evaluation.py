@@ -13,6 +13,7 @@ from scene_decider.evaluation import cli
 from scene_decider.evaluation.metrics import DecisionRecord, episode_metrics
 from scene_decider.evaluation.protocol import EvaluationProtocol, EvaluationScenario, ProtocolError, scenario_seed
 from scene_decider.evaluation.runner import AgentSpec, run_episode
+from scene_decider.safety.action_mask import MaskSettings
 from scene_decider.scene import EgoState, Lane, Scene, Vehicle, VehicleClass
 
 # ------------------------------------------------------------------------------------ protocol
@@ -164,11 +165,19 @@ def test_the_action_mask_proposes_the_best_action_the_gate_approves():
     env = ScriptedEnv(blocker_at_t2=True)
     sc = EvaluationScenario("fast_lanes", 60, 3, scenario_seed(60, 3))
     spec = AgentSpec("policy", path="scripted", group="scripted", mask="gate")
-    row = run_episode(spec, sc, 4, gate="shadow", env=env, agent=ScriptedQAgent())
-    # t0 LEFT to lane 3; t1 LEFT masked (no lane 4) -> RIGHT; t2 RIGHT masked (car beside) -> KEEP; t3 RIGHT
+    row = run_episode(spec, sc, 4, gate="shadow", env=env, agent=ScriptedQAgent(),
+                      mask_settings=MaskSettings.gate_exact())
+    # the gate's own check: t0 LEFT to lane 3; t1 LEFT masked (no lane 4) -> RIGHT; t2 RIGHT masked (car
+    # beside) -> KEEP; t3 RIGHT
     assert env.actions == [1, 2, 0, 2]
     assert (row["action_mask"], row["mask_overrides"], row["gate_rejections"]) == ("gate", 2, 0)
     assert (row["lane_change_requests"], row["lane_changes"], row["refused_lane_changes"]) == (3, 3, 0)
+    # the default floors: 4 s between changes, so t1 (2 s after t0's change) keeps too; t2 RIGHT is still
+    # masked (car beside) and t3 RIGHT comes 6 s after the last change
+    env = ScriptedEnv(blocker_at_t2=True)
+    row = run_episode(spec, sc, 4, gate="shadow", env=env, agent=ScriptedQAgent())
+    assert env.actions == [1, 0, 0, 2]
+    assert (row["mask_overrides"], row["gate_rejections"], row["refused_lane_changes"]) == (2, 0, 0)
     plain = run_episode(AgentSpec("policy", path="scripted", group="scripted"), sc, 4, gate="shadow",
                         env=ScriptedEnv(blocker_at_t2=True), agent=ScriptedQAgent())
     assert (plain["action_mask"], plain["mask_overrides"]) == ("none", 0)
@@ -186,7 +195,7 @@ def test_decision_quality_columns_of_a_scripted_episode():
 def test_masks_apply_to_policies_only():
     keep, pol = AgentSpec("keep"), AgentSpec("policy", path="p", group="g")
     assert [(a.kind, a.mask) for a in cli.with_masks([keep, pol], "both")] == [
-        ("keep", "none"), ("policy", "none"), ("policy", "gate")]
+        ("keep", "none"), ("policy", "none"), ("policy", "gate+lane_end")]
     assert [a.mask for a in cli.with_masks([keep, pol], "gate")] == ["none", "gate"]
     with pytest.raises(ValueError, match="only policy agents"):
         AgentSpec("lc2013", mask="gate")
@@ -239,9 +248,9 @@ def test_cli_evaluates_agents_in_sumo_and_resumes(tmp_path, capsys):
     assert (df["mean_speed"] > 0).all() and (df["mean_speed"] <= 10.5).all()
     pol = df[df.group == "deepsets"]
     assert (pol["agent_kind"] == "policy").all() and (pol["training_steps"] == 20).all()
-    # the default --mask gate: the policy proposes only what the (shadow) gate approves
-    assert (pol["action_mask"] == "gate").all() and (pol["gate_rejections"] == 0).all()
-    assert pol["agent"].str.endswith("+ gate mask").all()
+    # the default --mask gate+lane_end: the policy proposes only what the (shadow) gate approves
+    assert (pol["action_mask"] == "gate+lane_end").all() and (pol["gate_rejections"] == 0).all()
+    assert pol["agent"].str.endswith("+ gate mask + lane-end exit").all()
     assert (df[df.group != "deepsets"]["action_mask"] == "none").all()
     assert (pol["training_run"] == "run").all()
     manifest = json.loads((out / "manifest.json").read_text())
@@ -306,3 +315,20 @@ def test_validation_protocol_never_meets_an_evaluation_seed():
     assert {s.seed for s in protocol_from_args(ns, "highway").scenarios()} == {703_000, 703_001, 706_000, 706_001}
     ns.validation = False
     assert {s.seed for s in protocol_from_args(ns, "highway").scenarios()} == {903_000, 903_001, 906_000, 906_001}
+
+
+def test_masked_rows_of_other_mask_settings_are_recomputed(tmp_path):
+    """A resumed evaluation keeps its plain rows but not the masked ones computed with other MaskSettings."""
+    from scene_decider.evaluation import runner
+
+    rows = [{"agent": a, "training_run": "-", "scenario": "highway", "n_vehicles": 30, "scenario_index": 0,
+             "action_mask": mask, "mean_speed": 8.0} for a, mask in (("p", "none"), ("p + gate mask", "gate"))]
+    (tmp_path / runner.PARTIAL_FILE).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    old = {"agents": []}  # a manifest from before MaskSettings: the gate's exact check, 100 m exit
+    assert runner.started_mask_settings(old) == MaskSettings.gate_exact(100.0)
+    kept = runner._done_rows(tmp_path, [], old, MaskSettings())
+    assert [r["action_mask"] for r in kept] == ["none"]
+    assert len(runner._done_rows(tmp_path, [], old, MaskSettings.gate_exact(100.0))) == 2
+    same = {"agents": [], "mask_settings": dataclasses.asdict(MaskSettings())}
+    assert len(runner._done_rows(tmp_path, [], same, MaskSettings())) == 2
+    assert len(runner._done_rows(tmp_path, [], None, MaskSettings())) == 2  # nothing started: nothing to compare

@@ -299,7 +299,7 @@ def test_onnxruntime_backend_matches_torch(tmp_path):
 
 
 def test_action_mask_proposes_what_the_gate_check_approves(ros_env, ros_context, tmp_path):
-    """action_mask (default gate): a policy that always wants LEFT proposes KEEP where the gate's own check
+    """action_mask (default gate+lane_end): a policy that always wants LEFT proposes KEEP where the gate's own check
     rejects LEFT (no lane there; a car beside the ego), says why in reason_text, and LEFT where it is free."""
     policy = make_policy(tmp_path / "left_policy", action=Cmd.LEFT)
     decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
@@ -309,8 +309,10 @@ def test_action_mask_proposes_what_the_gate_check_approves(ros_env, ros_context,
     proposals = t.listen(PROPOSAL)
     try:
         t.wait_matched((decider,), outputs=(PROPOSAL,))
-        t.wait_for("the mask in the log", lambda: "action mask gate: gate parameters from" in log_text(decider),
+        t.wait_for("the mask in the log", lambda: "action mask gate+lane_end: gate parameters from" in log_text(decider),
                    30.0, (decider,))
+        # checked with the floors over the shipped gate file's values (2 m, 4 s) and the 150 m lane-end exit
+        assert "min_distance 2.0 m, min_time_between_changes 4.0 s, lane-end exit 150.0 m" in log_text(decider)
 
         def decide(scene) -> Cmd:
             t.publish_scene(scene)

@@ -1,6 +1,7 @@
 """Why SUMO refuses lane changes the gate-check action mask proposes (a diagnosis, not a metric).
 
     .venv/bin/python docs/results/refusal_causes.py [--scenario fast_lanes] [--policy DIR] [--n 60,90] [--scenarios 3]
+        [--gate-params FILE]
 
 Drives the policy with ``best_approved_action`` (the gate's parameter file) on VALIDATION seeds
 700,000 + 100 n + k (disjoint from the evaluation protocol's) and counts each proposed change as
@@ -21,6 +22,8 @@ def main() -> None:
     p.add_argument("--n", default="60,90")
     p.add_argument("--scenarios", type=int, default=3)
     p.add_argument("--steps", type=int, default=150)
+    p.add_argument("--gate-params", default=None,
+                   help="the gate's parameter file the mask checks with (default: config/safety_gate.param.yaml)")
     a = p.parse_args()
     import gymnasium
     import torch
@@ -32,7 +35,7 @@ def main() -> None:
     from scene_decider.safety.action_mask import best_approved_action
 
     torch.set_num_threads(1)
-    pol, params = load(a.policy), gate_params()
+    pol, params = load(a.policy), gate_params(a.gate_params)
     env = gymnasium.make(ENV_IDS[a.scenario]).unwrapped
     counts = collections.Counter()
     for n in (int(x) for x in a.n.split(",")):

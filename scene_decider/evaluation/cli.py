@@ -9,12 +9,13 @@ Agents (``--agent``, repeatable):
   the report) is read from the policy's model config unless given, e.g.
   ``deep_scene_sets=scene_decider/policies/deepscene_q_fast_lanes``
 
-Policies propose through the gate-check action mask by default (``--mask gate``: the best action
-the safety gate approves now, :mod:`scene_decider.safety.action_mask`, as the decider node does);
-``--mask gate+lane_end`` also leaves the own lane when it ends soon and the gate approves the change;
-``--mask none`` is the paper's plain argmax; ``--mask both`` evaluates each policy with none and gate
-(two curves, the masked one labelled "+ gate mask"), ``--mask all`` with all three. The rule-based
-agents never take a mask.
+Policies propose through the gate-check action mask by default, as the decider node does
+(``--mask gate+lane_end``, :mod:`scene_decider.safety.action_mask`): the best action the safety
+gate's check approves now, with the floors ``--mask-min-distance`` and
+``--mask-min-time-between-changes`` over the gate's parameters, and leaving (never entering) a lane
+that ends within ``--lane-end-exit-distance``; ``--mask gate`` without the lane-end rule; ``--mask
+none`` is the paper's plain argmax; ``--mask both`` evaluates each policy with none and
+gate+lane_end (two curves), ``--mask all`` with all three. The rule-based agents never take a mask.
 
 The default is the paper's full protocol (n = 30, 35, ..., 90; 20 scenarios each; 150 decisions of
 2 s per episode). ``--n``, ``--scenarios`` and ``--episode-steps`` (or ``--quick``) run a reduced
@@ -29,6 +30,7 @@ import sys
 from scene_decider.evaluation.protocol import (DEFAULT_EPISODE_STEPS, PAPER_SCENARIOS_PER_COUNT,
                                                PAPER_VEHICLE_COUNTS, VALIDATION_SEED_BASE, EVAL_SEED_BASE,
                                                EvaluationProtocol, ProtocolError)
+from scene_decider.safety.action_mask import DEFAULT_MASK, MaskSettings
 
 QUICK = {"n": (30, 60, 90), "scenarios": 2, "episode_steps": 20}
 
@@ -90,21 +92,29 @@ def build_parser() -> argparse.ArgumentParser:
                         "alone refuses), 'enforce' turns them into KEEP (the closed loop), 'off' (default: %(default)s)")
     p.add_argument("--gate-params", default=None,
                    help="safety_gate parameter YAML (default: config/safety_gate.param.yaml, as the node uses)")
-    p.add_argument("--mask", choices=("gate", "gate+lane_end", "none", "both", "all"), default="gate",
-                   help="policies: 'gate' proposes the best action the safety gate approves (the decider's "
-                        "default), 'gate+lane_end' also leaves a lane that ends soon, 'none' the plain argmax "
-                        "of the Q-values (the paper's setting); 'both' evaluates each policy with 'none' and "
-                        "'gate', 'all' with all three (default: %(default)s)")
+    p.add_argument("--mask", choices=("gate", "gate+lane_end", "none", "both", "all"), default=DEFAULT_MASK,
+                   help="policies: 'gate' proposes the best action the safety gate approves (checked with the "
+                        "floors below), 'gate+lane_end' also leaves a lane that ends soon and does not enter "
+                        "one (the decider's default), 'none' the plain argmax of the Q-values (the paper's "
+                        "setting); 'both' evaluates each policy with 'none' and 'gate+lane_end', 'all' with all "
+                        "three (default: %(default)s)")
+    p.add_argument("--mask-min-distance", type=float, default=MaskSettings.min_distance,
+                   help="[m] action mask: floor over the gate's min_distance; 0: the gate's own (default: %(default)s)")
+    p.add_argument("--mask-min-time-between-changes", type=float, default=MaskSettings.min_time_between_changes,
+                   help="[s] action mask: floor over the gate's min_time_between_changes; 0: the gate's own "
+                        "(default: %(default)s)")
+    p.add_argument("--lane-end-exit-distance", type=float, default=MaskSettings.lane_end_exit_distance,
+                   help="[m] gate+lane_end: leave a lane ending within this, do not enter one (default: %(default)s)")
     p.add_argument("--nice", type=int, default=0, help="niceness of the worker processes")
     add_protocol_arguments(p)
     return p
 
 
 def with_masks(agents: list, mask: str) -> list:
-    """Each policy agent with ``mask``; twice (none, gate) for "both", three times for "all"."""
+    """Each policy agent with ``mask``; twice (none, DEFAULT_MASK) for "both", three times for "all"."""
     from dataclasses import replace
 
-    modes = {"both": ("none", "gate"), "all": ("none", "gate", "gate+lane_end")}.get(mask, (mask,))
+    modes = {"both": ("none", DEFAULT_MASK), "all": ("none", "gate", "gate+lane_end")}.get(mask, (mask,))
     return [replace(a, mask=m) for a in agents for m in (modes if a.kind == "policy" else ("none",))]
 
 
@@ -115,8 +125,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         protocol = protocol_from_args(args, args.scenario)
         agents = with_masks([AgentSpec.parse(a) for a in args.agents], args.mask)
+        mask_settings = MaskSettings(args.mask_min_distance, args.mask_min_time_between_changes,
+                                     args.lane_end_exit_distance)
         df = evaluate(agents, protocol, args.out, workers=args.workers, gate=args.gate,
-                      gate_params_path=args.gate_params, nice=args.nice,
+                      gate_params_path=args.gate_params, nice=args.nice, mask_settings=mask_settings,
                       command=["scene-decider", "evaluate", *(argv if argv is not None else sys.argv[2:])])
     except (ProtocolError, ValueError) as exc:
         print(f"scene-decider evaluate: {exc}", file=sys.stderr)

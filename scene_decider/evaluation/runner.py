@@ -63,6 +63,7 @@ from scene_decider.evaluation.results import (
     write_table,
 )
 from scene_decider.machine import machine_description, package_versions
+from scene_decider.safety.action_mask import MaskSettings
 from scene_decider.safety.gate_params import DEFAULT_GATE_PARAMS, gate_params  # re-exported: the one loader
 
 log = logging.getLogger(__name__)
@@ -281,16 +282,15 @@ def _offline_gate(gate_fns, gate: str, scene, proposed: int, last_change: float 
 
 def run_episode(agent_spec: AgentSpec, scenario: EvaluationScenario, episode_steps: int, gate: str = "shadow",
                 env=None, agent=None, gate_params_path: str | None = None,
-                lane_end_exit_distance: float | None = None) -> dict:
+                mask_settings: MaskSettings | None = None) -> dict:
     """One episode of one agent on one scenario; returns the row (identity columns + metrics).
 
     ``env`` (a SceneDecider environment, unwrapped) and ``agent`` (``reset(seed)``, ``act(scene, info)``,
     ``ego_lane_changes``; ``q_values(scene)`` for ``agent_spec.mask == "gate"``) default to this
-    process's cached ones for the scenario and ``agent_spec``. ``lane_end_exit_distance`` [m]
-    overrides the ``gate+lane_end`` mask's LANE_END_EXIT_DISTANCE (for choosing it on validation seeds).
+    process's cached ones for the scenario and ``agent_spec``. ``mask_settings`` (default
+    ``MaskSettings()``) tightens the gate's parameters for the mask's check and sets the
+    ``gate+lane_end`` exit distance (docs/results/mask_validation.py chooses them on validation seeds).
     """
-    from scene_decider.safety.action_mask import LANE_END_EXIT_DISTANCE
-
     if gate not in GATE_MODES:
         raise ValueError(f"gate must be one of {GATE_MODES}, got {gate!r}")
     t0 = time.perf_counter()
@@ -300,10 +300,10 @@ def run_episode(agent_spec: AgentSpec, scenario: EvaluationScenario, episode_ste
     agent.reset(scenario.seed)
     sumo_drives = agent.ego_lane_changes == "sumo"
     gate_fns = None if (gate == "off" or sumo_drives) else _gate(gate_params_path)
-    mask_params = _gate(gate_params_path)[2] if agent_spec.mask != "none" else None
-    exit_distance = 0.0
-    if agent_spec.mask == "gate+lane_end":
-        exit_distance = LANE_END_EXIT_DISTANCE if lane_end_exit_distance is None else lane_end_exit_distance
+    mask_params, exit_distance = None, 0.0
+    if agent_spec.mask != "none":
+        mask_params, exit_distance = (mask_settings or MaskSettings()).check_params(_gate(gate_params_path)[2],
+                                                                                    agent_spec.mask)
     base_lanes = _base_lanes(scenario.scenario)
     options = {"n_vehicles": scenario.n_vehicles, "episode_length": episode_steps,
                "ego_lane_changes": agent.ego_lane_changes}
@@ -333,8 +333,8 @@ def run_episode(agent_spec: AgentSpec, scenario: EvaluationScenario, episode_ste
 
 
 def _task(args) -> dict:
-    agent_spec, scenario, steps, gate, params_path = args
-    return run_episode(agent_spec, scenario, steps, gate, gate_params_path=params_path)
+    agent_spec, scenario, steps, gate, params_path, mask_settings = args
+    return run_episode(agent_spec, scenario, steps, gate, gate_params_path=params_path, mask_settings=mask_settings)
 
 
 def _init_worker(nice: int) -> None:
@@ -357,12 +357,30 @@ def _started_manifest(out: Path, protocol: EvaluationProtocol, gate: str) -> dic
     return started
 
 
-def _done_rows(out: Path, resolved: list[tuple[AgentSpec, dict]], started: dict | None) -> list[dict]:
-    """Rows already computed in ``out`` (partial.jsonl, results.csv), minus those of policies whose weights changed."""
+def started_mask_settings(started: dict | None) -> MaskSettings:
+    """The MaskSettings an earlier evaluation's manifest ran its masked agents with.
+
+    A manifest written before the field existed ran the mask with the gate's parameters unchanged
+    and a 100 m lane-end exit (``MaskSettings.gate_exact(100.0)``).
+    """
+    recorded = (started or {}).get("mask_settings")
+    return MaskSettings(**recorded) if recorded else MaskSettings.gate_exact(100.0)
+
+
+def _done_rows(out: Path, resolved: list[tuple[AgentSpec, dict]], started: dict | None,
+               mask_settings: MaskSettings) -> list[dict]:
+    """Rows already computed in ``out`` (partial.jsonl, results.csv), minus those of policies whose weights
+    changed and the masked ones of other mask settings."""
     done_rows = read_partial(out)
     if (out / RESULTS_FILE).exists():  # a finished earlier run (partial.jsonl is gone then)
         done_rows += read_table(out).to_dict("records")
     done_rows = list({tuple(r[k] for k in ROW_KEY): r for r in done_rows}.values())
+    if started is not None and started_mask_settings(started) != mask_settings:
+        masked = [r for r in done_rows if r.get("action_mask", "none") != "none"]
+        if masked:
+            log.warning("%s: %d masked episodes ran with %s, now %s: they are recomputed", out, len(masked),
+                        started_mask_settings(started), mask_settings)
+            done_rows = [r for r in done_rows if r.get("action_mask", "none") == "none"]
     before = {(a.get("agent"), a.get("training_run")): a for a in (started or {}).get("agents", [])}
     for s, t in resolved:
         old = before.get((s.label or s.group, s.training_run), {}).get("training", {}).get("weights_sha256")
@@ -438,11 +456,14 @@ def _results_frame(rows: list[dict], manifest: dict) -> pd.DataFrame:
 
 def evaluate(agents: Sequence[AgentSpec], protocol: EvaluationProtocol, out_dir: str | Path, workers: int = 2,
              gate: str = "shadow", nice: int = 0, progress: bool = True,
-             command: Sequence[str] | None = None, gate_params_path: str | None = None) -> pd.DataFrame:
+             command: Sequence[str] | None = None, gate_params_path: str | None = None,
+             mask_settings: MaskSettings | None = None) -> pd.DataFrame:
     """Evaluate every agent on every scenario of ``protocol``; writes and returns the results table.
 
     Resumes from ``out_dir/partial.jsonl``; a manifest from a different protocol in ``out_dir`` is
-    refused (ValueError) rather than mixed in.
+    refused (ValueError) rather than mixed in. ``mask_settings`` (default ``MaskSettings()``) is
+    the masked agents' check (recorded in the manifest); masked episodes computed with other
+    settings are recomputed.
     """
     from tqdm import tqdm
 
@@ -455,14 +476,17 @@ def evaluate(agents: Sequence[AgentSpec], protocol: EvaluationProtocol, out_dir:
     labels = [(s.label, s.training_run) for s in specs]
     if len(set(labels)) != len(labels):
         raise ValueError(f"two agents share a label and training run: {labels}; give them distinct GROUP= names")
+    mask_settings = mask_settings or MaskSettings()
     started = _started_manifest(out, protocol, gate)
-    done_rows = _done_rows(out, resolved, started)
+    done_rows = _done_rows(out, resolved, started, mask_settings)
     done = {tuple(r[k] for k in ROW_KEY) for r in done_rows}
     params_path = None if gate_params_path is None else str(Path(gate_params_path).resolve())
-    tasks = [(spec, sc, protocol.episode_steps, gate, params_path) for spec in specs for sc in protocol.scenarios()
+    tasks = [(spec, sc, protocol.episode_steps, gate, params_path, mask_settings) for spec in specs
+             for sc in protocol.scenarios()
              if (spec.label or spec.group, spec.training_run, sc.scenario, sc.n_vehicles, sc.index) not in done]
     manifest = _new_manifest(protocol, gate, _gate_info(gate, params_path), resolved, started, done_rows, workers,
                              command)
+    manifest["mask_settings"] = asdict(mask_settings)
     write_manifest(out, manifest)  # written first, so a resumed run can check its protocol
     t0 = time.perf_counter()
     rows = list(done_rows)

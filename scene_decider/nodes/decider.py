@@ -47,7 +47,7 @@ from scene_decider.nodes.sync import MatchedSet, SceneSynchronizer
 from scene_decider.safety.decider_supervisor import FALLBACK_KINDS, DeciderConfig, DeciderSupervisor, Fallback
 from scene_decider.deployed_policy import (DEFAULT_POLICY, OnnxRuntimePolicy, load_checked_policy, probe_scene,
                                            probe_scenes, shipped_policy, softmax_confidence)
-from scene_decider.safety.action_mask import LANE_END_EXIT_DISTANCE, MASK_MODES, best_approved_action
+from scene_decider.safety.action_mask import DEFAULT_MASK, MASK_MODES, MaskSettings, best_approved_action
 from scene_decider.safety.gate_params import default_gate_params_file, gate_params
 from scene_decider.safety.supervisor import SystemClock
 
@@ -91,10 +91,20 @@ class Decider(LifecycleNode):
           max_value=256, read_only=True)
         d("backend", "torch", "forward pass: torch (the training code) or onnxruntime (the same network "
                               "exported to ONNX, checked against torch at configure)", read_only=True)
-        d("action_mask", "gate", "gate-check action mask: gate (propose the best action the safety gate's own "
-                                 "check approves on this scene), gate+lane_end (also leave an ending lane "
-                                 "within 100 m when the gate approves), none (the paper's plain argmax)",
+        d("action_mask", DEFAULT_MASK, "gate-check action mask: gate (propose the best action the safety gate's "
+                                       "own check, with the floors below, approves on this scene), gate+lane_end "
+                                       "(also leave a lane ending within lane_end_exit_distance when the gate "
+                                       "approves, and do not enter one), none (the paper's plain argmax)",
           read_only=True)
+        d("mask_min_distance", MaskSettings.min_distance, "[m] action mask: floor over the gate's min_distance "
+          "(required bumper gap in the target lane); 0 checks with the gate's own value", min_value=0.0,
+          max_value=100.0, read_only=True)
+        d("mask_min_time_between_changes", MaskSettings.min_time_between_changes, "[s] action mask: floor over the "
+          "gate's min_time_between_changes; 0 checks with the gate's own value", min_value=0.0, max_value=600.0,
+          read_only=True)
+        d("lane_end_exit_distance", MaskSettings.lane_end_exit_distance, "[m] action_mask gate+lane_end: leave "
+          "the own lane when it ends less than this ahead, and do not enter a lane that ends within it",
+          min_value=0.0, max_value=10000.0, read_only=True)
         d("gate_params_file", "", "safety_gate parameter file the action mask checks with (read like the gate "
                                   "node reads it); empty: the shipped config/safety_gate.param.yaml",
           read_only=True)
@@ -292,12 +302,19 @@ class Decider(LifecycleNode):
             return None
         path = self._param("gate_params_file") or None
         try:
-            params = gate_params(path)
+            gate = gate_params(path)
         except (OSError, ValueError) as exc:
             raise ValueError(f"action mask: cannot read the gate's parameters "
                              f"({path or default_gate_params_file()}): {exc}") from exc
-        exit_distance = LANE_END_EXIT_DISTANCE if mode == "gate+lane_end" else 0.0
-        self.get_logger().info(f"action mask {mode}: gate parameters from {path or default_gate_params_file() or 'RssParams defaults'}")
+        settings = MaskSettings(float(self._param("mask_min_distance")),
+                                float(self._param("mask_min_time_between_changes")),
+                                float(self._param("lane_end_exit_distance")))
+        params, exit_distance = settings.check_params(gate, mode)
+        self.get_logger().info(f"action mask {mode}: gate parameters from "
+                               f"{path or default_gate_params_file() or 'RssParams defaults'}, checked with "
+                               f"min_distance {params.min_distance} m, min_time_between_changes "
+                               f"{params.min_time_between_changes} s" +
+                               (f", lane-end exit {exit_distance} m" if exit_distance else ""))
         return mode, params, exit_distance
 
     def _apply_mask(self, action: int, q: np.ndarray, scene) -> tuple[int, str]:

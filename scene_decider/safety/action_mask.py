@@ -9,31 +9,86 @@ gate's parameters -- and no simulator oracle: every action the gate would reject
 the proposal is the action with the highest Q-value among the rest. KEEP is always approved, so
 there is always an action left.
 
-Optionally (``leave_ending_lane_within`` > 0, the ``gate+lane_end`` mode of ``evaluate``) the mask
-also leaves a lane that ends soon: when the ego's own lane ends less than that distance ahead (the
-lane features' ``distance_to_end``, known from the end sign on) and the gate approves a change to an
-adjacent lane that continues further, that change is proposed whatever the Q-values say. Without
-it a policy may drive to the very end of a fast lane and stop there until a gap opens (SUMO's
-LC2013 makes the same "strategic" change on its own).
+The mask checks with the gate's parameters tightened by :class:`MaskSettings` (each a floor over the
+gate's own value, so the mask is never looser than the gate): a bumper gap of at least the traffic's
+standstill gap (2 m) and 4 s between changes. Both were chosen on validation seeds
+(``docs/results/refusal_causes.py``, ``docs/results/mask_validation.py``): with the gate's exact
+values, most requests the vehicle then refuses come at the decision right after a change (the 2 s
+change has just ended) or into gaps shorter than the 2 m every SUMO vehicle keeps.
+``MaskSettings.gate_exact()`` is the gate's check unchanged.
 
-Pure function, no rclpy: ``scene-decider evaluate --mask gate`` and the decider node call the same
-:func:`best_approved_action`.
+In the ``gate+lane_end`` mode (the default, :data:`DEFAULT_MASK`; ``leave_ending_lane_within`` > 0)
+the mask also leaves a lane that ends soon: when the ego's own lane ends less than that distance
+ahead (the lane features' ``distance_to_end``, known from the end sign on) and the gate approves a
+change to an adjacent lane that continues further, that change is proposed whatever the Q-values
+say; and a change into a lane that ends within that distance (plus the ego's RSS stopping distance)
+is masked, so the mask never enters a lane it would leave at once. Without it a policy may drive to
+the very end of a fast lane and stop there until a gap opens (SUMO's LC2013 makes the same
+"strategic" change on its own). On a road without lane ends it proposes what ``gate`` proposes.
+
+Pure function, no rclpy: ``scene-decider evaluate --mask ...`` and the decider node call the same
+:meth:`MaskSettings.check_params` and :func:`best_approved_action`.
 """
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from scene_decider.safety.rss import Proposal, Reason, RssParams, gate_decision
 from scene_decider.scene import Action, Scene
 
-#: the ``--mask`` choices: "gate" masks what the gate rejects, "gate+lane_end" also leaves an ending
-#: lane (LANE_END_EXIT_DISTANCE), "none" is the paper's plain argmax
+#: the ``--mask`` choices: "gate" masks what the gate rejects (checked with MaskSettings' floors),
+#: "gate+lane_end" also leaves an ending lane (LANE_END_EXIT_DISTANCE), "none" is the paper's plain argmax
 MASK_MODES = ("gate", "gate+lane_end", "none")
-#: [m] ``gate+lane_end``: leave the own lane when it ends less than this ahead (chosen on validation
-#: seeds disjoint from the evaluation protocol's: docs/results/lane_end_validation.py)
-LANE_END_EXIT_DISTANCE = 100.0
+#: the mask the decider node and ``scene-decider evaluate`` use unless told otherwise
+DEFAULT_MASK = "gate+lane_end"
+#: [m] ``gate+lane_end``: leave the own lane when it ends less than this ahead, and do not enter a lane
+#: ending within it (chosen on validation seeds disjoint from the evaluation protocol's:
+#: docs/results/mask_validation.py; docs/evaluation.md "Decision quality and the action mask")
+LANE_END_EXIT_DISTANCE = 150.0
+
+
+@dataclass(frozen=True)
+class MaskSettings:
+    """How much stricter than the gate the mask's check is; each value is a floor over the gate's own.
+
+    ``min_distance`` [m]: required bumper gap to the target lane's leader and follower (RssParams.min_distance);
+    ``min_time_between_changes`` [s]: after a change the mask let through (RssParams.min_time_between_changes);
+    ``lane_end_exit_distance`` [m]: ``gate+lane_end`` only: leave the own lane when it ends less than this
+    ahead, and do not enter a lane that ends within it (plus the ego's RSS stopping distance: the gate's
+    ``min_distance_to_lane_end`` check with this floor).
+    """
+
+    min_distance: float = 2.0
+    min_time_between_changes: float = 4.0
+    lane_end_exit_distance: float = LANE_END_EXIT_DISTANCE
+
+    def __post_init__(self) -> None:
+        for name in ("min_distance", "min_time_between_changes", "lane_end_exit_distance"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+                raise ValueError(f"MaskSettings.{name} must be a finite number >= 0, got {value!r}")
+
+    @classmethod
+    def gate_exact(cls, lane_end_exit_distance: float = LANE_END_EXIT_DISTANCE) -> MaskSettings:
+        """No floors: the mask checks with the gate's parameters unchanged (the mask before the floors)."""
+        return cls(0.0, 0.0, lane_end_exit_distance)
+
+    def check_params(self, gate: RssParams, mode: str) -> tuple[RssParams, float]:
+        """(parameters the mask checks with, lane-end exit distance [m]) for ``mode`` ("gate" or "gate+lane_end").
+
+        ValueError for "none" or an unknown mode: without a mask nothing is checked.
+        """
+        if mode not in MASK_MODES or mode == "none":
+            raise ValueError(f"MaskSettings.check_params: mode must be 'gate' or 'gate+lane_end', got {mode!r}")
+        changes = {"min_distance": max(gate.min_distance, self.min_distance),
+                   "min_time_between_changes": max(gate.min_time_between_changes, self.min_time_between_changes)}
+        exit_distance = 0.0
+        if mode == "gate+lane_end":
+            exit_distance = self.lane_end_exit_distance
+            changes["min_distance_to_lane_end"] = max(gate.min_distance_to_lane_end, exit_distance)
+        return replace(gate, **changes), exit_distance
 
 
 @dataclass(frozen=True)
