@@ -33,6 +33,7 @@ from pathlib import Path
 
 from scene_decider.nodes.input_topics import INPUT_TOPICS
 from scene_decider.ros_env import ros_environment
+from scene_decider.safety.action_mask import DEFAULT_MASK, MASK_MODES
 from sumo_bridge.drive_metrics import N_VEHICLES_RANGE
 
 REPO_CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
@@ -208,8 +209,10 @@ def parse_args(argv):
     p.add_argument("--duration", type=float, default=1000.0, help="simulated seconds per run (default 1000)")
     p.add_argument("--policy", default=str(shipped_policy(DEFAULT_POLICY)),
                    help=f"policy directory (default: the shipped {DEFAULT_POLICY})")
-    p.add_argument("--action-mask", default="gate", choices=("gate", "gate+lane_end", "none"),
-                   help="the decider's gate-check action mask (default gate; none: the paper's plain argmax)")
+    p.add_argument("--action-mask", default=DEFAULT_MASK, choices=MASK_MODES,
+                   help="the decider's gate-check action mask (default %(default)s: the gate's check with the "
+                        "mask's floors, leaving and never entering a lane that ends soon; gate: without the "
+                        "lane-end rule; none: the paper's plain argmax)")
     p.add_argument("--mode", default="sync", choices=("sync", "realtime"),
                    help="sync: as fast as the nodes answer (default); realtime: wall-clock pacing")
     p.add_argument("--realtime-factor", type=float, default=1.0,
