@@ -244,7 +244,8 @@ def test_ship_from_selection_copies_the_run_and_writes_a_card_with_its_selection
     assert "**90.0 min summed over every call and resume**" in card and "4 seed(s) stacked" in card
     assert "**steps: 200,000**" in card and "final mean Q 80.00" in card
     assert f"| {run.name} (shipped) | 8.400 | 70.0% | 28 |" in card and "| reference:old (reference) | 8.200 |" in card
-    assert "700000 + 100 * n_vehicles + index" in card and "reference:old: beaten" in card
+    assert "700000 + 100 * n_vehicles + index" in card and "reference:old (beaten)" in card
+    assert "proposing through the plain argmax" in card  # a selection.json without "mask" (older select_policy)
     (run / "checkpoint.pt").unlink()
     assert ship_mod.main(["again", "--selection", str(tmp_path / "selection.json"),
                           "--ship-root", str(ship_root), "--keep-root", str(keep_root)]) == 2

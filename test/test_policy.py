@@ -116,11 +116,17 @@ def test_shipped_policies_unchanged_in_range_and_clipped_out_of_range(name):
 
     d = Path(policy_mod.__file__).parent / "policies" / name
     pol = policy_mod.load(d)
-    assert "feature_ranges" not in json.loads((d / "policy.json").read_text())  # derived for the old files
-    assert pol.feature_ranges == __import__("scene_decider.features", fromlist=["x"]).sumo_training_ranges(
-        pol.metadata["dataset"], pol.feature_config)
+    from scene_decider.features import FeatureRanges, sumo_training_ranges
+
+    stored = json.loads((d / "policy.json").read_text()).get("feature_ranges")
+    # an older file carries no ranges (derived from its SUMO scenario); a newer one stores its dataset's
+    expected = (FeatureRanges.from_dict(stored) if stored is not None
+                else sumo_training_ranges(pol.metadata["dataset"], pol.feature_config))
+    assert pol.feature_ranges == expected
     scenes = probe_scenes() + [sumo_like_scene(s) for s in range(60)]
     raw = [scene_features(s, pol.feature_config) for s in scenes]
+    if stored is not None:  # a dataset's ranges are narrower than SUMO's: bring the probes into them first
+        raw = [pol.feature_ranges.clip(f) for f in raw]
     with torch.no_grad():  # the network on the unclipped features: what the policy computed before clipping
         ref = pol.model(prepare_features(raw, pol.model_config, pol.feature_config)).mean(0).numpy()
     np.testing.assert_array_equal(pol.q_values(raw), ref)

@@ -97,7 +97,11 @@ def _training_from_experiment(prov: dict, tc: dict, met: dict, wall: dict, name:
         refused = "-" if sc.get("refused_share") is None else f"{sc['refused_share']:.1%}"
         mark = " (shipped)" if run == prov["run"] else (" (reference)" if run in prov.get("references", {}) else "")
         rows.append(f"| {run}{mark} | {sc['mean_speed']:.3f} | {refused} | {int(sc['episodes'])} |")
-    refs = "; ".join(f"{r}: {'beaten' if b else 'NOT beaten'}" for r, b in prov.get("beats_references", {}).items())
+    refs = ", ".join(f"{r} ({'beaten' if b else 'NOT beaten'})" for r, b in prov.get("beats_references", {}).items())
+    mask = prov.get("selection_mask", "none")
+    proposing = ("the plain argmax (the paper's setting)" if mask == "none"
+                 else f"the decider's action mask `{mask}`")
+    scored = f"; scored on the same episodes: {refs}" if refs else ""
     return f"""## Training
 - offline clipped double Q, seed {tc['seed']}, batch {tc['batch_size']}, Adam lr {tc['lr']}, gamma {tc['gamma']},
   lane-change penalty {tc['lane_change_penalty']}, tau {tc['tau']} (the paper: 1e-4; the learning curves' recipe, see
@@ -109,7 +113,8 @@ def _training_from_experiment(prov: dict, tc: dict, met: dict, wall: dict, name:
 - one of the runs of experiment `{Path(prov['experiment']).name}` (run `{prov['run']}`), command
   `{prov['command']}`; chosen as the fastest on the validation protocol (n = {', '.join(map(str, proto['vehicle_counts']))},
   {proto['scenarios_per_count']} scenarios each, {proto['episode_steps']} decisions, seeds {proto['seed_formula']}, never an
-  evaluation seed) among the finished runs of its variant{'; against the references: ' + refs if refs else ''}:
+  evaluation seed), proposing through {proposing}, among the finished runs of its variant{scored}. Validation
+  scores:
 
 | run | validation mean speed [m/s] | refused share | episodes |
 |---|---|---|---|

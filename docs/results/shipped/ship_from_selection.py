@@ -59,6 +59,7 @@ def ship(name: str, selection_path: Path, ship_root: Path, keep_root: Path) -> P
     (dest / "provenance.json").write_text(json.dumps({
         "source": "experiment", "experiment": sel["experiment"], "run": sel["chosen"], "variant": sel["variant"],
         "seed": trial.get("seed"), "selection_protocol": sel["protocol"], "scores": sel["scores"],
+        "selection_mask": sel.get("mask", "none"),
         "references": sel.get("references", {}), "beats_references": sel.get("beats_references", {}),
         "command": "nice -n 19 .venv/bin/python docs/results/paper_experiment/run.py"}, indent=2))
     return dest
