@@ -15,6 +15,9 @@
     diagnostics_period: 1.0   # [s] /diagnostics summary period
     torch_threads: 1          # [-] policy intra-op threads (1 is fastest for one scene)
     backend: "torch"          # forward pass: torch, or onnxruntime (same network exported at configure, checked vs torch)
-    action_mask: "gate"       # gate (best action the gate's own check approves), gate+lane_end, or none (plain argmax)
+    action_mask: "gate+lane_end"  # gate (best action the gate's own check, with the floors below, approves), gate+lane_end (also leave, never enter, a lane ending within lane_end_exit_distance), or none (plain argmax)
+    mask_min_distance: 2.0    # [m] floor over the gate's min_distance for the mask's check (0: the gate's own)
+    mask_min_time_between_changes: 4.0  # [s] floor over the gate's min_time_between_changes for the mask's check (0: the gate's own)
+    lane_end_exit_distance: 150.0  # [m] gate+lane_end: leave the own lane within this of its end; never enter a lane ending within it
     gate_params_file: ""      # safety_gate parameter file the mask checks with; "" = the shipped config/safety_gate.param.yaml
     autostart: true           # configure + activate at start-up (false: drive it with `ros2 lifecycle set`)
