@@ -43,20 +43,47 @@ def decode_protobuf(schema_b64: str, name: str, payload: bytes):
     return cls.FromString(payload)
 
 
-async def client_session(view: LiveView, publish) -> tuple[dict, dict]:
-    """Connect, read the advertised channels, subscribe to all, call ``publish``, collect one message each."""
+async def connect_and_subscribe(port: int, topics=None, *, recv_timeout: float = 10.0, deadline: float | None = None,
+                                alive=lambda: True, not_up=lambda: "the live view did not come up"):
+    """(websocket, channels by topic): connect to a live view on ``port`` (retrying until ``deadline``,
+    time.monotonic(), while ``alive()``), read its 4 advertised channels and subscribe to ``topics``
+    (all channels when None) with subscription ids 1, 2, ... in that order."""
+    import time
+
     import websockets
 
-    async with websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
-        assert ws.subprotocol == "foxglove.sdk.v1"
-        channels: dict[str, dict] = {}
-        while len(channels) < 4:
-            msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
-            if msg["op"] == "advertise":
-                channels.update({c["topic"]: c for c in msg["channels"]})
-        subs = {i + 1: c for i, c in enumerate(channels.values())}
-        await ws.send(json.dumps({"op": "subscribe",
-                                  "subscriptions": [{"id": i, "channelId": c["id"]} for i, c in subs.items()]}))
+    while True:
+        try:
+            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
+            break
+        except OSError:
+            if deadline is None or time.monotonic() > deadline or not alive():
+                raise AssertionError(not_up()) from None
+            await asyncio.sleep(0.2)
+    assert ws.subprotocol == "foxglove.sdk.v1"
+    channels: dict[str, dict] = {}
+    while len(channels) < 4:
+        msg = json.loads(await asyncio.wait_for(ws.recv(), recv_timeout))
+        if msg["op"] == "advertise":
+            channels.update({c["topic"]: c for c in msg["channels"]})
+    topics = list(channels) if topics is None else list(topics)
+    await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+        {"id": i, "channelId": channels[t]["id"]} for i, t in enumerate(topics, 1)]}))
+    return ws, channels
+
+
+def message_data(frame) -> tuple[int, bytes] | None:
+    """(subscription id, payload) of a Foxglove MessageData frame; None for any other frame."""
+    if isinstance(frame, bytes) and frame[0] == 0x01:
+        return struct.unpack_from("<I", frame, 1)[0], frame[13:]
+    return None
+
+
+async def client_session(view: LiveView, publish) -> tuple[dict, dict]:
+    """Connect, read the advertised channels, subscribe to all, call ``publish``, collect one message each."""
+    ws, channels = await connect_and_subscribe(view.port)
+    async with ws:
+        topics = list(channels)
         for _ in range(200):  # the server registers the subscriptions asynchronously
             if all(ch.has_sinks() for ch in (view.scene_channel, view.tf_channel, view.proposal_channel,
                                              view.gate_channel)):
@@ -65,10 +92,9 @@ async def client_session(view: LiveView, publish) -> tuple[dict, dict]:
         publish()
         got: dict[str, bytes] = {}
         while len(got) < 4:
-            frame = await asyncio.wait_for(ws.recv(), 10)
-            if isinstance(frame, bytes) and frame[0] == 0x01:  # MessageData
-                sub_id, _log_time = struct.unpack_from("<IQ", frame, 1)
-                got.setdefault(subs[sub_id]["topic"], frame[13:])
+            data = message_data(await asyncio.wait_for(ws.recv(), 10))
+            if data is not None:
+                got.setdefault(topics[data[0] - 1], data[1])
         return channels, got
 
 
@@ -192,25 +218,11 @@ def test_ros_node_serves_live_topics(ros_env, ros_context, tmp_path):
     async def session() -> dict:
         import time
 
-        import websockets
-
         deadline = time.monotonic() + 90
-        while True:
-            try:
-                ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
-                break
-            except OSError:
-                if time.monotonic() > deadline or proc.poll() is not None:
-                    raise AssertionError(f"live_view did not start:\n{log_text(proc)}") from None
-                await asyncio.sleep(0.2)
+        ws, channels = await connect_and_subscribe(port, (TOPIC_SCENE, TOPIC_GATE), deadline=deadline,
+                                                   alive=lambda: proc.poll() is None,
+                                                   not_up=lambda: f"live_view did not start:\n{log_text(proc)}")
         async with ws:
-            channels = {}
-            while len(channels) < 4:
-                msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
-                if msg["op"] == "advertise":
-                    channels.update({c["topic"]: c for c in msg["channels"]})
-            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                {"id": 1, "channelId": channels[TOPIC_SCENE]["id"]}, {"id": 2, "channelId": channels[TOPIC_GATE]["id"]}]}))
             got: dict[int, bytes] = {}
             while len(got) < 2:
                 if time.monotonic() > deadline:
@@ -220,11 +232,11 @@ def test_ros_node_serves_live_topics(ros_env, ros_context, tmp_path):
                 cmd_pub.publish(command_msg(2, seconds_to_stamp(t), "/safety_gate", approved=True))
                 peer.spin(0.05)
                 try:
-                    frame = await asyncio.wait_for(ws.recv(), 0.2)
+                    data = message_data(await asyncio.wait_for(ws.recv(), 0.2))
                 except TimeoutError:
                     continue
-                if isinstance(frame, bytes) and frame[0] == 0x01:
-                    got.setdefault(struct.unpack_from("<I", frame, 1)[0], frame[13:])
+                if data is not None:
+                    got.setdefault(*data)
             return {"channels": channels, "scene": got[1], "gate": got[2]}
 
     try:
@@ -251,30 +263,15 @@ def test_closed_loop_foxglove_serves_the_learned_run(ros_env, ros_domain, tmp_pa
                             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
     async def session() -> dict:
-        import websockets
-
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
-                break
-            except OSError:
-                if time.monotonic() > deadline or proc.poll() is not None:
-                    raise AssertionError("live_view did not come up") from None
-                await asyncio.sleep(0.2)
+        ws, _ = await connect_and_subscribe(port, (TOPIC_PROPOSAL, TOPIC_GATE), recv_timeout=30,
+                                            deadline=time.monotonic() + 120, alive=lambda: proc.poll() is None,
+                                            not_up=lambda: "live_view did not come up")
         async with ws:
-            channels = {}
-            while len(channels) < 4:
-                msg = json.loads(await asyncio.wait_for(ws.recv(), 30))
-                if msg["op"] == "advertise":
-                    channels.update({c["topic"]: c for c in msg["channels"]})
-            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                {"id": 1, "channelId": channels[TOPIC_PROPOSAL]["id"]}, {"id": 2, "channelId": channels[TOPIC_GATE]["id"]}]}))
             got: dict[int, bytes] = {}
             while len(got) < 2:
-                frame = await asyncio.wait_for(ws.recv(), 60)
-                if isinstance(frame, bytes) and frame[0] == 0x01:
-                    got.setdefault(struct.unpack_from("<I", frame, 1)[0], frame[13:])
+                data = message_data(await asyncio.wait_for(ws.recv(), 60))
+                if data is not None:
+                    got.setdefault(*data)
             return {"proposal": json.loads(got[1]), "gate": json.loads(got[2])}
 
     try:

@@ -203,6 +203,16 @@ def run_trial(config: dict) -> None:
 
 def _finish_run(trainer, k: int, run: dict, out: Path, attempts: int, exp: dict) -> dict:
     """Save run k's policy, evaluate it, write its done marker; returns its metrics."""
+    metrics = {**save_and_evaluate_run(trainer, k, run, out, exp), "attempts": attempts}
+    (out / TRIAL_DONE).write_text(json.dumps({**run, "metrics": metrics}, indent=2, default=str))
+    return metrics
+
+
+def save_and_evaluate_run(trainer, k: int, run: dict, out: Path, exp: dict) -> dict:
+    """Save run k's policy into ``out/policy`` and evaluate it on ``exp["evaluation"]`` into ``out/eval``
+    (resumes); returns its metrics. No done marker: a caller outside the experiment (e.g.
+    docs/results/paper_experiment/run.py --ahead) leaves the run to the experiment's trial, which
+    then finds both done. ``exp``: the experiment's config (name, dataset, evaluation)."""
     from scene_decider.evaluation.results import machine_description
 
     machine = machine_description()
@@ -213,7 +223,7 @@ def _finish_run(trainer, k: int, run: dict, out: Path, attempts: int, exp: dict)
         "dataset_path": exp["dataset"]}, k)
     last = trainer.histories[k][-1] if trainer.histories[k] else (trainer._last_log[k] or {})
     metrics = {"step": trainer.step, "loss": last.get("loss"), "mean_q": last.get("mean_q"),
-               "train_wall_s": wall, "seeds_in_process": trainer.k, "attempts": attempts}
+               "train_wall_s": wall, "seeds_in_process": trainer.k}
     if exp.get("evaluation"):
         from scene_decider.evaluation.protocol import EvaluationProtocol
         from scene_decider.evaluation.runner import AgentSpec, evaluate
@@ -224,7 +234,6 @@ def _finish_run(trainer, k: int, run: dict, out: Path, attempts: int, exp: dict)
         metrics["eval_mean_speed"] = float(df["mean_speed"].mean())
         top = df[df["n_vehicles"] == df["n_vehicles"].max()]
         metrics["eval_mean_speed_top_n"] = float(top["mean_speed"].mean())
-    (out / TRIAL_DONE).write_text(json.dumps({**run, "metrics": metrics}, indent=2, default=str))
     return metrics
 
 

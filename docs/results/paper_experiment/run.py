@@ -171,9 +171,7 @@ def run_ahead(spec: str) -> int:
     protocol, same weights: evaluate() resumes). Groups the experiment has started (trial_state.json)
     or finished are skipped. ``spec``: NAME:VARIANT, optionally :N for the first N groups only."""
     from scene_decider.dataset import load_dataset
-    from scene_decider.evaluation.experiment import group_trials
-    from scene_decider.evaluation.protocol import EvaluationProtocol
-    from scene_decider.evaluation.runner import AgentSpec, evaluate
+    from scene_decider.evaluation.experiment import group_trials, save_and_evaluate_run
     from scene_decider.training.config import TrainConfig
     from scene_decider.training.trainer import Trainer
 
@@ -188,7 +186,6 @@ def run_ahead(spec: str) -> int:
     groups = group_trials([t for t in exp["trials"] if t["variant"] == variant])
     if not groups:
         raise SystemExit(f"run.py --ahead: experiment {name} has no runs of variant {variant!r}")
-    protocol = EvaluationProtocol.from_dict(exp["config"]["evaluation"])
     ds = None
     for g in groups[:int(limit[0]) if limit else None]:
         runs = g.get("runs", [g])
@@ -205,11 +202,7 @@ def run_ahead(spec: str) -> int:
             log(f"{g['name']}: interrupted at step {trainer.step:,}; rerun --ahead to continue")
             return 130
         for k, (r, o) in enumerate(zip(runs, outs)):
-            policy = trainer.save_policy(o / "policy", {"group": variant, "experiment": name, "trial": r["name"],
-                                                        "sample": r["sample"], "train_wall_s": trainer.train_wall_s[k],
-                                                        "dataset_path": exp["config"]["dataset"]}, k)
-            evaluate([AgentSpec.policy(str(policy), group=variant, training_run=r["name"])], protocol, o / "eval",
-                     workers=1, progress=False)
+            save_and_evaluate_run(trainer, k, r, o, exp["config"])
             log(f"{r['name']}: trained and evaluated (the experiment's trial will find both done)")
     return 0
 
