@@ -66,6 +66,11 @@ def start(cmd: list[str], env: dict, log: Path) -> subprocess.Popen:
     return proc
 
 
+def start_decider(env: dict, log: Path, **params) -> subprocess.Popen:
+    """A decider process on INPUT_TOPICS (``remaps``), each of ``params`` a ``-p name:=value``."""
+    return start(node_command("scene_decider.nodes.decider", *remaps("decider"), params=params), env, log)
+
+
 def stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> None:
     """SIGINT, then SIGTERM, then SIGKILL; closes the log file. Safe on dead processes."""
     if proc is None:

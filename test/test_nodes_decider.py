@@ -14,8 +14,8 @@ from rcl_interfaces.srv import DescribeParameters
 from scene_decider_msgs.msg import LaneChangeCommand as Cmd
 from scene_decider_msgs.msg import Vehicle
 
-from node_harness import (STARTUP_TIMEOUT, RosPeer, car, log_text, make_policy, node_command, remaps, simple_scene,
-                          start, stamp_of, stop)
+from node_harness import (STARTUP_TIMEOUT, RosPeer, car, log_text, make_policy, simple_scene, stamp_of,
+                          start_decider, stop)
 from scene_decider.nodes.convert import seconds_to_stamp, stamp_to_seconds
 from scene_decider.scene import Lane
 
@@ -63,9 +63,7 @@ BAD_INPUTS = [
 
 def test_bad_input_never_crashes_the_decider_and_yields_keep_plus_diagnostic(ros_env, ros_context, tmp_path):
     policy = make_policy(tmp_path / "left_policy", action=Cmd.LEFT)
-    decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
-                                 params={"autostart": "true", "policy_path": str(policy), "input_timeout": 1.0, "action_mask": "none"}),
-                    ros_env, tmp_path / "decider.log")
+    decider = start_decider(ros_env, tmp_path / "decider.log", autostart="true", policy_path=str(policy), input_timeout=1.0, action_mask="none")
     t = RosPeer(ros_context)
     proposals = t.listen(PROPOSAL)
     try:
@@ -212,9 +210,7 @@ def test_missing_or_corrupt_model_fails_configure_naming_the_file(problem, ros_e
         if problem == "bad_gate_params_file":
             bad_file.write_text("/**:\n  ros__parameters:\n    rss:\n      ego:\n        brake_min: hard\n")
         extra = {"gate_params_file": str(bad_file)}
-    decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
-                                 params={"autostart": "false", "policy_path": str(path), **extra}),
-                    ros_env, tmp_path / "decider.log")
+    decider = start_decider(ros_env, tmp_path / "decider.log", autostart="false", policy_path=str(path), **extra)
     t = RosPeer(ros_context)
     try:
         change = t.node.create_client(ChangeState, "/decider/change_state")
@@ -235,9 +231,7 @@ def test_missing_or_corrupt_model_fails_configure_naming_the_file(problem, ros_e
 
 def test_configure_and_activate_through_the_lifecycle_services(ros_env, ros_context, tmp_path):
     policy = make_policy(tmp_path / "policy", action=Cmd.RIGHT)
-    decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
-                                 params={"autostart": "false", "policy_path": str(policy)}),
-                    ros_env, tmp_path / "decider.log")
+    decider = start_decider(ros_env, tmp_path / "decider.log", autostart="false", policy_path=str(policy))
     t = RosPeer(ros_context)
     proposals = t.listen(PROPOSAL)
     try:
@@ -302,9 +296,7 @@ def test_action_mask_proposes_what_the_gate_check_approves(ros_env, ros_context,
     """action_mask (default gate+lane_end): a policy that always wants LEFT proposes KEEP where the gate's own check
     rejects LEFT (no lane there; a car beside the ego), says why in reason_text, and LEFT where it is free."""
     policy = make_policy(tmp_path / "left_policy", action=Cmd.LEFT)
-    decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
-                                 params={"autostart": "true", "policy_path": str(policy)}),
-                    ros_env, tmp_path / "decider.log")
+    decider = start_decider(ros_env, tmp_path / "decider.log", autostart="true", policy_path=str(policy))
     t = RosPeer(ros_context)
     proposals = t.listen(PROPOSAL)
     try:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 
 from fuzz_nodes import RECOVERY, Fuzzer, no_input_keep_delay, rss_kb
-from node_harness import STARTUP_TIMEOUT, RosPeer, make_policy, node_command, remaps, start, stop
+from node_harness import STARTUP_TIMEOUT, RosPeer, make_policy, node_command, remaps, start, start_decider, stop
 from scene_decider.nodes.closed_loop import config_file
 from scene_decider_msgs.msg import LaneChangeCommand as Cmd
 
@@ -18,9 +18,7 @@ WATCHDOG = 0.2
 
 
 def start_nodes(ros_env, tmp_path, policy):
-    decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
-                                 params={"autostart": "true", "policy_path": str(policy), "action_mask": "none"}),
-                    ros_env, tmp_path / "decider.log")
+    decider = start_decider(ros_env, tmp_path / "decider.log", autostart="true", policy_path=str(policy), action_mask="none")
     gate = start(node_command("scene_decider.nodes.safety_gate", "--params-file",
                               str(config_file("safety_gate.param.yaml")), *remaps("safety_gate", proposal=PROPOSAL),
                               "-p", "min_time_between_changes:=0.0", "-p", f"watchdog_timeout:={WATCHDOG}"),

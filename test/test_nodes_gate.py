@@ -10,8 +10,8 @@ import time
 import pytest
 from scene_decider_msgs.msg import LaneChangeCommand as Cmd
 
-from node_harness import (STARTUP_TIMEOUT, RosPeer, car, make_policy, node_command, remaps, simple_scene, start,
-                          stamp_of, stop)
+from node_harness import (STARTUP_TIMEOUT, RosPeer, car, make_policy, node_command, remaps, simple_scene, stamp_of,
+                          start, start_decider, stop)
 from scene_decider.nodes import common
 from scene_decider.nodes.convert import command_msg, seconds_to_stamp, stamp_to_seconds
 from scene_decider.nodes.closed_loop import config_file
@@ -115,9 +115,7 @@ def test_gate_rejects_unsafe_proposals_with_the_right_reason(ros_env, ros_contex
 
 def test_decider_to_gate_chain_and_watchdog_after_killing_the_decider(ros_env, ros_context, tmp_path):
     policy = make_policy(tmp_path / "left_policy", action=Cmd.LEFT)
-    decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
-                                 params={"autostart": "true", "policy_path": str(policy), "action_mask": "none"}),
-                    ros_env, tmp_path / "decider.log")
+    decider = start_decider(ros_env, tmp_path / "decider.log", autostart="true", policy_path=str(policy), action_mask="none")
     gate = start(gate_cmd(("min_time_between_changes", 0.0), proposal="/decider/output/proposal"), ros_env,
                  tmp_path / "gate.log")
     t = RosPeer(ros_context)

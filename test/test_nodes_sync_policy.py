@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from scene_decider_msgs.msg import LaneChangeCommand as Cmd
 
-from node_harness import RosPeer, make_policy, node_command, remaps, simple_scene, start, stop
+from node_harness import RosPeer, make_policy, simple_scene, start_decider, stop
 from scene_decider.nodes.convert import INPUT_TYPES, scene_to_messages, seconds_to_stamp
 from scene_decider.nodes.qos import MAP_PUB_QOS
 
@@ -20,9 +20,7 @@ def test_decider_decides_on_a_latched_map_under_latest_map(ros_env, ros_context,
     msgs = scene_to_messages(simple_scene(t0))
     for t, pub in maps.items():  # once, before the decider exists: it gets them because they are latched
         pub.publish(getattr(msgs, t))
-    decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
-                                 params={"autostart": "true", "policy_path": str(policy), "sync_policy": "latest_map",
-                                         "map_max_age": 60.0}), ros_env, tmp_path / "decider.log")
+    decider = start_decider(ros_env, tmp_path / "decider.log", autostart="true", policy_path=str(policy), sync_policy="latest_map", map_max_age=60.0)
     proposals = peer.listen(PROPOSAL)
     try:
         peer.wait_matched([decider], outputs=(PROPOSAL,))
@@ -48,9 +46,7 @@ def test_exact_policy_never_matches_a_latched_map(ros_env, ros_context, tmp_path
     peer = RosPeer(ros_context, inputs={"vehicles": "/test/vehicles", "ego": "/test/ego"})
     maps = {t: peer.node.create_publisher(INPUT_TYPES[t], f"/test/{t}", MAP_PUB_QOS) for t in ("lanes", "signs")}
     msgs = scene_to_messages(simple_scene(peer.now()))
-    decider = start(node_command("scene_decider.nodes.decider", *remaps("decider"),
-                                 params={"autostart": "true", "policy_path": str(policy)}), ros_env,
-                    tmp_path / "decider.log")
+    decider = start_decider(ros_env, tmp_path / "decider.log", autostart="true", policy_path=str(policy))
     proposals = peer.listen(PROPOSAL)
     try:
         peer.wait_matched([decider], outputs=(PROPOSAL,))
