@@ -74,6 +74,8 @@ def test_out_of_range_values_are_refused_at_start(ros_context):
 # accepts and the value given, exit status 2 (no traceback)
 BAD_VALUES = [
     ("decider", "max_objects:=0", "decider: parameter max_objects must be an integer in [1, 1000000], got 0"),
+    ("decider", "mask_min_distance:=-1.0",
+     "decider: parameter mask_min_distance must be a floating-point number in [0.0, 100.0] [m], got -1.0"),
     ("safety_gate", "rss.ego.brake_min:=hard",
      "safety_gate: parameter rss.ego.brake_min must be a floating-point number in [0.01, 20.0] [m/s^2], "
      "got 'hard' (a string)"),
