@@ -302,3 +302,46 @@ def test_runs_trained_ahead_of_the_queue_are_taken_over_by_the_experiment(tmp_pa
         res = subprocess.run([sys.executable, str(runner), "--storage", str(tmp_path / "exp"), "--ahead", bad],
                              cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
         assert res.returncode == 1 and says in res.stderr and "Traceback" not in res.stderr, res.stderr
+
+
+def test_stash_copies_finished_runs_and_the_experiment_records(tmp_path, monkeypatch):
+    """run.py --stash: a finished run's evaluation and trial record land in the stash; a running
+    evaluation does not; an experiment that has no finished run yet still gets its experiment.json."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("paper_run", REPO / "docs" / "results" / "paper_experiment" / "run.py")
+    run_mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(run_mod)
+    storage, here = tmp_path / "storage", tmp_path / "stash"
+    first, second = run_mod.EXPERIMENTS[0][0], run_mod.EXPERIMENTS[1][0]
+    for name in (first, second):
+        (storage / name).mkdir(parents=True)
+        (storage / name / "experiment.json").write_text(json.dumps({"name": name}))
+    done, running = (storage / first / "runs" / r / "eval" for r in ("a-seed0", "a-seed1"))
+    for ev, finished in ((done, True), (running, False)):
+        ev.mkdir(parents=True)
+        (ev / "results.csv").write_text("agent,mean_speed\na,8.0\n")
+        (ev / "manifest.json").write_text(json.dumps({"agents": [], **({"finished": "now"} if finished else {})}))
+    (done.parent / "trial.json").write_text(json.dumps({"name": "a-seed0", "metrics": {"mean_q": 70.0}}))
+    monkeypatch.setattr(run_mod, "STORAGE", storage)
+    monkeypatch.setattr(run_mod, "HERE", here)
+    assert run_mod.stash() == 0
+    assert (here / first / "a-seed0" / "results.csv").is_file() and (here / first / "a-seed0" / "trial.json").is_file()
+    assert not (here / first / "a-seed1").exists()
+    assert json.loads((here / second / "experiment.json").read_text()) == {"name": second}
+    assert [d.name for d in run_mod.stashed_runs()] == ["a-seed0"]
+
+
+def test_post_hoc_table_leaves_out_only_the_diverged_runs():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("paper_run", REPO / "docs" / "results" / "paper_experiment" / "run.py")
+    run_mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(run_mod)
+    rows = {("e", "a"): [(6.0, False), (6.2, False), (4.4, True)], ("e", "b"): [(5.0, False), (5.4, False)]}
+    text = "\n".join(run_mod.posthoc_without_diverged(rows))
+    assert "| e | a | 3 | 1 | 5.533 | 6.100 |" in text and "| e | b | 2 | 0 | 5.200 | 5.200 |" in text
+    from scipy.stats import ttest_ind
+
+    p = ttest_ind([6.0, 6.2], [5.0, 5.4], equal_var=False).pvalue
+    assert f"e: a vs b without the diverged runs: 6.100 vs 5.200 m/s (2 vs 2 runs), Welch p = {p:.2g}" in text

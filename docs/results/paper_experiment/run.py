@@ -94,7 +94,8 @@ def stash() -> int:
                     tr["seeds_in_process"] = meta["seeds_in_process"]
             (dst / "manifest.json").write_text(json.dumps(manifest, indent=2))
             n += 1
-        if (STORAGE / name / "experiment.json").is_file():
+        if (STORAGE / name / "experiment.json").is_file():  # also for an experiment without a finished run yet
+            (HERE / name).mkdir(parents=True, exist_ok=True)
             shutil.copy2(STORAGE / name / "experiment.json", HERE / name / "experiment.json")
     log(f"stashed {n} finished runs into {HERE}")
     return 0
@@ -116,6 +117,7 @@ def runs_table() -> str:
              "diverged), its training wall time and its full-protocol mean speed (all n, and at the largest n).",
              "", "| experiment | run | seed | steps | final loss | final mean Q | diverged | training [min] | "
              "mean speed [m/s] | at n = 90 [m/s] |", "|---|---|---|---|---|---|---|---|---|---|"]
+    per_variant: dict[tuple[str, str], list[tuple[float, bool]]] = {}  # (experiment, variant) -> (top-n speed, diverged)
     for d in stashed_runs():
         m = json.loads((d / "manifest.json").read_text())
         tr = (m.get("agents") or [{}])[0].get("training", {})
@@ -128,10 +130,45 @@ def runs_table() -> str:
         lines.append(f"| {d.parent.name} | {d.name} | {tr.get('seed', '?')} | {tr.get('steps', '?'):,} | "
                      f"{'-' if loss is None else f'{loss:.3f}'} | {'-' if q is None else f'{q:.1f}'} | {diverged} | "
                      f"{(tr.get('wall_s') or 0) / 60:.1f} | {df['mean_speed'].mean():.3f} | {top:.3f} |")
+        variant = d.name.split("-c")[0]
+        per_variant.setdefault((d.parent.name, variant), []).append((float(top), diverged == "**yes**"))
     lines.append("")
     lines.append("(\"-\": a run evaluated by --ahead whose trial the experiment has not taken over yet; its loss and "
                  "mean Q are in its checkpoint.)")
+    lines += ["", *posthoc_without_diverged(per_variant)]
     return "\n".join(lines) + "\n"
+
+
+def posthoc_without_diverged(per_variant: dict[tuple[str, str], list[tuple[float, bool]]]) -> list[str]:
+    """Markdown: per variant the mean speed at the largest n over all its runs and over the runs that did not
+    diverge, and Welch's t-test between the variants of one experiment on the latter. POST HOC: leaving out
+    runs by their training outcome is not the paper's protocol; it shows how much the divergence decides."""
+    from scipy.stats import ttest_ind
+
+    out = ["### Post hoc: without the diverged runs", "",
+           "Not the paper's protocol (runs are left out by their training outcome): mean speed at the largest n over "
+           "all runs and over the runs whose Q-values did not diverge, and Welch's t-test between variants on the "
+           "latter.", "", "| experiment | variant | runs | diverged | at the largest n, all runs [m/s] | "
+           "without the diverged [m/s] |", "|---|---|---|---|---|---|"]
+    for (exp, variant), rows in sorted(per_variant.items()):
+        stable = [t for t, div in rows if not div]
+        mean = lambda xs: f"{sum(xs) / len(xs):.3f}" if xs else "-"  # noqa: E731
+        out.append(f"| {exp} | {variant} | {len(rows)} | {len(rows) - len(stable)} | {mean([t for t, _ in rows])} | "
+                   f"{mean(stable)} |")
+    out.append("")
+    by_exp: dict[str, list[str]] = {}
+    for exp, variant in per_variant:
+        by_exp.setdefault(exp, []).append(variant)
+    for exp, variants in sorted(by_exp.items()):
+        for i, a in enumerate(sorted(variants)):
+            for b in sorted(variants)[i + 1:]:
+                xa = [t for t, div in per_variant[(exp, a)] if not div]
+                xb = [t for t, div in per_variant[(exp, b)] if not div]
+                if len(xa) >= 2 and len(xb) >= 2:
+                    res = ttest_ind(xa, xb, equal_var=False)
+                    out.append(f"- {exp}: {a} vs {b} without the diverged runs: {mean(xa)} vs {mean(xb)} m/s "
+                               f"({len(xa)} vs {len(xb)} runs), Welch p = {res.pvalue:.2g}")
+    return out
 
 
 def report() -> int:
