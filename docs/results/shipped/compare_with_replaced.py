@@ -7,7 +7,8 @@ Reads the group's rows of docs/results/<scenario>/results.csv (plain argmax) and
 docs/results/masked/<scenario>/results.csv (the action mask) at git revision --rev (the tables of
 the replaced policy) and in the working tree (the new one): the same fixed-seed episodes for both,
 so the comparison is episode for episode. Prints mean speed over all n and at the largest n with
-Welch's t-test, and the refused share of requests.
+Welch's t-test, and the refused share of requests; and the new policy with the mask (the decider's
+default) against the replaced one's plain argmax.
 """
 from __future__ import annotations
 
@@ -51,6 +52,14 @@ def main() -> None:
                   f"({len(x)} vs {len(y)} episodes), Welch p = {test.pvalue:.2g}")
         share = lambda d: d.refused_lane_changes.sum() / max(1, d.lane_change_requests.sum())  # noqa: E731
         print(f"  {setting}: refused share new {share(new):.1%} vs replaced {share(old):.1%}")
+    # the deployed setting of the new policy against the paper setting of the replaced one (issue #13's
+    # "mean speed not below today's")
+    new = table(None, f"docs/results/masked/{a.scenario}/results.csv")
+    old = table(a.rev, f"docs/results/{a.scenario}/results.csv")
+    x, y = new[new.group == a.group].mean_speed, old[old.group == a.group].mean_speed
+    if len(x) and len(y):
+        print(f"  new with the action mask vs replaced plain argmax, all n: {x.mean():.3f} vs {y.mean():.3f} m/s, "
+              f"Welch p = {ttest_ind(x, y, equal_var=False).pvalue:.2g}")
 
 
 if __name__ == "__main__":
