@@ -361,7 +361,9 @@ def started_mask_settings(started: dict | None) -> MaskSettings:
     """The MaskSettings an earlier evaluation's manifest ran its masked agents with.
 
     A manifest written before the field existed ran the mask with the gate's parameters unchanged
-    and a 100 m lane-end exit (``MaskSettings.gate_exact(100.0)``).
+    and a 100 m lane-end exit without the no-entry rule; ``MaskSettings.gate_exact(100.0)`` stands for
+    it (the defaults differ, so such rows are recomputed; only an evaluation asking for exactly
+    these settings would reuse gate+lane_end rows that lack the no-entry rule).
     """
     recorded = (started or {}).get("mask_settings")
     return MaskSettings(**recorded) if recorded else MaskSettings.gate_exact(100.0)

@@ -72,7 +72,8 @@ class MaskSettings:
 
     @classmethod
     def gate_exact(cls, lane_end_exit_distance: float = LANE_END_EXIT_DISTANCE) -> MaskSettings:
-        """No floors: the mask checks with the gate's parameters unchanged (the mask before the floors)."""
+        """No floors over min_distance and min_time_between_changes: "gate" checks with the gate's parameters
+        unchanged (the mask before the floors); "gate+lane_end" keeps its lane-end rule."""
         return cls(0.0, 0.0, lane_end_exit_distance)
 
     def check_params(self, gate: RssParams, mode: str) -> tuple[RssParams, float]:
