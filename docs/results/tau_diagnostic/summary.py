@@ -1,5 +1,6 @@
 """Mean Q every 10k steps: the tau 1e-4 reruns (TensorBoard scalars of `scene-decider train`) beside the
-paper experiment's tau 1e-3 runs of the same seeds (Ray Tune's result.json).
+paper experiment's tau 1e-3 runs of the same seeds and its stable seed 0 (Ray Tune's result.json); then
+the same at equal tau x steps (the target network's time constants: tau 1e-4 at 10x the steps).
 
     .venv/bin/python docs/results/tau_diagnostic/summary.py RUNS_DIR EXPERIMENT_DIR
 """
@@ -51,6 +52,15 @@ def main() -> None:
     for step in range(10_000, last + 1, 10_000):
         print(f"| {step:,} | " + " | ".join(f"{nearest(new[s], step)} | {nearest(old[s], step)}" for s in seeds)
               + f" | {nearest(stable, step)} |")
+    # the target network's time constant is 1 / tau steps: compare at the same number of them (tau x steps)
+    print()
+    print("at the same tau x steps (target-network time constants): tau 1e-4 at 10x the steps of tau 1e-3")
+    print("| tau x steps | " + " | ".join(f"seed {s} tau 1e-4 | seed {s} tau 1e-3" for s in seeds)
+          + " | seed 0 tau 1e-3 (stable) |")
+    print("|---|" + "---|---|" * len(seeds) + "---|")
+    for k in range(5, last // 10_000 + 1, 5):
+        print(f"| {k} | " + " | ".join(f"{nearest(new[s], k * 10_000)} | {nearest(old[s], k * 1_000)}" for s in seeds)
+              + f" | {nearest(stable, k * 1_000)} |")
     for s in seeds:
         metrics = runs / f"seed-{s}" / "metrics.json"
         if metrics.is_file():
