@@ -7,13 +7,24 @@
 #
 #   bash docs/results/tau_diagnostic/run.sh [STEPS] [EXPERIMENT_DIR]     # trains (resumes), then prints
 #   bash docs/results/tau_diagnostic/run.sh report [EXPERIMENT_DIR]      # only prints
+#   bash docs/results/tau_diagnostic/run.sh eval [EXPERIMENT_DIR]        # how the runs drive: the tau 1e-4 policies
+#       and the experiment's tau 1e-3 policies of the same seeds and of stable seed 0 on the validation seeds
+#       (n = 30, 40, ..., 90, 4 scenarios, the paper's plain argmax) into runs/tau_diagnostic/eval
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
 steps=${1:-200000}
 exp=${2:-runs/experiments/highway-paper-10seeds}
-[[ $steps == report ]] && exp=${2:-$exp}
+[[ $steps == report || $steps == eval ]] && exp=${2:-$exp}
 out=runs/tau_diagnostic
-if [[ $steps != report ]]; then
+if [[ $steps == eval ]]; then
+  exec .venv/bin/scene-decider evaluate --scenario highway --validation --n 30,40,50,60,70,80,90 --scenarios 4 \
+      --mask none --workers 2 --out $out/eval \
+      --agent "tau1e-4_seed3=$out/seed-3/policy" --agent "tau1e-4_seed6=$out/seed-6/policy" \
+      --agent "tau1e-3_seed3=$exp/runs/graph_q_all_close-c00-seed3/policy" \
+      --agent "tau1e-3_seed6=$exp/runs/graph_q_all_close-c00-seed6/policy" \
+      --agent "tau1e-3_seed0=$exp/runs/graph_q_all_close-c00-seed0/policy"
+fi
+if [[ $steps != report ]]; then  # train (resumes)
   model=$(.venv/bin/python -c "import json,sys; print(json.dumps(json.load(open(sys.argv[1]))['train_config']['model']))" \
       "$exp/runs/graph_q_all_close-c00-seed3/trial.json")
   .venv/bin/scene-decider train --dataset data/highway --arch gcn --model-json "$model" --seeds 3 6 \
