@@ -16,6 +16,8 @@ from scene_decider.scene import Scene
 
 #: the policy the decider loads when ``policy_path`` is empty
 DEFAULT_POLICY = "deepscene_q_fast_lanes"
+#: the shipped policy trained for each SUMO scenario (closed_loop --scenario picks it unless --policy)
+SCENARIO_POLICIES = {"fast_lanes": "deepscene_q_fast_lanes", "highway": "graph_q_highway"}
 
 
 def shipped_policy(name: str = DEFAULT_POLICY) -> Path:

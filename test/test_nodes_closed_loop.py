@@ -94,3 +94,13 @@ def test_closed_loop_options_need_no_rclpy():
     code = ("import sys; import scene_decider.nodes.closed_loop as c; c.parse_args([]); "
             "sys.exit(1 if 'rclpy' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0
+
+
+def test_each_scenario_runs_its_own_shipped_policy_unless_told():
+    from pathlib import Path
+
+    from scene_decider.nodes.closed_loop import parse_args
+
+    assert Path(parse_args([]).policy).name == "deepscene_q_fast_lanes"
+    assert Path(parse_args(["--scenario", "highway"]).policy).name == "graph_q_highway"
+    assert parse_args(["--scenario", "highway", "--policy", "x/y"]).policy == "x/y"

@@ -1,6 +1,7 @@
 """``closed_loop``: the whole product in one command: SUMO bridge -> decider -> safety gate -> SUMO.
 
-Starts ``sumo_bridge``, ``decider`` (on the shipped DeepScene-Q policy by default) and
+Starts ``sumo_bridge``, ``decider`` (on the scenario's shipped policy by default: DeepScene-Q for
+Fast Lanes, Graph-Q for Highway) and
 ``safety_gate`` as three processes talking over DDS (localhost only, a domain of their own), runs a
 Fast Lanes scenario for ``--duration`` simulated seconds in synchronous mode and prints the metrics:
 mean speed, lane changes, time on the fast lanes, gate rejections, decision latency. Then it runs
@@ -195,7 +196,7 @@ def _bag_message_count(bag: Path) -> int:
 
 
 def parse_args(argv):
-    from scene_decider.deployed_policy import DEFAULT_POLICY, shipped_policy
+    from scene_decider.deployed_policy import SCENARIO_POLICIES, shipped_policy
 
     p = argparse.ArgumentParser(prog="closed_loop", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -207,8 +208,9 @@ def parse_args(argv):
                    help=f"traffic vehicles, {N_VEHICLES_RANGE[0]}..{N_VEHICLES_RANGE[1]} (default 60)")
     p.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
     p.add_argument("--duration", type=float, default=1000.0, help="simulated seconds per run (default 1000)")
-    p.add_argument("--policy", default=str(shipped_policy(DEFAULT_POLICY)),
-                   help=f"policy directory (default: the shipped {DEFAULT_POLICY})")
+    p.add_argument("--policy", default=None,
+                   help="policy directory (default: the scenario's shipped policy, "
+                        + ", ".join(f"{k}: {v}" for k, v in SCENARIO_POLICIES.items()) + ")")
     p.add_argument("--action-mask", default=DEFAULT_MASK, choices=MASK_MODES,
                    help="the decider's gate-check action mask (default %(default)s: the gate's check with the "
                         "mask's floors, leaving and never entering a lane that ends soon; gate: without the "
@@ -230,6 +232,8 @@ def parse_args(argv):
     p.add_argument("--startup-timeout", type=float, default=120.0, help="[s] for the nodes to come up")
     p.add_argument("--timeout", type=float, default=900.0, help="[s] wall-time limit of one run")
     args = p.parse_args(argv)
+    if args.policy is None:
+        args.policy = str(shipped_policy(SCENARIO_POLICIES[args.scenario]))
     if args.duration <= 0 or args.realtime_factor <= 0:
         p.error("--duration and --realtime-factor must be > 0")
     lo, hi = N_VEHICLES_RANGE
