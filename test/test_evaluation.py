@@ -332,3 +332,22 @@ def test_masked_rows_of_other_mask_settings_are_recomputed(tmp_path):
     same = {"agents": [], "mask_settings": dataclasses.asdict(MaskSettings())}
     assert len(runner._done_rows(tmp_path, [], same, MaskSettings())) == 2
     assert len(runner._done_rows(tmp_path, [], None, MaskSettings())) == 2  # nothing started: nothing to compare
+
+
+@pytest.mark.parametrize("flag, value", [("--mask-min-distance", "nan"), ("--mask-min-time-between-changes", "-1"),
+                                         ("--lane-end-exit-distance", "inf")])
+def test_bad_mask_settings_on_the_command_line_are_one_line_errors(tmp_path, capsys, flag, value):
+    argv = ["--scenario", "highway", "--agent", "keep", "--quick", "--out", str(tmp_path / "r"), flag, value]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("scene-decider evaluate: MaskSettings.") and "finite number >= 0" in err
+    assert not (tmp_path / "r").exists()  # refused before anything was evaluated or written
+
+
+def test_a_manifest_with_malformed_mask_settings_is_named(tmp_path):
+    from scene_decider.evaluation import runner
+
+    with pytest.raises(ValueError, match="manifest mask_settings .* are not MaskSettings"):
+        runner.started_mask_settings({"mask_settings": {"min_distance": 2.0, "bogus": 1}})
+    with pytest.raises(ValueError, match="are not MaskSettings: MaskSettings.min_distance"):
+        runner.started_mask_settings({"mask_settings": {"min_distance": -2.0}})

@@ -366,7 +366,12 @@ def started_mask_settings(started: dict | None) -> MaskSettings:
     these settings would reuse gate+lane_end rows that lack the no-entry rule).
     """
     recorded = (started or {}).get("mask_settings")
-    return MaskSettings(**recorded) if recorded else MaskSettings.gate_exact(100.0)
+    if not recorded:
+        return MaskSettings.gate_exact(100.0)
+    try:
+        return MaskSettings(**recorded)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"manifest mask_settings {recorded!r} are not MaskSettings: {exc}") from None
 
 
 def _done_rows(out: Path, resolved: list[tuple[AgentSpec, dict]], started: dict | None,
@@ -377,11 +382,12 @@ def _done_rows(out: Path, resolved: list[tuple[AgentSpec, dict]], started: dict 
     if (out / RESULTS_FILE).exists():  # a finished earlier run (partial.jsonl is gone then)
         done_rows += read_table(out).to_dict("records")
     done_rows = list({tuple(r[k] for k in ROW_KEY): r for r in done_rows}.values())
-    if started is not None and started_mask_settings(started) != mask_settings:
+    before_settings = None if started is None else started_mask_settings(started)
+    if before_settings is not None and before_settings != mask_settings:
         masked = [r for r in done_rows if r.get("action_mask", "none") != "none"]
         if masked:
             log.warning("%s: %d masked episodes ran with %s, now %s: they are recomputed", out, len(masked),
-                        started_mask_settings(started), mask_settings)
+                        before_settings, mask_settings)
             done_rows = [r for r in done_rows if r.get("action_mask", "none") == "none"]
     before = {(a.get("agent"), a.get("training_run")): a for a in (started or {}).get("agents", [])}
     for s, t in resolved:

@@ -130,7 +130,7 @@ def runs_table() -> str:
         lines.append(f"| {d.parent.name} | {d.name} | {tr.get('seed', '?')} | {tr.get('steps', '?'):,} | "
                      f"{'-' if loss is None else f'{loss:.3f}'} | {'-' if q is None else f'{q:.1f}'} | {diverged} | "
                      f"{(tr.get('wall_s') or 0) / 60:.1f} | {df['mean_speed'].mean():.3f} | {top:.3f} |")
-        variant = d.name.split("-c")[0]
+        variant = (m.get("agents") or [{}])[0].get("group") or d.name  # the trial's variant (evaluate's group)
         per_variant.setdefault((d.parent.name, variant), []).append((float(top), diverged == "**yes**"))
     lines.append("")
     lines.append("(\"-\": a run evaluated by --ahead whose trial the experiment has not taken over yet; its loss and "
@@ -150,9 +150,11 @@ def posthoc_without_diverged(per_variant: dict[tuple[str, str], list[tuple[float
            "all runs and over the runs whose Q-values did not diverge, and Welch's t-test between variants on the "
            "latter.", "", "| experiment | variant | runs | diverged | at the largest n, all runs [m/s] | "
            "without the diverged [m/s] |", "|---|---|---|---|---|---|"]
+    def mean(xs: list[float]) -> str:
+        return f"{sum(xs) / len(xs):.3f}" if xs else "-"
+
     for (exp, variant), rows in sorted(per_variant.items()):
         stable = [t for t, div in rows if not div]
-        mean = lambda xs: f"{sum(xs) / len(xs):.3f}" if xs else "-"  # noqa: E731
         out.append(f"| {exp} | {variant} | {len(rows)} | {len(rows) - len(stable)} | {mean([t for t, _ in rows])} | "
                    f"{mean(stable)} |")
     out.append("")

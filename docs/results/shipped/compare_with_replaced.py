@@ -38,9 +38,15 @@ def main() -> None:
     p.add_argument("--group", required=True, help="the policy's group in the tables, e.g. graph_q_all_close")
     a = p.parse_args()
     print(f"{a.scenario}, group {a.group}: working tree (new) vs {a.rev} (replaced), full-protocol tables")
-    for setting, path in (("plain argmax", f"docs/results/{a.scenario}/results.csv"),
-                          ("action mask", f"docs/results/masked/{a.scenario}/results.csv")):
-        new, old = (t[t.group == a.group] for t in (table(None, path), table(a.rev, path)))
+    paths = {"plain argmax": f"docs/results/{a.scenario}/results.csv",
+             "action mask": f"docs/results/masked/{a.scenario}/results.csv"}
+    rows = {}  # (setting, revision) -> the group's rows, each table read once
+    for setting, path in paths.items():
+        for rev in (None, a.rev):
+            t = table(rev, path)
+            rows[(setting, rev)] = t[t.group == a.group]
+    for setting, path in paths.items():
+        new, old = rows[(setting, None)], rows[(setting, a.rev)]
         if new.empty or old.empty:
             print(f"{setting}: no rows of {a.group} in {path} at one of the revisions")
             continue
@@ -54,9 +60,7 @@ def main() -> None:
         print(f"  {setting}: refused share new {share(new):.1%} vs replaced {share(old):.1%}")
     # the deployed setting of the new policy against the paper setting of the replaced one (issue #13's
     # "mean speed not below today's")
-    new = table(None, f"docs/results/masked/{a.scenario}/results.csv")
-    old = table(a.rev, f"docs/results/{a.scenario}/results.csv")
-    x, y = new[new.group == a.group].mean_speed, old[old.group == a.group].mean_speed
+    x, y = rows[("action mask", None)].mean_speed, rows[("plain argmax", a.rev)].mean_speed
     if len(x) and len(y):
         print(f"  new with the action mask vs replaced plain argmax, all n: {x.mean():.3f} vs {y.mean():.3f} m/s, "
               f"Welch p = {ttest_ind(x, y, equal_var=False).pvalue:.2g}")

@@ -14,7 +14,6 @@ set -euo pipefail
 cd "$(dirname "$0")/../../.."
 steps=${1:-200000}
 exp=${2:-runs/experiments/highway-paper-10seeds}
-[[ $steps == report || $steps == eval ]] && exp=${2:-$exp}
 out=runs/tau_diagnostic
 if [[ $steps == eval ]]; then
   exec .venv/bin/scene-decider evaluate --scenario highway --validation --n 30,40,50,60,70,80,90 --scenarios 4 \
