@@ -332,9 +332,13 @@ def test_compute_line_counts_each_training_run_once_and_stacked_seeds_as_shared_
     m2 = {"wall_s": 1800.0, "agents": [  # run a again, and a run of an older policy without seeds_in_process
         {**run, "training_run": "a", "training": {"wall_s": 3600.0, "seeds_in_process": 4, "weights_sha256": "x"}},
         {**run, "training_run": "c", "training": {"wall_s": 1800.0, "weights_sha256": "z"}}]}
-    fake = page.ReportInputs(inputs.table, [("t1", m1, None), ("t2", m2, None)])
+    # the kept episodes' own time: 1,800 s + 900 s; the manifests' wall time (every call, recomputed
+    # episodes included) is larger
+    d1, d2 = pd.DataFrame({"wall_s": [900.0, 900.0]}), pd.DataFrame({"wall_s": [900.0, None]})
+    fake = page.ReportInputs(inputs.table, [("t1", m1, d1), ("t2", m2, d2)])
     assert page.compute_line(fake) == ("Compute behind this page: 3 training run(s), 2.50 h of training wall time "
                                        "(1.00 h of process time: runs trained stacked in one process share it), "
-                                       "1.00 h of evaluation wall time over 2 table(s).")
+                                       "1.00 h of evaluation wall time over 2 table(s) (0.75 h of episode time "
+                                       "in the kept episodes).")
     text = page.build_report(inputs, tables[0].parent / "r.md", tables[0].parent / "f", "test")
     assert "Compute behind this page: 1 training run(s)" in text

@@ -209,10 +209,12 @@ def _budget_section(inputs: ReportInputs) -> list[str]:
     for src, manifest, df in inputs.sources:
         machine = manifest.get("machine", {})
         mdesc = f"{machine.get('cpu', '?')}, {machine.get('cores', '?')} cores" if machine else "unknown"
-        rows.append([f"`{src}`", protocol_line(manifest), str(len(df)), fmt_duration(manifest.get("wall_s")), mdesc,
-                     f"`{manifest.get('command', '?')}`"])
-    lines += ["Evaluation runs:", ""]
-    lines += md_table(["table", "protocol", "episodes", "wall time", "machine", "command"], rows)
+        rows.append([f"`{src}`", protocol_line(manifest), str(len(df)), fmt_duration(manifest.get("wall_s")),
+                     fmt_duration(episodes_time(df)), mdesc, f"`{manifest.get('command', '?')}`"])
+    lines += ["Evaluation runs (wall time: every call that wrote the table, resumes and episodes recomputed "
+              "later included; episode time: the kept episodes' own wall times summed, what a rerun costs "
+              "one worker):", ""]
+    lines += md_table(["table", "protocol", "episodes", "wall time", "episode time", "machine", "command"], rows)
     lines += ["", "Agents and their training budgets (from the saved policies' metadata):", ""]
     arows = []
     seen = set()
@@ -246,9 +248,18 @@ def compute_line(inputs: ReportInputs) -> str:
     train_s = sum(t["wall_s"] for t in runs.values())
     process_s = sum(t["wall_s"] / max(1, int(t.get("seeds_in_process") or 1)) for t in runs.values())
     eval_s = sum(float(m.get("wall_s") or 0.0) for _, m, _ in inputs.sources)
+    episode_s = sum(episodes_time(df) for _, _, df in inputs.sources)
     return (f"Compute behind this page: {len(runs)} training run(s), {train_s / 3600:.2f} h of training wall time "
             f"({process_s / 3600:.2f} h of process time: runs trained stacked in one process share it), "
-            f"{eval_s / 3600:.2f} h of evaluation wall time over {len(inputs.sources)} table(s).")
+            f"{eval_s / 3600:.2f} h of evaluation wall time over {len(inputs.sources)} table(s) "
+            f"({episode_s / 3600:.2f} h of episode time in the kept episodes).")
+
+
+def episodes_time(df: pd.DataFrame) -> float:
+    """The table's episodes' own wall times summed [s] (0 for tables without the column)."""
+    if "wall_s" not in df.columns:
+        return 0.0
+    return float(pd.to_numeric(df["wall_s"], errors="coerce").fillna(0.0).sum())
 
 
 def _budget_row(agent: dict, key: tuple) -> list[str]:
