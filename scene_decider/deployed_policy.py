@@ -71,6 +71,7 @@ class OnnxRuntimePolicy:
             self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
         self._names = {i.name for i in self.session.get_inputs()}
         self.source = policy.source
+        self.last_outside: dict[str, int] = {}
         for scene in probe_scenes():
             _, q_ort = self(scene)
             _, q_torch = policy(scene)
@@ -80,7 +81,7 @@ class OnnxRuntimePolicy:
                                  f"(> {tolerance})")
 
     def __call__(self, scene: Scene):
-        f = self.policy.features(scene)
+        f, self.last_outside = self.policy.read(scene)  # as Policy.__call__
         feeds = {k: v.numpy() for k, v in zip(self._names_all, self._inputs(self.policy, [f])) if k in self._names}
         q = self.session.run(None, feeds)[0][0]
         return int(np.argmax(q)), q

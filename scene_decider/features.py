@@ -201,11 +201,17 @@ class FeatureRanges:
 
     def out_of_range(self, features: SceneFeatures) -> int:
         """How many clipped-feature values of ``features`` lie outside the range (for diagnostics)."""
-        n = 0
+        return sum(self.outside(features).values())
+
+    def outside(self, features: SceneFeatures) -> dict[str, int]:
+        """``{"<group> <feature>": count}`` of the values :meth:`clip` changes (only features with any)."""
+        out = {}
         for group, arr in (("vehicle", features.vehicles), ("lane", features.lanes), ("static", features.static)):
             lo, hi = self._bounds[group]
-            n += int(np.count_nonzero((arr < lo) | (arr > hi)))
-        return n
+            rows = np.asarray(arr).reshape(-1, len(lo))  # static is one row
+            counts = np.count_nonzero((rows < lo) | (rows > hi), axis=0)
+            out.update({f"{group} {name}": int(c) for name, c in zip(_GROUP_NAMES[group], counts) if c})
+        return out
 
 
 def clip_features(features: SceneFeatures, ranges: FeatureRanges) -> SceneFeatures:

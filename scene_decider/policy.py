@@ -102,6 +102,7 @@ class Policy:
         self.metadata = metadata
         self.source = source
         self.feature_ranges = feature_ranges or sumo_training_ranges("fast_lanes", feature_config)
+        self.last_outside: dict[str, int] = {}
 
     @torch.inference_mode()
     def q_values(self, features: Sequence[SceneFeatures]) -> np.ndarray:
@@ -121,11 +122,22 @@ class Policy:
 
     def features(self, scene: Scene) -> SceneFeatures:
         """The scene's features as this policy reads them: ``scene_features``, clipped to the training range."""
-        return self.feature_ranges.clip(scene_features(scene, self.feature_config))
+        return self.read(scene)[0]
+
+    def read(self, scene: Scene) -> tuple[SceneFeatures, dict[str, int]]:
+        """(:meth:`features`, which feature values lay outside the training range and were clipped into
+        it: ``FeatureRanges.outside``, e.g. ``{"vehicle length": 1}``, empty when none)."""
+        raw = scene_features(scene, self.feature_config)
+        return self.feature_ranges.clip(raw), self.feature_ranges.outside(raw)
 
     def __call__(self, scene: Scene) -> tuple[int, np.ndarray]:
-        """(action, q_values[3]) for one scene: 0 keep, 1 left, 2 right."""
-        a, q = self.act([self.features(scene)])
+        """(action, q_values[3]) for one scene: 0 keep, 1 left, 2 right.
+
+        ``last_outside`` then holds the scene's clipped values (:meth:`read`): the decider reports
+        them on /diagnostics.
+        """
+        f, self.last_outside = self.read(scene)
+        a, q = self.act([f])
         return int(a[0]), q[0]
 
     def __repr__(self) -> str:

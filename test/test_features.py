@@ -44,7 +44,7 @@ def test_in_range_features_pass_bit_for_bit():
         for a, b in zip(f, c):
             assert a.dtype == b.dtype == np.float32
             np.testing.assert_array_equal(a, b)
-        assert r.out_of_range(f) == 0
+        assert r.out_of_range(f) == 0 and r.outside(f) == {}
 
 
 def test_out_of_range_scenes_equal_their_clipped_versions():
@@ -53,6 +53,7 @@ def test_out_of_range_scenes_equal_their_clipped_versions():
     near = scene(d_end=1000.0, speed=20.0, length=14.5, d_start=200.0)  # dv = 1.2, the top of the range
     f_far = scene_features(far)
     assert r.out_of_range(f_far) == 4  # d_end, d_start, dv and length of "a"
+    assert r.outside(f_far) == {"vehicle dv": 1, "vehicle length": 1, "lane d_start": 1, "lane d_end": 1}
     c_far, c_near = r.clip(f_far), r.clip(scene_features(near))
     for a, b in zip(c_far, c_near):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)

@@ -323,6 +323,18 @@ def test_action_mask_proposes_what_the_gate_check_approves(ros_env, ros_context,
         # the change just let through counts as the gate's last change: the next LEFT waits min_time_between_changes
         soon = decide(simple_scene(t.now() + 0.03))
         assert soon.action == Cmd.KEEP and "CHANGE_IN_PROGRESS" in soon.reason_text, soon.reason_text
+        # a 30 m road train is valid input beyond the policy's training range (lengths <= 14.5 m): the policy
+        # reads it clipped, and /diagnostics and the log say so
+        decide(simple_scene(t.now() + 0.04, vehicles=(car("road-train", 40.0, 0, length=30.0),)))
+
+        def clipped_counts() -> dict:
+            kvs = [{v.key: v.value for v in d.values} for d in t.diagnostics if d.name.startswith("/decider")]
+            return next((kv for kv in reversed(kvs) if kv.get("decisions with clipped inputs", "0") != "0"), {})
+
+        t.wait_for("the clipped input on /diagnostics", lambda: clipped_counts(), 30.0, (decider,))
+        assert clipped_counts()["decisions with clipped inputs"] == "1"
+        assert clipped_counts()["last clipped inputs"] == "vehicle length x1"
+        assert "clipped into it: vehicle length x1" in log_text(decider)
         assert decider.poll() is None
     finally:
         t.close()

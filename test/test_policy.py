@@ -140,9 +140,12 @@ def test_shipped_policies_unchanged_in_range_and_clipped_out_of_range(name):
     lanes_far = tuple(replace(ln, distance_to_end=9000.0) if ln.index == base.ego.lane_index else ln for ln in base.lanes)
     lanes_1k = tuple(replace(ln, distance_to_end=1000.0) if ln.index == base.ego.lane_index else ln for ln in base.lanes)
     a9, q9 = pol(replace(base, lanes=lanes_far))
+    assert pol.last_outside.get("lane d_end", 0) >= 1  # what the decider reports on /diagnostics
     a1, q1 = pol(replace(base, lanes=lanes_1k))
     np.testing.assert_array_equal(q9, q1)
     assert a9 == a1
+    pol(scenes[0])
+    assert pol.last_outside == pol.feature_ranges.outside(scene_features(scenes[0], pol.feature_config))
 
 
 def test_feature_ranges_recorded_derived_or_refused(tmp_path):
