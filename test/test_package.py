@@ -116,7 +116,8 @@ PIP_ONLY = {
     "websockets": "foxglove live view (tests)", "hypothesis": "property tests", "pytest": "tests",
     "catkin_pkg": "package.xml parsing (tests)", "google": "protobuf (foxglove messages, tests)",
 }
-OWN = {"scene_decider", "sumo_bridge"} | {p.stem for p in (REPO / "test").iterdir() if p.suffix == ".py" or p.is_dir()}
+OWN = ({"scene_decider", "sumo_bridge"} | {p.stem for p in (REPO / "test").iterdir() if p.suffix == ".py" or p.is_dir()}
+       | {p.stem for p in (REPO / "bench").glob("*.py")})  # test_benches.py imports the bench scripts
 
 
 def _top_level_imports(files) -> dict[str, set[str]]:

@@ -187,12 +187,21 @@ def test_feature_ranges_recorded_derived_or_refused(tmp_path):
         load_checked_policy(d)
 
 
-def test_ranges_markdown_lists_every_feature():
+def test_ranges_markdown_lists_every_feature(tmp_path):
     from pathlib import Path
 
+    # a policy saved without ranges gets the derived SUMO ones of its scenario
+    cfg = ModelConfig.paper("scene_sets")
+    derived = policy_mod.load(policy_mod.save(tmp_path / "p", build_model(cfg, 2), cfg,
+                                              metadata={"dataset": "fast_lanes"}))
+    md = policy_mod.ranges_markdown(derived)
+    assert "| lane | d_end | 0 | 1 |" in md and "| vehicle | dv | -1 | 1.2 |" in md and "derived" in md
+    # a shipped policy lists the ranges it stores, every feature of every group
     pol = policy_mod.load(Path(policy_mod.__file__).parent / "policies" / SHIPPED[0])
     md = policy_mod.ranges_markdown(pol)
-    assert "| lane | d_end | 0 | 1 |" in md and "| vehicle | dv | -1 | 1.2 |" in md and "derived" in md
+    for group, names in pol.feature_ranges.to_dict().items():
+        if group != "source":
+            assert all(f"| {group} | {name} |" in md for name in names)
 
 
 def test_load_leaves_the_callers_torch_rng_alone():
