@@ -36,8 +36,8 @@ import torch
 from torch import nn
 
 from scene_decider.atomic_write import write_atomically, write_text_atomically
-from scene_decider.features import (FeatureConfig, FeatureRangeError, FeatureRanges, SceneFeatures, scene_features,
-                                    sumo_training_ranges)
+from scene_decider.features import (LANE_FEATURES, STATIC_FEATURES, VEHICLE_FEATURES, FeatureConfig, FeatureRangeError,
+                                    FeatureRanges, SceneFeatures, scene_features, sumo_training_ranges)
 from scene_decider.scene import Scene
 
 FORMAT = "scene_decider.policy"
@@ -125,10 +125,23 @@ class Policy:
         return self.read(scene)[0]
 
     def read(self, scene: Scene) -> tuple[SceneFeatures, dict[str, int]]:
-        """(:meth:`features`, which feature values lay outside the training range and were clipped into
-        it: ``FeatureRanges.outside``, e.g. ``{"vehicle length": 1}``, empty when none)."""
+        """(:meth:`features`, which feature values the network reads lay outside the training range and
+        were clipped into it: ``FeatureRanges.outside``, e.g. ``{"vehicle length": 1}``, empty when none;
+        a network that does not read a feature, such as the length with 3 vehicle features or the lanes
+        of Graph-Q, does not report it)."""
         raw = scene_features(scene, self.feature_config)
-        return self.feature_ranges.clip(raw), self.feature_ranges.outside(raw)
+        outside = self.feature_ranges.outside(raw)
+        return self.feature_ranges.clip(raw), {k: v for k, v in outside.items() if k in self._read_features}
+
+    @property
+    def _read_features(self) -> frozenset[str]:
+        """``"<group> <feature>"`` of every feature the network reads."""
+        cfg = self.model_config
+        names = [f"vehicle {n}" for n in VEHICLE_FEATURES[:cfg.vehicle_features]]
+        names += [f"static {n}" for n in STATIC_FEATURES]
+        if cfg.uses_lanes:
+            names += [f"lane {n}" for n in LANE_FEATURES]
+        return frozenset(names)
 
     def __call__(self, scene: Scene) -> tuple[int, np.ndarray]:
         """(action, q_values[3]) for one scene: 0 keep, 1 left, 2 right.

@@ -1,4 +1,5 @@
 """Saved policies: round trip, Scene -> (action, Q) equals the network on scene_features, load errors."""
+import dataclasses
 import json
 
 import numpy as np
@@ -140,12 +141,16 @@ def test_shipped_policies_unchanged_in_range_and_clipped_out_of_range(name):
     lanes_far = tuple(replace(ln, distance_to_end=9000.0) if ln.index == base.ego.lane_index else ln for ln in base.lanes)
     lanes_1k = tuple(replace(ln, distance_to_end=1000.0) if ln.index == base.ego.lane_index else ln for ln in base.lanes)
     a9, q9 = pol(replace(base, lanes=lanes_far))
-    assert pol.last_outside.get("lane d_end", 0) >= 1  # what the decider reports on /diagnostics
+    # what the decider reports on /diagnostics: only the features the network reads (Graph-Q reads no lanes)
+    assert ("lane d_end" in pol.last_outside) == pol.model_config.uses_lanes
     a1, q1 = pol(replace(base, lanes=lanes_1k))
     np.testing.assert_array_equal(q9, q1)
     assert a9 == a1
-    pol(scenes[0])
-    assert pol.last_outside == pol.feature_ranges.outside(scene_features(scenes[0], pol.feature_config))
+    truck = dataclasses.replace(base, vehicles=base.vehicles[:1] + (dataclasses.replace(base.vehicles[0], length=30.0),))
+    pol(truck)
+    assert ("vehicle length" in pol.last_outside) == (pol.model_config.vehicle_features == 4)
+    everything = pol.feature_ranges.outside(scene_features(truck, pol.feature_config))
+    assert "vehicle length" in everything and set(pol.last_outside) <= set(everything)
 
 
 def test_feature_ranges_recorded_derived_or_refused(tmp_path):
