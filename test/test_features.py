@@ -1,6 +1,8 @@
 """Feature ranges and clipping (features.FeatureRanges): in range unchanged, out of range clipped."""
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from scene_decider.features import (
     CLIPPED_FEATURES,
@@ -110,3 +112,31 @@ def test_sumo_ranges_contain_the_collected_data():
     r = sumo_training_ranges("fast_lanes")
     for a, b in zip(r.clip(SceneFeatures(ds.veh, ds.lane, ds.static)), (ds.veh, ds.lane, ds.static)):
         np.testing.assert_array_equal(a, b)
+
+
+_finite = dict(allow_nan=False, allow_infinity=False, width=32)
+
+
+@settings(max_examples=200, deadline=None, derandomize=True, database=None)
+@given(veh=st.lists(st.tuples(*[st.floats(-3, 3, **_finite)] * 4), max_size=6),
+       lanes=st.lists(st.tuples(*[st.floats(-2, 2, **_finite)] * 4), max_size=4),
+       static=st.tuples(*[st.floats(-1, 2, **_finite)] * 3))
+def test_outside_counts_exactly_the_values_clip_changes(veh, lanes, static):
+    """FeatureRanges.outside (what the decider reports on /diagnostics) names a feature exactly when
+    clip changes some of its values, and counts them: checked per column against clip itself."""
+    from scene_decider.features import LANE_FEATURES, STATIC_FEATURES, VEHICLE_FEATURES
+
+    r = sumo_training_ranges("highway")
+    v = np.array(veh, np.float32).reshape(-1, 4)
+    f = SceneFeatures(v[np.lexsort(v.T[::-1])] if len(v) else v, np.array(lanes, np.float32).reshape(-1, 4),
+                      np.array(static, np.float32))
+    c = r.clip(f)
+    expected = {}
+    for group, a, b, names in (("vehicle", f.vehicles, c.vehicles, VEHICLE_FEATURES),
+                               ("lane", f.lanes, c.lanes, LANE_FEATURES),
+                               ("static", f.static.reshape(1, -1), c.static.reshape(1, -1), STATIC_FEATURES)):
+        # vehicle rows may be re-sorted by clip: compare each column's sorted values
+        changed = (np.sort(a, 0) != np.sort(b, 0)).sum(0) if group == "vehicle" else (a != b).sum(0)
+        expected.update({f"{group} {n}": int(k) for n, k in zip(names, changed) if k})
+    assert r.outside(f) == expected
+    assert r.out_of_range(f) == sum(expected.values())
