@@ -146,6 +146,8 @@ class FeatureRanges:
             lo[cols] = [pairs[c][0] for c in cols]
             hi[cols] = [pairs[c][1] for c in cols]
             bounds[group] = (lo, hi)
+            bounds["all " + group] = (np.array([p[0] for p in pairs], np.float32),
+                                      np.array([p[1] for p in pairs], np.float32))
         object.__setattr__(self, "_bounds", bounds)
 
     def to_dict(self) -> dict:
@@ -203,11 +205,13 @@ class FeatureRanges:
         """How many clipped-feature values of ``features`` lie outside the range (for diagnostics)."""
         return sum(self.outside(features).values())
 
-    def outside(self, features: SceneFeatures) -> dict[str, int]:
-        """``{"<group> <feature>": count}`` of the values :meth:`clip` changes (only features with any)."""
+    def outside(self, features: SceneFeatures, clipped_only: bool = True) -> dict[str, int]:
+        """``{"<group> <feature>": count}`` of the values :meth:`clip` changes (only features with any);
+        with ``clipped_only=False`` of every value outside its feature's range, including the features
+        clip passes unchanged (lane offsets beyond the training data's lanes, flags never seen)."""
         out = {}
         for group, arr in (("vehicle", features.vehicles), ("lane", features.lanes), ("static", features.static)):
-            lo, hi = self._bounds[group]
+            lo, hi = self._bounds[group if clipped_only else "all " + group]
             rows = np.asarray(arr).reshape(-1, len(lo))  # static is one row
             counts = np.count_nonzero((rows < lo) | (rows > hi), axis=0)
             out.update({f"{group} {name}": int(c) for name, c in zip(_GROUP_NAMES[group], counts) if c})

@@ -125,13 +125,18 @@ class Policy:
         return self.read(scene)[0]
 
     def read(self, scene: Scene) -> tuple[SceneFeatures, dict[str, int]]:
-        """(:meth:`features`, which feature values the network reads lay outside the training range and
-        were clipped into it: ``FeatureRanges.outside``, e.g. ``{"vehicle length": 1}``, empty when none;
-        a network that does not read a feature, such as the length with 3 vehicle features or the lanes
-        of Graph-Q, does not report it)."""
+        """(:meth:`features`, how many values of each feature the network reads lay outside the training
+        range: ``{"vehicle length": 1}`` for a value clipped into it, ``{"vehicle dl (not clipped)": 2}``
+        for one the policy reads as it is (lane offsets beyond the training data's lanes); empty when
+        none. A feature the network does not read, such as the length with 3 vehicle features or the
+        lanes of Graph-Q, is not reported)."""
         raw = scene_features(scene, self.feature_config)
-        outside = self.feature_ranges.outside(raw)
-        return self.feature_ranges.clip(raw), {k: v for k, v in outside.items() if k in self._read_features}
+        clipped = self.feature_ranges.outside(raw)
+        outside = {k: v for k, v in clipped.items() if k in self._read_features}
+        for k, v in self.feature_ranges.outside(raw, clipped_only=False).items():
+            if k in self._read_features and k not in clipped:
+                outside[f"{k} (not clipped)"] = v
+        return self.feature_ranges.clip(raw), outside
 
     @property
     def _read_features(self) -> frozenset[str]:

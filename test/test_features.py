@@ -140,3 +140,14 @@ def test_outside_counts_exactly_the_values_clip_changes(veh, lanes, static):
         expected.update({f"{group} {n}": int(k) for n, k in zip(names, changed) if k})
     assert r.outside(f) == expected
     assert r.out_of_range(f) == sum(expected.values())
+    # every feature against its range, the ones clip passes unchanged too (dl beyond the lanes, flags)
+    every = {}
+    for group, a, names in (("vehicle", f.vehicles, VEHICLE_FEATURES), ("lane", f.lanes, LANE_FEATURES),
+                            ("static", f.static.reshape(1, -1), STATIC_FEATURES)):
+        pairs = r.to_dict()[group]
+        for i, n in enumerate(names):
+            k = int(((a[:, i] < np.float32(pairs[n][0])) | (a[:, i] > np.float32(pairs[n][1]))).sum())
+            if k:
+                every[f"{group} {n}"] = k
+    assert r.outside(f, clipped_only=False) == every
+    assert all(every[k] == v for k, v in expected.items())

@@ -326,15 +326,22 @@ def test_action_mask_proposes_what_the_gate_check_approves(ros_env, ros_context,
         # a 30 m road train is valid input beyond the policy's training range (lengths <= 14.5 m): the policy
         # reads it clipped, and /diagnostics and the log say so
         decide(simple_scene(t.now() + 0.04, vehicles=(car("road-train", 40.0, 0, length=30.0),)))
+        key = "decisions with inputs outside the training range"
 
-        def clipped_counts() -> dict:
+        def outside_counts() -> dict:
             kvs = [{v.key: v.value for v in d.values} for d in t.diagnostics if d.name.startswith("/decider")]
-            return next((kv for kv in reversed(kvs) if kv.get("decisions with clipped inputs", "0") != "0"), {})
+            return next((kv for kv in reversed(kvs) if kv.get(key, "0") != "0"), {})
 
-        t.wait_for("the clipped input on /diagnostics", lambda: clipped_counts(), 30.0, (decider,))
-        assert clipped_counts()["decisions with clipped inputs"] == "1"
-        assert clipped_counts()["last clipped inputs"] == "vehicle length x1"
-        assert "clipped into it: vehicle length x1" in log_text(decider)
+        t.wait_for("the clipped input on /diagnostics", lambda: outside_counts(), 30.0, (decider,))
+        assert outside_counts()[key] == "1"
+        assert outside_counts()["last inputs outside the training range"] == "vehicle length x1"
+        assert "training range: vehicle length x1 (the policy reads them clipped" in log_text(decider)
+        # eight lanes (the policy has seen at most four: lane offsets -3..3): a car six lanes to the left is
+        # read as it is, unclipped, and reported as such
+        wide = simple_scene(t.now() + 0.05, ego_lane=0, n_lanes=8, vehicles=(car("far", 120.0, 6),))
+        decide(wide)
+        t.wait_for("the unclipped input on /diagnostics", lambda: outside_counts().get(key) == "2", 30.0, (decider,))
+        assert "vehicle dl (not clipped) x1" in outside_counts()["last inputs outside the training range"]
         assert decider.poll() is None
     finally:
         t.close()

@@ -151,6 +151,11 @@ def test_shipped_policies_unchanged_in_range_and_clipped_out_of_range(name):
     assert ("vehicle length" in pol.last_outside) == (pol.model_config.vehicle_features == 4)
     everything = pol.feature_ranges.outside(scene_features(truck, pol.feature_config))
     assert "vehicle length" in everything and set(pol.last_outside) <= set(everything)
+    # a vehicle five lanes away: its lane offset is beyond the training data's, and read unclipped
+    far = dataclasses.replace(base, vehicles=base.vehicles[:1] + (dataclasses.replace(
+        base.vehicles[0], lane_index=base.ego.lane_index + 5),))
+    pol(far)
+    assert pol.last_outside.get("vehicle dl (not clipped)") == 1
 
 
 def test_feature_ranges_recorded_derived_or_refused(tmp_path):

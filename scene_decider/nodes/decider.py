@@ -153,8 +153,8 @@ class Decider(LifecycleNode):
         self._last_matched_ns = None
         self._last_change_stamp: float | None = None  # [s] stamp of the last change the mask let through
         self.mask_overrides = 0  # proposals where the mask replaced the argmax
-        self.clipped_decisions = 0  # decisions whose features lay partly outside the policy's training range
-        self._last_clipped = ""
+        self.outside_decisions = 0  # decisions whose features lay partly outside the policy's training range
+        self._last_outside = ""
 
     @property
     def decisions(self) -> int:
@@ -287,7 +287,7 @@ class Decider(LifecycleNode):
                 raise ValueError(f"policy returned action {action!r}, Q-values {q.tolist()}")
         except Exception as exc:  # noqa: BLE001 - a policy failure must not stop the node
             return self._publish_fallback(self.supervisor.fallback("policy_error", m.stamp_ns, f"policy error: {exc}"))
-        self._note_clipped(getattr(self._policy, "last_outside", None))
+        self._note_outside(getattr(self._policy, "last_outside", None))
         action, mask_text = self._apply_mask(int(action), q, scene)
         self._pub.publish(command_msg(action, m.messages.vehicles.header.stamp, self.get_fully_qualified_name(),
                                       q_values=q, confidence=softmax_confidence(q, action), reason_text=mask_text,
@@ -295,15 +295,15 @@ class Decider(LifecycleNode):
         self.supervisor.decided()
         self.latency.add(time.perf_counter() - t0)
 
-    def _note_clipped(self, outside: dict | None) -> None:
-        """Count (and log, throttled) a decision whose features the policy clipped into its training range."""
+    def _note_outside(self, outside: dict | None) -> None:
+        """Count (and log, throttled) a decision whose features lay partly outside the policy's training range."""
         if not outside:
             return
-        self.clipped_decisions += 1
-        self._last_clipped = ", ".join(f"{name} x{count}" for name, count in sorted(outside.items()))
-        self.get_logger().info(f"inputs outside the policy's training range, clipped into it: {self._last_clipped} "
-                               "(the policy decides on the clipped values; the gate checks the scene as received)",
-                               throttle_duration_sec=10.0)
+        self.outside_decisions += 1
+        self._last_outside = ", ".join(f"{name} x{count}" for name, count in sorted(outside.items()))
+        self.get_logger().info(f"inputs outside the policy's training range: {self._last_outside} (the policy reads "
+                               "them clipped into the range unless marked not clipped; the gate checks the scene "
+                               "as received)", throttle_duration_sec=10.0)
 
     # ------------------------------------------------------------------ action mask
     def _configure_mask(self):
@@ -400,8 +400,8 @@ class Decider(LifecycleNode):
         values["clamped speeds"] = sup.clamped_speeds
         values["action mask"] = self._mask[0] if getattr(self, "_mask", None) else "none"
         values["mask overrides"] = self.mask_overrides
-        values["decisions with clipped inputs"] = self.clipped_decisions
-        values["last clipped inputs"] = self._last_clipped
+        values["decisions with inputs outside the training range"] = self.outside_decisions
+        values["last inputs outside the training range"] = self._last_outside
         status = common.diagnostic_status(f"{self.get_fully_qualified_name()}: decision", level, message, values)
         self._diag_pub.publish(common.diagnostic_array(self, [status]))
 
