@@ -36,11 +36,13 @@ import torch
 from torch import nn
 
 from scene_decider.atomic_write import write_atomically, write_text_atomically
-from scene_decider.features import (LANE_FEATURES, STATIC_FEATURES, VEHICLE_FEATURES, FeatureConfig, FeatureRangeError,
-                                    FeatureRanges, SceneFeatures, scene_features, sumo_training_ranges)
+from scene_decider.features import (CLIPPED_FEATURES, LANE_FEATURES, STATIC_FEATURES, VEHICLE_FEATURES, FeatureConfig,
+                                    FeatureRangeError, FeatureRanges, SceneFeatures, scene_features,
+                                    sumo_training_ranges)
 from scene_decider.scene import Scene
 
 FORMAT = "scene_decider.policy"
+_CLIPPED_NAMES = frozenset(f"{g} {n}" for g, names in CLIPPED_FEATURES.items() for n in names)
 VERSION = 1
 CONFIG_FILE = "policy.json"
 SUMO_SCENARIOS = ("highway", "fast_lanes")
@@ -103,6 +105,10 @@ class Policy:
         self.source = source
         self.feature_ranges = feature_ranges or sumo_training_ranges("fast_lanes", feature_config)
         self.last_outside: dict[str, int] = {}
+        #: "<group> <feature>" of every feature the network reads (what :meth:`read` reports)
+        self._reads = frozenset([f"vehicle {n}" for n in VEHICLE_FEATURES[:model_config.vehicle_features]]
+                                + [f"static {n}" for n in STATIC_FEATURES]
+                                + ([f"lane {n}" for n in LANE_FEATURES] if model_config.uses_lanes else []))
 
     @torch.inference_mode()
     def q_values(self, features: Sequence[SceneFeatures]) -> np.ndarray:
@@ -122,7 +128,7 @@ class Policy:
 
     def features(self, scene: Scene) -> SceneFeatures:
         """The scene's features as this policy reads them: ``scene_features``, clipped to the training range."""
-        return self.read(scene)[0]
+        return self.feature_ranges.clip(scene_features(scene, self.feature_config))
 
     def read(self, scene: Scene) -> tuple[SceneFeatures, dict[str, int]]:
         """(:meth:`features`, how many values of each feature the network reads lay outside the training
@@ -131,28 +137,15 @@ class Policy:
         none. A feature the network does not read, such as the length with 3 vehicle features or the
         lanes of Graph-Q, is not reported)."""
         raw = scene_features(scene, self.feature_config)
-        clipped = self.feature_ranges.outside(raw)
-        outside = {k: v for k, v in clipped.items() if k in self._read_features}
-        for k, v in self.feature_ranges.outside(raw, clipped_only=False).items():
-            if k in self._read_features and k not in clipped:
-                outside[f"{k} (not clipped)"] = v
+        outside = {(k if k in _CLIPPED_NAMES else f"{k} (not clipped)"): v
+                   for k, v in self.feature_ranges.outside(raw, clipped_only=False).items() if k in self._reads}
         return self.feature_ranges.clip(raw), outside
-
-    @property
-    def _read_features(self) -> frozenset[str]:
-        """``"<group> <feature>"`` of every feature the network reads."""
-        cfg = self.model_config
-        names = [f"vehicle {n}" for n in VEHICLE_FEATURES[:cfg.vehicle_features]]
-        names += [f"static {n}" for n in STATIC_FEATURES]
-        if cfg.uses_lanes:
-            names += [f"lane {n}" for n in LANE_FEATURES]
-        return frozenset(names)
 
     def __call__(self, scene: Scene) -> tuple[int, np.ndarray]:
         """(action, q_values[3]) for one scene: 0 keep, 1 left, 2 right.
 
-        ``last_outside`` then holds the scene's clipped values (:meth:`read`): the decider reports
-        them on /diagnostics.
+        ``last_outside`` then holds the scene's values outside the training range (:meth:`read`): the
+        decider reports them on /diagnostics.
         """
         f, self.last_outside = self.read(scene)
         a, q = self.act([f])
@@ -234,8 +227,6 @@ def _feature_ranges(doc: dict, feature_config: FeatureConfig, cfg_path: Path) ->
 
 def ranges_markdown(policy: Policy) -> str:
     """A model-card section listing the policy's feature ranges and which features are clipped."""
-    from scene_decider.features import CLIPPED_FEATURES
-
     doc = policy.feature_ranges.to_dict()
     lines = ["## Feature ranges (inputs are clipped to these)", "",
              f"Source: {doc['source'] or 'not stated'}. Clipped: " +
