@@ -135,6 +135,8 @@ def main(argv=None) -> int:
                     choices=["deepsets", "gcn", "scene_sets", "scene_graphs", "vbin"])
     ap.add_argument("--seconds", type=float, default=3.0, help="timed seconds per measurement")
     args = ap.parse_args(argv)
+    if not args.seconds > 0:
+        ap.error("--seconds must be positive")
     t_start = time.time()
     print(f"machine: {machine_text()}; load average at start {os.getloadavg()[0]:.2f}", flush=True)
     rows = []

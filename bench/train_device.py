@@ -69,8 +69,8 @@ def main(argv=None) -> int:
     except (ValueError, RuntimeError) as exc:
         print(f"train_device: {exc}", file=sys.stderr)
         return 2
-    if min(args.seeds) < 1:
-        print("train_device: --seeds must be positive", file=sys.stderr)
+    if min(args.seeds) < 1 or not args.seconds > 0:
+        print("train_device: --seeds and --seconds must be positive", file=sys.stderr)
         return 2
     dev = torch.device(args.device)
     name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else "CPU"

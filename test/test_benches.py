@@ -45,6 +45,9 @@ def test_train_device_runs_the_k_seed_trainer_and_refuses_a_missing_gpu(capsys):
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| scene_graphs |")]
     assert [r.split("|")[2].strip() for r in rows] == ["1", "2"]
     assert all(float(r.split("|")[3].replace(",", "")) > 0 for r in rows)
+    for bad in (["--seeds", "0"], ["--seconds", "nan"], ["--seconds", "-1"]):  # one-line errors, nothing run
+        assert train_device.main(["--device", "cpu", *bad]) == 2
+        assert "must be positive" in capsys.readouterr().err
     if not torch.cuda.is_available():
         assert train_device.main(["--device", "cuda"]) == 2
         assert "no CUDA device" in capsys.readouterr().err
