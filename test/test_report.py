@@ -104,6 +104,14 @@ def test_welch_verdicts():
     assert paper_claims.verdict(None).startswith("not evaluated")
 
 
+def test_p_values_print_readably_also_when_they_underflow():
+    from scipy.stats import ttest_ind
+
+    assert page.fmt_p(0.034) == "0.034" and page.fmt_p(5.5e-5) == "5.5e-05" and page.fmt_p(float("nan")) == "-"
+    p = ttest_ind([100.0 + 0.001 * i for i in range(300)], [0.001 * i for i in range(300)]).pvalue
+    assert p == 0.0 and page.fmt_p(p) == "< 1e-300"  # scipy's p underflows for groups this far apart
+
+
 def test_bad_tables_give_clear_errors(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
     pd.DataFrame({"agent": ["x"], "mean_speed": [1.0]}).to_csv(bad, index=False)

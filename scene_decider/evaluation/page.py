@@ -76,8 +76,11 @@ def fmt_duration(seconds) -> str:
 
 
 def fmt_p(p: float) -> str:
+    """A p-value for a table: "-" when not computed; one that underflowed to 0 in float64 is "< 1e-300"."""
     if math.isnan(p):
         return "-"
+    if p <= 0.0:
+        return "< 1e-300"
     return f"{p:.2g}" if p >= 1e-4 else f"{p:.1e}"
 
 
