@@ -169,3 +169,27 @@ def test_decider_to_gate_chain_and_watchdog_after_killing_the_decider(ros_env, r
         t.close()
         stop(decider)
         stop(gate)
+
+
+def test_watchdog_and_diagnostics_run_on_wall_time_when_simulation_time_stands_still(ros_env, ros_context, tmp_path):
+    """use_sim_time with no /clock at all (simulation time stays 0): the per-scene watchdog must still answer
+    object lists with KEEP and /diagnostics must still come (timers on the steady clock, not the ROS clock)."""
+    gate = start(gate_cmd(("use_sim_time", "true")), ros_env, tmp_path / "gate.log")
+    t = RosPeer(ros_context)
+    commands = t.listen(COMMANDS)
+    try:
+        t.wait_matched((gate,), outputs=(COMMANDS,))
+        t.wait_for("the gate's /diagnostics", lambda: any(d.name.startswith("/safety_gate") for d in t.diagnostics),
+                   STARTUP_TIMEOUT, (gate,))
+        scene = simple_scene(0.0)  # stamped at the gate's simulation time, which never moves
+        deadline = time.monotonic() + STARTUP_TIMEOUT
+        while not any(stamp_of(c) == 0.0 and c.reason == Cmd.REASON_WATCHDOG for c in commands):
+            t.publish_scene(scene)
+            t.spin(0.3)
+            assert time.monotonic() < deadline, "no watchdog KEEP while simulation time stood still"
+        cmd = next(c for c in commands if stamp_of(c) == 0.0 and c.reason == Cmd.REASON_WATCHDOG)
+        assert (cmd.action, cmd.approved) == (Cmd.KEEP, False) and "0.200 s" in cmd.reason_text
+        assert gate.poll() is None
+    finally:
+        t.close()
+        stop(gate)

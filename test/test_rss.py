@@ -138,6 +138,41 @@ def test_no_new_change_while_one_is_in_progress():
     assert gate_decision(scene(), left(), 100.0, PARAMS, last_change_stamp=98.0).approved
 
 
+@pytest.mark.parametrize("direction", [-1, 1])
+def test_a_lane_change_direction_without_the_in_progress_flag_counts_as_a_change(direction):
+    """Contradictory ego state (direction set, flag clear): either signal means a change is under way."""
+    sc = _ego(scene(), lane_change_direction=direction)
+    r = gate_decision(sc, left(), 100.0, PARAMS)
+    assert (r.approved, r.reason) == (False, Reason.CHANGE_IN_PROGRESS) and "lane_change_direction" in r.text
+
+
+def test_older_ego_and_lane_list_count_in_the_ages():
+    """ego_age counts in the staleness and the RSS age; map_age (latest_map) in the lane-end check."""
+    assert gate_decision(scene(stamp=99.6), left(100.0), 100.0, PARAMS).approved
+    r = gate_decision(scene(stamp=99.6), left(100.0), 100.0, PARAMS, ego_age=0.2)  # ego stamped at 99.4
+    assert r.reason == Reason.STALE_INPUT and "0.600 s old" in r.text
+    need = safe_longitudinal_distance(10.0, 0.0, SUMO, SUMO, 0.0, 0.0)  # ego stopping distance, fresh
+    ends = scene(lanes=(Lane(0, True), Lane(1, True), Lane(2, True, 0.0, need + 2.0)))
+    assert gate_decision(ends, left(), 100.0, PARAMS).approved
+    assert gate_decision(ends, left(), 100.0, PARAMS, map_age=0.1).approved  # 1 m travelled, 2 m to spare
+    r = gate_decision(ends, left(), 100.0, PARAMS, map_age=0.3)
+    assert r.reason == Reason.LANE_NOT_PASSABLE, r
+    assert gate_decision(ends, left(), 100.0, PARAMS, map_age=-5.0).approved  # stamped later: counts as 0
+    for bad in (math.nan, math.inf, "0.1", True):
+        r = gate_decision(ends, left(), 100.0, PARAMS, map_age=bad)
+        assert r.reason == Reason.INVALID_INPUT, bad
+        assert gate_decision(ends, left(), 100.0, PARAMS, ego_age=bad).reason == Reason.INVALID_INPUT
+
+
+def test_a_scene_whose_lists_change_after_a_check_is_validated_again():
+    """Scene is frozen but a list inside it is not: the validation cache must not trust mutable contents."""
+    lanes = [Lane(0, True), Lane(1, True), Lane(2, False)]
+    sc = scene(lanes=lanes)
+    assert gate_decision(sc, left(), 100.0, PARAMS).reason == Reason.LANE_NOT_PASSABLE
+    lanes.insert(2, Lane(2, True))  # now a duplicate lane index: invalid
+    assert gate_decision(sc, left(), 100.0, PARAMS).reason == Reason.INVALID_INPUT
+
+
 def test_stale_input_and_stale_proposal():
     assert gate_decision(None, left(), 100.0, PARAMS).reason == Reason.STALE_INPUT
     r = gate_decision(scene(stamp=99.0), left(), 100.0, PARAMS)
@@ -166,6 +201,9 @@ def test_param_validation(field, value):
         dataclasses.replace(PARAMS, **{field: value}).validate()
     with pytest.raises(ValueError, match="ego.brake_min"):
         RssParams(ego=LongitudinalDynamics(brake_min=0.0)).validate()
+    with pytest.raises(ValueError, match=r"other.brake_max .* must be >= other.brake_min"):  # ad-rss-lib's rule
+        RssParams(other=LongitudinalDynamics(brake_min=4.5, brake_max=0.01)).validate()
+    LongitudinalDynamics(brake_min=4.5, brake_max=4.5).validate()  # equal is allowed (SUMO's own)
     PARAMS.validate()
 
 

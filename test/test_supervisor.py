@@ -199,9 +199,97 @@ def test_min_time_between_changes_and_a_clock_that_jumps_back(gate):
     clock.advance(1.0)
     sup.on_input_set(clock.now, scene_at(clock.now))
     assert only(sup.on_proposal(prop(clock.now))).result.reason == Reason.CHANGE_IN_PROGRESS
-    clock.now -= 50 * NS  # replay restarted
+    clock.now -= 50 * NS  # replay restarted (or any backward jump): the wait restarts on the new clock
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    assert only(sup.on_proposal(prop(clock.now))).result.reason == Reason.CHANGE_IN_PROGRESS
+    clock.advance(1.9)
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    assert only(sup.on_proposal(prop(clock.now))).result.reason == Reason.CHANGE_IN_PROGRESS
+    clock.advance(0.2)
     sup.on_input_set(clock.now, scene_at(clock.now))
     assert only(sup.on_proposal(prop(clock.now))).result.approved
+
+
+def test_a_short_backward_jump_does_not_clear_the_time_between_changes(gate):
+    """A clock stepping back 0.1 s right after an approval must not allow a second change 0.3 s later."""
+    sup, clock = gate
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    assert only(sup.on_proposal(prop(clock.now))).result.approved
+    clock.now -= 100 * MS
+    sup.on_input_set(clock.now + 1, scene_at(clock.now + 1))
+    assert only(sup.on_proposal(prop(clock.now + 1, Action.RIGHT))).result.reason == Reason.CHANGE_IN_PROGRESS
+    clock.advance(0.3)
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    assert only(sup.on_proposal(prop(clock.now, Action.RIGHT))).result.reason == Reason.CHANGE_IN_PROGRESS
+
+
+def test_an_old_lane_list_counts_in_the_lane_end_check(gate):
+    """latest_map: the lane list is older than the vehicles; the ego has driven on since it said "ends in 70 m"."""
+    sup, clock = gate
+    ego = EgoState(s=500.0, lane_index=1, speed=13.0, desired_speed=14.0)
+    need_now = 13.0 * 0.5 + 2.6 * 0.25 / 2 + (13.0 + 2.6 * 0.5) ** 2 / (2 * 4.5)  # RSS stopping distance, SUMO params
+    scene = Scene(stamp=clock.now / NS, ego=ego, lanes=(Lane(0, True), Lane(1, True), Lane(2, True, 0.0, need_now + 1.0)))
+    sup.on_input_set(clock.now, scene)
+    assert only(sup.on_proposal(prop(clock.now))).result.approved  # a fresh map: 1 m to spare
+    clock.advance(2.5)
+    scene = dataclasses.replace(scene, stamp=clock.now / NS)
+    sup.on_input_set(clock.now, scene, ages_ns={"vehicles": 0, "ego": 0, "lanes": 900 * MS, "signs": 900 * MS})
+    res = only(sup.on_proposal(prop(clock.now))).result  # the same distance, measured 0.9 s ago: ~12 m less now
+    assert (res.approved, res.reason) == (False, Reason.LANE_NOT_PASSABLE), res
+    clock.advance(2.5)
+    scene = dataclasses.replace(scene, stamp=clock.now / NS)
+    sup.on_input_set(clock.now, scene, ages_ns={"vehicles": 0, "ego": 0, "lanes": -5 * MS, "signs": 0})
+    assert only(sup.on_proposal(prop(clock.now))).result.approved  # stamped after the vehicles: counts as 0
+
+
+def test_an_older_ego_state_counts_in_the_scenes_age(gate):
+    """The ego message stamped 0.2 s before the vehicles: RSS must assume the scene is 0.2 s older."""
+    sup, clock = gate
+    from scene_decider.safety.rss import safe_longitudinal_distance
+
+    need = safe_longitudinal_distance(10.0, 10.0, SUMO, SUMO, 0.0, 0.0)
+    need_older = safe_longitudinal_distance(10.0, 10.0, SUMO, SUMO, 0.0, 0.2)
+    assert need_older > need + 0.1
+    gap = (need + need_older) / 2
+    leader = Vehicle("l", 1, 500.0 + 4.5 + gap, 2, 10.0, 4.5)
+    sup.on_input_set(clock.now, scene_at(clock.now, leader))
+    assert only(sup.on_proposal(prop(clock.now))).result.approved
+    clock.advance(2.5)
+    sup.on_input_set(clock.now, scene_at(clock.now, leader), ages_ns={"vehicles": 0, "ego": 200 * MS, "lanes": 0})
+    res = only(sup.on_proposal(prop(clock.now))).result
+    assert (res.approved, res.reason) == (False, Reason.UNSAFE_LEADER), res
+
+
+@pytest.mark.parametrize("base_s", [1.7e9, 9.0e11])
+def test_large_stamps_lose_no_precision_in_the_age(base_s):
+    """Unix-time (and larger) stamps: the age is computed in integer nanoseconds, so RSS sees the exact age."""
+    from fractions import Fraction as F
+
+    from scene_decider.safety.rss import safe_longitudinal_distance
+
+    params = dataclasses.replace(PARAMS, perception_horizon=1e5)
+    clock = FakeClock(base_s)
+    sup = GateSupervisor(params, GateConfig(), clock)
+    scene_ns = clock.now + 123_456_789
+    age_ns = 437_777_777  # [ns] whose float difference of the two Unix-time stamps is off by ~1e-7 s
+    clock.now = scene_ns + age_ns
+    v = 40.0
+    dyn = SUMO
+    rho = F(dyn.response_time) + F(age_ns, NS)
+    ve = F(v) + F(dyn.accel_max) * rho
+    exact = F(v) * rho + F(dyn.accel_max) * rho * rho / 2 + ve * ve / (2 * F(dyn.brake_min))  # to a stopped leader
+    assert abs(float(exact) - safe_longitudinal_distance(v, 0.0, dyn, dyn, 0.0, age_ns / NS)) < 1e-9
+    ego = EgoState(s=0.0, lane_index=1, speed=v, desired_speed=v)
+    for short_m, approved in ((-1e-5, True), (1e-5, False)):  # 10 um either side of the exact RSS distance
+        gap = float(exact) - short_m
+        leader = Vehicle("l", 1, 2.25 + gap + 2.25, 2, 0.0, 4.5)
+        scene = Scene(stamp=scene_ns / NS, ego=dataclasses.replace(ego), vehicles=(leader,),
+                      lanes=tuple(Lane(i, True, speed_limit=1.0) for i in range(3)))
+        sup.last_change_ns = None
+        sup.on_input_set(scene_ns, scene)
+        res = only(sup.on_proposal(prop(scene_ns))).result
+        assert res.approved is approved, (short_m, res)
+        scene_ns += 1  # a new set each time (answered stamps are not answered again)
 
 
 def test_liveliness_loss_counts_after_the_grace_and_blips_are_ignored(gate):

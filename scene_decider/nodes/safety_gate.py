@@ -25,6 +25,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from scene_decider_msgs.msg import LaneChangeCommand
@@ -121,8 +122,11 @@ class SafetyGate(Node):
             LaneChangeCommand, "~/input/proposal", self._on_proposal, common.command_qos(lease),
             event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_liveliness,
                                                        incompatible_qos=self._on_incompatible_qos))
-        self.create_timer(0.01, self._on_watchdog_timer)
-        self.create_timer(float(self.get_parameter("diagnostics_period").value), self._publish_diagnostics)
+        # wall-time timers: the watchdog and /diagnostics must go on when simulation time stands still or /clock stops
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.01, self._on_watchdog_timer, clock=steady)
+        self.create_timer(float(self.get_parameter("diagnostics_period").value), self._publish_diagnostics,
+                          clock=steady)
         self.get_logger().info(f"gate ready: {self.params}")
 
     # ------------------------------------------------------------------ parameters
@@ -198,7 +202,7 @@ class SafetyGate(Node):
                 error = str(exc)
             self.clamped_speeds += len(clamped)
         self._publish(self.supervisor.on_input_set(m.stamp_ns, scene, error, reordered=m.reordered,
-                                                   previous_ns=m.previous_ns))
+                                                   previous_ns=m.previous_ns, ages_ns=m.ages_ns))
 
     def _on_proposal(self, msg: LaneChangeCommand) -> None:
         received = time.perf_counter()

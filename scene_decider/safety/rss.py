@@ -47,10 +47,11 @@ What the gate adds to textbook RSS (docs/safety.md states every guarantee and it
   exception; the arithmetic is overflow-safe for any finite double and every comparison is
   written so that NaN rejects.
 
-Order of the checks in :func:`gate_decision` (the first that fails is the reason):
-proposal well-formed (INVALID_INPUT) and not from the future (STALE_PROPOSAL) -> KEEP (always
-approved; a decider fallback is reported as DECIDER_FALLBACK) -> gate parameters valid -> input
-present, valid (INVALID_INPUT), not from the future and not older than ``max_input_age``
+Order of the checks in :func:`gate_decision` (the first that fails is the reason): gate clock and
+input ages finite, gate parameters valid (INVALID_INPUT) -> proposal well-formed (INVALID_INPUT)
+and not from the future (STALE_PROPOSAL) -> KEEP (approved; a decider fallback is reported as
+DECIDER_FALLBACK; a KEEP failing an earlier check is answered with that reason, its action stays
+KEEP) -> input present, valid (INVALID_INPUT), not from the future and not older than ``max_input_age``
 (STALE_INPUT) -> proposal not older than ``max_proposal_age`` -> no lane change in progress, and
 none approved in the last ``min_time_between_changes`` -> target lane exists -> target lane
 passable (begun, and continuing far enough) -> RSS against every vehicle occupying the target lane,
@@ -99,6 +100,8 @@ class LongitudinalDynamics:
             _check_param(f"{name}.{attr}", getattr(self, attr), positive=False)
         for attr in ("brake_min", "brake_max", "max_speed_on_acceleration"):
             _check_param(f"{name}.{attr}", getattr(self, attr), positive=True)
+        if not self.brake_max >= self.brake_min:  # ad-rss-lib: brakeMax >= brakeMin (a leader brakes hardest)
+            raise ValueError(f"{name}.brake_max ({self.brake_max!r}) must be >= {name}.brake_min ({self.brake_min!r})")
 
 
 def _check_param(name: str, value, *, positive: bool) -> None:
@@ -265,9 +268,12 @@ def check_proposal(proposal: Proposal, now: float, params: RssParams) -> GateRes
     return None
 
 
-def check_input_age(scene: Scene, now: float, params: RssParams) -> GateResult | None:
-    """STALE_INPUT for object lists stamped in the future (beyond ``max_future_stamp``) or too old, else None."""
-    age = now - scene.stamp
+def check_input_age(scene: Scene, now: float, params: RssParams, ego_age: float = 0.0) -> GateResult | None:
+    """STALE_INPUT for object lists stamped in the future (beyond ``max_future_stamp``) or too old, else None.
+
+    ``ego_age`` [s] >= 0: how much earlier than ``scene.stamp`` the ego state was stamped (it counts in the age).
+    """
+    age = now - scene.stamp + ego_age
     if not (age >= -params.max_future_stamp):
         return GateResult(False, Reason.STALE_INPUT, f"object lists stamped {-age:.3f} s in the future "
                                                      f"(max {params.max_future_stamp} s)")
@@ -281,24 +287,32 @@ _last_valid: list[Scene | None] = [None]  # the last scene that passed validate_
 
 
 def gate_decision(scene: Scene | None, proposal: Proposal, now: float, params: RssParams = RssParams(), *,
-                  last_change_stamp: float | None = None) -> GateResult:
+                  last_change_stamp: float | None = None, ego_age: float = 0.0,
+                  map_age: float = 0.0) -> GateResult:
     """Check one proposal against the newest scene; returns (approved, reason, text). Never raises.
 
     ``now`` [s] is the gate's clock, in the time base of the stamps. ``last_change_stamp`` [s] is the
-    time the gate last approved a lane change (None if never). The action to execute is the
-    proposal's action when approved, else KEEP. Any input the checks cannot judge (malformed
-    scene, proposal, parameters or clock) is rejected with ``INVALID_INPUT``.
+    time the gate last approved a lane change (None if never). ``ego_age`` / ``map_age`` [s]: how
+    much earlier than ``scene.stamp`` (the vehicles' stamp) the ego state / the lane list were
+    stamped (the synchronizer's ``MatchedSet.ages_ns``; values < 0, stamped later, count as 0): the
+    ego's age counts in the scene's age everywhere, the older of the two in the lane-end check
+    (with ``sync_policy: latest_map`` the lane list can be up to ``map_max_age`` old). The action
+    to execute is the proposal's action when approved, else KEEP. Any input the checks cannot
+    judge (malformed scene, proposal, parameters, clock or ages) is rejected with ``INVALID_INPUT``.
     """
     try:
-        return _decide(scene, proposal, now, params, last_change_stamp)
+        return _decide(scene, proposal, now, params, last_change_stamp, ego_age, map_age)
     except Exception as exc:  # noqa: BLE001 - fail closed: an unexpected input is never an approval
         return GateResult(False, Reason.INVALID_INPUT, f"input the gate cannot judge: {type(exc).__name__}: {exc}")
 
 
 def _decide(scene: Scene | None, proposal: Proposal, now: float, params: RssParams,
-            last_change_stamp: float | None) -> GateResult:
+            last_change_stamp: float | None, ego_age: float, map_age: float) -> GateResult:
     if not (_is_real(now) and math.isfinite(now)):
         return GateResult(False, Reason.INVALID_INPUT, f"gate clock {now!r} is not finite")
+    if not all(_is_real(a) and math.isfinite(a) for a in (ego_age, map_age)):
+        return GateResult(False, Reason.INVALID_INPUT, f"input ages (ego {ego_age!r}, map {map_age!r}) are not finite")
+    ego_age, map_age = max(0.0, float(ego_age)), max(0.0, float(map_age))
     try:
         params.validate()
     except ValueError as exc:
@@ -318,16 +332,18 @@ def _decide(scene: Scene | None, proposal: Proposal, now: float, params: RssPara
             validate_scene(scene, max_objects=len(scene.vehicles) + len(scene.lanes) + len(scene.signs))
         except SceneValidationError as exc:
             return GateResult(False, Reason.INVALID_INPUT, f"invalid object lists: {exc}")
-        _last_valid[0] = scene
-    stale = check_input_age(scene, now, params)
+        if all(isinstance(getattr(scene, f), tuple) for f in ("vehicles", "lanes", "signs")):
+            _last_valid[0] = scene  # only immutable contents: a list inside a frozen Scene can still change
+    stale = check_input_age(scene, now, params, ego_age)
     if stale is not None:
         return stale
     if params.max_proposal_age > 0 and not (now - proposal.stamp <= params.max_proposal_age):
         return GateResult(False, Reason.STALE_PROPOSAL,
                           f"proposal is {now - proposal.stamp:.3f} s old (max {params.max_proposal_age} s)")
     ego = scene.ego
-    if ego.lane_change_in_progress:
-        return GateResult(False, Reason.CHANGE_IN_PROGRESS, "the ego is changing lanes")
+    if ego.lane_change_in_progress or ego.lane_change_direction != 0:  # either signal: a change is under way
+        return GateResult(False, Reason.CHANGE_IN_PROGRESS, "the ego is changing lanes" + (
+            "" if ego.lane_change_in_progress else f" (lane_change_direction {ego.lane_change_direction:+d})"))
     if last_change_stamp is not None:
         since = now - last_change_stamp if _is_real(last_change_stamp) else math.nan
         if not (since >= params.min_time_between_changes):
@@ -339,8 +355,8 @@ def _decide(scene: Scene | None, proposal: Proposal, now: float, params: RssPara
     if lane is None:
         return GateResult(False, Reason.NO_TARGET_LANE, f"no lane {target} {action.name.lower()} of lane "
                                                         f"{ego.lane_index}")
-    age = max(0.0, now - scene.stamp)  # the scene is this old: everyone kept going for that long
-    bad = _check_lane(lane, ego.speed, age, params)
+    age = max(0.0, now - scene.stamp) + ego_age  # the scene is this old: everyone kept going for that long
+    bad = _check_lane(lane, ego.speed, max(0.0, now - scene.stamp) + max(ego_age, map_age), params)
     if bad is not None:
         return bad
     bad = _check_vehicles(scene, target, age, params)

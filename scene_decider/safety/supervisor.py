@@ -38,8 +38,8 @@ from __future__ import annotations
 import math
 import time
 from collections import OrderedDict, deque
-from dataclasses import dataclass, field
-from typing import Protocol
+from dataclasses import dataclass, field, replace
+from typing import Mapping, Protocol
 
 from scene_decider.safety.rss import GateResult, Proposal, Reason, RssParams, gate_decision
 from scene_decider.scene import Action, Scene
@@ -117,8 +117,12 @@ class GateCommand:
 @dataclass
 class _Newest:
     stamp_ns: int | None = None
+    #: the Scene with its stamp moved to 0.0: the gate checks in times relative to ``stamp_ns`` (integer
+    #: nanoseconds subtracted before the conversion to float seconds, so a Unix-time stamp loses no precision)
     scene: Scene | None = None
     error: str | None = None  # the newest object lists were invalid: why
+    ego_age: float = 0.0  # [s] how much earlier the ego state was stamped than the vehicles (MatchedSet.ages_ns)
+    map_age: float = 0.0  # [s] the same for the lane list (latest_map: up to map_max_age)
 
 
 class GateSupervisor:
@@ -153,8 +157,13 @@ class GateSupervisor:
         return False
 
     def on_input_set(self, stamp_ns: int, scene: Scene | None, error: str | None = None, *,
-                     reordered: bool = False, previous_ns: int | None = None) -> list[GateCommand]:
-        """A complete set of object lists: its Scene, or ``error`` when it was invalid."""
+                     reordered: bool = False, previous_ns: int | None = None,
+                     ages_ns: Mapping[str, int] | None = None) -> list[GateCommand]:
+        """A complete set of object lists: its Scene, or ``error`` when it was invalid.
+
+        ``ages_ns``: the synchronizer's ``MatchedSet.ages_ns`` (``stamp_ns`` minus each topic's stamp); the
+        ego's and the lane list's count in the checks' ages (:func:`~scene_decider.safety.rss.gate_decision`).
+        """
         mono = self.clock.monotonic_ns()
         self._last_input_mono, self._silence_reported = mono, False
         if reordered:
@@ -162,7 +171,9 @@ class GateSupervisor:
             self.last_event = (f"reordered input: stamp {stamp_ns / NS:.9f} s is not newer than "
                                f"{(previous_ns or 0) / NS:.9f} s")
             return []
-        self.newest = _Newest(stamp_ns, scene if error is None else None, error)
+        ages = ages_ns or {}
+        self.newest = _Newest(stamp_ns, replace(scene, stamp=0.0) if scene is not None and error is None else None,
+                              error, ages.get("ego", 0) / NS, ages.get("lanes", 0) / NS)
         if stamp_ns in self._answered_set:
             return []
         if self.decider_seen and not self.decider_alive and self._lost_since is None:
@@ -191,18 +202,21 @@ class GateSupervisor:
     def _evaluate(self, p: ProposalIn) -> GateCommand:
         now_ns = self.clock.now_ns()
         if self.last_change_ns is not None and now_ns < self.last_change_ns:  # the clock jumped back (replay)
-            self.last_change_ns = None
-        proposal = Proposal(action=p.action, stamp=p.stamp_ns / NS, q_values=tuple(p.q_values),
+            self.last_change_ns = now_ns  # restart the wait: min_time_between_changes of the new clock from here
+        base_ns = self.newest.stamp_ns or 0  # every time relative to the newest object lists' stamp (exact in ns)
+        proposal = Proposal(action=p.action, stamp=(p.stamp_ns - base_ns) / NS, q_values=tuple(p.q_values),
                             confidence=p.confidence, fallback=p.reason == DECIDER_FALLBACK, text=p.reason_text)
-        last = None if self.last_change_ns is None else self.last_change_ns / NS
+        last = None if self.last_change_ns is None else (self.last_change_ns - base_ns) / NS
+        now = (now_ns - base_ns) / NS
         if p.stamp_problem is not None:
             result = GateResult(False, Reason.INVALID_INPUT, f"proposal {p.stamp_problem}")
         elif self.newest.error is not None and p.action != KEEP:
-            result = gate_decision(None, proposal, now_ns / NS, self.params, last_change_stamp=last)
+            result = gate_decision(None, proposal, now, self.params, last_change_stamp=last)
             if result.reason not in (Reason.INVALID_INPUT, Reason.STALE_PROPOSAL):
                 result = GateResult(False, Reason.INVALID_INPUT, f"newest object lists are invalid: {self.newest.error}")
         else:
-            result = gate_decision(self.newest.scene, proposal, now_ns / NS, self.params, last_change_stamp=last)
+            result = gate_decision(self.newest.scene, proposal, now, self.params, last_change_stamp=last,
+                                   ego_age=self.newest.ego_age, map_age=self.newest.map_age)
         action = p.action if result.approved else KEEP
         if result.approved and action != KEEP:
             self.last_change_ns = now_ns
