@@ -32,18 +32,21 @@ def probe_scene() -> Scene:
 
 
 def load_checked_policy(path: str | Path):
-    """``scene_decider.policy.load(path)`` plus a probe call; raises ValueError naming the file."""
+    """``scene_decider.policy.load(path)`` plus a call on every probe scene (:func:`probe_scenes`: one
+    without vehicles, two with traffic); raises ValueError naming the file."""
     from scene_decider import policy as policy_mod
 
     path = Path(path)
     if not path.exists():
         raise ValueError(f"policy {path}: no such file or directory")
-    pol = policy_mod.load(path)  # PolicyError (a ValueError) names the bad file
-    action, q = pol(probe_scene())
-    q = np.asarray(q, dtype=np.float64)
-    if q.shape != (3,) or not np.all(np.isfinite(q)) or int(action) not in (0, 1, 2):
-        raise ValueError(f"policy {path}: probe scene gave action {action!r} and Q-values {q.tolist()} "
-                         f"(need 3 finite values and an action in 0..2)")
+    pol = policy_mod.load(path)  # PolicyError (a ValueError) names the bad file; load probes too
+    for i, scene in enumerate(probe_scenes()):
+        action, q = pol(scene)
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (3,) or not np.all(np.isfinite(q)) or int(action) not in (0, 1, 2):
+            raise ValueError(f"policy {path}: probe scene {i} ({len(scene.vehicles)} vehicles) gave action "
+                             f"{action!r} and Q-values {q.tolist()} (need 3 finite values and an action in 0..2)")
+    pol.last_outside = {}
     return pol
 
 

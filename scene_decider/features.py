@@ -34,10 +34,10 @@ before ranges were recorded.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import NamedTuple
-
 import math
+import numbers
+from dataclasses import dataclass, field, fields
+from typing import NamedTuple
 
 import numpy as np
 
@@ -56,6 +56,26 @@ class FeatureConfig:
     v_allowed: float = 10.0  # [m/s] velocity normalization (the agent's desired speed in method.md)
     length_scale: float = 10.0  # [m]
     unknown_distance_km: float = 1.0  # [km] d_end of a lane with no known end (beyond any sign's 0.2 km)
+
+    def __post_init__(self) -> None:
+        """Every field is a scale or distance: a finite real number > 0 (not a bool, not a string)."""
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not _is_finite(value) or value <= 0:
+                raise ValueError(f"FeatureConfig.{f.name} must be a finite number > 0, got {value!r}")
+
+
+def _is_real(value) -> bool:
+    """A real number that is not a bool (True would read as 1)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _is_finite(value) -> bool:
+    """A real number (not a bool) that is finite as a float (an int beyond float range is not)."""
+    try:
+        return _is_real(value) and math.isfinite(float(value))
+    except OverflowError:
+        return False
 
 
 class SceneFeatures(NamedTuple):
@@ -136,7 +156,7 @@ class FeatureRanges:
             if len(pairs) != len(names):
                 raise FeatureRangeError(f"{group} ranges: {len(pairs)} pairs for the {len(names)} features {names}")
             for name, pair in zip(names, pairs):
-                if len(pair) != 2 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in pair) \
+                if len(pair) != 2 or not all(_is_finite(x) for x in pair) \
                         or pair[0] > pair[1]:
                     raise FeatureRangeError(f"{group} range of {name} must be [lo, hi] with finite lo <= hi, "
                                             f"got {pair!r}")
@@ -158,9 +178,17 @@ class FeatureRanges:
 
     @classmethod
     def from_dict(cls, doc) -> "FeatureRanges":
-        """Inverse of :meth:`to_dict`; FeatureRangeError naming the missing or bad field."""
+        """Inverse of :meth:`to_dict`; FeatureRangeError naming the missing or bad field.
+
+        Strict: a key other than the groups and ``source``, a feature name a group does not have, a
+        range that is not a list of two numbers (bools and strings are not numbers) and a ``source``
+        that is not a string are refused. A missing ``source`` reads as "".
+        """
         if not isinstance(doc, dict):
             raise FeatureRangeError(f"feature ranges must be a JSON object, got {type(doc).__name__}")
+        unknown = sorted(set(doc) - set(_GROUP_NAMES) - {"source"}, key=str)
+        if unknown:
+            raise FeatureRangeError(f"feature ranges: unknown key(s) {unknown}")
         groups = {}
         for group, names in _GROUP_NAMES.items():
             g = doc.get(group)
@@ -169,11 +197,20 @@ class FeatureRanges:
             missing = [n for n in names if n not in g]
             if missing:
                 raise FeatureRangeError(f"feature ranges: {group} lacks {missing}")
-            try:
-                groups[group] = tuple((float(g[n][0]), float(g[n][1])) for n in names)
-            except (TypeError, ValueError, IndexError) as exc:
-                raise FeatureRangeError(f"feature ranges: {group}: {exc}") from exc
-        return cls(**groups, source=str(doc.get("source", "")))
+            unknown = sorted(set(g) - set(names), key=str)
+            if unknown:
+                raise FeatureRangeError(f"feature ranges: {group} has unknown feature(s) {unknown} "
+                                        f"(its features: {list(names)})")
+            for n in names:
+                pair = g[n]
+                if not isinstance(pair, (list, tuple)) or len(pair) != 2 or not all(_is_finite(x) for x in pair):
+                    raise FeatureRangeError(f"feature ranges: {group} range of {n} must be [lo, hi], two "
+                                            f"finite numbers, got {pair!r}")
+            groups[group] = tuple((float(g[n][0]), float(g[n][1])) for n in names)
+        source = doc.get("source", "")
+        if not isinstance(source, str):
+            raise FeatureRangeError(f"feature ranges: source must be a string, got {source!r}")
+        return cls(**groups, source=source)
 
     @classmethod
     def of_arrays(cls, vehicles: np.ndarray, lanes: np.ndarray, static: np.ndarray, source: str) -> "FeatureRanges":

@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import typing
 from pathlib import Path
 from typing import Sequence
 
@@ -155,57 +157,220 @@ class Policy:
         return f"Policy(arch={self.model_config.arch!r}, source={self.source!r})"
 
 
-def load(path: str | Path) -> Policy:
-    """Load a policy directory (or its policy.json); raises PolicyError naming the bad file."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
+#: the top-level keys of policy.json (what ``save`` writes); any other key is refused
+CONFIG_KEYS = frozenset({"format", "version", "model", "features", "feature_ranges", "num_nets", "q_reduction",
+                         "metadata"})
+#: how the stacked nets' Q-values are combined: ``Policy.q_values`` (and the ONNX export) take their mean
+Q_REDUCTIONS = ("mean",)
 
-    from scene_decider.models import ModelConfig, build_model
+
+def load(path: str | Path) -> Policy:
+    """Load a policy directory (or its policy.json); raises PolicyError naming the bad file and the reason.
+
+    Model files are only read, never executed (JSON + safetensors). Refused, naming policy.json: a
+    file that cannot be read (missing, a directory, no permission) or is not JSON; a ``format``
+    other than ``scene_decider.policy``; a ``version`` that is not the integer 1; a top-level key
+    outside :data:`CONFIG_KEYS`; a ``model`` or ``features`` entry of the wrong JSON type (an int
+    field takes an integer, not 2.9, "2" or true; a float field a finite number; a bool field
+    true/false; a nested config an object) or an unknown key; FeatureConfig values that are not
+    finite and > 0; a graph ``min_distance`` or ``ego_length`` that is not finite and > 0; a
+    ``num_nets`` that is not an integer >= 1; a ``q_reduction`` other than "mean"; ``metadata``
+    that is not an object; bad ``feature_ranges`` (unknown keys, a range that is not two numbers,
+    lo > hi). Refused, naming policy.safetensors: a missing or unreadable file, tensors missing,
+    extra or of another shape than the config needs (compared with the file's header before the
+    model is built, so a config asking for huge layers allocates nothing), another dtype, NaN or
+    inf. Finally the policy must answer the probe scenes (``deployed_policy.probe_scenes``: one
+    without vehicles, two with traffic) with finite Q-values.
+
+    Missing keys take defaults: ``model``/``features`` fields those of ModelConfig/FeatureConfig,
+    ``q_reduction`` "mean", ``metadata`` {}; ``feature_ranges`` are derived for the SUMO scenario of
+    ``metadata['dataset']`` (refused when that names none). ``format``, ``version``, ``model``,
+    ``features`` and ``num_nets`` are required.
+    """
+    from scene_decider.models import build_model
 
     cfg_path, w_path = _paths(path)
+    given = Path(path)
+    if given.is_file() and given.name not in (CONFIG_FILE, WEIGHTS_FILE):
+        raise PolicyError(f"{given}: a file, not a policy directory (with {CONFIG_FILE} and {WEIGHTS_FILE}) "
+                          f"or its {CONFIG_FILE}")
+    doc = _read_config(cfg_path)
     try:
-        doc = json.loads(cfg_path.read_text())
-    except FileNotFoundError as exc:
-        raise PolicyError(f"{cfg_path}: policy config not found") from exc
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise PolicyError(f"{cfg_path}: not valid JSON: {exc}") from exc
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise PolicyError(f"{cfg_path}: not a scene_decider policy (format field {doc.get('format') if isinstance(doc, dict) else None!r})")
-    if doc.get("version") != VERSION:
-        raise PolicyError(f"{cfg_path}: policy format version {doc.get('version')!r}, this code reads {VERSION}")
-    try:
-        model_config = ModelConfig.from_dict(doc["model"])
-        fnames = {f.name for f in dataclasses.fields(FeatureConfig)}
-        if set(doc["features"]) - fnames:
-            raise ValueError(f"unknown feature field(s) {sorted(set(doc['features']) - fnames)}")
-        feature_config = FeatureConfig(**doc["features"])
-        n = int(doc["num_nets"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise PolicyError(f"{cfg_path}: invalid config: {exc!r}") from exc
+        model_config, feature_config, n = _parse_config(doc)
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
+        raise PolicyError(f"{cfg_path}: invalid config: {exc}") from exc
     feature_ranges = _feature_ranges(doc, feature_config, cfg_path)
-    try:
-        state = load_file(str(w_path))
-    except FileNotFoundError as exc:
-        raise PolicyError(f"{w_path}: policy weights not found") from exc
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise PolicyError(f"{w_path}: cannot read safetensors weights: {exc}") from exc
+    try:  # the shapes the config needs, without allocating them (meta tensors have no storage)
+        with torch.device("meta"):
+            expected = {k: (tuple(v.shape), v.dtype) for k, v in build_model(model_config, n).state_dict().items()}
+    except Exception as exc:  # whatever a malformed config makes the constructors raise
+        raise PolicyError(f"{cfg_path}: the model config cannot be built: {exc!r}") from exc
+    state = _read_weights(w_path, cfg_path, expected)
     with torch.random.fork_rng(devices=[]):  # the initial values are overwritten: leave the caller's RNG alone
         torch.manual_seed(0)
         model = build_model(model_config, n)
-    expected = model.state_dict()
-    missing = sorted(set(expected) - set(state))
-    unexpected = sorted(set(state) - set(expected))
+    model.load_state_dict(state)
+    metadata = doc.get("metadata", {})
+    pol = Policy(model, model_config, feature_config, metadata, str(cfg_path.parent), feature_ranges)
+    _probe(pol, cfg_path, w_path)
+    return pol
+
+
+def _read_config(cfg_path: Path) -> dict:
+    """policy.json as a dict with the right format and version; PolicyError naming it otherwise."""
+    try:
+        text = cfg_path.read_text()
+    except FileNotFoundError as exc:
+        raise PolicyError(f"{cfg_path}: policy config not found") from exc
+    except UnicodeDecodeError as exc:
+        raise PolicyError(f"{cfg_path}: not valid JSON: {exc}") from exc
+    except OSError as exc:  # a directory, no permission, a path through a file, I/O errors
+        raise PolicyError(f"{cfg_path}: cannot read the policy config: {exc.strerror or exc}") from exc
+    try:
+        doc = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise PolicyError(f"{cfg_path}: not valid JSON: {exc}") from exc
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise PolicyError(f"{cfg_path}: not a scene_decider policy (format field {doc.get('format') if isinstance(doc, dict) else None!r})")
+    version = doc.get("version")
+    if not _is_int(version) or version != VERSION:
+        raise PolicyError(f"{cfg_path}: policy format version {version!r}, this code reads {VERSION} (an integer)")
+    unknown = sorted(set(doc) - CONFIG_KEYS)
+    if unknown:
+        raise PolicyError(f"{cfg_path}: unknown top-level key(s) {unknown} (a policy file has {sorted(CONFIG_KEYS)})")
+    return doc
+
+
+def _parse_config(doc: dict) -> tuple:
+    """(ModelConfig, FeatureConfig, num_nets) of policy.json; ValueError naming the field."""
+    from scene_decider.dataclass_dict import from_dict
+    from scene_decider.models import ModelConfig
+
+    for key in ("model", "features"):
+        if key not in doc:
+            raise ValueError(f"no {key!r} entry")
+    _check_json_types(ModelConfig, doc["model"], "model")
+    model_config = ModelConfig.from_dict(doc["model"])
+    graph = model_config.graph
+    for name in ("min_distance", "ego_length"):
+        value = getattr(graph, name)
+        if not _is_finite(value) or value <= 0:
+            raise ValueError(f"model.graph.{name} must be a finite number > 0 [m], got {value!r}")
+    _check_json_types(FeatureConfig, doc["features"], "features")
+    feature_config = from_dict(FeatureConfig, doc["features"])  # validates the values (FeatureConfig.__post_init__)
+    if "num_nets" not in doc:
+        raise ValueError("no 'num_nets' entry")
+    n = doc["num_nets"]
+    if not _is_int(n) or n < 1:
+        raise ValueError(f"num_nets must be an integer >= 1, got {n!r}")
+    reduction = doc.get("q_reduction", "mean")
+    if reduction not in Q_REDUCTIONS:
+        raise ValueError(f"q_reduction {reduction!r}: this code combines the nets' Q-values by {Q_REDUCTIONS[0]!r} only")
+    if not isinstance(doc.get("metadata", {}), dict):
+        raise ValueError(f"metadata must be a JSON object, got {type(doc['metadata']).__name__}")
+    return model_config, feature_config, n
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_finite(value) -> bool:
+    """A JSON number (int or float, not a bool) that is finite as a float."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
+
+
+def _check_json_types(cls, d, where: str) -> None:
+    """Check a JSON object against the field types of the dataclass ``cls`` (the keys it has; unknown keys
+    are left to ``from_dict``, which names them). ValueError naming the field otherwise: an int field
+    takes an integer (not a bool, 2.9 or "2"), a float field a finite number, a bool field a bool, a str
+    field a string, a tuple field a list of such values, a dataclass field an object."""
+    if not isinstance(d, dict):
+        raise ValueError(f"{where} must be a JSON object, got {type(d).__name__}")
+    hints = typing.get_type_hints(cls)
+    for key, value in d.items():
+        if key in hints:
+            _check_json_value(hints[key], value, f"{where}.{key}")
+
+
+def _check_json_value(tp, value, where: str) -> None:
+    if dataclasses.is_dataclass(tp):
+        _check_json_types(tp, value, where)
+        return
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        if not isinstance(value, list):
+            raise ValueError(f"{where} must be a JSON list, got {value!r}")
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            args = (args[0],) * len(value)
+        elif len(args) != len(value):
+            raise ValueError(f"{where} must have {len(args)} elements, got {value!r}")
+        for i, (a, v) in enumerate(zip(args, value)):
+            _check_json_value(a, v, f"{where}[{i}]")
+        return
+    ok = {int: _is_int, float: _is_finite, bool: lambda v: isinstance(v, bool), str: lambda v: isinstance(v, str)}.get(tp)
+    if ok is None:
+        raise TypeError(f"{where}: no JSON check for field type {tp!r}")  # a new field type: extend this function
+    if not ok(value):
+        kind = {int: "an integer", float: "a finite number", bool: "true or false", str: "a string"}[tp]
+        raise ValueError(f"{where} must be {kind}, got {value!r}")
+
+
+def _read_weights(w_path: Path, cfg_path: Path, expected: dict) -> dict:
+    """The tensors of policy.safetensors, checked against ``expected`` ({name: (shape, dtype)}) by the file's
+    header before any tensor is read; PolicyError naming the file and the tensor otherwise."""
+    from safetensors import SafetensorError, safe_open
+    from safetensors.torch import load_file
+
+    try:
+        with safe_open(str(w_path), framework="pt") as f:
+            shapes = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
+    except FileNotFoundError as exc:
+        raise PolicyError(f"{w_path}: policy weights not found") from exc
+    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
+        raise PolicyError(f"{w_path}: cannot read safetensors weights: {exc}") from exc
+    missing = sorted(set(expected) - set(shapes))
+    unexpected = sorted(set(shapes) - set(expected))
     if missing or unexpected:
         raise PolicyError(f"{w_path}: weights do not match the config in {cfg_path.name} "
                           f"(missing {missing[:5]}, unexpected {unexpected[:5]})")
-    for k, v in expected.items():
-        if tuple(state[k].shape) != tuple(v.shape) or state[k].dtype != v.dtype:
+    for k, (shape, _) in expected.items():
+        if shapes[k] != shape:
+            raise PolicyError(f"{w_path}: tensor {k} has shape {shapes[k]}, the config in {cfg_path.name} needs {shape}")
+    try:
+        state = load_file(str(w_path))
+    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
+        raise PolicyError(f"{w_path}: cannot read safetensors weights: {exc}") from exc
+    for k, (shape, dtype) in expected.items():
+        if tuple(state[k].shape) != shape or state[k].dtype != dtype:
             raise PolicyError(f"{w_path}: tensor {k} has shape {tuple(state[k].shape)} {state[k].dtype}, "
-                              f"the config in {cfg_path.name} needs {tuple(v.shape)} {v.dtype}")
+                              f"the config in {cfg_path.name} needs {shape} {dtype}")
         if not torch.isfinite(state[k]).all():
             raise PolicyError(f"{w_path}: tensor {k} holds NaN or inf")
-    model.load_state_dict(state)
-    return Policy(model, model_config, feature_config, doc.get("metadata", {}), str(cfg_path.parent), feature_ranges)
+    return state
+
+
+def _probe(pol: Policy, cfg_path: Path, w_path: Path) -> None:
+    """PolicyError unless the policy answers every probe scene (with and without traffic) with 3 finite Q-values."""
+    from scene_decider.deployed_policy import probe_scenes
+
+    for i, scene in enumerate(probe_scenes()):
+        what = f"probe scene {i} ({len(scene.vehicles)} vehicles, {len(scene.lanes)} lanes)"
+        try:
+            _, q = pol(scene)
+        except Exception as exc:  # any failure: the files describe no working policy
+            raise PolicyError(f"{cfg_path} with {w_path.name}: the policy fails on {what}: {exc!r}") from exc
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (3,) or not np.isfinite(q).all():
+            raise PolicyError(f"{cfg_path} with {w_path.name}: {what} gives Q-values {q.tolist()}, "
+                              f"not 3 finite values")
+    pol.last_outside = {}
 
 
 def _feature_ranges(doc: dict, feature_config: FeatureConfig, cfg_path: Path) -> FeatureRanges:

@@ -151,3 +151,31 @@ def test_outside_counts_exactly_the_values_clip_changes(veh, lanes, static):
                 every[f"{group} {n}"] = k
     assert r.outside(f, clipped_only=False) == every
     assert all(every[k] == v for k, v in expected.items())
+
+
+@pytest.mark.parametrize("field", ["d_max", "v_allowed", "length_scale", "unknown_distance_km"])
+@pytest.mark.parametrize("value", [-80.0, 0.0, float("nan"), float("inf"), "80", True, None,
+                                   pytest.param(10**400, id="10**400")])
+def test_feature_config_refuses_values_that_are_no_positive_finite_number(field, value):
+    with pytest.raises(ValueError, match=f"FeatureConfig.{field}"):
+        FeatureConfig(**{field: value})
+
+
+def test_feature_config_accepts_positive_numbers():
+    assert FeatureConfig(d_max=60, v_allowed=np.float32(12.5)).d_max == 60
+    assert FeatureConfig() == FeatureConfig(80.0, 10.0, 10.0, 1.0)
+
+
+def test_feature_ranges_from_dict_refuses_unknown_keys_and_malformed_ranges():
+    r = sumo_training_ranges("highway")
+    for change, name in ((lambda d: d.update(bogus=1), "bogus"), (lambda d: d["lane"].update(extra=[0, 1]), "extra"),
+                         (lambda d: d["vehicle"].update(dv=[-1.0, 0.0, 1.0]), "dv"),
+                         (lambda d: d["vehicle"].update(dv=[False, True]), "dv"),
+                         (lambda d: d["static"].update(v_rel=["0", "1"]), "v_rel"),
+                         (lambda d: d["static"].update(v_rel=0.5), "v_rel"),
+                         (lambda d: d.update(source=["x"]), "source")):
+        doc = r.to_dict()
+        change(doc)
+        with pytest.raises(FeatureRangeError, match=name):
+            FeatureRanges.from_dict(doc)
+    assert FeatureRanges.from_dict(r.to_dict()) == r

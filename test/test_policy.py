@@ -225,3 +225,168 @@ def test_load_leaves_the_callers_torch_rng_alone():
     torch.manual_seed(123)
     policy.load(shipped_policy())
     assert torch.equal(torch.rand(3), expected)
+
+
+# ------------------------------------------------------------------------------ what load refuses
+
+
+def shipped_copy(tmp_path, name="graph_q_highway"):
+    import shutil
+    from pathlib import Path
+
+    d = tmp_path / name
+    shutil.copytree(Path(policy_mod.__file__).parent / "policies" / name, d)
+    return d
+
+
+def edit_config(d, change):
+    doc = json.loads((d / "policy.json").read_text())
+    change(doc)
+    (d / "policy.json").write_text(json.dumps(doc))  # json writes NaN bare, as a hand-edited file may hold it
+
+
+def set_path(keys, value):
+    def change(doc):
+        node = doc
+        for k in keys[:-1]:
+            node = node[k]
+        node[keys[-1]] = value
+    return change
+
+
+BAD_CONFIGS = [  # (keys, value, what the message names); each loaded before (some then failed at decision time)
+    (("features", "d_max"), -80.0, "d_max"),  # blind to every vehicle
+    (("features", "v_allowed"), 0.0, "v_allowed"),  # ZeroDivisionError on the first vehicle
+    (("features", "d_max"), "80", "d_max"),  # TypeError on the first vehicle
+    (("features", "d_max"), float("nan"), "d_max"),  # NaN Q-values
+    (("features", "length_scale"), True, "length_scale"),
+    (("features", "unknown_distance_km"), float("inf"), "unknown_distance_km"),
+    (("model", "graph", "min_distance"), float("nan"), "min_distance"),
+    (("model", "graph", "ego_length"), -4.5, "ego_length"),
+    (("model", "graph"), "x", "graph"),  # AttributeError
+    (("model", "phi"), [20.5, 80], "phi"),  # TypeError in the model's constructor
+    (("model", "phi"), "20,80", "phi"),
+    (("model", "shared_last"), "yes", "shared_last"),
+    (("model", "vehicle_features"), 3.0, "vehicle_features"),
+    (("num_nets",), -1, "num_nets"),  # RuntimeError: negative dimension
+    (("num_nets",), 0, "num_nets"),
+    (("num_nets",), "2", "num_nets"),  # was coerced by int()
+    (("num_nets",), 2.9, "num_nets"),  # was truncated to 2
+    (("num_nets",), True, "num_nets"),
+    (("version",), True, "version"),  # True == 1
+    (("version",), 1.0, "version"),
+    (("q_reduction",), "min", "q_reduction"),  # written by save, never read
+    (("metadata",), ["a"], "metadata"),
+    (("bogus",), 1, "bogus"),  # unknown top-level key
+    (("feature_ranges", "vehicle", "bogus"), [0.0, 1.0], "bogus"),
+    (("feature_ranges", "bogus"), {}, "bogus"),
+    (("feature_ranges", "vehicle", "dr"), [-1.0, 1.0, 2.0], "dr"),
+    (("feature_ranges", "vehicle", "dr"), [False, True], "dr"),
+    (("feature_ranges", "vehicle", "dr"), ["-1", "1"], "dr"),
+    (("feature_ranges", "source"), 5, "source"),
+]
+
+
+@pytest.mark.parametrize("keys,value,field", BAD_CONFIGS, ids=[f"{'.'.join(k)}={v!r}" for k, v, _ in BAD_CONFIGS])
+def test_bad_config_values_are_refused_at_load_naming_file_and_field(tmp_path, keys, value, field):
+    d = shipped_copy(tmp_path)
+    edit_config(d, set_path(keys, value))
+    with pytest.raises(policy_mod.PolicyError) as err:
+        policy_mod.load(d)
+    assert str(d / "policy.json") in str(err.value) and field in str(err.value)
+
+
+def test_unreadable_or_misplaced_files_are_policy_errors(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    d = shipped_copy(tmp_path)
+    # the policy path is a file: NotADirectoryError before
+    with pytest.raises(policy_mod.PolicyError, match="MODEL_CARD.md"):
+        policy_mod.load(d / "MODEL_CARD.md")
+    # policy.safetensors is a directory
+    w = shipped_copy(tmp_path / "w")
+    (w / "policy.safetensors").unlink()
+    (w / "policy.safetensors").mkdir()
+    with pytest.raises(policy_mod.PolicyError, match="policy.safetensors"):
+        policy_mod.load(w)
+    # policy.json is a directory: IsADirectoryError before
+    (d / "policy.json").unlink()
+    (d / "policy.json").mkdir()
+    with pytest.raises(policy_mod.PolicyError, match="policy.json.*Is a directory"):
+        policy_mod.load(d)
+    # no permission (the tests may run as root, who reads anything: refuse the read itself)
+    e = shipped_copy(tmp_path / "e")
+    real_read_text = Path.read_text
+
+    def denied(self, *args, **kwargs):
+        if self.name == "policy.json":
+            raise PermissionError(13, "Permission denied", str(self))
+        return real_read_text(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "read_text", denied)
+    with pytest.raises(policy_mod.PolicyError, match="policy.json.*Permission denied"):
+        policy_mod.load(e)
+
+
+@pytest.mark.parametrize("keys,value", [(("model", "phi"), [20, 1000000]), (("num_nets",), 10000000),
+                                        (("model", "head"), [100, 5000000])])
+def test_huge_dimensions_are_compared_with_the_header_before_any_model_is_built(tmp_path, monkeypatch, keys, value):
+    """A config asking for GBs of parameters is refused by the safetensors header's shapes, allocating nothing."""
+    import scene_decider.models as models
+
+    real_build = models.build_model
+
+    def build_model(config, n=2):
+        widths = config.phi + config.rho + config.gcn + config.head
+        if torch.get_default_device().type != "meta" and (n > 100 or max(widths) > 10000):
+            pytest.fail(f"a model with {n} nets and widths {widths} was built with storage")
+        return real_build(config, n)
+
+    monkeypatch.setattr(models, "build_model", build_model)
+    d = shipped_copy(tmp_path)
+    edit_config(d, set_path(keys, value))
+    with pytest.raises(policy_mod.PolicyError, match=r"policy.safetensors: tensor \S+ has shape"):
+        policy_mod.load(d)
+
+
+def test_a_policy_that_cannot_answer_a_scene_with_traffic_is_refused_at_load(tmp_path):
+    """Finite weights that overflow on vehicles: fine on the empty probe scene, NaN/inf with traffic."""
+    from safetensors.torch import save_file
+
+    from scene_decider.deployed_policy import load_checked_policy, probe_scene, probe_scenes
+
+    cfg = ModelConfig.paper("scene_sets")
+    torch.manual_seed(3)
+    model = build_model(cfg, 2)
+    d = policy_mod.save(tmp_path / "p", model, cfg, metadata={"dataset": "fast_lanes"})
+    state = {k: v.contiguous().clone() for k, v in model.state_dict().items()}
+    state["enc.veh_body.layers.0.weight"] = torch.full_like(state["enc.veh_body.layers.0.weight"], 3e38)
+    save_file(state, str(d / "policy.safetensors"))
+    model.load_state_dict(state)
+    with torch.no_grad():  # the old probe passes, a scene with vehicles does not
+        assert np.isfinite(model(prepare_features([scene_features(probe_scene())], cfg)).numpy()).all()
+        assert not np.isfinite(model(prepare_features([scene_features(probe_scenes()[1])], cfg)).numpy()).all()
+    with pytest.raises(policy_mod.PolicyError, match=r"policy.json with policy.safetensors: probe scene 1 \(5 vehicles"):
+        policy_mod.load(d)
+    with pytest.raises(ValueError, match="probe scene 1"):
+        load_checked_policy(d)
+
+
+def test_shipped_and_saved_files_pass_the_strict_checks(tmp_path):
+    """What save writes and every policy file in the repository (shipped, docs/results) still loads."""
+    from pathlib import Path
+
+    repo = Path(policy_mod.__file__).resolve().parents[1]
+    files = sorted(repo.glob("scene_decider/policies/*/policy.json")) + sorted(repo.glob("docs/results/policies/*/policy.json"))
+    assert len(files) >= 2
+    for f in files:
+        doc = json.loads(f.read_text())
+        assert set(doc) <= policy_mod.CONFIG_KEYS and doc.get("q_reduction", "mean") == "mean"
+        if (f.parent / "policy.safetensors").is_file():
+            pol = policy_mod.load(f.parent)
+            assert pol.feature_config == FeatureConfig(**doc["features"])
+    cfg = ModelConfig.paper("gcn")
+    d = policy_mod.save(tmp_path / "p", build_model(cfg, 3), cfg, FeatureConfig(d_max=60, v_allowed=12.5))
+    assert set(json.loads((d / "policy.json").read_text())) == policy_mod.CONFIG_KEYS
+    pol = policy_mod.load(d)
+    assert pol.feature_config == FeatureConfig(d_max=60.0, v_allowed=12.5) and pol.last_outside == {}
