@@ -9,6 +9,7 @@
     max_input_age: 0.5        # [s] inputs older than this (node clock) -> KEEP fallback; 0 disables
     input_timeout: 3.0        # [s] of wall time without a complete input set -> KEEP fallback + diagnostic
     max_future_stamp: 0.05    # [s] inputs stamped further ahead of the node clock are dropped before matching
+    restart_jump: 1.0         # [s] stamps and node clock jumping back more than this: a restart (KEEP, synchronizer cleared, then decided again); 0: never
     negative_speed_tolerance: 0.1  # [m/s] speeds down to minus this are clamped to 0 (counted); lower ones invalid
     max_objects: 1000         # [-] most vehicles + lanes + signs in one scene; more -> KEEP fallback
     liveliness_lease: 0.1     # [s] DDS liveliness lease of ~/output/proposal (the gate's watchdog); 0 disables

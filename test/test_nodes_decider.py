@@ -1,5 +1,6 @@
 """The decider as a real process over real DDS: bad input never crashes it and yields KEEP + a diagnostic;
-a missing or corrupt model file fails configure with a message naming the file."""
+a missing or corrupt model file fails configure with a message naming the file; with use_sim_time the
+missing-input KEEP and /diagnostics do not depend on /clock; restarts and re-activation decide again."""
 from __future__ import annotations
 
 import dataclasses
@@ -189,10 +190,11 @@ def _lifecycle_ready(t: RosPeer, get, proc) -> None:
     _call(t, get, GetState.Request(), proc)
 
 
-@pytest.mark.parametrize("problem", ["missing", "corrupt_json", "corrupt_weights", "unknown_action_mask",
-                                     "bad_gate_params_file", "missing_gate_params_file"])
+@pytest.mark.parametrize("problem", ["missing", "corrupt_json", "corrupt_weights", "bad_gate_params_file",
+                                     "missing_gate_params_file"])
 def test_missing_or_corrupt_model_fails_configure_naming_the_file(problem, ros_env, ros_context, tmp_path):
-    """A broken model file, action_mask value or gate parameter file (the mask's) fails configure, naming it."""
+    """A broken model file or gate parameter file (the mask's) fails configure, naming it (a bad action_mask value
+    ends the node at start-up: test_nodes_params.py)."""
     policy = make_policy(tmp_path / "policy")
     extra = {}
     if problem == "missing":
@@ -203,8 +205,6 @@ def test_missing_or_corrupt_model_fails_configure_naming_the_file(problem, ros_e
     elif problem == "corrupt_weights":
         path, bad_file = policy, policy / "policy.safetensors"
         bad_file.write_bytes(b"\x00garbage" * 100)
-    elif problem == "unknown_action_mask":
-        path, bad_file, extra = policy, "parameter action_mask must be one of", {"action_mask": "bogus"}
     else:
         path, bad_file = policy, tmp_path / "gate.param.yaml"
         if problem == "bad_gate_params_file":
@@ -345,4 +345,160 @@ def test_action_mask_proposes_what_the_gate_check_approves(ros_env, ros_context,
         assert decider.poll() is None
     finally:
         t.close()
+        stop(decider)
+
+
+NO_SET = "no complete input set"
+
+
+def test_sim_time_without_clock_restarts_and_reactivation(ros_env, ros_context, tmp_path):
+    """use_sim_time:=true. No /clock at all, then a /clock that stops: the missing-input KEEP and /diagnostics come
+    anyway (their timers are on the steady clock; input_timeout is wall time). Two fallback kinds within a second
+    are both logged. A simulation restart (stamps and /clock 490 s back) is answered with KEEP once and then
+    decided again. After deactivate + activate a set older than the last one decided is decided (not reordered)."""
+    from rosgraph_msgs.msg import Clock as ClockMsg
+
+    policy = make_policy(tmp_path / "left_policy", action=Cmd.LEFT)
+    decider = start_decider(ros_env, tmp_path / "decider.log", autostart="true", policy_path=str(policy),
+                            use_sim_time="true", input_timeout=0.5, action_mask="none")
+    t = RosPeer(ros_context)
+    proposals = t.listen(PROPOSAL)
+    sim: dict = {"now": None, "pub": None}
+
+    def tick() -> None:  # the simulation's /clock while sim["now"] is set
+        if sim["now"] is not None:
+            sim["pub"].publish(ClockMsg(clock=seconds_to_stamp(sim["now"])))
+
+    t.node.create_timer(0.02, tick)
+
+    def exact(x: float) -> float:
+        return stamp_to_seconds(seconds_to_stamp(x))
+
+    def answers(stamp: float, since: int = 0) -> list[Cmd]:
+        return [p for p in proposals[since:] if stamp_of(p) == stamp and NO_SET not in p.reason_text]
+
+    def until_decided(first: float, tries: int = 240, clock: bool = True) -> list[Cmd]:
+        """Scenes stamped first, first + 50 ms, ... (further apart than sync_tolerance, so that no set mixes two
+        scenes) every 0.25 s until one is decided; the answers in order. With ``clock`` /clock runs 20 ms ahead of
+        each scene (the decider accepts stamps up to max_future_stamp, 50 ms, ahead of its clock)."""
+        got: list[Cmd] = []
+        since = len(proposals)  # answers to this call's scenes only
+        for k in range(tries):
+            stamp = exact(first + 0.05 * k)
+            if clock:
+                sim["now"] = stamp + 0.02
+            t.publish_scene(simple_scene(stamp))
+            end = time.monotonic() + 0.25
+            while time.monotonic() < end and not answers(stamp, since):
+                t.spin(0.01)
+            got += answers(stamp, since)
+            if got and got[-1].reason == Cmd.REASON_NONE:
+                return got
+            assert decider.poll() is None, log_text(decider)[-3000:]
+        raise AssertionError(f"no decision in {tries} scenes: {[p.reason_text for p in got]}\n{log_text(decider)[-3000:]}")
+
+    def decider_diagnostics() -> list[DiagnosticStatus]:
+        return [d for d in t.diagnostics if d.name.startswith("/decider")]
+
+    try:
+        t.wait_matched((decider,), outputs=(PROPOSAL,))
+        # 1. no /clock publisher at all: ROS time never starts, the steady timers run
+        t.wait_for("the missing-input KEEP without /clock", lambda: any(NO_SET in p.reason_text for p in proposals),
+                   60.0, (decider,))
+        keep = next(p for p in proposals if NO_SET in p.reason_text)
+        assert (keep.action, keep.reason) == (Cmd.KEEP, Cmd.REASON_DECIDER_FALLBACK)
+        assert "missing vehicles, lanes, signs, ego" in keep.reason_text, keep.reason_text
+        t.wait_for("/diagnostics without /clock", lambda: any(d.level == DiagnosticStatus.WARN and NO_SET in d.message
+                                                             for d in decider_diagnostics()), 30.0, (decider,))
+        # 2. simulation time 500 s: decided
+        sim["pub"] = t.node.create_publisher(ClockMsg, "/clock", 10)
+        decided = until_decided(500.0)[-1]
+        assert decided.action == Cmd.LEFT
+        # two fallback kinds within a second: an invalid set, then a set older than it
+        for k in range(40):  # (a scene that arrives before its /clock is dropped as from the future: send again)
+            newest = exact(stamp_of(decided) + 0.1 * (k + 1))
+            sim["now"] = newest + 0.02
+            t.spin(0.1)
+            t.publish_scene(simple_scene(newest), mutate=_field("ego", None, "speed", math.nan))
+            end = time.monotonic() + 0.5
+            while time.monotonic() < end and not answers(newest):
+                t.spin(0.01)
+            if answers(newest):
+                break
+        assert answers(newest), log_text(decider)[-3000:]
+        assert "ego.speed must be finite" in answers(newest)[0].reason_text
+        older = exact(newest - 0.05)
+        t.publish_scene(simple_scene(older))
+        t.wait_for("the reordered_input KEEP", lambda: bool(answers(older)), 30.0, (decider,))
+        assert "is not newer than the previous scene's" in answers(older)[0].reason_text
+        t.wait_for("both kinds in the log", lambda: "KEEP fallback (invalid_input)" in log_text(decider)
+                   and "KEEP fallback (reordered_input)" in log_text(decider), 30.0, (decider,))
+        # 3. the simulation restarts: stamps and /clock 490 s back -> one KEEP that says so, then decisions
+        got = until_decided(10.0)
+        restarts = [p for p in got if "a restart of the inputs" in p.reason_text]
+        assert len(restarts) == 1, [p.reason_text for p in got]
+        assert all((p.action, p.reason) == (Cmd.KEEP, Cmd.REASON_DECIDER_FALLBACK) for p in got[:-1])
+        assert got[-1].action == Cmd.LEFT and stamp_of(got[-1]) > stamp_of(restarts[0])
+        assert "jumped back 490." in restarts[0].reason_text and "restart_jump 1.0 s" in restarts[0].reason_text
+        t.wait_for("the restart in the log", lambda: "inputs restarted: input stamps and the node clock jumped back"
+                   in log_text(decider), 30.0, (decider,))
+        t.wait_for("the restart on /diagnostics", lambda: any({v.key: v.value for v in d.values}.get("input restarts")
+                                                              == "1" for d in decider_diagnostics()), 30.0, (decider,))
+        # 4. deactivate + activate: the synchronizer starts over, so a set older than the last decided one
+        # (by 0.175 s: not a restart, and still fresh on the clock) is decided, not reordered
+        last = stamp_of(got[-1])
+        change = t.node.create_client(ChangeState, "/decider/change_state")
+        for transition in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_ACTIVATE):
+            assert _call(t, change, ChangeState.Request(transition=Transition(id=transition)), decider).success
+        again = until_decided(last - 0.175, tries=3, clock=False)
+        assert len(again) == 1 and again[0].action == Cmd.LEFT, [p.reason_text for p in again]
+        # 5. /clock stops (and the inputs with it): the missing-input KEEP and /diagnostics still come
+        sim["now"] = None
+        n, n_diag = len(proposals), len(decider_diagnostics())
+        t.wait_for("the missing-input KEEP after /clock stopped", lambda: any(NO_SET in p.reason_text
+                                                                             for p in proposals[n:]), 30.0, (decider,))
+        t.wait_for("/diagnostics after /clock stopped", lambda: len(decider_diagnostics()) >= n_diag + 2, 30.0,
+                   (decider,))
+        assert stamp_of(next(p for p in proposals[n:] if NO_SET in p.reason_text)) == pytest.approx(last + 0.02)
+        assert decider.poll() is None
+    finally:
+        t.close()
+        stop(decider)
+
+
+def test_latest_map_names_map_max_age_when_the_only_map_is_too_old(ros_env, ros_context, tmp_path):
+    """sync_policy latest_map with a latched map 30 s older than the scenes: no set forms, and the missing-input
+    KEEP says the map is older than map_max_age (not that stamps do not match within sync_tolerance)."""
+    from scene_decider.nodes.convert import INPUT_TYPES, scene_to_messages
+    from scene_decider.nodes.qos import MAP_PUB_QOS
+
+    policy = make_policy(tmp_path / "left_policy", action=Cmd.LEFT)
+    peer = RosPeer(ros_context, inputs={"vehicles": "/test/vehicles", "ego": "/test/ego"})
+    maps = {t: peer.node.create_publisher(INPUT_TYPES[t], f"/test/{t}", MAP_PUB_QOS) for t in ("lanes", "signs")}
+    old = scene_to_messages(simple_scene(peer.now() - 30.0))
+    for t, pub in maps.items():
+        pub.publish(getattr(old, t))
+    decider = start_decider(ros_env, tmp_path / "decider.log", autostart="true", policy_path=str(policy),
+                            sync_policy="latest_map", map_max_age=1.0, input_timeout=0.5)
+    proposals = peer.listen(PROPOSAL)
+    try:
+        peer.wait_matched([decider], outputs=(PROPOSAL,))
+        peer.wait_for("map subscriptions", lambda: all(p.get_subscription_count() > 0 for p in maps.values()),
+                      procs=(decider,))
+
+        def named() -> list[Cmd]:
+            return [p for p in proposals if "map_max_age" in p.reason_text]
+
+        deadline = time.monotonic() + 60.0
+        while not named():
+            assert time.monotonic() < deadline, [p.reason_text for p in proposals]
+            peer.publish_scene(simple_scene(peer.now()), order=("vehicles", "ego"))
+            peer.spin(0.25)
+        text = named()[0].reason_text
+        assert (named()[0].action, named()[0].reason) == (Cmd.KEEP, Cmd.REASON_DECIDER_FALLBACK)
+        assert NO_SET in text and "older than the newest scene" in text and "more than map_max_age 1 s" in text, text
+        assert "sync_tolerance" not in text, text
+        assert not [p for p in proposals if p.reason == Cmd.REASON_NONE]
+    finally:
+        peer.close()
         stop(decider)

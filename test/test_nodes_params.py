@@ -76,6 +76,14 @@ BAD_VALUES = [
     ("decider", "max_objects:=0", "decider: parameter max_objects must be an integer in [1, 1000000], got 0"),
     ("decider", "mask_min_distance:=-1.0",
      "decider: parameter mask_min_distance must be a floating-point number in [0.0, 100.0] [m], got -1.0"),
+    # a value that is not one of the choices ends the node at start-up too (it used to fail configure only)
+    ("decider", "sync_policy:=newest", "decider: parameter sync_policy must be 'exact' or 'latest_map', got 'newest'"),
+    ("decider", "backend:=tensorrt", "decider: parameter backend must be 'torch' or 'onnxruntime', got 'tensorrt'"),
+    ("decider", "action_mask:=bogus",
+     "decider: parameter action_mask must be one of 'gate', 'gate+lane_end', 'none', got 'bogus'"),
+    # a name the node does not declare (rclpy would ignore it silently)
+    ("decider", "max_input_agee:=1.0", "decider: unknown parameter max_input_agee (did you mean max_input_age?) given "
+     "with -p or --params-file: decider declares no such parameter (--help lists them)"),
     ("safety_gate", "rss.ego.brake_min:=hard",
      "safety_gate: parameter rss.ego.brake_min must be a floating-point number in [0.01, 20.0] [m/s^2], "
      "got 'hard' (a string)"),
@@ -91,6 +99,36 @@ def test_a_refused_parameter_is_one_line_and_exit_2(exe, assignment, line, ros_e
     assert res.returncode == 2, res.stdout + res.stderr
     assert res.stderr.strip() == line, res.stderr
     assert "Traceback" not in res.stdout + res.stderr
+
+
+def test_a_misspelled_name_in_a_params_file_is_one_line_and_exit_2(ros_env, tmp_path):
+    """The shipped decider file with two names misspelled: both named, exit 2, nothing configured."""
+    text = (CONFIG / "decider.param.yaml").read_text()
+    bad = text.replace("    max_input_age:", "    max_input_agee:").replace("    autostart:", "    auto_start:")
+    assert bad != text
+    path = tmp_path / "decider.param.yaml"
+    path.write_text(bad)
+    res = subprocess.run([str(VENV_BIN / "decider"), "--ros-args", "--params-file", str(path)], env=ros_env,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert res.stderr.strip() == ("decider: unknown parameters auto_start (did you mean autostart?), max_input_agee "
+                                  "(did you mean max_input_age?) given with -p or --params-file: decider declares no "
+                                  "such parameter (--help lists them)"), res.stderr
+    assert "Traceback" not in res.stdout + res.stderr and "configur" not in res.stdout + res.stderr
+
+
+def test_the_decider_refuses_bad_choices_and_unknown_names_in_process(ros_context):
+    from scene_decider.nodes.common import ParameterError
+    from scene_decider.nodes.decider import Decider
+
+    for overrides, text in (({"backend": "tf"}, r"^parameter backend must be 'torch' or 'onnxruntime', got 'tf'$"),
+                            ({"sync_tolerence": 0.02}, r"^unknown parameter sync_tolerence \(did you mean sync_tolerance\?\)")):
+        with pytest.raises(ParameterError, match=text):
+            Decider(context=ros_context, parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+    # the implicit parameters and every declared one are known
+    node = Decider(context=ros_context, parameter_overrides=[Parameter("use_sim_time", value=True),
+                                                             Parameter("restart_jump", value=0.0)])
+    node.destroy_node()
 
 
 def _declared(kind: str, ros_context) -> dict:

@@ -144,6 +144,47 @@ def _refusal(node, doc: ParameterDoc, exc: Exception) -> str:
     return f"parameter {doc.name} must be {doc.allowed()}{' ' + unit if unit else ''}, got {got}"
 
 
+def _choices_text(choices: Sequence[str]) -> str:
+    quoted = [repr(c) for c in choices]
+    return " or ".join(quoted) if len(quoted) <= 2 else "one of " + ", ".join(quoted)
+
+
+def check_choice(node, name: str, choices: Sequence[str]) -> str:
+    """The value of the declared string parameter ``name``; :class:`ParameterError` unless it is one of ``choices``.
+
+    e.g. ``parameter sync_policy must be 'exact' or 'latest_map', got 'newest'`` (``common.run`` prints it and
+    exits 2, as for a value out of range).
+    """
+    value = node.get_parameter(name).value
+    if value not in choices:
+        raise ParameterError(f"parameter {name} must be {_choices_text(choices)}, got {value!r}")
+    return value
+
+
+def refuse_unknown_overrides(node) -> None:
+    """:class:`ParameterError` naming every start-up value (``-p``, ``--params-file``) for a parameter ``node``
+    has not declared; call it after declaring them all.
+
+    rclpy applies start-up values only to declared parameters and ignores the others, so a misspelled
+    name in a parameter file would silently leave the default in force. The names come from rclpy's
+    per-node overrides (the ``/**`` and node-specific sections and ``-p`` that apply to this node).
+    """
+    import difflib
+
+    overrides = getattr(node, "_parameter_overrides", None) or {}
+    unknown = sorted(name for name in overrides if not node.has_parameter(name))
+    if not unknown:
+        return
+    declared = list(node.list_parameters([], 0).names)
+    hints = []
+    for name in unknown:
+        close = difflib.get_close_matches(name, declared, n=1)
+        hints.append(f"{name} (did you mean {close[0]}?)" if close else name)
+    what = "parameter" if len(unknown) == 1 else "parameters"
+    raise ParameterError(f"unknown {what} {', '.join(hints)} given with -p or --params-file: "
+                         f"{node.get_name()} declares no such parameter (--help lists them)")
+
+
 # ------------------------------------------------------------------------------- meters
 
 class RateMeter:
@@ -355,5 +396,5 @@ def run(make_node: Callable[[], object], args=None, after_init: Callable[[object
 
 
 __all__ = ["INPUT_PUB_QOS", "INPUT_SUB_QOS", "LatencyStats", "ParameterDoc", "ParameterError", "RateMeter",
-           "command_qos", "declare", "declared_parameters", "diagnostic_array", "diagnostic_status", "help_text",
-           "node_topics", "own_args", "percentile", "ros_argv", "run", "wants_help"]
+           "check_choice", "command_qos", "declare", "declared_parameters", "diagnostic_array", "diagnostic_status", "help_text",
+           "node_topics", "own_args", "percentile", "refuse_unknown_overrides", "ros_argv", "run", "wants_help"]

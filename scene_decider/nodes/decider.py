@@ -23,9 +23,22 @@ is converted to a Scene by :mod:`scene_decider.nodes.convert` and given to the p
 computes the features with the training code) at once; the proposal carries the input stamp. A
 set that is malformed, stale (older than ``max_input_age``) or not newer than the previous one, a
 policy error, or no complete set for ``input_timeout`` of wall time yields a KEEP proposal with
-``reason = REASON_DECIDER_FALLBACK``, a warning in the log and a WARN diagnostic that stays WARN
-until a set is decided normally again. The bookkeeping lives in
-:class:`scene_decider.safety.decider_supervisor.DeciderSupervisor` (a plain, clock-driven class).
+``reason = REASON_DECIDER_FALLBACK``, a warning in the log (at most one a second per fallback kind)
+and a WARN diagnostic that stays WARN until a set is decided normally again. The bookkeeping lives
+in :class:`scene_decider.safety.decider_supervisor.DeciderSupervisor` (a plain, clock-driven class).
+The missing-input check and /diagnostics run on steady-clock timers, so they go on when
+``use_sim_time`` is set and ``/clock`` stops or never starts.
+
+Restarts: ``activate`` clears the synchronizer (a set formed after it is not compared with sets
+from before it). A set stamped more than ``restart_jump`` before the previous one, received while
+the node clock is more than ``restart_jump`` behind where it was at the previous set (a simulation
+restart, a bag loop with ``/clock``), is answered with KEEP like any reordered set, logged and
+counted as a restart, and clears the synchronizer: later sets, from messages received afterwards,
+are decided again (see :mod:`scene_decider.nodes.sync`).
+
+Parameters are checked at start-up: a value of the wrong type, out of range or not among the
+choices (``sync_policy``, ``backend``, ``action_mask``) and an unknown parameter name (``-p``,
+``--params-file``) end the node with one line and exit status 2 (:func:`common.run`).
 """
 from __future__ import annotations
 
@@ -35,6 +48,7 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from scene_decider_msgs.msg import LaneChangeCommand
 
@@ -43,7 +57,7 @@ from scene_decider.nodes.convert import (DEFAULT_NEGATIVE_SPEED_TOLERANCE, INPUT
                                          ns_to_stamp, scene_from_node_inputs)
 from scene_decider.nodes.qos import input_sub_qos
 from scene_decider.nodes.input_topics import INPUT_TOPICS
-from scene_decider.nodes.sync import MatchedSet, SceneSynchronizer
+from scene_decider.nodes.sync import POLICIES, MatchedSet, SceneSynchronizer
 from scene_decider.safety.decider_supervisor import FALLBACK_KINDS, DeciderConfig, DeciderSupervisor, Fallback
 from scene_decider.deployed_policy import (DEFAULT_POLICY, OnnxRuntimePolicy, load_checked_policy, probe_scene,
                                            probe_scenes, shipped_policy, softmax_confidence)
@@ -51,7 +65,10 @@ from scene_decider.safety.action_mask import DEFAULT_MASK, MASK_MODES, MaskSetti
 from scene_decider.safety.gate_params import default_gate_params_file, gate_params
 from scene_decider.safety.supervisor import SystemClock
 
-__all__ = ["DEFAULT_POLICY", "FALLBACK_KINDS", "Decider", "OnnxRuntimePolicy", "load_checked_policy", "main",
+BACKENDS = ("torch", "onnxruntime")
+FALLBACK_LOG_PERIOD = 1.0  # [s] at most one log line per fallback kind (and for restarts) per this period
+
+__all__ = ["BACKENDS", "DEFAULT_POLICY", "FALLBACK_KINDS", "Decider", "OnnxRuntimePolicy", "load_checked_policy", "main",
            "probe_scene", "probe_scenes", "shipped_policy", "softmax_confidence"]
 
 
@@ -78,6 +95,10 @@ class Decider(LifecycleNode):
           min_value=0.05, max_value=3600.0)
         d("max_future_stamp", 0.05, "[s] inputs stamped further ahead of the node clock are dropped before matching",
           min_value=0.0, max_value=10.0)
+        d("restart_jump", 1.0, "[s] a set stamped more than this before the previous one while the node clock "
+                               "also went back more than this (simulation restart, bag loop) is a restart: KEEP for it, the "
+                               "synchronizer is cleared and later sets are decided again; 0: never (every such set "
+                               "stays reordered_input until the next activate)", min_value=0.0, max_value=1e6)
         d("negative_speed_tolerance", DEFAULT_NEGATIVE_SPEED_TOLERANCE, "[m/s] speeds down to minus this are "
           "clamped to 0 (sensor noise, counted on /diagnostics); lower ones are invalid", min_value=0.0,
           max_value=10.0)
@@ -109,6 +130,13 @@ class Decider(LifecycleNode):
                                   "node reads it); empty: the shipped config/safety_gate.param.yaml",
           read_only=True)
         d("autostart", False, "configure and activate at start-up", read_only=True)
+        try:  # refused like a value out of range: one line, exit 2 (common.run)
+            common.refuse_unknown_overrides(self)
+            for name, choices in (("sync_policy", POLICIES), ("backend", BACKENDS), ("action_mask", MASK_MODES)):
+                common.check_choice(self, name, choices)
+        except common.ParameterError:
+            super().destroy_node()
+            raise
         self._cache: dict[str, object] = {}
         self._sync = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -124,12 +152,14 @@ class Decider(LifecycleNode):
     def _on_set_parameters(self, params) -> SetParametersResult:
         for p in params:
             if p.name in ("sync_tolerance", "max_input_age", "input_timeout", "max_future_stamp",
-                          "negative_speed_tolerance") and not math.isfinite(p.value):
+                          "negative_speed_tolerance", "restart_jump") and not math.isfinite(p.value):
                 return SetParametersResult(successful=False, reason=f"{p.name} must be finite")
         for p in params:  # accepted (ranges and read_only were checked by rclpy before this callback)
             self._cache[p.name] = p.value
         if self._sync is not None and any(p.name == "sync_tolerance" for p in params):
             self._sync.tolerance_ns = int(self._cache["sync_tolerance"] * 1e9)
+        if self._sync is not None and any(p.name == "restart_jump" for p in params):
+            self._sync.restart_jump_ns = int(self._cache["restart_jump"] * 1e9)
         self.supervisor.config = self._decider_config()
         return SetParametersResult(successful=True)
 
@@ -155,6 +185,9 @@ class Decider(LifecycleNode):
         self.mask_overrides = 0  # proposals where the mask replaced the argmax
         self.outside_decisions = 0  # decisions whose features lay partly outside the policy's training range
         self._last_outside = ""
+        self.input_restarts = 0  # sets that restarted the synchronizer (stamps and clock jumped back)
+        self._last_restart = ""
+        self._fallback_logged: dict[str, tuple[float, int]] = {}  # kind -> (monotonic time logged, suppressed since)
 
     @property
     def decisions(self) -> int:
@@ -172,11 +205,8 @@ class Decider(LifecycleNode):
 
             torch.set_num_threads(int(self._param("torch_threads")))
             self._policy = load_checked_policy(path)
-            backend = self._param("backend")
-            if backend == "onnxruntime":
+            if self._param("backend") == "onnxruntime":  # the value was checked at start-up (BACKENDS)
                 self._policy = OnnxRuntimePolicy(self._policy, threads=int(self._param("torch_threads")))
-            elif backend != "torch":
-                raise ValueError(f"parameter backend must be 'torch' or 'onnxruntime', got {backend!r}")
         except Exception as exc:  # noqa: BLE001 - any failure to load is a configure failure
             self.get_logger().error(f"configure failed: cannot load policy {path}: {exc}")
             self._policy = None
@@ -187,14 +217,10 @@ class Decider(LifecycleNode):
             self.get_logger().error(f"configure failed: {exc}")
             self._policy = None
             return TransitionCallbackReturn.FAILURE
-        try:
-            self._sync = SceneSynchronizer(tolerance_ns=int(self._param("sync_tolerance") * 1e9),
-                                           policy=self._param("sync_policy"),
-                                           map_max_age_ns=int(self._param("map_max_age") * 1e9))
-        except ValueError as exc:  # an unknown sync_policy
-            self.get_logger().error(f"configure failed: parameter sync_policy: {exc}")
-            self._policy = None
-            return TransitionCallbackReturn.FAILURE
+        self._sync = SceneSynchronizer(tolerance_ns=int(self._param("sync_tolerance") * 1e9),
+                                       policy=self._param("sync_policy"),  # checked at start-up (POLICIES)
+                                       map_max_age_ns=int(self._param("map_max_age") * 1e9),
+                                       restart_jump_ns=int(self._param("restart_jump") * 1e9))
         self._reset_stats()
         lease = float(self._param("liveliness_lease"))
         self._pub = self.create_lifecycle_publisher(LaneChangeCommand, "~/output/proposal", common.command_qos(lease))
@@ -203,8 +229,12 @@ class Decider(LifecycleNode):
             self._entities.append(self.create_subscription(
                 msg_type, f"~/input/{topic}", lambda msg, topic=topic: self._on_input(topic, msg),
                 input_sub_qos(topic, self._param("sync_policy"))))
-        self._entities.append(self.create_timer(float(self._param("diagnostics_period")), self._publish_diagnostics))
-        self._entities.append(self.create_timer(0.05, self._check_missing))
+        # wall-time timers: with use_sim_time a ROS-clock timer stops when /clock stops (or never fires without
+        # one), and then neither the missing-input KEEP (input_timeout is wall time) nor /diagnostics would come
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._entities.append(self.create_timer(float(self._param("diagnostics_period")), self._publish_diagnostics,
+                                                clock=steady))
+        self._entities.append(self.create_timer(0.05, self._check_missing, clock=steady))
         self.get_logger().info(f"configured: policy {self._policy.source} ({self._policy!r})")
         topics = {t: self.resolve_topic_name(f"~/input/{t}") for t in INPUT_TYPES}
         self.get_logger().info("inputs: " + ", ".join(f"{t} <- {name}" for t, name in topics.items())
@@ -212,6 +242,11 @@ class Decider(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        # a fresh start: sets from before (inputs are not queued while inactive) are not compared with new ones,
+        # so stamps that went back while inactive (a restarted simulation) are decided again
+        if self._sync is not None:
+            self._sync.reset()
+        self._last_matched_ns = None
         self._active = True
         self.supervisor.activate()
         self.get_logger().info("active: deciding")
@@ -270,6 +305,8 @@ class Decider(LifecycleNode):
     def _decide(self, m: MatchedSet) -> None:
         t0 = time.perf_counter()
         fallback = self.supervisor.on_matched(m.stamp_ns, m.reordered, m.previous_ns)
+        if m.restarted:  # reordered too, so fallback is its KEEP: never a decision on the restarting set
+            fallback = self._note_restart(m, fallback)
         if fallback is not None:
             return self._publish_fallback(fallback)
         clamped: list[str] = []
@@ -294,6 +331,34 @@ class Decider(LifecycleNode):
                                       frame_id=m.messages.vehicles.header.frame_id))
         self.supervisor.decided()
         self.latency.add(time.perf_counter() - t0)
+
+    def _note_restart(self, m: MatchedSet, fallback: Fallback) -> Fallback:
+        """Count and report a restart of the inputs (the synchronizer has cleared itself); the KEEP to publish."""
+        self.input_restarts += 1
+        self._last_change_stamp = None  # the mask's last change lies in the previous timeline
+        jump = (m.previous_ns - m.stamp_ns) / 1e9
+        self._last_restart = (f"input stamps and the node clock jumped back {jump:.3f} s (more than restart_jump "
+                              f"{self._param('restart_jump')} s): a restart of the inputs (simulation restart or bag "
+                              f"loop); synchronizer cleared, sets of messages received from now on and stamped after "
+                              f"{m.stamp_ns / 1e9:.9f} s are decided again")
+        text = f"{fallback.text}; {self._last_restart}"
+        self.supervisor.last_fallback = f"{fallback.kind}: {text}"
+        self._log_throttled("restart", f"inputs restarted: {self._last_restart}")
+        return Fallback(fallback.kind, fallback.stamp_ns, text)
+
+    def _log_throttled(self, key: str, text: str) -> None:
+        """A warning, at most one per ``key`` (a fallback kind, or 'restart') per FALLBACK_LOG_PERIOD.
+
+        rclpy's ``throttle_duration_sec`` throttles per call site, so one call for every kind would hide a
+        second kind within the period; the count of lines left out is added to the next one of that key.
+        """
+        now = time.monotonic()
+        last, suppressed = self._fallback_logged.get(key, (None, 0))
+        if last is not None and now - last < FALLBACK_LOG_PERIOD:
+            self._fallback_logged[key] = (last, suppressed + 1)
+            return
+        self._fallback_logged[key] = (now, 0)
+        self.get_logger().warning(text + (f" ({suppressed} more not logged since the last)" if suppressed else ""))
 
     def _note_outside(self, outside: dict | None) -> None:
         """Count (and log, throttled) a decision whose features lay partly outside the policy's training range."""
@@ -356,7 +421,7 @@ class Decider(LifecycleNode):
         self._pub.publish(command_msg(LaneChangeCommand.KEEP, ns_to_stamp(f.stamp_ns), self.get_fully_qualified_name(),
                                       reason=LaneChangeCommand.REASON_DECIDER_FALLBACK, reason_text=f.text,
                                       frame_id=self._param("frame_id") or ""))
-        self.get_logger().warning(f"KEEP fallback ({f.kind}): {f.text}", throttle_duration_sec=1.0)
+        self._log_throttled(f.kind, f"KEEP fallback ({f.kind}): {f.text}")
         if time.monotonic() - self._last_diag_mono > 0.05:  # at most 20 immediate reports per second
             self._publish_diagnostics()
 
@@ -364,8 +429,8 @@ class Decider(LifecycleNode):
         if not self._active or self._sync is None:
             return
         missing = self._sync.missing_since(self._last_matched_ns)
-        detail = (f"missing {', '.join(missing)}" if missing
-                  else "messages arrived but their stamps do not match within sync_tolerance")
+        # no topic missing: the synchronizer says why its messages form no set (stamps apart, a map too old, ...)
+        detail = f"missing {', '.join(missing)}" if missing else self._sync.unmatched_reason()
         fallback = self.supervisor.tick(detail)
         if fallback is not None:
             self._publish_fallback(fallback)
@@ -398,6 +463,8 @@ class Decider(LifecycleNode):
         values["screened inputs"] = sup.screened_inputs
         values["last screened"] = sup.last_screened
         values["clamped speeds"] = sup.clamped_speeds
+        values["input restarts"] = self.input_restarts
+        values["last input restart"] = self._last_restart
         values["action mask"] = self._mask[0] if getattr(self, "_mask", None) else "none"
         values["mask overrides"] = self.mask_overrides
         values["decisions with inputs outside the training range"] = self.outside_decisions
