@@ -39,3 +39,4 @@
     liveliness_grace: 0.05           # [s] a lost decider liveliness counts once it lasted this long (KEEP <= lease + grace)
     negative_speed_tolerance: 0.1    # [m/s] speeds down to minus this are clamped to 0 (counted); lower ones invalid
     diagnostics_period: 1.0          # [s] /diagnostics summary period
+    restart_jump: 1.0                # [s] stamps and clock back by more than this: a restart, old scenes forgotten (0: off)

@@ -4,6 +4,7 @@ decide exactly as the live decider did."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import time
@@ -46,7 +47,8 @@ def test_record_then_replay_twice_gives_identical_decisions(ros_env, ros_context
                                 str(tmp_path / "logs"), "--json", str(metrics)),
                          env=ros_env, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    assert f"recorded {6 * int(DURATION / 2)} messages to {bag}" in res.stdout, res.stdout
+    recorded = re.search(rf"recorded (\d+) messages to {re.escape(str(bag))}", res.stdout)
+    assert recorded, res.stdout
     learned = json.loads(metrics.read_text())["learned"]
     # recording did not perturb the run: every period answered in time by a decider that was up
     assert learned["decisions"] == DURATION / 2 and learned["sync_timeouts"] == 0, learned
@@ -64,13 +66,23 @@ def test_record_then_replay_twice_gives_identical_decisions(ros_env, ros_context
         for c in reader.connections:
             types.update(get_types_from_msg(c.msgdef.data, c.msgtype))
         store.register(types)
-        stamps = {}
+        stamps, silence_keeps = {}, []
         for conn, _, raw in reader.messages():
             m = store.deserialize_cdr(raw, conn.msgtype)
-            stamps.setdefault(conn.topic, []).append(m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec)
+            stamp = m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
+            if conn.topic == COMMAND and m.reason == Cmd.REASON_WATCHDOG and "own input timeout" in m.reason_text:
+                # the gate's own no-input KEEP (wall-time timer) while no object lists come: before the bridge's
+                # first scene (stamped 0) or after its last (stamped with the last scene), once per silence
+                silence_keeps.append((stamp, m))
+                continue
+            stamps.setdefault(conn.topic, []).append(stamp)
+    assert int(recorded.group(1)) == sum(counts.values()) == 6 * int(DURATION / 2) + len(silence_keeps), counts
+    assert len(silence_keeps) <= 2 and all(m.action == Cmd.KEEP for _, m in silence_keeps)
+    assert {st for st, _ in silence_keeps} <= {0, max(stamps[INPUTS[0]])}
     assert all(counts[t] == DURATION / 2 for t in INPUTS), counts
     assert len({tuple(stamps[t]) for t in INPUTS}) == 1, "the four inputs share their stamps"
-    assert counts[PROPOSAL] == DURATION / 2 and counts[COMMAND] == DURATION / 2, counts
+    assert counts[PROPOSAL] == DURATION / 2 and len(stamps[COMMAND]) == DURATION / 2, counts
+    assert stamps[COMMAND] == stamps[INPUTS[0]]  # one command per scene, in order
     # ... and mcap_ros2 decodes the same file
     from mcap_ros2.reader import read_ros2_messages
 

@@ -10,8 +10,8 @@ import time
 import pytest
 from scene_decider_msgs.msg import LaneChangeCommand as Cmd
 
-from node_harness import (STARTUP_TIMEOUT, RosPeer, car, make_policy, node_command, remaps, simple_scene, stamp_of,
-                          start, start_decider, stop)
+from node_harness import (STARTUP_TIMEOUT, RosPeer, car, log_text, make_policy, node_command, remaps, simple_scene,
+                          stamp_of, start, start_decider, stop)
 from scene_decider.nodes import common
 from scene_decider.nodes.convert import command_msg, seconds_to_stamp, stamp_to_seconds
 from scene_decider.nodes.closed_loop import config_file
@@ -189,6 +189,54 @@ def test_watchdog_and_diagnostics_run_on_wall_time_when_simulation_time_stands_s
             assert time.monotonic() < deadline, "no watchdog KEEP while simulation time stood still"
         cmd = next(c for c in commands if stamp_of(c) == 0.0 and c.reason == Cmd.REASON_WATCHDOG)
         assert (cmd.action, cmd.approved) == (Cmd.KEEP, False) and "0.200 s" in cmd.reason_text
+        assert gate.poll() is None
+    finally:
+        t.close()
+        stop(gate)
+
+
+def test_a_simulation_restart_is_checked_again_not_ignored_for_ever(ros_env, ros_context, tmp_path):
+    """use_sim_time: stamps and /clock jump 490 s back (a restarted simulation, a bag loop). The gate forgets the
+    old time line (restart_jump) and approves a free change again, instead of ignoring every later set as
+    reordered."""
+    from rosgraph_msgs.msg import Clock as ClockMsg
+
+    gate = start(gate_cmd(("use_sim_time", "true"), ("min_time_between_changes", 0.0)), ros_env, tmp_path / "gate.log")
+    t = RosPeer(ros_context)
+    proposals = t.node.create_publisher(Cmd, PROPOSALS, common.command_qos(0.1))
+    clock_pub = t.node.create_publisher(ClockMsg, "/clock", 10)
+    commands = t.listen(COMMANDS)
+    sim = {"now": None}
+    t.node.create_timer(0.02, lambda: sim["now"] is not None and clock_pub.publish(
+        ClockMsg(clock=seconds_to_stamp(sim["now"]))))
+
+    def until_approved(first: float, tries: int = 120) -> list[Cmd]:
+        got = []
+        for k in range(tries):
+            stamp = stamp_to_seconds(seconds_to_stamp(first + 0.05 * k))
+            sim["now"] = stamp + 0.02
+            t.spin(0.05)
+            t.publish_scene(simple_scene(stamp, vehicles=(car("far", 160.0, 2),)))
+            proposals.publish(command_msg(Cmd.LEFT, seconds_to_stamp(stamp), "/test", q_values=[0.0, 1.0, 0.0],
+                                          confidence=0.6))
+            end = time.monotonic() + 0.25
+            while time.monotonic() < end and not any(stamp_of(c) == stamp for c in commands):
+                t.spin(0.01)
+            got += [c for c in commands if stamp_of(c) == stamp]
+            if got and got[-1].approved:
+                return got
+            assert gate.poll() is None
+        raise AssertionError(f"no approval in {tries} scenes: {[c.reason_text for c in got][-5:]}\n"
+                             f"{log_text(gate)[-2000:]}")
+
+    try:
+        t.wait_matched((gate,), outputs=(COMMANDS,))
+        t.wait_for("the gate's proposal subscription", lambda: proposals.get_subscription_count() > 0,
+                   STARTUP_TIMEOUT, (gate,))
+        assert until_approved(500.0)[-1].action == Cmd.LEFT
+        after = until_approved(10.0)  # the restart: old scenes forgotten, then a free lane is approved again
+        assert after[-1].action == Cmd.LEFT and stamp_of(after[-1]) < 20.0
+        t.wait_for("the restart in the log", lambda: "inputs restarted" in log_text(gate), 30.0, (gate,))
         assert gate.poll() is None
     finally:
         t.close()

@@ -84,6 +84,11 @@ BAD_VALUES = [
     # a name the node does not declare (rclpy would ignore it silently)
     ("decider", "max_input_agee:=1.0", "decider: unknown parameter max_input_agee (did you mean max_input_age?) given "
      "with -p or --params-file: decider declares no such parameter (--help lists them)"),
+    ("safety_gate", "min_time_between_chnages:=1.0", "safety_gate: unknown parameter min_time_between_chnages (did "
+     "you mean min_time_between_changes?) given with -p or --params-file: safety_gate declares no such parameter "
+     "(--help lists them)"),
+    ("safety_gate", "rss.other.brake_max:=0.01",
+     "safety_gate: other.brake_max (0.01) must be >= other.brake_min (4.0)"),
     ("safety_gate", "rss.ego.brake_min:=hard",
      "safety_gate: parameter rss.ego.brake_min must be a floating-point number in [0.01, 20.0] [m/s^2], "
      "got 'hard' (a string)"),

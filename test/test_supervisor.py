@@ -432,3 +432,27 @@ def test_the_supervision_and_the_deployed_policy_are_ros_free():
     code = ("import sys, scene_decider.safety.supervisor, scene_decider.safety.decider_supervisor, "
             "scene_decider.deployed_policy; assert 'rclpy' not in sys.modules, 'rclpy imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_a_restart_of_the_inputs_forgets_the_old_time_line(gate):
+    """Stamps and clock went back (the synchronizer says restarted): old scenes, pending sets, deferred proposals
+    and answered stamps are dropped, the wait between changes restarts, and later sets are checked again."""
+    sup, clock = gate
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    assert only(sup.on_proposal(prop(clock.now))).result.approved
+    old = clock.now
+    sup.on_input_set(old + 100 * MS, scene_at(old + 100 * MS))  # pending, unanswered
+    clock.now -= 490 * NS  # the simulation restarted
+    restart = clock.now
+    assert sup.on_input_set(restart, scene_at(restart), reordered=True, previous_ns=old + 100 * MS,
+                            restarted=True) == []
+    assert sup.counts["input_restarts"] == 1 and "inputs restarted" in sup.last_event
+    assert sup.newest.stamp_ns is None and not sup.pending and not sup.deferred
+    clock.advance(0.1)
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    assert only(sup.on_proposal(prop(clock.now))).result.reason == Reason.CHANGE_IN_PROGRESS  # the wait restarted
+    clock.advance(2.0)
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    c = only(sup.on_proposal(prop(clock.now)))
+    assert c.result.approved and c.stamp_ns == clock.now
+    assert sup.tick() == []  # the dropped pending set of the old time line gets no late watchdog KEEP

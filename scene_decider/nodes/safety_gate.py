@@ -100,13 +100,19 @@ class SafetyGate(Node):
           max_value=10.0)
         d("diagnostics_period", 1.0, "[s] period of the /diagnostics summary", min_value=0.05, max_value=60.0,
           read_only=True)
+        d("restart_jump", 1.0, "[s] a set stamped more than this before the previous one while the node clock also "
+                               "went back more than this (simulation restart, bag loop) is a restart: old scenes are "
+                               "forgotten and later sets checked again; 0: off (every older set is ignored as "
+                               "reordered)", min_value=0.0, max_value=1e6, read_only=True)
+        common.refuse_unknown_overrides(self)
         self.params = self._read_params()
         self._cache: dict[str, object] = {}
         self.add_on_set_parameters_callback(self._on_set_parameters)
         sync_policy = self.get_parameter("sync_policy").value
         self._sync = SceneSynchronizer(tolerance_ns=int(self.get_parameter("sync_tolerance").value * 1e9),
                                        policy=sync_policy,
-                                       map_max_age_ns=int(self.get_parameter("map_max_age").value * 1e9))
+                                       map_max_age_ns=int(self.get_parameter("map_max_age").value * 1e9),
+                                       restart_jump_ns=int(self.get_parameter("restart_jump").value * 1e9))
         self.supervisor = GateSupervisor(self.params, self._gate_config(), SystemClock(self._now_ns))
         self.rates = {t: common.RateMeter() for t in (*INPUT_TOPICS, "proposal")}
         self.latency = common.LatencyStats()
@@ -202,7 +208,10 @@ class SafetyGate(Node):
                 error = str(exc)
             self.clamped_speeds += len(clamped)
         self._publish(self.supervisor.on_input_set(m.stamp_ns, scene, error, reordered=m.reordered,
-                                                   previous_ns=m.previous_ns, ages_ns=m.ages_ns))
+                                                   previous_ns=m.previous_ns, ages_ns=m.ages_ns,
+                                                   restarted=m.restarted))
+        if m.restarted:
+            self.get_logger().warning(self.supervisor.last_event)
 
     def _on_proposal(self, msg: LaneChangeCommand) -> None:
         received = time.perf_counter()

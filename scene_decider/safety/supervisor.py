@@ -143,7 +143,8 @@ class GateSupervisor:
         self._silence_reported = False
         self.counts: dict[str, int] = {r.name.lower(): 0 for r in Reason}
         self.counts.update({"approved_changes": 0, "late_proposals": 0, "reordered_inputs": 0,
-                            "screened_inputs": 0, "no_input_keeps": 0, "liveliness_blips": 0})
+                            "screened_inputs": 0, "no_input_keeps": 0, "liveliness_blips": 0,
+                            "input_restarts": 0})
         self.last_event = ""
 
     # ------------------------------------------------------------------ inputs
@@ -158,14 +159,22 @@ class GateSupervisor:
 
     def on_input_set(self, stamp_ns: int, scene: Scene | None, error: str | None = None, *,
                      reordered: bool = False, previous_ns: int | None = None,
-                     ages_ns: Mapping[str, int] | None = None) -> list[GateCommand]:
+                     ages_ns: Mapping[str, int] | None = None, restarted: bool = False) -> list[GateCommand]:
         """A complete set of object lists: its Scene, or ``error`` when it was invalid.
+
+        ``restarted`` (with ``reordered``): the synchronizer saw the inputs restart (stamps and clock jumped
+        back, ``SceneSynchronizer.restart_jump_ns``): everything remembered of the old time line is dropped
+        (newest scene, pending sets, deferred proposals, answered stamps) and the wait between changes
+        restarts now; the restarting set itself is not answered, later sets are checked as usual.
 
         ``ages_ns``: the synchronizer's ``MatchedSet.ages_ns`` (``stamp_ns`` minus each topic's stamp); the
         ego's and the lane list's count in the checks' ages (:func:`~scene_decider.safety.rss.gate_decision`).
         """
         mono = self.clock.monotonic_ns()
         self._last_input_mono, self._silence_reported = mono, False
+        if restarted:
+            self._restart(stamp_ns, previous_ns)
+            return []
         if reordered:
             self.counts["reordered_inputs"] += 1
             self.last_event = (f"reordered input: stamp {stamp_ns / NS:.9f} s is not newer than "
@@ -185,6 +194,18 @@ class GateSupervisor:
             proposal, _ = self.deferred.pop(p_ns)
             out.append(self._evaluate(proposal))
         return out
+
+    def _restart(self, stamp_ns: int, previous_ns: int | None) -> None:
+        self.counts["input_restarts"] += 1
+        self.newest = _Newest()
+        self.pending.clear()
+        self.deferred.clear()
+        self._answered.clear()
+        self._answered_set.clear()
+        if self.last_change_ns is not None:
+            self.last_change_ns = self.clock.now_ns()  # as for a backward clock jump: the wait restarts here
+        self.last_event = (f"inputs restarted: stamp {stamp_ns / NS:.9f} s after {(previous_ns or 0) / NS:.9f} s "
+                           "with the clock gone back too (simulation restart, bag loop): old scenes forgotten")
 
     # ------------------------------------------------------------------ proposals
     def on_proposal(self, p: ProposalIn) -> list[GateCommand]:
