@@ -54,6 +54,21 @@ def test_a_lane_that_ends_soon_is_masked_with_the_gate_parameter():
     assert (c.action, c.masked, c.reasons) == (Action.KEEP, (Action.LEFT,), (Reason.LANE_NOT_PASSABLE,))
 
 
+def test_an_old_lane_list_masks_what_the_gate_would_reject_with_it():
+    """latest_map: the lane list 0.5 s older than the vehicles. The gate counts that age in its lane-end check,
+    so the mask, given the same ages, must not propose the change the gate would then refuse."""
+    from scene_decider.safety.rss import stopping_distance
+
+    ends = stopping_distance(10.0, SUMO) + 2.0  # 2 m to spare with a fresh lane list, 5 m short with a 0.5 s old one
+    sc = scene(lanes=(Lane(0, True), Lane(1, True), Lane(2, True, 0.0, ends)))
+    q = [0.0, 1.0, -1.0]
+    assert best_approved_action(q, sc, 50.0, PARAMS).action == Action.LEFT
+    c = best_approved_action(q, sc, 50.0, PARAMS, map_age=0.5)
+    assert (c.action, c.masked, c.reasons) == (Action.KEEP, (Action.LEFT,), (Reason.LANE_NOT_PASSABLE,))
+    c = best_approved_action([0.0, 1.0, 0.5], scene(lanes=sc.lanes, stamp=49.7), 50.0, PARAMS, ego_age=0.4)
+    assert c.action == Action.KEEP and c.reasons == (Reason.STALE_INPUT, Reason.STALE_INPUT)  # 0.7 s old in all
+
+
 def test_recent_change_masks_both_changes():
     c = best_approved_action([0.0, 2.0, 1.0], scene(), 50.0, PARAMS, last_change_stamp=49.0)
     assert c.action == Action.KEEP and c.masked == (Action.LEFT, Action.RIGHT)
@@ -208,12 +223,16 @@ def mask_settings(draw):
 
 @settings(max_examples=300, deadline=None)
 @given(scenes(), st.lists(st.floats(-100, 100), min_size=3, max_size=3),
-       st.one_of(st.none(), st.floats(40.0, 50.0)), mask_settings(), st.sampled_from(["gate", "gate+lane_end"]))
-def test_the_mask_with_floors_never_proposes_what_the_gate_rejects(sc, q, last, ms, mode):
-    """Oracle: the gate itself with its own parameters; whatever the floors, the proposal passes it."""
+       st.one_of(st.none(), st.floats(40.0, 50.0)), mask_settings(), st.sampled_from(["gate", "gate+lane_end"]),
+       st.sampled_from([0.0, 0.05, 0.4]), st.sampled_from([0.0, 0.3, 1.0]))
+def test_the_mask_with_floors_never_proposes_what_the_gate_rejects(sc, q, last, ms, mode, ego_age, map_age):
+    """Oracle: the gate itself with its own parameters (and the same input ages: an old lane list with
+    latest_map); whatever the floors, the proposal passes it."""
     from scene_decider.safety.rss import Proposal, gate_decision
 
     params, exit_distance = ms.check_params(PARAMS, mode)
-    c = best_approved_action(q, sc, 50.0, params, last_change_stamp=last, leave_ending_lane_within=exit_distance)
-    assert gate_decision(sc, Proposal(c.action, sc.stamp), 50.0, PARAMS, last_change_stamp=last).approved
-    assert gate_decision(sc, Proposal(c.action, sc.stamp), 50.0, params, last_change_stamp=last).approved
+    ages = {"ego_age": ego_age, "map_age": map_age}
+    c = best_approved_action(q, sc, 50.0, params, last_change_stamp=last, leave_ending_lane_within=exit_distance,
+                             **ages)
+    assert gate_decision(sc, Proposal(c.action, sc.stamp), 50.0, PARAMS, last_change_stamp=last, **ages).approved
+    assert gate_decision(sc, Proposal(c.action, sc.stamp), 50.0, params, last_change_stamp=last, **ages).approved

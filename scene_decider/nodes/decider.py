@@ -325,7 +325,7 @@ class Decider(LifecycleNode):
         except Exception as exc:  # noqa: BLE001 - a policy failure must not stop the node
             return self._publish_fallback(self.supervisor.fallback("policy_error", m.stamp_ns, f"policy error: {exc}"))
         self._note_outside(getattr(self._policy, "last_outside", None))
-        action, mask_text = self._apply_mask(int(action), q, scene)
+        action, mask_text = self._apply_mask(int(action), q, scene, m.ages_ns)
         self._pub.publish(command_msg(action, m.messages.vehicles.header.stamp, self.get_fully_qualified_name(),
                                       q_values=q, confidence=softmax_confidence(q, action), reason_text=mask_text,
                                       frame_id=m.messages.vehicles.header.frame_id))
@@ -395,8 +395,10 @@ class Decider(LifecycleNode):
                                (f", lane-end exit {exit_distance} m" if exit_distance else ""))
         return mode, params, exit_distance
 
-    def _apply_mask(self, action: int, q: np.ndarray, scene) -> tuple[int, str]:
+    def _apply_mask(self, action: int, q: np.ndarray, scene, ages_ns: dict | None = None) -> tuple[int, str]:
         """The action to propose and a note for ``reason_text`` (empty when the mask changed nothing).
+
+        ``ages_ns``: the set's ``MatchedSet.ages_ns``; the ego's and the lane list's ages count as in the gate.
 
         Mirrors the gate: a change the mask lets through counts as the last change (the gate approves
         the same scene with the same parameters), so the next one waits ``min_time_between_changes``.
@@ -404,8 +406,10 @@ class Decider(LifecycleNode):
         if self._mask is None:
             return action, ""
         _, params, exit_distance = self._mask
+        ages = ages_ns or {}
         choice = best_approved_action(q, scene, self._now_ns() * 1e-9, params, last_change_stamp=self._last_change_stamp,
-                                      leave_ending_lane_within=exit_distance)
+                                      leave_ending_lane_within=exit_distance, ego_age=ages.get("ego", 0) / 1e9,
+                                      map_age=ages.get("lanes", 0) / 1e9)
         chosen = int(choice.action)
         if chosen != LaneChangeCommand.KEEP:
             self._last_change_stamp = scene.stamp

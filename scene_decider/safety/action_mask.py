@@ -123,13 +123,15 @@ def _continuing_neighbours(scene: Scene) -> list[Action]:
 
 def best_approved_action(q_values: Sequence[float], scene: Scene, now: float, params: RssParams, *,
                          last_change_stamp: float | None = None,
-                         leave_ending_lane_within: float = 0.0) -> MaskedChoice:
+                         leave_ending_lane_within: float = 0.0, ego_age: float = 0.0,
+                         map_age: float = 0.0) -> MaskedChoice:
     """The action with the highest Q-value that ``gate_decision`` approves for ``scene`` at ``now``.
 
     ``q_values``: one value per action in :class:`Action` order (KEEP, LEFT, RIGHT); ties go to the
     lower index, as numpy's argmax. ``now`` [s], ``params`` and ``last_change_stamp`` [s] (the time
-    the gate last approved a lane change, None if never) are passed to the gate unchanged; each
-    change is checked as a ``Proposal(action, scene.stamp)``. Raises ValueError unless ``q_values``
+    the gate last approved a lane change, None if never) are passed to the gate unchanged, and so are
+    ``ego_age`` / ``map_age`` [s] (how much earlier than ``scene.stamp`` the ego state and the lane
+    list were stamped, see ``gate_decision``); each change is checked as a ``Proposal(action, scene.stamp)``. Raises ValueError unless ``q_values``
     holds three finite numbers or ``leave_ending_lane_within`` [m] is negative or not finite.
 
     ``leave_ending_lane_within`` > 0: when the ego's own lane ends less than this ahead, the approved
@@ -145,7 +147,8 @@ def best_approved_action(q_values: Sequence[float], scene: Scene, now: float, pa
     for action in Action:
         if action == Action.KEEP:
             continue  # always approved (gate_decision's first rule)
-        res = gate_decision(scene, Proposal(action, scene.stamp), now, params, last_change_stamp=last_change_stamp)
+        res = gate_decision(scene, Proposal(action, scene.stamp), now, params, last_change_stamp=last_change_stamp,
+                            ego_age=ego_age, map_age=map_age)
         if not res.approved:
             masked.append(action)
             reasons.append(res.reason)
