@@ -41,6 +41,7 @@ w) means A_hat[dst, src] = w (PyG's convention: messages flow src -> dst, degree
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -68,12 +69,16 @@ class GraphConfig:
     def __post_init__(self) -> None:
         if self.edges not in EDGE_MODES:
             raise ValueError(f"GraphConfig.edges must be one of {EDGE_MODES}, got {self.edges!r}")
+        if not isinstance(self.lane_edges, str):
+            raise ValueError(f"GraphConfig.lane_edges must be a string of '+'-joined rules, got {self.lane_edges!r}")
         rules = self.lane_edges.split("+") if self.lane_edges else []
         bad = [r for r in rules if r not in LANE_EDGE_RULES]
         if bad:
             raise ValueError(f"GraphConfig.lane_edges: unknown rule(s) {bad}; use '+'-joined {LANE_EDGE_RULES}")
-        if self.min_distance <= 0:
-            raise ValueError("GraphConfig.min_distance must be > 0 [m]")
+        for name in ("min_distance", "ego_length"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ValueError(f"GraphConfig.{name} must be a finite number > 0 [m], got {value!r}")
 
 
 class GraphArrays(NamedTuple):

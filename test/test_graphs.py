@@ -121,3 +121,9 @@ def test_bad_config_is_refused():
         GraphConfig(edges="everything")
     with pytest.raises(ValueError, match="lane_edges"):
         GraphConfig(lane_edges="on_lane+signs")
+    with pytest.raises(ValueError, match="lane_edges must be a string"):
+        GraphConfig(lane_edges=3)
+    for name in ("min_distance", "ego_length"):
+        for bad in (0.0, -1.0, float("nan"), float("inf"), True, "4.5"):
+            with pytest.raises(ValueError, match=f"GraphConfig.{name} must be a finite number > 0"):
+                GraphConfig(**{name: bad})
