@@ -26,6 +26,11 @@ def vehicle_range(scenario: str | None = None) -> tuple[int, int]:
 
 
 N_VEHICLES_RANGE = vehicle_range()
+#: the bridge's other parameter ranges that ``closed_loop`` checks up front (its options pass them on)
+SEED_RANGE = (0, 2 ** 31 - 1)
+DURATION_MAX = 1e7  # [s] simulated
+REALTIME_FACTOR_RANGE = (0.01, 100.0)
+WAIT_TIMEOUT_MAX = 3600.0  # [s] wall, the bridge's wait_timeout (closed_loop --startup-timeout)
 
 
 @dataclass
@@ -51,6 +56,8 @@ class DriveMetrics:
     fallback_keeps: int = 0
     sync_timeouts: int = 0  # decision periods that went on without a command (KEEP)
     sumo_refused: int = 0  # approved changes that SUMO's own check refused
+    invalid_commands: int = 0  # malformed commands for the newest scene, answered as KEEP
+    ignored_commands: dict[str, int] = field(default_factory=dict)  # why -> count: not for the newest scene
     latencies: list[float] = field(default_factory=list)  # [s] wall: inputs published -> command received
     last_lane: int | None = None  # ego lane index after the previous step
 
@@ -91,5 +98,6 @@ class DriveMetrics:
             "gate_rejections_by_reason": dict(sorted(self.gate_rejections.items())),
             "watchdog_keeps": self.watchdog_keeps, "fallback_keeps": self.fallback_keeps,
             "sync_timeouts": self.sync_timeouts, "sumo_refused": self.sumo_refused,
+            "invalid_commands": self.invalid_commands, "ignored_commands": dict(sorted(self.ignored_commands.items())),
             "latency_p50_ms": ms(50), "latency_p99_ms": ms(99), "latency_max_ms": lat[-1] * 1e3 if lat else None,
         }

@@ -11,6 +11,16 @@ Topics (private, remappable):
                        y = lane index x lane width)
     ~/input/command    scene_decider_msgs/LaneChangeCommand from the safety gate (reliable)
     /clock             rosgraph_msgs/Clock: the simulation time (run the other nodes with use_sim_time)
+    /diagnostics       diagnostic_msgs/DiagnosticArray: commands answered, ignored and invalid, sync timeouts
+
+Commands: only a command stamped exactly with the newest published scene's stamp answers it. A command
+for an older scene (late, or a second one for a scene already answered) is ignored; one for a stamp the
+bridge never published (from the future, or ``nanosec`` outside [0, 1e9)) is ignored, counted and logged.
+A command for the newest scene that is malformed (an action or proposed action other than
+KEEP/LEFT/RIGHT, a change without approval or other than the proposed one, an approved change with a
+non-finite Q-value or confidence) answers the scene as KEEP, counted and logged: the bridge never
+changes lanes on it and never fails on it. The counts are in the metrics (``ignored_commands``,
+``invalid_commands``) and on /diagnostics.
 
 Stamps are simulation time [s], published on /clock, so decider and gate (``use_sim_time:=true``)
 judge staleness in simulated seconds however fast the simulation runs.
@@ -29,10 +39,12 @@ metrics (:class:`DriveMetrics`) to ``metrics_file`` (JSON) if set, and exits.
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -45,12 +57,47 @@ from scene_decider.nodes.qos import MAP_PUB_QOS
 from scene_decider.nodes.sync import MAP_TOPICS
 from scene_decider.nodes.convert import INPUT_TYPES, scene_to_messages, seconds_to_stamp, stamp_to_ns
 from scene_decider.scene import Action, Scene
-from sumo_bridge.drive_metrics import N_VEHICLES_RANGE, DriveMetrics
+from sumo_bridge.drive_metrics import (
+    DURATION_MAX,
+    N_VEHICLES_RANGE,
+    REALTIME_FACTOR_RANGE,
+    SEED_RANGE,
+    WAIT_TIMEOUT_MAX,
+    DriveMetrics,
+)
 from sumo_bridge.scenarios import SCENARIOS
 from sumo_bridge.markers import scene_markers
 
 _REASON_NAMES = {getattr(LaneChangeCommand, n): n[len("REASON_"):].lower()
                  for n in dir(LaneChangeCommand) if n.startswith("REASON_")}
+_ACTIONS = (LaneChangeCommand.KEEP, LaneChangeCommand.LEFT, LaneChangeCommand.RIGHT)
+_ACTION_NAMES = {LaneChangeCommand.KEEP: "KEEP", LaneChangeCommand.LEFT: "LEFT", LaneChangeCommand.RIGHT: "RIGHT"}
+DIAGNOSTICS_PERIOD = 1.0  # [s] wall time between /diagnostics summaries
+#: why a command was ignored (not an answer to the newest scene); logged (throttled) unless quiet
+IGNORED_QUIET = ("late", "duplicate", "before_first_scene")
+
+
+def command_problem(msg: LaneChangeCommand) -> str | None:
+    """Why ``msg`` (stamped for the newest scene) must not be executed as it says; None: well-formed.
+
+    A malformed command answers its scene as KEEP. Q-values and confidence are only informational,
+    so they matter only for an approved change (a gate approves no proposal with non-finite values).
+    """
+    if msg.action not in _ACTIONS:
+        return f"action {msg.action} is not KEEP (0), LEFT (1) or RIGHT (2)"
+    if msg.proposed_action not in _ACTIONS:
+        return f"proposed_action {msg.proposed_action} is not KEEP (0), LEFT (1) or RIGHT (2)"
+    if not msg.approved and msg.action != LaneChangeCommand.KEEP:
+        return f"action {_ACTION_NAMES[msg.action]} without approval"
+    if msg.approved and msg.action != msg.proposed_action:
+        return (f"approved action {_ACTION_NAMES[msg.action]} differs from the proposed "
+                f"{_ACTION_NAMES[msg.proposed_action]}")
+    if msg.approved and msg.action != LaneChangeCommand.KEEP:
+        if not all(math.isfinite(q) for q in msg.q_values):
+            return "approved change with a non-finite Q-value"
+        if not (math.isfinite(msg.confidence) and 0.0 <= msg.confidence <= 1.0):
+            return f"approved change with confidence {msg.confidence} outside [0, 1]"
+    return None
 
 
 class SumoBridge(Node):
@@ -60,13 +107,13 @@ class SumoBridge(Node):
         d("scenario", "fast_lanes", "SUMO scenario: fast_lanes or highway", read_only=True)
         d("n_vehicles", 60, "traffic vehicles (the ego not counted)", min_value=N_VEHICLES_RANGE[0],
           max_value=N_VEHICLES_RANGE[1], read_only=True)
-        d("seed", 0, "scenario seed: placement, driver types, SUMO's random seed", min_value=0,
-          max_value=2 ** 31 - 1, read_only=True)
+        d("seed", 0, "scenario seed: placement, driver types, SUMO's random seed", min_value=SEED_RANGE[0],
+          max_value=SEED_RANGE[1], read_only=True)
         d("mode", "sync", "sync (wait for the gate's command each period) or realtime", read_only=True)
         d("controller", "external", "external (apply ~/input/command) or rule_based (SUMO's LC2013 drives "
                                     "the ego)", read_only=True)
         d("duration", 0.0, "[s] simulated time to run after warm-up, then write metrics and exit; 0 runs "
-                           "until shut down", min_value=0.0, max_value=1e7, read_only=True)
+                           "until shut down", min_value=0.0, max_value=DURATION_MAX, read_only=True)
         d("warmup", 20.0, "[s] simulated warm-up before the first decision", min_value=0.0, max_value=3600.0,
           read_only=True)
         d("decision_steps", 4, "SUMO steps (0.5 s) per decision period", min_value=1, max_value=100,
@@ -75,16 +122,17 @@ class SumoBridge(Node):
           read_only=True)
         d("sync_timeout", 1.0, "[s] wall time a sync-mode period waits for the command, then KEEP",
           min_value=0.001, max_value=600.0)
-        d("realtime_factor", 1.0, "realtime mode: simulated seconds per wall second", min_value=0.01,
-          max_value=100.0, read_only=True)
+        d("realtime_factor", 1.0, "realtime mode: simulated seconds per wall second",
+          min_value=REALTIME_FACTOR_RANGE[0], max_value=REALTIME_FACTOR_RANGE[1], read_only=True)
         d("wait_for_nodes", "", "comma-separated node names (e.g. decider,safety_gate): before starting, wait "
                                 "until each subscribes to every ~/output topic (and, with controller external, "
                                 "~/input/command has a publisher); empty: start at once", read_only=True)
-        d("wait_timeout", 60.0, "[s] longest wait for wait_for_nodes", min_value=0.0, max_value=3600.0,
+        d("wait_timeout", 60.0, "[s] longest wait for wait_for_nodes", min_value=0.0, max_value=WAIT_TIMEOUT_MAX,
           read_only=True)
         d("frame_id", "road", "frame of the published messages", read_only=True)
         d("markers", True, "publish ~/output/markers", read_only=True)
         d("metrics_file", "", "write the metrics as JSON here at the end (duration > 0)", read_only=True)
+        common.refuse_unknown_overrides(self)
         self.p = {name: self.get_parameter(name).value for name in (
             "scenario", "n_vehicles", "seed", "mode", "controller", "duration", "warmup", "decision_steps",
             "sensor_range", "realtime_factor", "wait_for_nodes", "wait_timeout", "frame_id", "markers",
@@ -110,7 +158,11 @@ class SumoBridge(Node):
         self.clock_pub = self.create_publisher(Clock, "/clock", 10)
         self.cmd_sub = self.create_subscription(LaneChangeCommand, "~/input/command", self._on_command,
                                                 common.command_qos())
-        self._commands: list[tuple[LaneChangeCommand, float]] = []
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._commands: list[tuple[LaneChangeCommand, float, str | None]] = []
+        self._last_diag = 0.0
+        self._diag_problems = 0  # ignored (not quiet), invalid commands and sync timeouts at the last summary
+        self.last_event = "none"
         self._scene_stamp_ns: int | None = None
         self._published_at = 0.0
         self._answered = True
@@ -183,23 +235,92 @@ class SumoBridge(Node):
 
     # ------------------------------------------------------------------ commands
     def _on_command(self, msg: LaneChangeCommand) -> None:
-        if self._scene_stamp_ns is None or self._answered or stamp_to_ns(msg.header.stamp) < self._scene_stamp_ns:
-            return  # late (for an older scene) or a duplicate
-        self._commands.append((msg, time.perf_counter()))
-        if self.p["mode"] == "realtime":
-            self._apply_pending()
+        stamp = msg.header.stamp
+        if not 0 <= stamp.nanosec < 1_000_000_000:
+            self._ignore("malformed_stamp", f"stamp nanosec {stamp.nanosec} is not in [0, 1e9)", msg)
+            return
+        stamp_ns = stamp_to_ns(stamp)
+        if self._scene_stamp_ns is None:
+            self._ignore("before_first_scene", "no scene published yet", msg)
+        elif stamp_ns < self._scene_stamp_ns:
+            self._ignore("late", "for an older scene", msg)
+        elif stamp_ns > self._scene_stamp_ns:
+            self._ignore("unpublished_stamp", f"stamp {stamp_ns / 1e9:.9f} s was never published (the newest "
+                                              f"scene is stamped {self._scene_stamp_ns / 1e9:.9f} s)", msg)
+        elif self._answered or self._commands:
+            self._ignore("duplicate", "the scene is already answered", msg)
+        else:
+            self._commands.append((msg, time.perf_counter(), command_problem(msg)))
+            if self.p["mode"] == "realtime":
+                self._apply_pending()
+
+    def _ignore(self, why: str, text: str, msg: LaneChangeCommand) -> None:
+        """Count (and, unless routine, log) a command that does not answer the newest scene."""
+        m = self.metrics.ignored_commands
+        m[why] = m.get(why, 0) + 1
+        if why not in IGNORED_QUIET:
+            self.last_event = f"ignored a command from {msg.source[:64]!r}: {text}"
+            self.get_logger().warning(f"{self.last_event} ({m[why]} {why} so far)", throttle_duration_sec=5.0)
 
     def _apply_pending(self) -> bool:
-        """Apply the first command received for the newest scene; False if none has arrived."""
+        """Apply the first command received for the newest scene; False if none has arrived.
+
+        A malformed command (:func:`command_problem`) answers the scene as KEEP.
+        """
         if self._answered or not self._commands:
             return False
-        msg, t_recv = self._commands[0]
+        msg, t_recv, problem = self._commands[0]
         self._answered = True
+        if problem is not None:
+            self.metrics.invalid_commands += 1
+            self.last_event = (f"malformed command from {msg.source[:64]!r} for the scene stamped "
+                               f"{self._scene_stamp_ns / 1e9:.9f} s: {problem}; KEEP")
+            self.get_logger().warning(f"{self.last_event} ({self.metrics.invalid_commands} so far)",
+                                      throttle_duration_sec=5.0)
+            return True
         self._record_command(msg, t_recv - self._published_at)
         if msg.approved and msg.action != LaneChangeCommand.KEEP and not self.rule_based:
             if not self.sim.request_lane_change(Action(msg.action)):
                 self.metrics.sumo_refused += 1
         return True
+
+    def _sync_timeout(self, within: str | None = None) -> None:
+        """The newest scene got no command within ``sync_timeout`` (or ``within``): it is answered by KEEP."""
+        self._answered = True
+        self.metrics.sync_timeouts += 1
+        within = within or f"within sync_timeout {float(self.get_parameter('sync_timeout').value):g} s"
+        self.last_event = (f"no command on {self.cmd_sub.topic_name} for the scene stamped "
+                           f"{(self._scene_stamp_ns or 0) / 1e9:.9f} s {within}; KEEP")
+        self.get_logger().warning(f"{self.last_event} ({self.metrics.sync_timeouts} so far; is the safety gate "
+                                  f"running and remapped onto {self.cmd_sub.topic_name}?)",
+                                  throttle_duration_sec=5.0)
+
+    # ------------------------------------------------------------------ diagnostics
+    def _problems(self) -> int:
+        m = self.metrics
+        return (m.invalid_commands + m.sync_timeouts
+                + sum(n for k, n in m.ignored_commands.items() if k not in IGNORED_QUIET))
+
+    def publish_diagnostics(self, force: bool = False) -> None:
+        """The bridge's command summary on /diagnostics, at most every DIAGNOSTICS_PERIOD wall seconds.
+
+        WARN while the last period had sync timeouts, ignored (other than late) or malformed commands.
+        """
+        now = time.monotonic()
+        if not force and now - self._last_diag < DIAGNOSTICS_PERIOD:
+            return
+        self._last_diag = now
+        m = self.metrics
+        problems = self._problems()
+        level = DiagnosticStatus.WARN if problems > self._diag_problems else DiagnosticStatus.OK
+        self._diag_problems = problems
+        message = self.last_event if level == DiagnosticStatus.WARN else "commands answered in time"
+        values = {"decisions": m.decisions, "answered": len(m.latencies), "sync timeouts": m.sync_timeouts,
+                  "invalid commands (KEEP)": m.invalid_commands,
+                  **{f"ignored commands {k}": n for k, n in sorted(m.ignored_commands.items())},
+                  "last event": self.last_event}
+        status = common.diagnostic_status(f"{self.get_fully_qualified_name()}: commands", level, message, values)
+        self.diag_pub.publish(common.diagnostic_array(self, [status]))
 
     def _record_command(self, msg: LaneChangeCommand, latency: float) -> None:
         m = self.metrics
@@ -246,12 +367,13 @@ class SumoBridge(Node):
                 while not self._commands and time.perf_counter() < deadline:
                     spin(min(0.01, max(0.0, deadline - time.perf_counter())))
                 if not self._apply_pending():
-                    self._answered = True
-                    self.metrics.sync_timeouts += 1
+                    self._sync_timeout()
             for _ in range(int(self.p["decision_steps"])):
                 self.advance_one()
             self.report_progress()
+            self.publish_diagnostics()
             spin(0.0)
+        self.publish_diagnostics(force=True)
         self.done = True
 
     def run_realtime(self, spin) -> None:
@@ -276,17 +398,18 @@ class SumoBridge(Node):
                     self._publish_clock(min(sim0 + (now - wall0) * factor, sim0 + (k + 1) * step - 1e-6))
             if not self._answered and not self.rule_based and \
                     time.perf_counter() - self._published_at > float(self.get_parameter("sync_timeout").value):
-                self._answered = True
-                self.metrics.sync_timeouts += 1
+                self._sync_timeout()
             self.advance_one()
             self.report_progress()
             k += 1
             self._publish_clock(self.sim.time)
+            self.publish_diagnostics()
             if k % steps_per_decision == 0 and not self.finished():
                 if not self._answered and not self.rule_based:
-                    self.metrics.sync_timeouts += 1
+                    self._sync_timeout("before the next scene")
                 self.publish_scene()
                 self.metrics.decisions += 1
+        self.publish_diagnostics(force=True)
         self.done = True
 
     def write_metrics(self) -> dict:

@@ -286,3 +286,193 @@ def test_replay_says_when_nobody_listened_and_fails_when_no_answer_came(ros_env,
         assert res.returncode == 1, res.stdout + res.stderr
         assert "published 3 of 3 messages" in res.stdout, res.stdout + res.stderr
         assert all(e in res.stderr for e in expect) and "deprecated" not in res.stderr, res.stderr
+
+
+# ------------------------------------------------------------------ bad input: one line, exit 2, never a traceback
+
+def _small_bag(path: Path, n: int = 3) -> Path:
+    from rclpy.serialization import serialize_message
+    from scene_decider_msgs.msg import EgoState
+
+    from scene_decider.nodes.bag_record import BagWriter
+
+    bag = BagWriter(path)
+    bag.add_topic("/x/ego", "scene_decider_msgs/msg/EgoState")
+    bag.add_topic("/x/silent", "scene_decider_msgs/msg/EgoState")  # a channel without messages
+    for k in range(n):
+        msg = EgoState()
+        msg.header.stamp.sec = 10 + k
+        bag.write("/x/ego", serialize_message(msg), 10 ** 9 * (k + 1))
+    bag.close()
+    return path
+
+
+def _foreign_bag(path: Path, topic: str = "/x/thing", type_name: str = "nope_msgs/msg/Thing") -> Path:
+    """A bag with one message on ``topic`` (default: of a type this machine has no Python package for)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    if type_name not in store.types:
+        store.register(get_types_from_msg("int32 data", type_name))
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection(topic, type_name, typestore=store)
+        w.write(conn, 1, store.serialize_cdr(store.types[type_name](data=1), type_name))
+    return path
+
+
+def _bad_bags(tmp: Path) -> list[tuple[str, Path, list[str], str]]:
+    """(what, bag path, extra options, expected text of the one stderr line)."""
+    good = _small_bag(tmp / "good")
+    data = (good / "good.mcap").read_bytes()
+    out = []
+
+    def bag_dir(name: str, mcap: bytes | None = data, meta: str | None = None) -> Path:
+        d = tmp / name
+        d.mkdir()
+        if mcap is not None:
+            (d / "good.mcap").write_bytes(mcap)
+        if meta is not None:
+            (d / "metadata.yaml").write_text(meta)
+        return d
+
+    meta = (good / "metadata.yaml").read_text()
+    (tmp / "a_file").write_text("x")
+    out += [("missing path", tmp / "nope", [], "nope: no such bag directory or .mcap file"),
+            ("a plain file", tmp / "a_file", [], "a_file: not a bag directory or .mcap file"),
+            ("an empty directory", bag_dir("empty", None), [], "no metadata.yaml and 0 .mcap files"),
+            ("a truncated .mcap", bag_dir("truncated", data[:len(data) // 2], meta), [],
+             "good.mcap: not a readable MCAP file"),
+            ("a cut header", bag_dir("cut", data[:5]), [], "good.mcap: not a readable MCAP file"),
+            ("random bytes", bag_dir("random", bytes(range(256)) * 8), [], "good.mcap: not a readable MCAP file"),
+            ("an empty .mcap", bag_dir("zero", b""), [], "good.mcap: not a readable MCAP file"),
+            ("metadata.yaml not YAML", bag_dir("yaml", data, ":: [\n"), [], "metadata.yaml: not readable as YAML"),
+            ("metadata.yaml of something else", bag_dir("other", data, "foo: 1\n"), [],
+             "metadata.yaml: no rosbag2_bagfile_information mapping"),
+            ("metadata.yaml without file list", bag_dir("nolist", data, meta.replace("relative_file_paths:", "x:")),
+             [], "relative_file_paths must be a list of file names, got None"),
+            ("metadata.yaml naming a missing file", bag_dir("nofile", None, meta), [],
+             "names the storage file 'good.mcap', but"),
+            ("--topics the bag lacks", good, ["--topics", "/x/ego", "/nope"],
+             "--topics /nope: not in the bag"),
+            ("--topics without messages", good, ["--topics", "/x/silent"], "no messages to replay on /x/silent"),
+            ("--remap a topic the bag lacks", good, ["--remap", "/nope:=/y"], "--remap /nope: not in the bag"),
+            ("a bag without messages", _small_bag(tmp / "no_messages", 0), [], "no messages to replay at all"),
+            ("an unknown message type", _foreign_bag(tmp / "foreign"), [],
+             "topic /x/thing has message type 'nope_msgs/msg/Thing', which is not installed here"),
+            ("a recorded topic name ROS refuses", _foreign_bag(tmp / "badname", "/bad name", "std_msgs/msg/Int32"),
+             [], "recorded topic '/bad name' is not a ROS topic name")]
+    return out
+
+
+def test_replay_refuses_unreadable_bags_and_options_naming_what_is_wrong(tmp_path, capsys):
+    """Each bad bag: exit 2 and one line naming the path and the reason (before: tracebacks, or exit 0)."""
+    from scene_decider.nodes.bag_replay import main
+
+    for what, bag, extra, text in _bad_bags(tmp_path):
+        rc = main(["bag_replay", str(bag), "--fast", "--wait-timeout", "0", *extra])
+        err = capsys.readouterr().err
+        assert rc == 2, (what, err)
+        assert err.startswith("bag_replay: ") and text in err and err.count("\n") == 1, (what, err)
+
+
+BAD_REPLAY_OPTIONS = [
+    (["--rate", "0"], "--rate must be a finite number > 0"), (["--rate", "-2"], "--rate must be a finite number > 0"),
+    (["--rate", "nan"], "--rate must be a finite number > 0 (--fast for no pacing), got nan"),
+    (["--rate", "inf"], "--rate must be a finite number > 0 (--fast for no pacing), got inf"),
+    (["--await-timeout", "nan"], "--await-timeout must be a finite number"),
+    (["--wait-timeout", "-1"], "--wait-timeout must be"), (["--delay", "inf"], "--delay must be"),
+    (["--wait-for-subscribers", "-1"], "--wait-for-subscribers must be >= 0"),
+    (["--remap", "/x/ego"], "--remap '/x/ego': expected OLD:=NEW"), (["--remap", ":=/y"], "--remap '': not a topic name"),
+    (["--remap", "/x/ego:=bad name"], "--remap 'bad name': not a topic name (topic name must not contain"),
+    (["--await", "/a//b"], "--await '/a//b': not a topic name (topic name must not contain repeated '/')"),
+    (["--topics", "/x/"], "--topics '/x/': not a topic name"),
+]
+
+
+def test_replay_refuses_bad_options(tmp_path, capsys):
+    import pytest
+
+    from scene_decider.nodes.bag_replay import main
+
+    bag = _small_bag(tmp_path / "good")
+    for extra, text in BAD_REPLAY_OPTIONS:
+        with pytest.raises(SystemExit) as exc:
+            main(["bag_replay", str(bag), *extra])
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and f"bag_replay: error: {text}" in err, (extra, err)
+
+
+def test_the_tools_say_so_without_a_traceback_as_processes(ros_env, tmp_path):
+    bag = _small_bag(tmp_path / "good")
+    (tmp_path / "cut").mkdir()
+    (tmp_path / "cut" / "x.mcap").write_bytes((bag / "good.mcap").read_bytes()[:100])
+    (tmp_path / "a_file").write_text("x")
+    cases = [(module("scene_decider.nodes.bag_replay", str(tmp_path / "cut")), "x.mcap: not a readable MCAP file"),
+             (module("scene_decider.nodes.bag_replay", str(bag), "--ros-args", "--bogus"),
+              "bag_replay: unknown ROS arguments ['--bogus']"),
+             (module("scene_decider.nodes.bag_record", "-o", str(tmp_path / "a_file")),
+              "bag_record: bag directory " + str(tmp_path / "a_file") + " exists and is not a directory"),
+             (module("scene_decider.nodes.bag_record", "-o", str(tmp_path / "a_file" / "bag")),
+              f"cannot create bag directory {tmp_path / 'a_file' / 'bag'}: {tmp_path / 'a_file'} is not a directory"),
+             (module("scene_decider.nodes.bag_record", "-o", str(tmp_path / "b1"), "--topics", "/ok", "bad name"),
+              "--topics 'bad name': not a topic name"),
+             (module("scene_decider.nodes.bag_record", "-o", str(tmp_path / "b2"), "--topics", "{nosub}/a"),
+              "bag_record: --topics: failed to resolve name: unknown substitution: {nosub}"),
+             (module("scene_decider.nodes.bag_record", "-o", str(tmp_path / "b3"), "--duration", "nan"),
+              "--duration must be a finite number of seconds >= 0"),
+             (module("scene_decider.nodes.bag_record", "-o", str(tmp_path / "b4"), "--duration", "-1"),
+              "--duration must be a finite number of seconds >= 0"),
+             (module("scene_decider.nodes.bag_record", "-o", str(tmp_path / "b5"), "--max-messages", "-3"),
+              "--max-messages must be >= 0"),
+             (module("scene_decider.nodes.bag_record", "-o", str(tmp_path / "b6"), "--ros-args", "-r", "a:=b c"),
+              "bag_record: bad ROS arguments after --ros-args: failed to initialize rcl: Couldn't parse remap rule")]
+    for cmd, text in cases:
+        res = subprocess.run(cmd, env=ros_env, capture_output=True, text=True, timeout=120)
+        assert res.returncode == 2 and "Traceback" not in res.stderr and text in res.stderr, (cmd, res.stderr)
+    assert not any((tmp_path / f"b{k}").exists() for k in range(1, 7))  # refused before a bag was started
+
+
+def test_the_recorder_skips_a_topic_of_a_type_it_cannot_record(tmp_path):
+    """A publisher of a type without an installed package: that topic is skipped (logged), the others recorded."""
+    from scene_decider.nodes.bag_record import BagWriter, subscribe_discovered
+
+    class Info:
+        def __init__(self):
+            from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+            self.qos_profile = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+
+    class Logger:
+        def __init__(self):
+            self.lines = []
+
+        def info(self, text):
+            self.lines.append(text)
+
+        error = info
+
+    class FakeNode:
+        logger = Logger()
+        created: list = []
+
+        def get_topic_names_and_types(self):
+            return [("/x/thing", ["nope_msgs/msg/Thing"]), ("/x/ego", ["scene_decider_msgs/msg/EgoState"])]
+
+        def get_publishers_info_by_topic(self, topic):
+            return [Info()]
+
+        def get_logger(self):
+            return self.logger
+
+        def create_subscription(self, cls, topic, cb, qos, raw):
+            self.created.append(topic)
+            return object()
+
+    bag = BagWriter(tmp_path / "bag")
+    node, subs = FakeNode(), {}
+    subscribe_discovered(node, bag, ["/x/thing", "/x/ego"], subs, all_at_once=False)
+    bag.close()
+    assert node.created == ["/x/ego"] and subs["/x/thing"] is None and list(bag.topics) == ["/x/ego"]
+    assert any(line.startswith("not recording /x/thing: its type nope_msgs/msg/Thing cannot be recorded here")
+               for line in node.logger.lines), node.logger.lines

@@ -104,3 +104,48 @@ def test_each_scenario_runs_its_own_shipped_policy_unless_told():
     assert Path(parse_args([]).policy).name == "deepscene_q_fast_lanes"
     assert Path(parse_args(["--scenario", "highway"]).policy).name == "graph_q_highway"
     assert parse_args(["--scenario", "highway", "--policy", "x/y"]).policy == "x/y"
+
+
+BAD_OPTIONS = [  # each refused before anything starts, with the option named (before: a node failed mid-start,
+    # a traceback, or a wait without end)
+    (["--seed", "-1"], "--seed must be in [0, 2147483647], got -1"),
+    (["--seed", "2147483648"], "--seed must be in [0, 2147483647], got 2147483648"),
+    (["--duration", "0"], "--duration must be > 0 and <= 1e+07 simulated seconds, got 0"),
+    (["--duration", "-5"], "--duration must be > 0"),
+    (["--duration", "nan"], "--duration must be > 0 and <= 1e+07 simulated seconds, got nan"),
+    (["--duration", "inf"], "--duration must be > 0 and <= 1e+07 simulated seconds, got inf"),
+    (["--duration", "2e7"], "--duration must be > 0 and <= 1e+07 simulated seconds, got 2e+07"),
+    (["--realtime-factor", "1000"], "--realtime-factor must be in [0.01, 100], got 1000"),
+    (["--realtime-factor", "nan"], "--realtime-factor must be in [0.01, 100], got nan"),
+    (["--domain-id", "500"], "--domain-id must be in [0, 101] (ROS_DOMAIN_ID), got 500"),
+    (["--startup-timeout", "-1"], "--startup-timeout must be in [0, 3600] s, got -1"),
+    (["--startup-timeout", "7200"], "--startup-timeout must be in [0, 3600] s, got 7200"),
+    (["--timeout", "nan"], "--timeout must be a finite number of seconds > 0, got nan"),
+    (["--foxglove", "70000"], "--foxglove port must be in [0, 65535] (0: any free port), got 70000"),
+    (["--n-vehicles", "10000"], "--n-vehicles must be in [1, 143] (the start slots of the ring), got 10000"),
+    (["--scenario", "nope"], "--scenario: invalid choice: 'nope'"),
+]
+
+
+def test_bad_options_are_one_line_and_exit_2_before_anything_starts(tmp_path, capsys):
+    import pytest
+
+    from scene_decider.nodes.closed_loop import parse_args
+
+    (tmp_path / "a_file").write_text("x")
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("x")
+    paths = [(["--record", str(tmp_path / "a_file")], f"--record {tmp_path / 'a_file'}: exists and is not a directory"),
+             (["--record", str(tmp_path / "a_file" / "bag")],
+              f"--record {tmp_path / 'a_file' / 'bag'}: cannot be created: {tmp_path / 'a_file'} is not a directory"),
+             (["--record", str(tmp_path / "full")], f"--record {tmp_path / 'full'}: exists and is not empty"),
+             (["--keep-logs", str(tmp_path / "a_file")], "--keep-logs"),
+             (["--json", str(tmp_path / "full")], f"--json {tmp_path / 'full'}: is a directory"),
+             (["--json", str(tmp_path / "a_file" / "m.json")], "cannot be created")]
+    for argv, text in BAD_OPTIONS + paths:
+        with pytest.raises(SystemExit) as exc:
+            parse_args(argv)
+        err = capsys.readouterr().err
+        line = err.strip().splitlines()[-1]
+        assert exc.value.code == 2 and line.startswith("closed_loop: error: ") and text in line, (argv, err)
+    assert parse_args(["--record", str(tmp_path / "new" / "bag"), "--json", str(tmp_path / "new" / "m.json")])

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import os
 import signal
 import sys
@@ -100,7 +101,9 @@ class BagWriter:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         self.dir = Path(directory)
-        if self.dir.exists():
+        if self.dir.exists() or self.dir.is_symlink():
+            if not self.dir.is_dir():
+                raise FileExistsError(f"bag directory {self.dir} exists and is not a directory")
             if any(self.dir.iterdir()) and not overwrite:
                 raise FileExistsError(f"bag directory {self.dir} exists and is not empty")
             if any(f.is_dir() for f in self.dir.iterdir()):
@@ -108,6 +111,11 @@ class BagWriter:
             for f in self.dir.iterdir():
                 f.unlink()
             self.dir.rmdir()  # the writer creates it
+        ancestor = self.dir.parent
+        while not ancestor.exists() and ancestor != ancestor.parent:
+            ancestor = ancestor.parent
+        if not ancestor.is_dir():
+            raise FileExistsError(f"cannot create bag directory {self.dir}: {ancestor} is not a directory")
         self.dir.parent.mkdir(parents=True, exist_ok=True)
         self._writer = Writer(self.dir, version=METADATA_VERSION, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
@@ -159,7 +167,18 @@ def parse_args(argv):
                    help="subscribe to no topic until every one of --topics has a publisher, then to all of them: "
                         "a publisher that waits for this recorder's subscription (sumo_bridge wait_for_nodes) then "
                         "knows that the other topics are recorded from their first message too")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if not (math.isfinite(args.duration) and args.duration >= 0):
+        p.error(f"--duration must be a finite number of seconds >= 0 (0: until Ctrl-C), got {args.duration:g}")
+    if args.max_messages < 0:
+        p.error(f"--max-messages must be >= 0 (0: no limit), got {args.max_messages}")
+    from scene_decider.nodes.common import topic_name_problem
+
+    for t in args.topics:
+        problem = topic_name_problem(t)
+        if problem is not None:
+            p.error(f"--topics {t!r}: not a topic name ({problem})")
+    return args
 
 
 def subscribe_discovered(node, bag: BagWriter, wanted: list[str], subs: dict, all_at_once: bool) -> None:
@@ -182,35 +201,54 @@ def subscribe_discovered(node, bag: BagWriter, wanted: list[str], subs: dict, al
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                          reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                          durability=DurabilityPolicy.VOLATILE)
-        bag.add_topic(topic, type_name, [i.qos_profile for i in infos])
+        try:
+            cls = import_type(type_name)
+            bag.add_topic(topic, type_name, [i.qos_profile for i in infos])
+        except Exception as exc:  # noqa: BLE001 - a type this machine lacks: skip that topic, keep the others
+            subs[topic] = None  # never tried again
+            node.get_logger().error(f"not recording {topic}: its type {type_name} cannot be recorded here "
+                                    f"({type(exc).__name__}: {' '.join(str(exc).split())})")
+            continue
 
         def on_message(data: bytes, topic=topic) -> None:
             bag.write(topic, data, node.get_clock().now().nanoseconds)
 
-        subs[topic] = node.create_subscription(import_type(type_name), topic, on_message, qos, raw=True)
+        subs[topic] = node.create_subscription(cls, topic, on_message, qos, raw=True)
         node.get_logger().info(f"recording {topic} [{type_name}]")
 
 
 def main(argv=None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+    from rosbags.rosbag2 import WriterError
 
-    from scene_decider.nodes.common import own_args, ros_argv
+    from scene_decider.nodes.common import init_tool, own_args, ros_argv
 
     argv = sys.argv if argv is None else argv
     args = parse_args(own_args(argv))
-    rclpy.init(args=ros_argv(argv))
+    problem = init_tool(ros_argv(argv), "bag_record")
+    if problem is not None:
+        print(problem, file=sys.stderr)
+        return 2
     node = rclpy.create_node("bag_record")
     try:
+        wanted = list(dict.fromkeys(node.resolve_topic_name(t) for t in args.topics))
         bag = BagWriter(args.output, overwrite=args.overwrite)
-    except FileExistsError as exc:
-        print(f"bag_record: {exc}", file=sys.stderr)
+    except (rclpy_implementation.RCLError, OSError, WriterError) as exc:
+        if isinstance(exc, rclpy_implementation.RCLError):
+            reason = f"--topics: {str(exc).split(', at ')[0]}"
+        elif isinstance(exc, OSError) and exc.errno is not None:
+            reason = f"cannot create bag directory {args.output}: {exc.strerror}" + (
+                f" ({exc.filename})" if exc.filename and str(exc.filename) != str(args.output) else "")
+        else:
+            reason = str(exc)
+        print(f"bag_record: {reason}", file=sys.stderr)
         node.destroy_node()
         rclpy.try_shutdown()
         return 2
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    wanted = [node.resolve_topic_name(t) for t in args.topics]
     subs: dict = {}
     stop = {"flag": False}
 
@@ -236,6 +274,10 @@ def main(argv=None) -> int:
     finally:
         path = bag.close()
         print(f"bag_record: wrote {bag.count} messages on {len(bag.topics)} topics to {path}", flush=True)
+        unseen = [t for t in wanted if t not in subs]
+        if unseen:
+            print(f"bag_record: no publisher appeared on {', '.join(unseen)}: not recorded", file=sys.stderr,
+                  flush=True)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

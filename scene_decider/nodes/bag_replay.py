@@ -31,13 +31,17 @@ publisher) gets them, and so does a node that subscribes after the map was publi
 subscribers (``sync_policy:=exact``) match both.
 
 Exit status: 0; 1 when nobody subscribed to any replayed topic, or when ``--await`` got no answer
-at all; 2 for a bag that cannot be read; 130 on Ctrl-C.
+at all; 2 for a bag that cannot be read (missing, truncated or corrupted MCAP, malformed
+metadata.yaml, a type not installed here) or an option that cannot work (a ``--topics`` or
+``--remap`` topic the bag lacks, nothing to replay, a non-finite or non-positive ``--rate``), with
+one line naming the path or option; 130 on Ctrl-C.
 
 Accepts a bag directory (``metadata.yaml`` + MCAP) or a single ``.mcap`` file.
 """
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -48,39 +52,88 @@ import yaml
 MAP_TYPES = ("LaneArray", "TrafficSignArray")
 
 
+class BagError(ValueError):
+    """A bag this tool cannot replay (unreadable, unknown type, bytes that do not match their type)."""
+
+
+def _metadata_files(meta: Path) -> list[Path]:
+    """The storage files metadata.yaml names (checked: storage mcap, exactly one file, which exists)."""
+    try:
+        doc = yaml.safe_load(meta.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise BagError(f"{meta}: not readable as YAML ({' '.join(str(exc).split())})") from None
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+    if not isinstance(info, dict):
+        raise BagError(f"{meta}: no rosbag2_bagfile_information mapping (not a rosbag2 metadata file)")
+    if info.get("storage_identifier") != "mcap":
+        raise BagError(f"{meta}: storage {info.get('storage_identifier')!r} is not mcap")
+    paths = info.get("relative_file_paths")
+    if not isinstance(paths, list) or not all(isinstance(f, str) and f for f in paths):
+        raise BagError(f"{meta}: relative_file_paths must be a list of file names, got {paths!r}")
+    if len(paths) != 1:
+        raise BagError(f"{meta}: {len(paths)} storage files; this tool reads bags with one")
+    f = meta.parent / Path(paths[0]).name
+    if not f.is_file():
+        raise BagError(f"{meta}: names the storage file {paths[0]!r}, but {f} does not exist")
+    return [f]
+
+
 def mcap_file(path: str | Path) -> Path:
-    """The MCAP file of a bag directory (from metadata.yaml) or the file itself."""
+    """The MCAP file of a bag directory (from metadata.yaml) or the file itself; :class:`BagError` otherwise."""
     path = Path(path)
     if path.is_dir():
         meta = path / "metadata.yaml"
         if meta.is_file():
-            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
-            files = [path / Path(p).name for p in info["relative_file_paths"]]
-            if info.get("storage_identifier") != "mcap":
-                raise ValueError(f"{meta}: storage {info.get('storage_identifier')!r} is not mcap")
-            if len(files) != 1:
-                raise ValueError(f"{meta}: {len(files)} storage files; this tool reads bags with one")
-            return files[0]
+            return _metadata_files(meta)[0]
         found = sorted(path.glob("*.mcap"))
         if len(found) == 1:
             return found[0]
-        raise ValueError(f"{path}: no metadata.yaml and {len(found)} .mcap files")
+        raise BagError(f"{path}: no metadata.yaml and {len(found)} .mcap files")
+    if not path.exists():
+        raise BagError(f"{path}: no such bag directory or .mcap file")
     if path.suffix == ".mcap" and path.is_file():
         return path
-    raise FileNotFoundError(f"{path}: not a bag directory or .mcap file")
+    raise BagError(f"{path}: not a bag directory or .mcap file")
 
 
-def read_bag(path: str | Path, topics: list[str] | None = None):
-    """(topic, type name, log time [ns], CDR bytes) of every message, in log-time order."""
+def bag_topics(path: str | Path) -> dict[str, str]:
+    """topic -> type name of every channel in the bag's MCAP summary (channels without messages included)."""
     from mcap.reader import make_reader
 
     f = mcap_file(path)
-    with open(f, "rb") as fh:
-        reader = make_reader(fh)
-        for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
-            if channel.message_encoding != "cdr":
-                raise ValueError(f"{f}: channel {channel.topic} has encoding {channel.message_encoding!r}, not cdr")
-            yield channel.topic, schema.name, message.log_time, message.data
+    try:
+        with open(f, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+    except Exception as exc:  # noqa: BLE001 - untrusted bytes: any failure is an unreadable file
+        raise BagError(f"{f}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
+    if summary is None:
+        return {}
+    return {c.topic: (summary.schemas[c.schema_id].name if c.schema_id in summary.schemas else "")
+            for c in summary.channels.values()}
+
+
+def read_bag(path: str | Path, topics: list[str] | None = None):
+    """(topic, type name, log time [ns], CDR bytes) of every message, in log-time order.
+
+    A truncated or corrupted file raises :class:`BagError` naming it.
+    """
+    from mcap.reader import make_reader
+
+    f = mcap_file(path)
+    try:
+        with open(f, "rb") as fh:
+            reader = make_reader(fh)
+            for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
+                if channel.message_encoding != "cdr":
+                    raise BagError(f"{f}: channel {channel.topic} has encoding {channel.message_encoding!r}, not cdr")
+                if schema is None or not schema.name:
+                    raise BagError(f"{f}: channel {channel.topic} has no schema (no message type)")
+                yield channel.topic, schema.name, message.log_time, message.data
+    except BagError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - untrusted bytes: any failure is an unreadable file
+        raise BagError(f"{f}: not a readable MCAP file, truncated or corrupted? ({type(exc).__name__}: "
+                       f"{' '.join(str(exc).split()) or 'no detail'})") from None
 
 
 def header_stamp(data: bytes, cls) -> int | None:
@@ -112,12 +165,18 @@ def group_by_stamp(messages: list[tuple], stamps: list[int | None]) -> list[tupl
     return list(groups.items())
 
 
+def topic_name_problem(name: str) -> str | None:
+    from scene_decider.nodes.common import topic_name_problem as problem  # rclpy, imported when needed
+
+    return problem(name)
+
+
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="bag_replay", description=__doc__.split("\n\n")[0],
                                 epilog="topics: publishes each recorded topic (or its --remap name) with the "
                                        "recorded type, reliable, depth 100; /clock (rosgraph_msgs/Clock) with "
                                        "--clock; subscribes to the --await topic (LaneChangeCommand). Exit status 0; "
-                                       "1 when nobody listened or --await got no answer; 2 for an unreadable bag. "
+                                       "1 when nobody listened or --await got no answer; 2 for an unreadable bag or a bad option. "
                                        "ROS arguments after --ros-args.")
     p.add_argument("bag", type=Path, help="bag directory or .mcap file")
     p.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1: recorded speed)")
@@ -138,16 +197,25 @@ def parse_args(argv):
                    help="[s] pause after the subscribers are found, before the first message (default 0.5): "
                         "discovery completes at both ends at slightly different times")
     args = p.parse_args(argv)
-    if args.rate <= 0:
-        p.error("--rate must be > 0")
+    if not (math.isfinite(args.rate) and args.rate > 0):
+        p.error(f"--rate must be a finite number > 0 (--fast for no pacing), got {args.rate:g}")
+    for opt in ("await_timeout", "wait_timeout", "delay"):
+        v = getattr(args, opt)
+        if not (math.isfinite(v) and v >= 0):
+            p.error(f"--{opt.replace('_', '-')} must be a finite number of seconds >= 0, got {v:g}")
+    if args.wait_for_subscribers < 0:
+        p.error(f"--wait-for-subscribers must be >= 0, got {args.wait_for_subscribers}")
+    names = [("--topics", t) for t in args.topics or ()] + ([("--await", args.await_topic)] if args.await_topic else [])
     for r in args.remap:
-        if ":=" not in r:
+        old, sep, new = r.partition(":=")
+        if not sep:
             p.error(f"--remap {r!r}: expected OLD:=NEW")
+        names += [("--remap", old), ("--remap", new)]
+    for opt, name in names:
+        problem = topic_name_problem(name)
+        if problem is not None:
+            p.error(f"{opt} {name!r}: not a topic name ({problem})")
     return args
-
-
-class BagError(ValueError):
-    """A bag this tool cannot replay (unreadable, unknown type, bytes that do not match their type)."""
 
 
 def load_units(args) -> tuple[dict, list[tuple[int | None, list[tuple]]], int]:
@@ -160,13 +228,34 @@ def load_units(args) -> tuple[dict, list[tuple[int | None, list[tuple]]], int]:
 
     try:
         messages = list(read_bag(args.bag, args.topics))
-        classes = {topic: import_type(type_name) for topic, type_name, _, _ in messages}
-    except (OSError, ValueError, ImportError, AttributeError) as exc:
-        raise BagError(str(exc)) from exc
+        recorded = bag_topics(args.bag)
+    except OSError as exc:
+        raise BagError(f"{args.bag}: {exc.strerror or exc}") from None
+    recorded.update({m[0]: m[1] for m in messages})
+    listing = ", ".join(sorted(recorded)) or "none"
+    for opt, names in (("--topics", args.topics or ()), ("--remap", [r.split(":=", 1)[0] for r in args.remap])):
+        absent = [t for t in names if t not in recorded]
+        if absent:
+            raise BagError(f"{opt} {' '.join(absent)}: not in the bag {args.bag} (its topics: {listing})")
+    classes = {}
+    for topic, type_name, _, _ in messages:
+        if topic in classes:
+            continue
+        problem = topic_name_problem(topic)
+        if problem is not None:
+            raise BagError(f"{args.bag}: recorded topic {topic!r} is not a ROS topic name ({problem})")
+        try:
+            classes[topic] = import_type(type_name)
+        except (ImportError, AttributeError, ValueError) as exc:
+            raise BagError(f"{args.bag}: topic {topic} has message type {type_name!r}, which is not installed here "
+                           f"({type(exc).__name__}: {exc})") from None
     if args.await_topic in classes:  # our own publications must not count as answers
         print(f"bag_replay: not replaying {args.await_topic}, the --await topic", flush=True)
         messages = [m for m in messages if m[0] != args.await_topic]
         del classes[args.await_topic]
+    if not messages:
+        what = f"on {' '.join(args.topics)}" if args.topics else "at all"
+        raise BagError(f"{args.bag}: no messages to replay {what} (its topics: {listing})")
     if not (args.await_topic or args.clock == "stamps"):
         return classes, [(None, [m]) for m in messages], len(messages)
     try:
@@ -280,7 +369,7 @@ def main(argv=None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from scene_decider.nodes.common import own_args, ros_argv
+    from scene_decider.nodes.common import init_tool, own_args, ros_argv
 
     argv = sys.argv if argv is None else argv
     args = parse_args(own_args(argv))
@@ -289,7 +378,10 @@ def main(argv=None) -> int:
     except BagError as exc:
         print(f"bag_replay: {exc}", file=sys.stderr)
         return 2
-    rclpy.init(args=ros_argv(argv))
+    problem = init_tool(ros_argv(argv), "bag_replay")
+    if problem is not None:
+        print(problem, file=sys.stderr)
+        return 2
     replay = Replay(args, classes)
     rc = 0
     try:

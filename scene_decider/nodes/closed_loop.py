@@ -35,7 +35,15 @@ from pathlib import Path
 from scene_decider.nodes.input_topics import INPUT_TOPICS
 from scene_decider.ros_env import ros_environment
 from scene_decider.safety.action_mask import DEFAULT_MASK, MASK_MODES
-from sumo_bridge.drive_metrics import N_VEHICLES_RANGE
+from sumo_bridge.drive_metrics import (
+    DURATION_MAX,
+    N_VEHICLES_RANGE,
+    REALTIME_FACTOR_RANGE,
+    SEED_RANGE,
+    WAIT_TIMEOUT_MAX,
+)
+
+DOMAIN_ID_RANGE = (0, 101)  # scene_decider.ros_env.ros_environment's
 
 REPO_CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
 BRIDGE = "/sumo_bridge"
@@ -234,14 +242,69 @@ def parse_args(argv):
     args = p.parse_args(argv)
     if args.policy is None:
         args.policy = str(shipped_policy(SCENARIO_POLICIES[args.scenario]))
-    if args.duration <= 0 or args.realtime_factor <= 0:
-        p.error("--duration and --realtime-factor must be > 0")
+    problem = option_problem(args)
+    if problem is not None:
+        p.error(problem)
+    return args
+
+
+def _in(value, lo, hi) -> bool:
+    """lo <= value <= hi for a finite value (NaN and inf are in no range)."""
+    return math.isfinite(value) and lo <= value <= hi
+
+
+def path_problem(path: Path, what: str) -> str | None:
+    """Why ``path`` cannot become a ``what`` ('directory' or 'file') this run writes; None when it can.
+
+    Checked before anything starts: an existing path of the other kind, or a nearest existing
+    ancestor that is not a writable directory.
+    """
+    if path.exists():
+        if what == "directory" and not path.is_dir():
+            return "exists and is not a directory"
+        if what == "file" and path.is_dir():
+            return "is a directory"
+        return None if os.access(path if what == "directory" else path.parent, os.W_OK) else "is not writable"
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        return f"cannot be created: {parent} is not a directory"
+    if not os.access(parent, os.W_OK | os.X_OK):
+        return f"cannot be created: {parent} is not writable"
+    return None
+
+
+def option_problem(args) -> str | None:
+    """The first option value the bridge or the tools would refuse once started (one line), or None."""
     lo, hi = N_VEHICLES_RANGE
     if not lo <= args.n_vehicles <= hi:
-        p.error(f"--n-vehicles must be in [{lo}, {hi}] (the start slots of the ring), got {args.n_vehicles}")
-    if args.record is not None and args.record.exists() and any(args.record.iterdir()):
-        p.error(f"--record {args.record}: exists and is not empty")
-    return args
+        return f"--n-vehicles must be in [{lo}, {hi}] (the start slots of the ring), got {args.n_vehicles}"
+    if not SEED_RANGE[0] <= args.seed <= SEED_RANGE[1]:
+        return f"--seed must be in [{SEED_RANGE[0]}, {SEED_RANGE[1]}], got {args.seed}"
+    if not (_in(args.duration, 0.0, DURATION_MAX) and args.duration > 0):
+        return f"--duration must be > 0 and <= {DURATION_MAX:g} simulated seconds, got {args.duration:g}"
+    if not _in(args.realtime_factor, *REALTIME_FACTOR_RANGE):
+        return (f"--realtime-factor must be in [{REALTIME_FACTOR_RANGE[0]:g}, {REALTIME_FACTOR_RANGE[1]:g}], "
+                f"got {args.realtime_factor:g}")
+    if not _in(args.startup_timeout, 0.0, WAIT_TIMEOUT_MAX):
+        return f"--startup-timeout must be in [0, {WAIT_TIMEOUT_MAX:g}] s, got {args.startup_timeout:g}"
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        return f"--timeout must be a finite number of seconds > 0, got {args.timeout:g}"
+    if args.domain_id is not None and not DOMAIN_ID_RANGE[0] <= args.domain_id <= DOMAIN_ID_RANGE[1]:
+        return f"--domain-id must be in [{DOMAIN_ID_RANGE[0]}, {DOMAIN_ID_RANGE[1]}] (ROS_DOMAIN_ID), got {args.domain_id}"
+    if args.foxglove is not None and not 0 <= args.foxglove <= 65535:
+        return f"--foxglove port must be in [0, 65535] (0: any free port), got {args.foxglove}"
+    for opt, path, what in (("--record", args.record, "directory"), ("--keep-logs", args.keep_logs, "directory"),
+                            ("--json", args.json, "file")):
+        if path is None:
+            continue
+        problem = path_problem(path, what)
+        if problem is not None:
+            return f"{opt} {path}: {problem}"
+    if args.record is not None and args.record.is_dir() and any(args.record.iterdir()):
+        return f"--record {args.record}: exists and is not empty"
+    return None
 
 
 def main(argv=None) -> int:

@@ -395,6 +395,47 @@ def run(make_node: Callable[[], object], args=None, after_init: Callable[[object
     return rc
 
 
+# ------------------------------------------------------------------------------- the tools (bag_record, ...)
+
+def topic_name_problem(name: str) -> str | None:
+    """Why ``name`` is not a ROS topic name a node can publish or subscribe to; None when it is.
+
+    Relative (``foo``) and private (``~/foo``) names are checked as rcl checks them; an absolute name
+    also as the fully qualified name it is (no repeated ``/``, no token starting with a digit).
+    """
+    from rclpy.exceptions import InvalidTopicNameException
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+    from rclpy.validate_topic_name import validate_topic_name
+
+    try:
+        validate_topic_name(name)
+        if name.startswith("/"):
+            validate_full_topic_name(name)
+    except InvalidTopicNameException as exc:
+        text = str(exc).splitlines()[0].strip().rstrip(":")
+        return text[len("Invalid topic name: "):] if text.startswith("Invalid topic name: ") else text
+    return None
+
+
+def init_tool(argv: Sequence[str], prog: str) -> str | None:
+    """``rclpy.init(args=argv)`` for a tool with its own options; None, or one line naming bad ROS arguments.
+
+    (``run`` does the same for the nodes; this also turns a remap rule rcl cannot parse into a line.)
+    """
+    import rclpy
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+
+    try:
+        rclpy.init(args=list(argv))
+    except rclpy_implementation.UnknownROSArgsError as exc:
+        return (f"{prog}: unknown ROS arguments {exc} (after --ros-args come -p, -r, --params-file, --log-level, "
+                f"...; the tool's own options go before --ros-args)")
+    except rclpy_implementation.RCLError as exc:
+        first = str(exc).split(", at ")[0]
+        return f"{prog}: bad ROS arguments after --ros-args: {first}"
+    return None
+
+
 __all__ = ["INPUT_PUB_QOS", "INPUT_SUB_QOS", "LatencyStats", "ParameterDoc", "ParameterError", "RateMeter",
            "check_choice", "command_qos", "declare", "declared_parameters", "diagnostic_array", "diagnostic_status", "help_text",
-           "node_topics", "own_args", "percentile", "refuse_unknown_overrides", "ros_argv", "run", "wants_help"]
+           "init_tool", "node_topics", "own_args", "percentile", "refuse_unknown_overrides", "ros_argv", "run", "topic_name_problem", "wants_help"]

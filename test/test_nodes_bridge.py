@@ -1,0 +1,213 @@
+"""The sumo_bridge node's command input, as a fuzzer would try it: malformed, future-, past- and
+never-published-stamped LaneChangeCommands, a flood of them, and no command at all. None of them
+crashes the bridge or changes the ego's lane; each is counted, logged and reported on /diagnostics."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+
+import pytest
+from scene_decider_msgs.msg import LaneChangeCommand as Cmd
+
+from node_harness import RosPeer, log_text, start, stop
+from scene_decider.nodes.convert import command_msg, ns_to_stamp, stamp_to_ns
+
+S = 40_000_000_000  # [ns] the newest scene's stamp in the in-process tests
+
+
+class FakeSim:
+    """Records the lane changes the bridge requests."""
+
+    def __init__(self) -> None:
+        self.requests: list = []
+
+    def request_lane_change(self, action) -> bool:
+        self.requests.append(int(action))
+        return True
+
+
+@pytest.fixture
+def bridge(ros_context):
+    from rclpy.parameter import Parameter
+
+    from sumo_bridge.node import SumoBridge
+
+    node = SumoBridge(context=ros_context, parameter_overrides=[Parameter("mode", value="realtime")])
+    node.sim = FakeSim()
+    try:
+        yield node
+    finally:
+        node.sim = None
+        node.destroy_node()
+
+
+def new_scene(node, stamp_ns: int = S) -> None:
+    node._scene_stamp_ns, node._answered = stamp_ns, False
+    node._commands.clear()
+
+
+def cmd(action=Cmd.LEFT, stamp_ns=S, *, approved=True, **kw) -> Cmd:
+    return command_msg(action, ns_to_stamp(stamp_ns), "/fuzzer", approved=approved, **kw)
+
+
+def test_a_well_formed_command_for_the_newest_scene_is_applied(bridge):
+    new_scene(bridge)
+    bridge._on_command(cmd(Cmd.LEFT))
+    assert bridge.sim.requests == [Cmd.LEFT] and bridge._answered
+    assert bridge.metrics.approved_changes == 1 and bridge.metrics.invalid_commands == 0
+
+
+def _aliased_stamp() -> Cmd:
+    """sec - 1 with nanosec + 1e9: the same nanoseconds as the scene, but not a valid stamp."""
+    msg = cmd(Cmd.LEFT)
+    msg.header.stamp.sec -= 1
+    msg.header.stamp.nanosec += 1_000_000_000
+    assert stamp_to_ns(msg.header.stamp) == S
+    return msg
+
+
+IGNORED = [  # (what, message, counted as): not an answer to the newest scene, so never applied
+    ("a stamp from the future (never published)", lambda: cmd(Cmd.LEFT, S + 2_000_000_000), "unpublished_stamp"),
+    ("a stamp 1 ns after the scene", lambda: cmd(Cmd.RIGHT, S + 1), "unpublished_stamp"),
+    ("nanosec outside [0, 1e9) aliasing the scene", _aliased_stamp, "malformed_stamp"),
+    ("a stamp from the past", lambda: cmd(Cmd.LEFT, S - 2_000_000_000), "late"),
+]
+
+
+@pytest.mark.parametrize("what,make,why", IGNORED, ids=[i[0] for i in IGNORED])
+def test_commands_for_other_stamps_are_ignored_and_counted(bridge, what, make, why):
+    new_scene(bridge)
+    bridge._on_command(make())
+    assert bridge.sim.requests == [] and not bridge._answered, what
+    assert bridge.metrics.ignored_commands == {why: 1}
+    bridge._on_command(cmd(Cmd.KEEP, approved=False))  # the gate's real answer still counts
+    assert bridge._answered and bridge.sim.requests == []
+
+
+def _nan_q():
+    return cmd(Cmd.LEFT, q_values=(0.1, math.nan, 0.2), confidence=0.5)
+
+
+MALFORMED = [  # a command for the newest scene that is not what a gate sends: KEEP, counted
+    ("unknown action 7", lambda: cmd(7, proposed_action=7), "action 7 is not"),
+    ("unknown action 255, proposed LEFT", lambda: cmd(255, proposed_action=Cmd.LEFT), "action 255 is not"),
+    ("unknown proposed action", lambda: cmd(Cmd.LEFT, proposed_action=9), "proposed_action 9"),
+    ("a change without approval", lambda: cmd(Cmd.LEFT, approved=False), "LEFT without approval"),
+    ("approved other than proposed", lambda: cmd(Cmd.LEFT, proposed_action=Cmd.RIGHT), "differs from the proposed"),
+    ("a NaN Q-value", _nan_q, "non-finite Q-value"),
+    ("NaN confidence", lambda: cmd(Cmd.RIGHT, confidence=math.nan), "confidence nan"),
+    ("confidence 7", lambda: cmd(Cmd.RIGHT, confidence=7.0), "confidence 7.0"),
+]
+
+
+@pytest.mark.parametrize("what,make,text", MALFORMED, ids=[m[0] for m in MALFORMED])
+def test_a_malformed_command_answers_the_scene_as_keep(bridge, what, make, text):
+    new_scene(bridge)
+    bridge._on_command(make())  # before the fix: ValueError from Action(7), or the change executed
+    assert bridge.sim.requests == [] and bridge._answered, what
+    assert bridge.metrics.invalid_commands == 1 and text in bridge.last_event
+    assert bridge.metrics.approved_changes == 0
+    bridge._on_command(cmd(Cmd.LEFT))  # a second command for the same scene is a duplicate
+    assert bridge.sim.requests == [] and bridge.metrics.ignored_commands == {"duplicate": 1}
+
+
+def test_nan_q_values_of_a_keep_are_harmless(bridge):
+    """The gate copies the proposal's Q-values into a rejection: only an approved change must be clean."""
+    new_scene(bridge)
+    bridge._on_command(cmd(Cmd.KEEP, approved=False, proposed_action=Cmd.LEFT, q_values=(math.nan,) * 3,
+                           confidence=math.nan, reason=Cmd.REASON_INVALID_INPUT))
+    assert bridge._answered and bridge.metrics.invalid_commands == 0
+    assert bridge.metrics.gate_rejections == {"invalid_input": 1}
+
+
+def bridge_cmd(tmp_path, **params) -> list[str]:
+    base = {"duration": 20.0, "warmup": 0.0, "n_vehicles": 20, "seed": 1, "markers": "false",
+            "metrics_file": str(tmp_path / "metrics.json")}
+    args = [sys.executable, "-m", "sumo_bridge.node", "--ros-args"]
+    for k, v in {**base, **params}.items():
+        args += ["-p", f"{k}:={v}"]
+    return args
+
+
+def test_no_command_ever_keeps_the_lane_and_says_so(ros_env, ros_context, tmp_path):
+    """Sync mode without a gate: every period waits sync_timeout, then KEEP, logged and on /diagnostics."""
+    peer = RosPeer(ros_context, "diag_listener", inputs={})
+    proc = start(bridge_cmd(tmp_path, sync_timeout=0.05), ros_env, tmp_path / "bridge.log")
+    try:
+        peer.wait_for("the bridge to finish", lambda: proc.poll() is not None, 300.0)
+        peer.spin(0.5)
+    finally:
+        stop(proc)
+        peer.close()
+    log = log_text(proc)
+    assert proc.returncode == 0, log[-3000:]
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["decisions"] == 10 and m["sync_timeouts"] == 10 and m["lane_changes"] == 0, m
+    assert "within sync_timeout 0.05 s; KEEP" in log and "is the safety gate running" in log, log[-3000:]
+    ours = [s for s in peer.diagnostics if s.name == "/sumo_bridge: commands"]
+    assert ours and any(s.level == b"\x01" and "no command on /sumo_bridge/input/command" in s.message
+                        for s in ours), ours
+    assert {kv.key: kv.value for kv in ours[-1].values}["sync timeouts"] == "10"
+
+
+def test_fuzzed_commands_over_dds_never_crash_the_bridge_nor_change_lanes(ros_env, ros_context, tmp_path):
+    """The real bridge (sync mode) gets, for every scene, junk at about 1 kHz and one malformed answer."""
+    from scene_decider_msgs.msg import EgoState
+
+    from scene_decider.nodes import common
+
+    peer = RosPeer(ros_context, "fuzzer", inputs={})
+    pub = peer.node.create_publisher(Cmd, "/sumo_bridge/input/command", common.command_qos(depth=1000))
+    scenes: list[int] = []
+    peer.node.create_subscription(EgoState, "/sumo_bridge/output/ego",
+                                  lambda m: scenes.append(stamp_to_ns(m.header.stamp)), common.INPUT_SUB_QOS)
+    for t in ("vehicles", "lanes", "signs"):  # wait_for_nodes wants every output subscribed
+        from scene_decider.nodes.convert import INPUT_TYPES
+
+        peer.node.create_subscription(INPUT_TYPES[t], f"/sumo_bridge/output/{t}", lambda m: None,
+                                      common.INPUT_SUB_QOS)
+    answers = [lambda s: cmd(7, s, proposed_action=7), lambda s: cmd(Cmd.LEFT, s, approved=False),
+               lambda s: cmd(Cmd.LEFT, s, proposed_action=Cmd.RIGHT), lambda s: cmd(Cmd.LEFT, s, confidence=math.nan),
+               lambda s: _with_bad_nanosec(cmd(Cmd.LEFT, s))]
+    proc = start(bridge_cmd(tmp_path, sync_timeout=2.0, wait_for_nodes="fuzzer", duration=2.0 * 20), ros_env,
+                 tmp_path / "bridge.log")
+    done = 0
+    try:
+        deadline = time.monotonic() + 300.0
+        while proc.poll() is None and time.monotonic() < deadline:
+            peer.spin(0.001)
+            if len(scenes) > done:
+                s = scenes[done]
+                for k in range(20):  # a burst: the future, the past, never published
+                    pub.publish(cmd(Cmd.LEFT, s + (k + 1) * 1_000_000_000 if k % 2 else s - 1_000_000_000))
+                pub.publish(answers[done % len(answers)](s))
+                if done % len(answers) == len(answers) - 1:  # the aliased stamp is ignored: then a real KEEP
+                    pub.publish(cmd(Cmd.KEEP, s, approved=False))
+                done += 1
+    finally:
+        stop(proc)
+        peer.close()
+    log = log_text(proc)
+    assert proc.returncode == 0 and "Traceback" not in log, log[-3000:]
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["decisions"] == 20 and m["lane_changes"] == 0 and m["approved_changes"] == 0, m
+    assert m["invalid_commands"] == 16 and m["sync_timeouts"] == 0, m  # 4 of each 5 scenes malformed
+    assert m["ignored_commands"]["malformed_stamp"] == 4, m
+    assert m["ignored_commands"]["unpublished_stamp"] + m["ignored_commands"].get("late", 0) >= 20 * 10, m
+    assert "malformed command from '/fuzzer'" in log and "was never published" in log, log[-3000:]
+
+
+def _with_bad_nanosec(msg: Cmd) -> Cmd:
+    msg.header.stamp.sec -= 1
+    msg.header.stamp.nanosec += 1_000_000_000
+    return msg
+
+
+def test_an_unknown_parameter_name_is_refused(ros_env):
+    res = subprocess.run([sys.executable, "-m", "sumo_bridge.node", "--ros-args", "-p", "n_vehicle:=5"],
+                         env=ros_env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    assert "unknown parameter n_vehicle (did you mean n_vehicles?)" in res.stderr, res.stderr
