@@ -116,25 +116,78 @@ def write_shard(path: str | Path, episodes: Sequence[Episode]) -> Path:
     return write_atomically(path, lambda tmp: np.savez_compressed(tmp, **arrays), suffix=".tmp.npz")
 
 
+#: shard arrays of feature rows: (columns, what the rows are)
+_FEATURE_ARRAYS = {"veh": (len(VEHICLE_FEATURES), "vehicle"), "lane": (len(LANE_FEATURES), "lane"),
+                   "static": (len(STATIC_FEATURES), "static")}
+_INDEX_ARRAYS = ("veh_ptr", "lane_ptr", "state", "next_state", "action", "episode")
+_FLAG_ARRAYS = ("executed", "terminal")
+NUM_ACTIONS = 3  # keep, left, right
+
+
+def _check_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Shapes, dtypes and values of one shard's arrays; DatasetError naming the file and the array."""
+    for key, (cols, what) in _FEATURE_ARRAYS.items():
+        a = arrays[key]
+        if a.ndim != 2 or a.shape[1] != cols:
+            raise DatasetError(f"{path}: array {key} has shape {a.shape}, expected [rows, {cols}] "
+                               f"({what} features)")
+    for key in SHARD_KEYS:
+        a = arrays[key]
+        if key not in _FEATURE_ARRAYS and a.ndim != 1:
+            raise DatasetError(f"{path}: array {key} has shape {a.shape}, expected one dimension")
+        kinds = "iu" if key in _INDEX_ARRAYS else "biu" if key in _FLAG_ARRAYS else "fiu"
+        if a.dtype.kind not in kinds:
+            raise DatasetError(f"{path}: array {key} has dtype {a.dtype}, expected "
+                               f"{'integers' if kinds == 'iu' else 'booleans' if kinds == 'biu' else 'numbers'}")
+        if kinds == "fiu" and a.dtype.kind == "f" and not np.isfinite(a).all():
+            raise DatasetError(f"{path}: array {key} holds {int(np.count_nonzero(~np.isfinite(a)))} "
+                               f"non-finite value(s) (NaN or infinity)")
+    for key in _FLAG_ARRAYS:
+        if arrays[key].dtype.kind != "b" and not np.isin(arrays[key], (0, 1)).all():
+            raise DatasetError(f"{path}: array {key} holds values other than 0 and 1")
+
+
 def read_shard(path: str | Path) -> dict[str, np.ndarray]:
-    """Read and check one shard (no pickle: ``allow_pickle=False``)."""
+    """Read and check one shard (no pickle: ``allow_pickle=False``).
+
+    Checked: every array present with its shape and dtype, finite features and rewards, offsets
+    starting at 0 and non-decreasing, state indices within the shard, actions 0, 1 or 2; a
+    :class:`DatasetError` names the file and what is wrong.
+    """
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as z:
+        z = np.load(path, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):  # a single .npy array
+            raise DatasetError(f"{path}: cannot read shard: not an .npz archive (a single array)")
+        with z:
             arrays = {k: z[k] for k in SHARD_KEYS}
+    except DatasetError:
+        raise
     except KeyError as exc:
         raise DatasetError(f"{path}: missing array {exc}") from exc
     except Exception as exc:  # zipfile.BadZipFile, OSError, ValueError
         raise DatasetError(f"{path}: cannot read shard: {exc}") from exc
+    _check_arrays(path, arrays)
     s = len(arrays["static"])
-    if len(arrays["veh_ptr"]) != s + 1 or len(arrays["lane_ptr"]) != s + 1 \
-            or arrays["veh_ptr"][-1] != len(arrays["veh"]) or arrays["lane_ptr"][-1] != len(arrays["lane"]):
-        raise DatasetError(f"{path}: offsets do not match the feature rows")
+    for key, rows in (("veh_ptr", "veh"), ("lane_ptr", "lane")):
+        ptr = arrays[key]
+        if len(ptr) != s + 1 or ptr[0] != 0 or ptr[-1] != len(arrays[rows]):
+            raise DatasetError(f"{path}: offsets do not match the feature rows ({key}: {len(ptr)} offsets from "
+                               f"{ptr[0] if len(ptr) else '-'} to {ptr[-1] if len(ptr) else '-'} for {s} states "
+                               f"and {len(arrays[rows])} {rows} rows)")
+        if (np.diff(ptr) < 0).any():
+            raise DatasetError(f"{path}: offsets do not match the feature rows ({key} decreases)")
     t = len(arrays["action"])
     if any(len(arrays[k]) != t for k in ("state", "next_state", "speed_reward", "executed", "terminal", "episode")):
         raise DatasetError(f"{path}: transition arrays have different lengths")
-    if t and (arrays["next_state"].max() >= s or arrays["state"].min() < 0):
-        raise DatasetError(f"{path}: state index out of range")
+    if t:
+        for key in ("state", "next_state"):
+            if arrays[key].min() < 0 or arrays[key].max() >= s:
+                raise DatasetError(f"{path}: state index out of range ({key} from {arrays[key].min()} to "
+                                   f"{arrays[key].max()}, {s} states)")
+        if arrays["action"].min() < 0 or arrays["action"].max() >= NUM_ACTIONS:
+            raise DatasetError(f"{path}: action out of range ({arrays['action'].min()} to {arrays['action'].max()}; "
+                               f"0 keep, 1 left, 2 right)")
     return arrays
 
 
@@ -149,13 +202,28 @@ def read_manifest(directory: str | Path) -> dict:
     A dataset cannot be used without it (scenario, feature config, shard list), unlike a results
     table's manifest (:func:`scene_decider.evaluation.results.read_manifest_if_any`).
     """
-    path = Path(directory) / "manifest.json"
+    directory = Path(directory)
+    if directory.exists() and not directory.is_dir():
+        raise DatasetError(f"{directory}: not a directory (a dataset is a directory with manifest.json and "
+                           f"shard-*.npz files)")
+    path = directory / "manifest.json"
     try:
-        return json.loads(path.read_text())
+        manifest = json.loads(path.read_text())
     except FileNotFoundError as exc:
         raise DatasetError(f"{path}: no manifest (not a dataset directory?)") from exc
     except json.JSONDecodeError as exc:
         raise DatasetError(f"{path}: invalid JSON: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise DatasetError(f"{path}: not a text file: {exc}") from exc
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    if not isinstance(manifest, dict):
+        raise DatasetError(f"{path}: expected a JSON object, got {type(manifest).__name__}")
+    shards = manifest.get("shards")
+    if shards is not None and not isinstance(shards, dict):
+        raise DatasetError(f"{path}: 'shards' must be an object (shard file -> its counts), got "
+                           f"{type(shards).__name__}")
+    return manifest
 
 
 @dataclass
@@ -236,8 +304,14 @@ def _check_counts(path: Path, arrays: dict, manifest: dict) -> None:
     if not isinstance(entry, dict):
         return
     for key, n in (("transitions", len(arrays["action"])), ("states", len(arrays["static"]))):
-        if key in entry and int(entry[key]) != n:
-            raise DatasetError(f"{path}: {n} {key}, manifest.json says {entry[key]}")
+        if key not in entry:
+            continue
+        want = entry[key]
+        if isinstance(want, bool) or not isinstance(want, (int, float)):
+            raise DatasetError(f"{path.parent / 'manifest.json'}: shards.{path.name}.{key} must be a number, "
+                               f"got {want!r}")
+        if want != n:
+            raise DatasetError(f"{path}: {n} {key}, manifest.json says {want}")
 
 
 def load_dataset(directory: str | Path) -> OfflineDataset:

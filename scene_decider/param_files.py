@@ -48,8 +48,10 @@ def read_sections(path: str | Path) -> list[tuple[str, dict[str, Any]]]:
         doc = yaml.safe_load(path.read_text())
     except OSError as exc:
         raise ParamFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ParamFileError(f"{path}: not a text file: {exc}") from exc
     except yaml.YAMLError as exc:
-        raise ParamFileError(f"{path}: not YAML: {exc}") from exc
+        raise ParamFileError(f"{path}: not YAML: {_yaml_problem(exc)}") from exc
     if not isinstance(doc, dict) or not doc:
         raise ParamFileError(f"{path}: not a ROS parameter file (expected '<node>: {PARAMS_KEY}: ...')")
     sections: list[tuple[str, dict[str, Any]]] = []
@@ -75,6 +77,15 @@ def read_sections(path: str | Path) -> list[tuple[str, dict[str, Any]]]:
 
     walk(doc, "")
     return sections
+
+
+def _yaml_problem(exc) -> str:
+    """A YAML error in one line: what is wrong and where (PyYAML's own message spans several lines)."""
+    mark = getattr(exc, "problem_mark", None)
+    what = " ".join(p for p in (getattr(exc, "context", None), getattr(exc, "problem", None)) if p)
+    if not what:
+        return " ".join(str(exc).split())
+    return what + (f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else "")
 
 
 def _flatten(params: dict, path: Path, section: str, prefix: str = "") -> dict[str, Any]:

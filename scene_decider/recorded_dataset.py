@@ -96,14 +96,14 @@ class BagConversionConfig:
             raise ValueError(f"sync_policy must be one of {POLICIES}, got {self.sync_policy!r}")
         if not 0 <= self.sync_tolerance < self.decision_period / 2:
             raise ValueError(f"sync_tolerance must be in [0, decision_period / 2), got {self.sync_tolerance}")
-        if not self.map_max_age > 0:
-            raise ValueError(f"map_max_age must be > 0 s, got {self.map_max_age}")
+        if not (self.map_max_age > 0 and math.isfinite(self.map_max_age)):
+            raise ValueError(f"map_max_age must be a finite number > 0 s, got {self.map_max_age}")
         if self.action_source not in ACTION_SOURCES:
             raise ValueError(f"action_source must be one of {ACTION_SOURCES}, got {self.action_source!r}")
         if self.bag_end not in BAG_ENDS:
             raise ValueError(f"bag_end must be one of {BAG_ENDS}, got {self.bag_end!r}")
-        if not self.max_gap > self.decision_period:
-            raise ValueError(f"max_gap must exceed decision_period, got {self.max_gap}")
+        if not (self.max_gap > self.decision_period and math.isfinite(self.max_gap)):
+            raise ValueError(f"max_gap must be a finite number that exceeds decision_period, got {self.max_gap}")
         for role, _ in self.topics:
             if role not in INPUT_TYPES:
                 raise ValueError(f"--topic {role}=...: role must be one of {sorted(INPUT_TYPES)}")
@@ -122,7 +122,7 @@ def _open_reader(path: Path):
         reader = Reader(path)
         reader.open()
     except Exception as exc:  # rosbags raises its own ReaderError and OSErrors
-        raise BagError(f"{path}: cannot open bag: {exc}") from exc
+        raise BagError(f"{path}: cannot open bag: {' '.join(str(exc).split())}") from exc
     return reader
 
 
@@ -328,6 +328,9 @@ def episode_from_scenes(segment: Sequence[Stamped], contents: BagContents, confi
                                f"(--action-source command)")
             action = _DIRECTION_ACTION[direction]
             counts["actions_from_lane"] += 1
+        elif commanded not in _ACTION_DIRECTION:
+            raise BagError(f"the recorded command for the decision at {s0.stamp:.3f} s has action {commanded}, "
+                           f"not {int(Action.KEEP)} (keep), {int(Action.LEFT)} (left) or {int(Action.RIGHT)} (right)")
         else:
             action = commanded
             counts["actions_from_command"] += 1
@@ -368,6 +371,8 @@ def convert_bags(bags: Sequence[str | Path], out: str | Path, config: BagConvers
                  progress: bool = True) -> dict:
     """Convert ``bags`` into a dataset directory ``out`` (must be empty or absent); returns the manifest."""
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise BagError(f"{out}: exists and is not a directory")
     if out.exists() and any(out.iterdir()):
         raise BagError(f"{out}: output directory exists and is not empty")
     t_start = time.perf_counter()

@@ -98,3 +98,78 @@ def test_shards_are_read_without_pickle(tmp_path):
     np.savez(tmp_path / "shard-00000.npz", **{k: np.array([object()], dtype=object) for k in ("veh",)})
     with pytest.raises(DatasetError, match="cannot read shard.*pickle"):
         read_shard(tmp_path / "shard-00000.npz")
+
+
+def _mutated(arrays, key, fn):
+    out = dict(arrays)
+    out[key] = fn(out[key].copy())
+    return out
+
+
+def _set(i, value):
+    def fn(a):
+        a = a.astype(np.result_type(a, np.asarray(value)))
+        a.flat[i] = value
+        return a
+    return fn
+
+
+@pytest.mark.parametrize("key, fn, message", [
+    ("action", _set(1, 7), "action out of range"),                     # IndexError traceback in training
+    ("action", _set(1, -1), "action out of range"),
+    ("action", lambda a: a.astype(np.float32) + 0.5, "action has dtype float32"),  # silently truncated
+    ("next_state", _set(1, -1), "state index out of range"),           # silently wrapped to the last state
+    ("state", _set(1, 10**6), "state index out of range"),             # IndexError traceback
+    ("speed_reward", _set(0, np.nan), "speed_reward holds 1 non-finite"),  # silently NaN losses
+    ("veh", _set(0, np.inf), "veh holds 1 non-finite"),
+    ("veh", lambda a: a[:, :3], "veh has shape"),                      # a reshape error naming no file
+    ("static", lambda a: np.float32(3), "static has shape ()"),        # TypeError traceback
+    ("episode", lambda a: a.reshape(-1, 1), "episode has shape"),      # silently accepted
+    ("veh_ptr", _set(1, -1), "veh_ptr decreases"),                    # silently wrong rows per state
+    ("executed", lambda a: a.astype(np.int64) * 5, "executed holds values other than 0 and 1"),
+])
+def test_shards_with_bad_values_or_shapes_name_the_file_and_the_array(dataset_dir, key, fn, message):
+    path, _ = dataset_dir
+    shard = path / "shard-00000.npz"
+    arrays = dict(np.load(shard))
+    bad = _mutated(arrays, key, fn)
+    if key == "veh_ptr":  # offsets 0, last row, ...: the second state's rows run backwards
+        bad["veh_ptr"][1] = arrays["veh_ptr"][-1]
+        assert arrays["veh_ptr"][2] < arrays["veh_ptr"][-1]
+    np.savez(shard, **bad)
+    with pytest.raises(DatasetError, match="shard-00000.npz: .*" + message.replace("(", r"\(").replace(")", r"\)")):
+        load_dataset(path)
+
+
+def test_a_single_npy_array_is_not_a_shard(dataset_dir):
+    path, _ = dataset_dir
+    with open(path / "shard-00000.npz", "wb") as fh:
+        np.save(fh, np.zeros(3))
+    with pytest.raises(DatasetError, match="shard-00000.npz: cannot read shard: not an .npz archive"):
+        load_dataset(path)
+
+
+@pytest.mark.parametrize("manifest, message", [
+    ("[1, 2]", "expected a JSON object, got list"),                                   # was loaded as a dataset
+    (json.dumps({"shards": ["shard-00000.npz"]}), "'shards' must be an object"),     # AttributeError traceback
+    (json.dumps({"shards": {"shard-00000.npz": {"transitions": "many"}}}),
+     "shards.shard-00000.npz.transitions must be a number"),                          # int() error naming no file
+    (b"\xff\xfe\x00", "not a text file"),                                           # UnicodeDecodeError, no file
+])
+def test_broken_manifests_name_the_file(dataset_dir, manifest, message):
+    path, _ = dataset_dir
+    (path / "shard-00001.npz").unlink()
+    m = path / "manifest.json"
+    m.write_bytes(manifest if isinstance(manifest, bytes) else manifest.encode())
+    with pytest.raises(DatasetError, match="manifest.json: " + message.replace("(", r"\(")):
+        load_dataset(path)
+
+
+def test_a_file_or_a_manifest_directory_is_not_a_dataset(dataset_dir):
+    path, _ = dataset_dir
+    with pytest.raises(DatasetError, match="shard-00000.npz: not a directory"):
+        load_dataset(path / "shard-00000.npz")  # NotADirectoryError traceback
+    (path / "manifest.json").unlink()
+    (path / "manifest.json").mkdir()
+    with pytest.raises(DatasetError, match="manifest.json: cannot read"):
+        load_dataset(path)  # IsADirectoryError traceback

@@ -252,3 +252,39 @@ def test_epoch_stamps_keep_nanosecond_exactness(tmp_path):
     rec.close()
     (ep,), _ = episodes_from_bag(bag)
     assert ep.actions == [2, 0, 1] and ep.executed == [True, False, True]
+
+
+def test_bad_commands_options_and_out_paths_are_one_line_errors(tmp_path, capsys):
+    """A command action outside keep/left/right (was a KeyError traceback), an --out that is a file, non-finite
+    --max-gap or --map-max-age (were OverflowError tracebacks): exit 2 with one line."""
+    from scene_decider.nodes.convert import command_msg, seconds_to_ns, seconds_to_stamp
+    from scene_decider.scene import EgoState, Lane, Scene
+
+    bag = tmp_path / "cmd7"
+    rec = BagRecorder(bag)
+    for k in range(3):
+        scene = Scene(stamp=2.0 * k, ego=EgoState(8.0 * k, 0, 8.0, 10.0), lanes=(Lane(0, True),))
+        rec.scene(scene)
+        msg = command_msg(0, seconds_to_stamp(scene.stamp), "/safety_gate", approved=True)
+        msg.action = 7
+        rec._write("command", msg, seconds_to_ns(scene.stamp) + 5_000_000)
+    rec.close()
+
+    def error(*argv) -> str:
+        assert main([*argv, "--quiet"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+        return err
+
+    assert "cmd7: the recorded command for the decision at 0.000 s has action 7" in error(str(bag), "--out",
+                                                                                          str(tmp_path / "a"))
+    assert not (tmp_path / "a").exists()
+    ok = ["--action-source", "lane"]
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    assert "afile: exists and is not a directory" in error(str(bag), "--out", str(afile), *ok)
+    assert "max_gap must be a finite number" in error(str(bag), "--out", str(tmp_path / "b"), "--max-gap", "inf", *ok)
+    assert "map_max_age must be a finite number" in error(str(bag), "--out", str(tmp_path / "c"), "--map-max-age",
+                                                          "inf", "--sync-policy", "latest_map", *ok)
+    assert main([str(bag), "--out", str(tmp_path / "d"), "--quiet", *ok]) == 0  # the lane changes, not the commands
+    assert load_dataset(tmp_path / "d").num_transitions == 2

@@ -115,6 +115,17 @@ def test_a_missing_file_is_named(tmp_path):
         node_parameters(tmp_path / "missing.yaml", "/safety_gate")
 
 
+def test_yaml_and_encoding_errors_are_one_line_naming_the_file(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    a: [\n")
+    with pytest.raises(ParamFileError) as exc:
+        node_parameters(path, "/safety_gate")
+    assert "\n" not in str(exc.value) and str(exc.value).startswith(f"{path}: not YAML: ") and "line 4" in str(exc.value)
+    path.write_bytes(b"\xff\xfe\x00")  # was a UnicodeDecodeError naming no file
+    with pytest.raises(ParamFileError, match="bad.yaml: not a text file"):
+        node_parameters(path, "/safety_gate")
+
+
 # ------------------------------------------------------------------ the offline gate reads the file as the node does
 
 def test_offline_gate_params_honour_a_safety_gate_section_per_parameter(tmp_path, ros_context):

@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         df = evaluate(agents, protocol, args.out, workers=args.workers, gate=args.gate,
                       gate_params_path=args.gate_params, nice=args.nice, mask_settings=mask_settings,
                       command=["scene-decider", "evaluate", *(argv if argv is not None else sys.argv[2:])])
-    except (ProtocolError, ValueError) as exc:
+    except (ProtocolError, ValueError, OSError) as exc:
         print(f"scene-decider evaluate: {exc}", file=sys.stderr)
         return 2
     label = "full protocol" if protocol.is_full else "REDUCED protocol"

@@ -42,6 +42,7 @@ import dataclasses
 import hashlib
 import json
 import logging
+import math
 import os
 import shlex
 import sys
@@ -120,7 +121,11 @@ def model_configs(cfg: ExperimentConfig, variant: str) -> list[dict]:
             out.append(apply_variant(variant, sample_config(arch, rng, vehicle_features=vf)).to_dict())
         return out
     if cfg.configs.startswith("best:"):
-        return [best_configs(Path(cfg.configs[5:]))[variant]]
+        best = best_configs(Path(cfg.configs[5:]))
+        if variant not in best:
+            raise ExperimentError(f"{Path(cfg.configs[5:]) / 'trials.csv'}: no evaluated trial of variant {variant!r} "
+                                  f"(it has {sorted(best)})")
+        return [best[variant]]
     raise ExperimentError(f"--configs must be 'search', 'paper' or 'best:<dir>', got {cfg.configs!r}")
 
 
@@ -149,15 +154,29 @@ def best_configs(experiment_dir: Path) -> dict[str, dict]:
     path = Path(experiment_dir) / "trials.csv"
     if not path.exists():
         raise ExperimentError(f"{path}: no trials table (has the search experiment finished?)")
-    df = pd.read_csv(path)
+    try:
+        df = pd.read_csv(path)
+    except Exception as exc:  # pandas' EmptyDataError / ParserError, UnicodeDecodeError, OSError
+        raise ExperimentError(f"{path}: cannot read the trials table: {exc}") from None
     if "eval_mean_speed" not in df or df["eval_mean_speed"].isna().all():
         raise ExperimentError(f"{path}: the trials were not evaluated (column eval_mean_speed), "
                               "so no best configuration can be chosen")
+    missing = [c for c in ("variant", "sample", "model_config") if c not in df]
+    if missing:
+        raise ExperimentError(f"{path}: not a trials table of scene-decider experiment (missing columns {missing})")
     out = {}
     for variant, part in df.groupby("variant"):
         score = part.groupby("sample")["eval_mean_speed"].mean()
+        if score.isna().all():
+            continue  # a variant none of whose trials was evaluated: not chosen from
         best = int(score.idxmax())
-        out[str(variant)] = json.loads(part[part["sample"] == best]["model_config"].iloc[0])
+        try:
+            config = json.loads(part[part["sample"] == best]["model_config"].iloc[0])
+        except (TypeError, json.JSONDecodeError) as exc:
+            raise ExperimentError(f"{path}: model_config of {variant} sample {best} is not JSON: {exc}") from None
+        if not isinstance(config, dict):
+            raise ExperimentError(f"{path}: model_config of {variant} sample {best} is not a JSON object")
+        out[str(variant)] = config
     return out
 
 
@@ -291,8 +310,14 @@ def write_spec(cfg: ExperimentConfig) -> list[dict]:
     trials = json.loads(json.dumps(trial_list(cfg)))  # tuples -> lists, as stored on disk
     spec_path = cfg.path / EXPERIMENT_FILE
     if spec_path.exists():
-        stored = json.loads(spec_path.read_text())
-        if stored["trials"] != trials or not same_evaluation(stored["config"]["evaluation"], cfg.evaluation):
+        try:
+            stored = json.loads(spec_path.read_text())
+            stored_trials, stored_eval = stored["trials"], stored["config"]["evaluation"]
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as exc:
+            why = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
+            raise ExperimentError(f"{spec_path}: not the spec of an experiment ({why}); choose another --name "
+                                  "or remove the file") from None
+        if stored_trials != trials or not same_evaluation(stored_eval, cfg.evaluation):
             raise ExperimentError(
                 f"{spec_path}: an experiment named {cfg.name!r} with a different trial list or evaluation "
                 "exists; rerun the same command to resume it, or choose another --name")
@@ -472,6 +497,15 @@ def main(argv: list[str] | None = None) -> int:
             evaluation=evaluation, name=args.name or f"{scenario}-{args.configs.split(':')[0]}",
             storage=args.storage)
         check_device(args.device)
+        if not cfg.seeds:
+            raise ExperimentError("--seeds: no seed given")
+        if cfg.configs == "search" and cfg.samples < 1:
+            raise ExperimentError(f"--samples must be >= 1 with --configs search, got {cfg.samples}")
+        for name, value in (("--num-cpus", args.num_cpus), ("--max-concurrent", args.max_concurrent)):
+            if value is not None and value < 1:
+                raise ExperimentError(f"{name} must be >= 1, got {value}")
+        if not (args.cpus_per_trial > 0 and math.isfinite(args.cpus_per_trial)):
+            raise ExperimentError(f"--cpus-per-trial must be a finite number > 0, got {args.cpus_per_trial}")
         if args.dry_run:
             trials = write_spec(cfg)
             for t in group_trials(trials, args.device):

@@ -51,6 +51,13 @@ def main(argv: list[str] | None = None) -> int:
                              "before 'Not evaluated' (repeatable)")
     args = parser.parse_args(argv)
     command = "scene-decider report " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    out_md, figures = Path(args.out), Path(args.figures)
+    if out_md.is_dir():
+        print(f"scene-decider report: --out {out_md}: is a directory (give the Markdown file to write)", file=sys.stderr)
+        return 2
+    if figures.exists() and not figures.is_dir():
+        print(f"scene-decider report: --figures {figures}: exists and is not a directory", file=sys.stderr)
+        return 2
     try:
         inputs = load_inputs(args.tables)
     except ResultsError as exc:
@@ -63,7 +70,11 @@ def main(argv: list[str] | None = None) -> int:
         except (OSError, UnicodeDecodeError) as exc:
             print(f"scene-decider report: --section {path}: {exc}", file=sys.stderr)
             return 2
-    build_report(inputs, Path(args.out), Path(args.figures), command, sections)
+    try:
+        build_report(inputs, out_md, figures, command, sections)
+    except OSError as exc:
+        print(f"scene-decider report: cannot write the report: {exc}", file=sys.stderr)
+        return 2
     print(f"wrote {args.out} and figures in {args.figures}")
     for policy_dir in args.model_cards:
         card = Path(policy_dir) / "MODEL_CARD.md"
@@ -72,6 +83,9 @@ def main(argv: list[str] | None = None) -> int:
             update_model_card(card, model_card_summary(inputs, policy_dir, command, rel))
         except ResultsError as exc:
             print(f"scene-decider report: {exc}", file=sys.stderr)
+            return 2
+        except (OSError, UnicodeDecodeError) as exc:
+            print(f"scene-decider report: --model-card {policy_dir}: {card}: {exc}", file=sys.stderr)
             return 2
         print(f"updated the evaluation summary of {card}")
     return 0

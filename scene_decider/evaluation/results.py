@@ -142,11 +142,20 @@ def read_partial(directory: str | Path) -> list[dict]:
     if not path.exists():
         return []
     rows = []
-    for line in path.read_text().splitlines():
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ResultsError(f"{path}: cannot read the rows of the interrupted evaluation: {exc}") from exc
+    for n, line in enumerate(lines, 1):
         try:
-            rows.append(json.loads(line))
+            row = json.loads(line)
         except json.JSONDecodeError:
             continue  # the process was killed while writing this line
+        missing = [k for k in ROW_KEY if k not in row] if isinstance(row, dict) else list(ROW_KEY)
+        if missing:
+            raise ResultsError(f"{path}: line {n} is not a row of an evaluation (missing {missing}); "
+                               "use another --out directory")
+        rows.append(row)
     return rows
 
 
@@ -172,11 +181,16 @@ def read_manifest_if_any(directory: str | Path) -> dict:
     path = Path(directory)
     path = path / MANIFEST_FILE if path.is_dir() else path.with_name(MANIFEST_FILE)
     try:
-        return json.loads(path.read_text())
+        manifest = json.loads(path.read_text())
     except FileNotFoundError:
         return {}
     except json.JSONDecodeError as exc:
         raise ResultsError(f"{path}: invalid JSON: {exc}") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ResultsError(f"{path}: cannot read: {exc}") from exc
+    if not isinstance(manifest, dict):
+        raise ResultsError(f"{path}: expected a JSON object, got {type(manifest).__name__}")
+    return manifest
 
 
 def git_commit(repo: str | Path | None = None) -> str:

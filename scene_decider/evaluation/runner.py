@@ -347,8 +347,24 @@ def _init_worker(nice: int) -> None:
 
 
 def _started_manifest(out: Path, protocol: EvaluationProtocol, gate: str) -> dict | None:
-    """The manifest of an earlier evaluation in ``out`` (None); ValueError if it ran another protocol or gate."""
-    started = json.loads((out / MANIFEST_FILE).read_text()) if (out / MANIFEST_FILE).exists() else None
+    """The manifest of an earlier evaluation in ``out`` (None); ValueError if it ran another protocol or gate,
+    or if ``out`` holds a manifest.json that is not an evaluation's (a dataset's, an experiment's: never
+    overwritten)."""
+    path = out / MANIFEST_FILE
+    if not path.exists():
+        return None
+    try:
+        started = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: cannot read the manifest of the earlier evaluation: {exc}; "
+                         "use another --out directory") from None
+    kind = started.get("kind") if isinstance(started, dict) else None
+    if not isinstance(started, dict) or kind not in ("evaluation", None) or (kind is None and "protocol" not in started):
+        what = f"kind {kind!r}" if kind else "no kind and no protocol" if isinstance(started, dict) else "not a JSON object"
+        raise ValueError(f"{path}: not the manifest of an evaluation ({what}): {out} holds something else "
+                         "(a dataset?); use another --out directory")
+    if not isinstance(started.get("protocol", {}), dict):
+        raise ValueError(f"{path}: 'protocol' is not an object; use another --out directory")
     if started and started.get("protocol", {}).get("scenario") is not None:
         same = (EvaluationProtocol.from_dict(started["protocol"]) == protocol and started.get("gate") == gate)
         if not same:
@@ -477,9 +493,13 @@ def evaluate(agents: Sequence[AgentSpec], protocol: EvaluationProtocol, out_dir:
 
     if gate not in GATE_MODES:
         raise ValueError(f"gate must be one of {GATE_MODES}, got {gate!r}")
+    if workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a directory")
     resolved = [resolve_agent(a) for a in agents]
+    out.mkdir(parents=True, exist_ok=True)
     specs = [s for s, _ in resolved]
     labels = [(s.label, s.training_run) for s in specs]
     if len(set(labels)) != len(labels):

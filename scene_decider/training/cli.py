@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -49,9 +50,12 @@ def add_device_argument(p: argparse.ArgumentParser) -> None:
 def check_device(device: str) -> None:
     import torch
 
+    try:
+        torch.device(device)
+    except (RuntimeError, ValueError, TypeError):  # a malformed name
+        raise ValueError(f"--device {device!r}: not a torch device (use cpu, cuda or cuda:N)") from None
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"--device {device}: no CUDA device is available here")
-    torch.device(device)  # raises on a malformed name
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -91,6 +95,9 @@ def model_config_from_args(ns) -> ModelConfig:
         if not isinstance(over, dict):
             raise ValueError("--model-json: expected a JSON object")
         graph_over = over.pop("graph", {})
+        if not isinstance(graph_over, dict):
+            raise ValueError(f"--model-json: \"graph\" must be a JSON object of GraphConfig fields, got "
+                             f"{json.dumps(graph_over)}")
         base.update(over)
         base["graph"].update(graph_over)
     if ns.vehicle_features is not None:
@@ -121,22 +128,32 @@ def main(argv: list[str] | None = None) -> int:
         configs = [TrainConfig(model=model, seed=s, **train_config_kwargs(ns)) for s in seeds]
         if ns.snapshot_every is not None and ns.snapshot_every <= 0:
             raise ValueError("--snapshot-every must be positive")
+        if ns.max_minutes is not None and not (ns.max_minutes > 0 and math.isfinite(ns.max_minutes)):
+            raise ValueError(f"--max-minutes must be a finite number > 0, got {ns.max_minutes}")
+        out = Path(ns.out)
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out {out}: exists and is not a directory")
+        if ns.processes is not None and ns.processes < 1:
+            raise ValueError(f"--processes (--workers) must be >= 1, got {ns.processes}")
         layout = plan_layout(len(seeds), ns.arch, ns.device, seeds_per_process=ns.seeds_per_process,
                              processes=ns.processes)
     except (DatasetError, ValueError) as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return 2
-    out = Path(ns.out)
     out_dirs = [out / f"seed-{s}" for s in seeds]
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "command.json").write_text(json.dumps({"argv": sys.argv if argv is None else ["scene-decider", "train"] + list(argv),
-                                                  "model": model.to_dict(), "layout": layout.describe()}, indent=2))
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "command.json").write_text(json.dumps({"argv": sys.argv if argv is None else ["scene-decider", "train"] + list(argv),
+                                                      "model": model.to_dict(), "layout": layout.describe()}, indent=2))
+    except OSError as exc:
+        print(f"{PROG}: --out {out}: cannot write: {exc}", file=sys.stderr)
+        return 2
     print(f"{PROG}: {len(seeds)} seed(s) of {ns.arch}, layout {layout.describe()}", file=sys.stderr)
     try:
         results = train_many(ns.dataset, configs, out_dirs, progress=not ns.no_progress, nice=ns.nice,
                              max_seconds=None if ns.max_minutes is None else 60.0 * ns.max_minutes,
                              layout=layout, snapshot_every=ns.snapshot_every)
-    except (TrainingError, DatasetError, ValueError) as exc:
+    except (TrainingError, DatasetError, ValueError, OSError) as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return 2
     interrupted = False

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 from scene_decider.dataclass_dict import from_dict
@@ -42,8 +43,10 @@ class TrainConfig:
             raise ValueError("TrainConfig.gamma must be in [0, 1)")
         if not 0.0 < self.tau <= 1.0:
             raise ValueError("TrainConfig.tau must be in (0, 1]")
-        if not self.lr > 0.0:
-            raise ValueError("TrainConfig.lr must be > 0")
+        if not (self.lr > 0.0 and math.isfinite(self.lr)):
+            raise ValueError(f"TrainConfig.lr must be a finite number > 0, got {self.lr}")
+        if not math.isfinite(self.lane_change_penalty):
+            raise ValueError(f"TrainConfig.lane_change_penalty must be a finite number, got {self.lane_change_penalty}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -65,7 +65,11 @@ def plan_layout(n_seeds: int, arch: str, device: str = "cpu", cores: int | None 
 
     CPU: one process per core (at most one per group of seeds), the architecture's measured best
     seeds per process; CUDA: one process with all seeds (up to MAX_SEEDS_PER_PROCESS_GPU).
+    An explicit ``seeds_per_process`` or ``processes`` below 1 is a ValueError (None: the measured default).
     """
+    for name, value in (("seeds_per_process", seeds_per_process), ("processes", processes)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise ValueError(f"--{name.replace('_', '-')} must be an integer >= 1, got {value!r}")
     n_seeds = max(1, n_seeds)
     cores = cores or available_cores()
     if device.startswith("cuda"):

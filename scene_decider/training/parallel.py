@@ -109,7 +109,9 @@ def train_many(dataset: str | Path, configs: Sequence[TrainConfig], out_dirs: Se
         return []
     layout = layout or plan_layout(len(configs), configs[0].model.arch)
     if workers is not None:
-        layout = replace(layout, processes=max(1, workers))
+        if workers < 1:
+            raise ValueError(f"train_many: workers must be >= 1, got {workers}")
+        layout = replace(layout, processes=workers)
     jobs, layout = plan_jobs(dataset, configs, out_dirs, layout, progress, max_seconds, snapshot_every)
     results: list[dict | None] = [None] * len(configs)
     if layout.processes <= 1:

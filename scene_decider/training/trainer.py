@@ -82,11 +82,51 @@ def read_checkpoint_step(out_dir: str | Path) -> int:
     return int(_load(path)["step"])
 
 
+#: the entries of a checkpoint (Trainer.state_dict); torch_rng, train_wall_s and last_log are optional
+CHECKPOINT_KEYS = ("online", "target", "opt", "step", "config")
+
+
+def _one_line(exc: BaseException) -> str:
+    """The first non-empty line of an exception's message (its type where it has none)."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return lines[0] if lines else f"{type(exc).__name__} (an empty or truncated file?)"
+
+
 def _load(path: Path) -> dict:
+    """A checkpoint read with ``weights_only=True`` (no code runs) and checked to be one; ValueError naming it."""
+    import pickle
+
+    path = Path(path)
     try:
-        return torch.load(path, weights_only=True, map_location="cpu")
+        st = torch.load(path, weights_only=True, map_location="cpu")
+    except pickle.UnpicklingError as exc:  # weights_only refused an object: never retried unrestricted
+        why = next((line.strip() for line in str(exc).splitlines() if "unsupported" in line.lower()), _one_line(exc))
+        raise ValueError(f"{path}: cannot read checkpoint: it holds objects other than tensors and plain data, "
+                         f"which are not loaded ({why})") from None
     except Exception as exc:
-        raise ValueError(f"{path}: cannot read checkpoint: {exc}") from exc
+        raise ValueError(f"{path}: cannot read checkpoint: {_one_line(exc)}") from None
+    if not isinstance(st, dict):
+        raise ValueError(f"{path}: not a training checkpoint (a {type(st).__name__}, not a dict)")
+    missing = [k for k in CHECKPOINT_KEYS if k not in st]
+    if missing:
+        raise ValueError(f"{path}: not a training checkpoint (missing {missing})")
+    step = st["step"]
+    if isinstance(step, bool) or not isinstance(step, int) or step < 0:
+        raise ValueError(f"{path}: checkpoint step must be an integer >= 0, got {step!r}")
+    for key in ("online", "target"):
+        if not isinstance(st[key], dict) or not all(isinstance(t, torch.Tensor) for t in st[key].values()):
+            raise ValueError(f"{path}: checkpoint entry {key!r} is not a state dict of tensors")
+    opt = st["opt"]
+    if not (isinstance(opt, dict) and isinstance(opt.get("state"), dict) and isinstance(opt.get("param_groups"), list)
+            and all(isinstance(v, dict) for v in opt["state"].values())):
+        raise ValueError(f"{path}: checkpoint entry 'opt' is not an optimizer state")
+    try:
+        config = json.loads(st["config"]) if isinstance(st["config"], str) else None
+    except json.JSONDecodeError:
+        config = None
+    if not isinstance(config, dict):
+        raise ValueError(f"{path}: checkpoint entry 'config' is not a JSON object of TrainConfig")
+    return st
 
 
 class Trainer:
@@ -420,11 +460,15 @@ class Trainer:
         if len(steps) > 1:
             raise ValueError(f"{', '.join(str(p) for p in paths)}: the seeds' checkpoints are at different steps "
                              f"{sorted(steps)}; train them in separate groups")
-        self.load_states(states)
+        try:
+            self.load_states(states)
+        except (RuntimeError, KeyError, ValueError, TypeError, IndexError) as exc:
+            raise ValueError(f"{', '.join(str(p) for p in paths)}: cannot resume from the checkpoint: "
+                             f"{_one_line(exc)}") from None
 
     def _check(self, path: Path, k: int) -> dict:
         st = _load(path)
-        saved = json.loads(st["config"])
+        saved = json.loads(st["config"])  # a JSON object (checked by _load)
         mine = json.loads(json.dumps(self.configs[k].to_dict()))  # tuples -> lists, as saved
         # the step budget and logging may change on resume; everything that shapes the run may not
         for key in ("steps", "checkpoint_every", "log_every", "threads"):
@@ -433,7 +477,37 @@ class Trainer:
         if saved != mine:
             diff = sorted(key for key in set(saved) | set(mine) if saved.get(key) != mine.get(key))
             raise ValueError(f"{path}: checkpoint was trained with a different config (fields {diff})")
+        self._check_tensors(path, st)
         return st
+
+    def _check_tensors(self, path: Path, st: dict) -> None:
+        """The checkpoint's weights and Adam moments have this network's names and shapes and are finite."""
+        def per_seed(shape: torch.Size) -> tuple:
+            return tuple(shape) if self.k == 1 else (shape[0] // self.k, *shape[1:])
+
+        for key, module in (("online", self.online), ("target", self.target)):
+            want = {n: per_seed(t.shape) for n, t in module.state_dict().items()}
+            got = st[key]
+            if set(got) != set(want):
+                extra, absent = sorted(set(got) - set(want)), sorted(set(want) - set(got))
+                raise ValueError(f"{path}: checkpoint {key} weights do not fit the network "
+                                 f"(unexpected {extra[:3]}, missing {absent[:3]})")
+            for n, t in got.items():
+                if tuple(t.shape) != want[n]:
+                    raise ValueError(f"{path}: checkpoint {key} weight {n} has shape {tuple(t.shape)}, the network "
+                                     f"{want[n]}")
+                if t.is_floating_point() and not torch.isfinite(t).all():
+                    raise ValueError(f"{path}: checkpoint {key} weight {n} holds NaN or infinite values "
+                                     f"(the run diverged?); train it anew in another --out directory")
+        shapes = [per_seed(p.shape) for p in self._oparams]
+        for i, state in st["opt"]["state"].items():
+            if not isinstance(i, int) or not 0 <= i < len(shapes):
+                raise ValueError(f"{path}: checkpoint optimizer state of parameter {i!r}: the network has "
+                                 f"{len(shapes)} parameters")
+            for name, v in state.items():
+                if name != "step" and (not isinstance(v, torch.Tensor) or tuple(v.shape) != shapes[i]):
+                    raise ValueError(f"{path}: checkpoint optimizer state {name} of parameter {i} does not fit the "
+                                     f"network (shape {tuple(getattr(v, 'shape', ()))}, need {shapes[i]})")
 
     def load_checkpoint(self, path: str | Path) -> None:
         """Resume a one-seed trainer from ``path``."""
@@ -505,6 +579,8 @@ def train_seeds(dataset: str | Path | OfflineDataset, config: TrainConfig, seeds
     policy to ``<dir>/policy`` and its metrics to ``<dir>/metrics.json``. Returns one metrics dict per seed.
     """
     ds = load_dataset(dataset) if not isinstance(dataset, OfflineDataset) else dataset
+    if ds.num_transitions == 0 and not isinstance(dataset, OfflineDataset):
+        raise DatasetError(f"{dataset}: the dataset holds no transitions")
     tr = Trainer(ds, config, seeds=seeds, out_dirs=out_dirs, resume=resume, device=device)
     m = tr.train(progress=progress, position=position, max_seconds=max_seconds, snapshot_every=snapshot_every)
     out = []
