@@ -10,6 +10,7 @@ with :func:`onnx_inputs` (the same ``models.prepare_features`` the PyTorch polic
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import warnings
 from pathlib import Path
@@ -113,6 +114,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="ONNX file to write")
     p.add_argument("--tolerance", type=float, default=1e-4, help="max |Q_onnx - Q_torch| accepted")
     ns = p.parse_args(argv)
+    if not (math.isfinite(ns.tolerance) and ns.tolerance >= 0):
+        p.error(f"--tolerance must be a finite number >= 0, got {ns.tolerance!r}")
+    out = Path(ns.out)
+    if out.is_dir() or (out.parent.exists() and not out.parent.is_dir()):
+        p.error(f"--out {ns.out}: {'a directory' if out.is_dir() else 'its parent is not a directory'}; "
+                "give the ONNX file to write")
     from scene_decider.policy import PolicyError, load
 
     try:
@@ -120,10 +127,18 @@ def main(argv: list[str] | None = None) -> int:
     except PolicyError as exc:
         print(f"scene-decider export-onnx: {exc}", file=sys.stderr)
         return 2
-    path = export_onnx(pol, ns.out)
+    try:
+        path = export_onnx(pol, ns.out)
+    except OSError as exc:
+        print(f"scene-decider export-onnx: cannot write {ns.out}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     err = check_onnx(pol, path, _example_features(8, seed=1))
     print(f"wrote {path}; max |Q_onnx - Q_torch| = {err:.2e} on 8 scenes")
-    return 0 if err <= ns.tolerance else 1
+    if err > ns.tolerance:
+        print(f"scene-decider export-onnx: max |Q_onnx - Q_torch| = {err:.2e} exceeds --tolerance {ns.tolerance:g}",
+              file=sys.stderr)
+        return 1
+    return 0
 
 
 if __name__ == "__main__":

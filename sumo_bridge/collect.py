@@ -359,9 +359,16 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--workers, --episode-length, --episodes-per-shard and --transitions must be >= 1")
         config = CollectConfig(scenario=args.scenario, base_seed=args.seed, episode_length=args.episode_length,
                                episodes_per_shard=args.episodes_per_shard)
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out {args.out}: a file, not a dataset directory")
         manifest = collect(args.out, args.transitions, config, workers=args.workers, progress=not args.no_progress)
     except (DatasetError, ValueError) as exc:  # one line and exit status 2, like the other subcommands
         print(f"scene-decider collect: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # e.g. a path under a file, no permission
+        print(f"scene-decider collect: cannot write the dataset {args.out}: {exc.strerror or exc}"
+              f"{f' ({exc.filename})' if exc.filename else ''}", file=sys.stderr)
         return 2
     wall = time.perf_counter() - t0
     run = manifest["runs"][-1]

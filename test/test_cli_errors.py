@@ -258,3 +258,30 @@ def test_valid_training_still_runs_and_resumes(data, tmp_path, capsys):
     args[args.index("--steps") + 1] = "4"
     assert main(args + ["--lane-change-penalty", "-0.1"]) == 0
     assert torch.load(out / "seed-0" / "checkpoint.pt", weights_only=True)["step"] == 4
+
+
+def test_export_onnx_refuses_bad_tolerance_and_output_paths(tmp_path, capsys):
+    policy = "scene_decider/policies/graph_q_highway"
+    for bad in ("nan", "-1", "inf"):
+        with pytest.raises(SystemExit) as exc:
+            main(["export-onnx", policy, "--out", str(tmp_path / "q.onnx"), "--tolerance", bad])
+        assert exc.value.code == 2 and "--tolerance must be a finite number >= 0" in capsys.readouterr().err
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    for out, needle in ((tmp_path, "a directory"), (blocker / "q.onnx", "its parent is not a directory")):
+        with pytest.raises(SystemExit) as exc:
+            main(["export-onnx", policy, "--out", str(out)])
+        assert exc.value.code == 2 and needle in capsys.readouterr().err
+    assert not (tmp_path / "q.onnx").exists()
+    assert main(["export-onnx", policy, "--out", str(tmp_path / "q.onnx"), "--tolerance", "0.001"]) == 0
+    assert (tmp_path / "q.onnx").is_file()
+
+
+def test_collect_refuses_a_file_or_a_path_under_one_as_out(tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    _error(capsys, ["collect", "--scenario", "highway", "--out", str(blocker), "--transitions", "10", "--no-progress"],
+           "--out", "a file, not a dataset directory")
+    _error(capsys, ["collect", "--scenario", "highway", "--out", str(blocker / "sub"), "--transitions", "10",
+                    "--no-progress"], "cannot write the dataset", "Not a directory")
+    assert blocker.read_text() == "x"

@@ -106,6 +106,19 @@ def test_a_refused_parameter_is_one_line_and_exit_2(exe, assignment, line, ros_e
     assert "Traceback" not in res.stdout + res.stderr
 
 
+@pytest.mark.parametrize("exe", ["decider", "safety_gate", "sumo_bridge"])
+@pytest.mark.parametrize("args,reason", [(["-r", "a:=b c"], "Couldn't parse remap rule: '-r a:=b c'"),
+                                         (["--params-file", "/nonexistent/x.yaml"], "Couldn't parse params file")])
+def test_unparsable_ros_arguments_are_one_line_and_exit_2(exe, args, reason, ros_env):
+    """rcl refuses them at init (RCLError): the node's own line, not a traceback."""
+    res = subprocess.run([str(VENV_BIN / exe), "--ros-args", *args], env=ros_env, capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 2, res.stdout + res.stderr
+    ours = [line for line in res.stderr.splitlines() if line.startswith(f"{exe}: ")]
+    assert len(ours) == 1 and ours[0].startswith(f"{exe}: invalid ROS arguments: {reason}"), res.stderr
+    assert "Traceback" not in res.stdout + res.stderr
+
+
 def test_a_misspelled_name_in_a_params_file_is_one_line_and_exit_2(ros_env, tmp_path):
     """The shipped decider file with two names misspelled: both named, exit 2, nothing configured."""
     text = (CONFIG / "decider.param.yaml").read_text()

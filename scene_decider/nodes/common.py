@@ -367,6 +367,10 @@ def run(make_node: Callable[[], object], args=None, after_init: Callable[[object
         print(f"{prog}: unknown ROS arguments {exc} (after --ros-args come -p, -r, --params-file, --log-level, ...; "
               f"--help goes before --ros-args)", file=sys.stderr, flush=True)
         return 2
+    except rclpy_implementation.RCLError as exc:  # e.g. an unparsable remap rule or parameter file
+        reason = str(exc).split(", at /")[0].strip().removeprefix("failed to initialize rcl: ")
+        print(f"{prog}: invalid ROS arguments: {reason}", file=sys.stderr, flush=True)
+        return 2
     node = None
     rc = 0
     try:
