@@ -115,7 +115,8 @@ def test_unparsable_ros_arguments_are_one_line_and_exit_2(exe, args, reason, ros
                          timeout=120)
     assert res.returncode == 2, res.stdout + res.stderr
     ours = [line for line in res.stderr.splitlines() if line.startswith(f"{exe}: ")]
-    assert len(ours) == 1 and ours[0].startswith(f"{exe}: invalid ROS arguments: {reason}"), res.stderr
+    assert len(ours) == 1 and ours[0].startswith(f"{exe}: bad ROS arguments after --ros-args: failed to initialize "
+                                                 f"rcl: {reason}"), res.stderr
     assert "Traceback" not in res.stdout + res.stderr
 
 

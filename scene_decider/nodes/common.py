@@ -355,21 +355,15 @@ def run(make_node: Callable[[], object], args=None, after_init: Callable[[object
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.impl.implementation_singleton import rclpy_implementation  # where rclpy defines UnknownROSArgsError
 
     argv = list(sys.argv if args is None else args)
     prog = Path(argv[0]).name if argv else "node"
     show_help = wants_help(argv)
     # --help: the node's own start-up logging would only clutter the text
-    try:
-        rclpy.init(args=argv + ["--ros-args", "--log-level", "error"] if show_help else argv)
-    except rclpy_implementation.UnknownROSArgsError as exc:
-        print(f"{prog}: unknown ROS arguments {exc} (after --ros-args come -p, -r, --params-file, --log-level, ...; "
-              f"--help goes before --ros-args)", file=sys.stderr, flush=True)
-        return 2
-    except rclpy_implementation.RCLError as exc:  # e.g. an unparsable remap rule or parameter file
-        reason = str(exc).split(", at /")[0].strip().removeprefix("failed to initialize rcl: ")
-        print(f"{prog}: invalid ROS arguments: {reason}", file=sys.stderr, flush=True)
+    problem = init_tool(argv + ["--ros-args", "--log-level", "error"] if show_help else argv, prog,
+                        order_hint="--help goes before --ros-args")
+    if problem is not None:
+        print(problem, file=sys.stderr, flush=True)
         return 2
     node = None
     rc = 0
@@ -421,19 +415,20 @@ def topic_name_problem(name: str) -> str | None:
     return None
 
 
-def init_tool(argv: Sequence[str], prog: str) -> str | None:
-    """``rclpy.init(args=argv)`` for a tool with its own options; None, or one line naming bad ROS arguments.
-
-    (``run`` does the same for the nodes; this also turns a remap rule rcl cannot parse into a line.)
+def init_tool(argv: Sequence[str], prog: str, order_hint: str = "the tool's own options go before --ros-args"
+              ) -> str | None:
+    """``rclpy.init(args=argv)``; None, or one line naming bad ROS arguments (unknown ones, or a remap rule or
+    parameter file rcl cannot parse). Used by the tools with their own options and by :func:`run` for the nodes
+    (``order_hint`` says what goes before ``--ros-args``).
     """
     import rclpy
-    from rclpy.impl.implementation_singleton import rclpy_implementation
+    from rclpy.impl.implementation_singleton import rclpy_implementation  # where rclpy defines UnknownROSArgsError
 
     try:
         rclpy.init(args=list(argv))
     except rclpy_implementation.UnknownROSArgsError as exc:
         return (f"{prog}: unknown ROS arguments {exc} (after --ros-args come -p, -r, --params-file, --log-level, "
-                f"...; the tool's own options go before --ros-args)")
+                f"...; {order_hint})")
     except rclpy_implementation.RCLError as exc:
         first = str(exc).split(", at ")[0]
         return f"{prog}: bad ROS arguments after --ros-args: {first}"
