@@ -61,7 +61,7 @@ class FeatureConfig:
         """Every field is a scale or distance: a finite real number > 0 (not a bool, not a string)."""
         for f in fields(self):
             value = getattr(self, f.name)
-            if not _is_finite(value) or value <= 0:
+            if not is_finite_number(value) or value <= 0:
                 raise ValueError(f"FeatureConfig.{f.name} must be a finite number > 0, got {value!r}")
 
 
@@ -70,7 +70,7 @@ def _is_real(value) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
 
 
-def _is_finite(value) -> bool:
+def is_finite_number(value) -> bool:
     """A real number (not a bool) that is finite as a float (an int beyond float range is not)."""
     try:
         return _is_real(value) and math.isfinite(float(value))
@@ -156,7 +156,7 @@ class FeatureRanges:
             if len(pairs) != len(names):
                 raise FeatureRangeError(f"{group} ranges: {len(pairs)} pairs for the {len(names)} features {names}")
             for name, pair in zip(names, pairs):
-                if len(pair) != 2 or not all(_is_finite(x) for x in pair) \
+                if len(pair) != 2 or not all(is_finite_number(x) for x in pair) \
                         or pair[0] > pair[1]:
                     raise FeatureRangeError(f"{group} range of {name} must be [lo, hi] with finite lo <= hi, "
                                             f"got {pair!r}")
@@ -203,7 +203,7 @@ class FeatureRanges:
                                         f"(its features: {list(names)})")
             for n in names:
                 pair = g[n]
-                if not isinstance(pair, (list, tuple)) or len(pair) != 2 or not all(_is_finite(x) for x in pair):
+                if not isinstance(pair, (list, tuple)) or len(pair) != 2 or not all(is_finite_number(x) for x in pair):
                     raise FeatureRangeError(f"feature ranges: {group} range of {n} must be [lo, hi], two "
                                             f"finite numbers, got {pair!r}")
             groups[group] = tuple((float(g[n][0]), float(g[n][1])) for n in names)

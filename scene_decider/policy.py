@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import typing
 from pathlib import Path
 from typing import Sequence
@@ -39,7 +38,7 @@ from torch import nn
 
 from scene_decider.atomic_write import write_atomically, write_text_atomically
 from scene_decider.features import (CLIPPED_FEATURES, LANE_FEATURES, STATIC_FEATURES, VEHICLE_FEATURES, FeatureConfig,
-                                    FeatureRangeError, FeatureRanges, SceneFeatures, scene_features,
+                                    FeatureRangeError, FeatureRanges, SceneFeatures, is_finite_number, scene_features,
                                     sumo_training_ranges)
 from scene_decider.scene import Scene
 
@@ -250,12 +249,7 @@ def _parse_config(doc: dict) -> tuple:
         if key not in doc:
             raise ValueError(f"no {key!r} entry")
     _check_json_types(ModelConfig, doc["model"], "model")
-    model_config = ModelConfig.from_dict(doc["model"])
-    graph = model_config.graph
-    for name in ("min_distance", "ego_length"):
-        value = getattr(graph, name)
-        if not _is_finite(value) or value <= 0:
-            raise ValueError(f"model.graph.{name} must be a finite number > 0 [m], got {value!r}")
+    model_config = ModelConfig.from_dict(doc["model"])  # GraphConfig checks min_distance, ego_length itself
     _check_json_types(FeatureConfig, doc["features"], "features")
     feature_config = from_dict(FeatureConfig, doc["features"])  # validates the values (FeatureConfig.__post_init__)
     if "num_nets" not in doc:
@@ -273,16 +267,6 @@ def _parse_config(doc: dict) -> tuple:
 
 def _is_int(value) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_finite(value) -> bool:
-    """A JSON number (int or float, not a bool) that is finite as a float."""
-    if not isinstance(value, (int, float)) or isinstance(value, bool):
-        return False
-    try:
-        return math.isfinite(float(value))
-    except OverflowError:
-        return False
 
 
 def _check_json_types(cls, d, where: str) -> None:
@@ -314,7 +298,7 @@ def _check_json_value(tp, value, where: str) -> None:
         for i, (a, v) in enumerate(zip(args, value)):
             _check_json_value(a, v, f"{where}[{i}]")
         return
-    ok = {int: _is_int, float: _is_finite, bool: lambda v: isinstance(v, bool), str: lambda v: isinstance(v, str)}.get(tp)
+    ok = {int: _is_int, float: is_finite_number, bool: lambda v: isinstance(v, bool), str: lambda v: isinstance(v, str)}.get(tp)
     if ok is None:
         raise TypeError(f"{where}: no JSON check for field type {tp!r}")  # a new field type: extend this function
     if not ok(value):
