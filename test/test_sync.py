@@ -119,8 +119,25 @@ def test_map_qos_is_latched_and_only_map_topics_use_it_under_latest_map():
         input_sub_qos("lanes", "bogus")
 
 
+def _consume(oracle, chosen: dict) -> tuple:
+    """Both oracles' bookkeeping after a match: drop the matched and older messages of every topic, then
+    (set stamp, reordered, previous stamp), the previous stamp advancing only for a set that is not reordered."""
+    for t, (stamp, _) in chosen.items():
+        q = oracle.queues[t]
+        keep = [item for item in q if item[0] > stamp]
+        q.clear()
+        q.extend(keep)
+    set_stamp = chosen["vehicles"][0]
+    previous = oracle.last_stamp_ns
+    reordered = previous is not None and set_stamp <= previous
+    if not reordered:
+        oracle.last_stamp_ns = set_stamp
+    return set_stamp, reordered, previous
+
+
 class _ExactOracle:
-    """The synchronizer as it was before the policies (commit b90a98e), kept verbatim as the oracle.
+    """The synchronizer as it was before the policies (commit b90a98e), kept as the oracle (its matching verbatim;
+    the bookkeeping after a match, :func:`_consume`, shared with the brute-force oracle).
 
     It matched through the pivot: every other topic's closest message within the tolerance of the
     pivot, so the four stamps could lie up to 2 x tolerance apart.
@@ -150,16 +167,7 @@ class _ExactOracle:
             if best is None:
                 return None
             chosen[other] = best
-        for t, (s, _) in chosen.items():
-            q = self.queues[t]
-            keep = [item for item in q if item[0] > s]
-            q.clear()
-            q.extend(keep)
-        set_stamp = chosen["vehicles"][0]
-        previous = self.last_stamp_ns
-        reordered = previous is not None and set_stamp <= previous
-        if not reordered:
-            self.last_stamp_ns = set_stamp
+        set_stamp, reordered, previous = _consume(self, chosen)
         spread = max(s for s, _ in chosen.values()) - min(s for s, _ in chosen.values())
         return (set_stamp, reordered, previous, tuple(id(chosen[t][1]) for t in TYPES), spread)
 
@@ -196,16 +204,7 @@ class _BruteForceExact:
         if best is None:
             return None
         chosen = {topic: (p, msg), **dict(zip(others, best))}
-        for t, (st, _) in chosen.items():
-            q = self.queues[t]
-            keep = [item for item in q if item[0] > st]
-            q.clear()
-            q.extend(keep)
-        set_stamp = chosen["vehicles"][0]
-        previous = self.last_stamp_ns
-        reordered = previous is not None and set_stamp <= previous
-        if not reordered:
-            self.last_stamp_ns = set_stamp
+        set_stamp, reordered, previous = _consume(self, chosen)
         return (set_stamp, reordered, previous, tuple(id(chosen[t][1]) for t in TYPES))
 
 
