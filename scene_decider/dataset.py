@@ -38,6 +38,7 @@ import numpy as np
 from scene_decider import ragged
 from scene_decider.atomic_write import write_atomically, write_text_atomically
 from scene_decider.features import LANE_FEATURES, STATIC_FEATURES, VEHICLE_FEATURES, SceneFeatures
+from scene_decider.scene import Action
 
 FORMAT_VERSION = 1
 SHARD_KEYS = ("veh", "veh_ptr", "lane", "lane_ptr", "static", "state", "next_state", "action",
@@ -121,7 +122,7 @@ _FEATURE_ARRAYS = {"veh": (len(VEHICLE_FEATURES), "vehicle"), "lane": (len(LANE_
                    "static": (len(STATIC_FEATURES), "static")}
 _INDEX_ARRAYS = ("veh_ptr", "lane_ptr", "state", "next_state", "action", "episode")
 _FLAG_ARRAYS = ("executed", "terminal")
-NUM_ACTIONS = 3  # keep, left, right
+NUM_ACTIONS = len(Action)  # keep, left, right (scene.Action)
 
 
 def _check_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
