@@ -321,6 +321,10 @@ class SumoBridge(Node):
                   "last event": self.last_event}
         status = common.diagnostic_status(f"{self.get_fully_qualified_name()}: commands", level, message, values)
         self.diag_pub.publish(common.diagnostic_array(self, [status]))
+        if force:  # the run's final summary: let reliable subscribers have it before the node exits (at most 1 s)
+            from rclpy.duration import Duration
+
+            self.diag_pub.wait_for_all_acked(Duration(seconds=1.0))
 
     def _record_command(self, msg: LaneChangeCommand, latency: float) -> None:
         m = self.metrics

@@ -134,8 +134,20 @@ def bridge_cmd(tmp_path, **params) -> list[str]:
 
 def test_no_command_ever_keeps_the_lane_and_says_so(ros_env, ros_context, tmp_path):
     """Sync mode without a gate: every period waits sync_timeout, then KEEP, logged and on /diagnostics."""
+    from rclpy.qos import qos_profile_sensor_data
+
+    from scene_decider.nodes import common
+    from scene_decider.nodes.convert import INPUT_TYPES
+
     peer = RosPeer(ros_context, "diag_listener", inputs={})
-    proc = start(bridge_cmd(tmp_path, sync_timeout=0.05), ros_env, tmp_path / "bridge.log")
+    # the bridge starts only once this listener is matched (wait_for_nodes): its /diagnostics of a run this
+    # short would otherwise go out before DDS discovery; the command publisher never publishes
+    for t, msg_type in INPUT_TYPES.items():
+        peer._subs.append(peer.node.create_subscription(msg_type, f"/sumo_bridge/output/{t}", lambda m: None,
+                                                        qos_profile_sensor_data))  # best effort: matches any
+    peer.node.create_publisher(Cmd, "/sumo_bridge/input/command", common.command_qos())
+    proc = start(bridge_cmd(tmp_path, sync_timeout=0.05, wait_for_nodes="diag_listener"), ros_env,
+                 tmp_path / "bridge.log")
     try:
         peer.wait_for("the bridge to finish", lambda: proc.poll() is not None, 300.0)
         peer.spin(0.5)
