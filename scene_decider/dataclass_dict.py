@@ -4,6 +4,11 @@
 ValueError naming the class and the keys, JSON lists become the tuples the field types declare
 (nested tuples too), nested dataclass fields are converted recursively, missing keys take the
 defaults. Used by TrainConfig, ModelConfig (with its GraphConfig) and the dataset's FeatureConfig.
+
+``check_field_types(obj)`` checks a constructed dataclass's values against its field types (bool,
+int, float, str, homogeneous and fixed-length tuples of them; an int is a float, a bool is not an
+int), so a config built directly in Python or from JSON is refused with the field's name instead
+of failing later inside a network or a comparison.
 """
 from __future__ import annotations
 
@@ -55,3 +60,49 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
     if tp is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     return value
+
+
+def check_field_types(obj) -> None:
+    """ValueError naming ``Class.field`` for the first value that does not match its declared type."""
+    cls = type(obj)
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        problem = _type_problem(hints[f.name], getattr(obj, f.name))
+        if problem:
+            raise ValueError(f"{cls.__name__}.{f.name}: {problem}")
+
+
+def _type_problem(tp: Any, value: Any) -> str | None:
+    if dataclasses.is_dataclass(tp):
+        return None if isinstance(value, tp) else f"expected a {tp.__name__}, got {value!r}"
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if any(_type_problem(a, value) is None for a in args):
+            return None
+        return f"expected {tp}, got {value!r}"
+    if tp is type(None):
+        return None if value is None else f"expected None, got {value!r}"
+    if origin is tuple:
+        if not isinstance(value, tuple):
+            return f"expected a tuple, got {value!r}"
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            args = (args[0],) * len(value)
+        elif args and len(args) != len(value):
+            return f"expected {len(args)} values, got {value!r}"
+        for a, v in zip(args, value):
+            problem = _type_problem(a, v)
+            if problem:
+                return f"{problem} (in {value!r})"
+        return None
+    if tp is bool:
+        return None if isinstance(value, bool) else f"expected true or false, got {value!r}"
+    if tp is int:
+        return None if isinstance(value, int) and not isinstance(value, bool) else f"expected an integer, got {value!r}"
+    if tp is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        return None if ok else f"expected a number, got {value!r}"
+    if tp is str:
+        return None if isinstance(value, str) else f"expected a string, got {value!r}"
+    return None

@@ -47,6 +47,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from scene_decider.dataclass_dict import check_field_types
 from scene_decider.ragged import gather_rows, local_index, ptr_from_counts, segment_ids, starts_from_counts
 
 EDGE_MODES = ("close_agent", "all_close", "none")
@@ -79,6 +80,7 @@ class GraphConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
                 raise ValueError(f"GraphConfig.{name} must be a finite number > 0 [m], got {value!r}")
+        check_field_types(self)  # the rest (edge_weights, lane_nodes); the checks above say more for theirs
 
 
 class GraphArrays(NamedTuple):

@@ -150,6 +150,38 @@ def test_config_round_trip_and_search_space():
         ModelConfig.from_dict({"arch": "gcn", "depth": 3})
 
 
+@pytest.mark.parametrize("fields, message", [
+    ({"rho": "abc"}, r"ModelConfig\.rho: expected a tuple"),
+    ({"phi": [20, 80]}, r"ModelConfig\.phi: expected a tuple"),
+    ({"phi": (20, 80.5)}, r"ModelConfig\.phi: expected an integer, got 80\.5"),
+    ({"head": (True, 100)}, r"ModelConfig\.head: expected an integer, got True"),
+    ({"shared_last": 1}, r"ModelConfig\.shared_last: expected true or false"),
+    ({"vehicle_features": 4.0}, r"ModelConfig\.vehicle_features: expected an integer"),
+    ({"graph": {"edges": "all_close"}}, r"ModelConfig\.graph: expected a GraphConfig"),
+    ({"cnn_kernels": ((3,), (3, 1))}, r"ModelConfig\.cnn_kernels: expected 2 values"),
+    ({"arch": 3}, r"ModelConfig\.arch: expected a string"),
+])
+def test_model_config_built_directly_refuses_wrong_types(fields, message):
+    """Constructed in Python (not through JSON), a wrong type is refused naming the field, not run."""
+    with pytest.raises(ValueError, match=message):
+        ModelConfig(**fields)
+
+
+def test_graph_config_refuses_wrong_types():
+    with pytest.raises(ValueError, match=r"GraphConfig\.edge_weights: expected true or false"):
+        GraphConfig(edge_weights="yes")
+    with pytest.raises(ValueError, match=r"GraphConfig\.lane_nodes"):
+        GraphConfig(lane_nodes=0)
+    assert GraphConfig(min_distance=2).min_distance == 2  # an int is a number
+
+
+def test_model_config_from_json_with_wrong_types_names_the_field():
+    with pytest.raises(ValueError, match=r"ModelConfig\.rho: expected a tuple, got 'abc'"):
+        ModelConfig.from_dict({"arch": "scene_sets", "rho": "abc"})
+    with pytest.raises(ValueError, match=r"ModelConfig\.multi_rho: expected true or false"):
+        ModelConfig.from_dict({"arch": "scene_sets", "multi_rho": "false"})
+
+
 def test_prepare_groups_are_views_of_one_pass():
     rng = np.random.default_rng(5)
     scenes = [random_scene(rng, k=int(rng.integers(0, 10))) for _ in range(8)]

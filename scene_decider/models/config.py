@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from scene_decider.dataclass_dict import from_dict
+from scene_decider.dataclass_dict import check_field_types, from_dict
 from scene_decider.graphs import GraphConfig
 
 ARCHS = ("deepsets", "gcn", "scene_sets", "scene_graphs", "vbin", "social_cnn")
@@ -38,6 +38,7 @@ class ModelConfig:
     cnn_strides: tuple[tuple[int, int], ...] = ((2, 1), (2, 1))
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         if self.arch not in ARCHS:
             raise ValueError(f"ModelConfig.arch must be one of {ARCHS}, got {self.arch!r}")
         if self.vehicle_features not in (3, 4):
