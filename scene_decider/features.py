@@ -53,7 +53,12 @@ class FeatureConfig:
     """Normalization constants of the features."""
 
     d_max: float = 80.0  # [m] sensor range along the road
-    v_allowed: float = 10.0  # [m/s] velocity normalization (the agent's desired speed in method.md)
+    # [m/s] dv normalization. method.md (dv = (v_i - v_agent) / v_allowed) gives no value and never equates
+    # v_allowed with v_desired; our choice is the agent's desired speed (10 m/s), not the lanes' speed limit
+    # (sumo_bridge.scenarios.SPEED_LIMIT, 13.89 m/s). No reason is recorded and no other value was trained (every
+    # dataset and policy in the repository records 10.0); with it the SUMO data's dv lies in [-1.0, 1.2]
+    # (sumo_training_ranges: fastest other vehicle 12 m/s, ego at most 10 m/s).
+    v_allowed: float = 10.0
     length_scale: float = 10.0  # [m]
     unknown_distance_km: float = 1.0  # [km] d_end of a lane with no known end (beyond any sign's 0.2 km)
 

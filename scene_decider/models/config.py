@@ -1,7 +1,8 @@
-"""Typed configuration of every network; expresses method.md's whole random-search space.
+"""Typed configuration of every network.
 
 ``ModelConfig.paper(arch)`` gives the sizes of the paper's architecture table; ``sample_config``
-draws one configuration from the random-search space (method.md, Learning).
+draws one configuration from a restricted part of the random-search space (method.md, Learning);
+its docstring lists the restrictions.
 """
 from __future__ import annotations
 
@@ -87,7 +88,31 @@ class ModelConfig:
 
 
 def sample_config(arch: str, rng: np.random.Generator, vehicle_features: int = 4) -> ModelConfig:
-    """One draw from method.md's random-search space for ``arch``."""
+    """One draw for ``arch`` from a restricted part of method.md's random-search space.
+
+    Each sampled stack (phi, rho, GCN) draws a layer count and ONE width shared by all its layers
+    (phi (80, 80), never (20, 80)). Fields not listed keep ``ModelConfig.paper(arch)``'s value: the
+    Q head (100, 100) of every arch but vbin, no rho for gcn and social_cnn, the 80 x 5 grid, ``multi_rho``,
+    ``closest_lanes`` and the graph's edge strategy (the experiment's variants force those).
+
+    - deepsets: phi 1-3 layers x {5, 20, 80, 100}; rho 1-3 layers x {5, 20, 100}.
+    - gcn: phi as above; GCN 1-3 layers x {20, 80}; edge weights on/off.
+    - scene_sets: phi as above, but a 1-layer phi becomes 2 layers of that width; rho as above
+      with its last width replaced by the rho output {20, 80}; ``shared_last`` on/off.
+    - scene_graphs: phi as for scene_sets; GCN 1-3 layers x {20, 80}; rho on/off (when on, as for
+      scene_sets); ``shared_last`` on/off. Edge weights are never sampled (they stay off); the code
+      records no reason.
+    - vbin: phi (20, {20, 80}), rho ({20, 80, 160, 200}, 20), head ({100, 200}, 100).
+    - social_cnn: phi as above; 2 or 3 conv layers, each with its own kernel ({7, 3, 2} x {2, 1})
+      and filters {8, 16, 32}. Strides are fixed at (2, 1) in every layer, although method.md lists
+      strides ([2, 1], [2, 1]) as searched; the paper's architecture table says "The CNN uses
+      strides of (2 x 1)", and the code records no other reason.
+
+    The phi doubling for scene_sets/scene_graphs is applied whether ``shared_last`` is drawn on or
+    off. ``shared_last`` shares the last encoder layer. A second layer keeps one layer per object
+    type in front of it, as in the paper's FC(20), FC(80), FC(80)** encoders. ``ModelConfig``
+    refuses a shared single layer with 3 vehicle features against the lanes' 4.
+    """
     def layers(counts, dims):
         return tuple([int(rng.choice(dims))] * int(rng.choice(counts)))
 
