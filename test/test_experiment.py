@@ -345,3 +345,39 @@ def test_post_hoc_table_leaves_out_only_the_diverged_runs():
 
     p = ttest_ind([6.0, 6.2], [5.0, 5.4], equal_var=False).pvalue
     assert f"e: a vs b without the diverged runs: 6.100 vs 5.200 m/s (2 vs 2 runs), Welch p = {p:.2g}" in text
+
+
+def _paper_run_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("paper_run", REPO / "docs" / "results" / "paper_experiment" / "run.py")
+    run_mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(run_mod)
+    return run_mod
+
+
+def test_divergence_range_has_both_ends():
+    """Rewards lie in [-p_lc, 1]: returns in [-p_lc / (1 - gamma), 1 / (1 - gamma)]; a mean Q below as well as
+    above is a divergence."""
+    run_mod = _paper_run_module()
+    lo, hi = run_mod.q_bounds({"gamma": 0.99, "lane_change_penalty": 0.05})
+    assert lo == pytest.approx(-5.0) and hi == pytest.approx(100.0)
+    assert run_mod.q_bounds({"gamma": 0.9, "lane_change_penalty": 0.1}) == pytest.approx((-1.0, 10.0))
+    assert run_mod.q_bounds({}) == pytest.approx((-5.0, 100.0))  # the recipe's values when not recorded
+
+
+def test_status_lines_name_running_and_pending_runs(tmp_path, monkeypatch):
+    run_mod = _paper_run_module()
+    first = run_mod.EXPERIMENTS[0][0]
+    trials = [{"name": f"a-seed{i}"} for i in range(3)]
+    (tmp_path / first).mkdir()
+    (tmp_path / first / "experiment.json").write_text(json.dumps({"trials": trials}))
+    (tmp_path / first / "runs" / "a-seed0").mkdir(parents=True)
+    (tmp_path / first / "runs" / "a-seed0" / "trial.json").write_text("{}")
+    monkeypatch.setattr(run_mod, "STORAGE", tmp_path)
+    lines = run_mod.status_lines()
+    assert lines[0] == f"{first}: 1/3 runs finished; pending: a-seed1, a-seed2"
+    assert all("not started" in ln for ln in lines[1:])
+    assert any("State of the experiment" in ln for ln in run_mod.experiment_state())
+    monkeypatch.setattr(run_mod, "STORAGE", tmp_path / "absent")
+    assert "not found" in run_mod.experiment_state()[-1]

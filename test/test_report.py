@@ -1,4 +1,4 @@
-"""The report builds docs-style Markdown, figures and Welch t-tests from a small results table."""
+"""The report builds docs-style Markdown, figures and its t-tests (over training runs) from a small results table."""
 from __future__ import annotations
 
 import math
@@ -72,12 +72,25 @@ def test_report_builds_page_and_figures(tables, tmp_path):
     assert "REDUCED protocol" in text and "scene-decider evaluate --scenario fast_lanes" in text
     assert "Not evaluated" in text and "Deep Scene-Sets (multiple rho)" in text
     assert "](figures/fast_lanes_architectures.png)" in text
-    # the page's t-test equals SciPy's on the same samples: 3 training runs vs 4 episodes (1 run) -> episodes
+    # 3 training runs vs the rule-based agent on the same seeds: the unit is a run, not an episode.
+    # Oracle: the one-sample t statistic by hand, its two-sided p from Student's t with k - 1 dof.
     df = pd.concat([pd.read_csv(t / "results.csv") for t in tables])
-    a = df[(df.group == "deep_scene_sets") & (df.n_vehicles == 90)]["mean_speed"]
+    a = df[(df.group == "deep_scene_sets") & (df.n_vehicles == 90)].groupby("training_run")["mean_speed"].mean()
     b = df[(df.group == "lc2013") & (df.n_vehicles == 90) & (df.scenario == "fast_lanes")]["mean_speed"]
-    p = stats.ttest_ind(a, b, equal_var=False).pvalue
-    assert f"| {page.fmt_p(p)} | agrees |" in text
+    k = len(a)
+    t = (a.mean() - b.mean()) / (a.std(ddof=1) / math.sqrt(k))
+    p = 2 * stats.t.sf(abs(t), k - 1)
+    assert f"| 3 vs 1 runs (one-sample t of the runs' means against the single run's mean on the same seeds) " \
+           f"| {page.fmt(t, 2)} | {page.fmt_p(p)} | agrees |" in text
+    pooled = stats.ttest_ind(df[(df.group == "deep_scene_sets") & (df.n_vehicles == 90)]["mean_speed"], b,
+                             equal_var=False).pvalue
+    assert pooled < p / 10  # pooling the runs' episodes would have overstated the evidence
+    # two single runs (Highway Graph-Q vs Deep Sets) stay Welch over their episodes
+    g = df[(df.group == "graph_q_all_close") & (df.n_vehicles == 90)]["mean_speed"]
+    d = df[(df.group == "deepsets") & (df.n_vehicles == 90) & (df.scenario == "highway")]["mean_speed"]
+    assert f"| 4 vs 4 episodes (Welch) | {page.fmt(stats.ttest_ind(g, d, equal_var=False).statistic, 2)} | " \
+           f"{page.fmt_p(stats.ttest_ind(g, d, equal_var=False).pvalue)} |" in text
+    assert "two-sided" in text
     # fast-lane share of the learned agent, computed from the table
     assert f"{100 * df[df.group == 'deep_scene_sets'].fast_lane_share.mean():.1f} %" in text
 
@@ -96,10 +109,10 @@ def test_curve_std_is_over_training_runs_when_there_are_several(tables):
 
 
 def test_welch_verdicts():
-    r = evstats.WelchResult(90, 2.0, 1.0, 5, 5, 3.0, 0.01, "episodes")
+    r = evstats.TestResult(90, 2.0, 1.0, 5, 5, 3.0, 0.01, "episodes")
     assert paper_claims.verdict(r) == "agrees"
-    assert paper_claims.verdict(evstats.WelchResult(90, 1.0, 2.0, 5, 5, -3.0, 0.01, "episodes")) == "disagrees"
-    assert paper_claims.verdict(evstats.WelchResult(90, 1.0, 2.0, 5, 5, -1.0, 0.4, "episodes")).startswith(
+    assert paper_claims.verdict(evstats.TestResult(90, 1.0, 2.0, 5, 5, -3.0, 0.01, "episodes")) == "disagrees"
+    assert paper_claims.verdict(evstats.TestResult(90, 1.0, 2.0, 5, 5, -1.0, 0.4, "episodes")).startswith(
         "not significant (opposite")
     assert paper_claims.verdict(None).startswith("not evaluated")
 
@@ -173,16 +186,68 @@ def test_model_card_with_reserved_markers(tables, tmp_path):
         assert "Decision quality" in text and "| none |" in text  # one row per action mask
 
 
+def _result(t, p, reason):
+    return evstats.TestResult(0, 0.0, 0.0, 2, 2, t, p, "episodes", reason)
+
+
 def test_verdict_says_why_no_test_was_possible():
-    few = evstats.welch_of_values([1.0], [2.0, 3.0])
-    flat = evstats.welch_of_values([2.0, 2.0, 2.0], [2.0, 2.0])
-    apart = evstats.welch_of_values([3.0, 3.0], [2.0, 2.0])
+    few = _result(*evstats.welch([1.0], [2.0, 3.0]))
+    flat = _result(*evstats.welch([2.0, 2.0, 2.0], [2.0, 2.0]))
+    apart = evstats.welch([3.0, 3.0], [2.0, 2.0])
     assert math.isnan(few.p) and paper_claims.verdict(few) == "no test possible (too few samples)"
     assert math.isnan(flat.p) and paper_claims.verdict(flat) == "no test possible (no variance in either group)"
-    assert (apart.p, apart.t, apart.reason) == (0.0, math.inf, evstats.NO_VARIANCE)
-    regular = evstats.welch_of_values([1.0, 2.0, 3.0], [2.0, 3.0, 5.0])
-    assert regular.p == pytest.approx(stats.ttest_ind([1, 2, 3], [2, 3, 5], equal_var=False).pvalue)
-    assert regular.reason == ""
+    assert (apart[1], apart[0], apart[2]) == (0.0, math.inf, evstats.NO_VARIANCE)
+    regular = evstats.welch([1.0, 2.0, 3.0], [2.0, 3.0, 5.0])
+    assert regular[1] == pytest.approx(stats.ttest_ind([1, 2, 3], [2, 3, 5], equal_var=False).pvalue)
+    assert regular[2] == ""
+    assert evstats.one_sample([2.0, 2.0], 2.0)[2] == evstats.NO_VARIANCE
+    assert evstats.one_sample([3.0, 3.0], 2.0)[:2] == (math.inf, 0.0)
+    assert math.isnan(evstats.one_sample([3.0], 2.0)[1])
+
+
+def _episodes(group, runs, speeds, seeds=((90, 0), (90, 1), (90, 2))):
+    """One row per (run, seed): speeds[run index][seed index]."""
+    return pd.DataFrame([{"group": group, "training_run": run, "n_vehicles": n, "seed": seed,
+                          "mean_speed": speeds[i][j]} for i, run in enumerate(runs)
+                         for j, (n, seed) in enumerate(seeds)])
+
+
+def test_compare_groups_picks_the_unit_of_the_test():
+    """Several runs vs several: Welch of run means; several vs one on the same seeds: one-sample t of the
+    run means against the one's mean (either side); different seeds: Welch over episodes. Oracles by hand."""
+    many = _episodes("a", ["r1", "r2", "r3"], [[8.0, 9.0, 10.0], [8.5, 9.5, 9.0], [7.0, 8.0, 8.0]])
+    other = _episodes("b", ["s1", "s2"], [[7.0, 7.5, 7.0], [6.0, 6.5, 7.5]])
+    ref = _episodes("lc", ["-"], [[6.0, 7.0, 8.0]])
+    res = evstats.compare_groups(many, other)
+    xa, xb = np.array([9.0, 9.0, 23 / 3]), np.array([43 / 6, 20 / 3])
+    va, vb = xa.var(ddof=1) / 3, xb.var(ddof=1) / 2
+    t = (xa.mean() - xb.mean()) / math.sqrt(va + vb)
+    dof = (va + vb) ** 2 / (va ** 2 / 2 + vb ** 2 / 1)
+    assert res.unit == "training runs" and res.t == pytest.approx(t) and res.p == pytest.approx(2 * stats.t.sf(abs(t), dof))
+    one = evstats.compare_groups(many, ref)
+    t1 = (xa.mean() - 7.0) / (xa.std(ddof=1) / math.sqrt(3))
+    assert one.unit == "training runs vs one" and (one.size_a, one.size_b) == (3, 1)
+    assert one.t == pytest.approx(t1) and one.p == pytest.approx(2 * stats.t.sf(abs(t1), 2))
+    flipped = evstats.compare_groups(ref, many)
+    assert flipped.t == pytest.approx(-t1) and flipped.p == pytest.approx(one.p) and flipped.mean_a == 7.0
+    elsewhere = ref.assign(seed=ref["seed"] + 100)  # not the runs' seeds: nothing to condition on
+    ep = evstats.compare_groups(many, elsewhere)
+    assert ep.unit == "episodes" and ep.size_a == 9
+    assert ep.p == pytest.approx(stats.ttest_ind(many["mean_speed"], ref["mean_speed"], equal_var=False).pvalue)
+    partial = many[~((many["training_run"] == "r3") & (many["seed"] == 2))]  # one run lacks an episode
+    assert evstats.compare_groups(partial, ref).unit == "episodes"
+
+
+def test_paired_test_pairs_episodes_by_seed():
+    a = _episodes("a+mask", ["r"], [[8.0, 9.0, 10.5]])
+    b = _episodes("a", ["r"], [[7.5, 9.0, 10.0]]).iloc[::-1]  # order must not matter
+    res = evstats.paired_test(a, b)
+    d = np.array([0.5, 0.0, 0.5])
+    t = d.mean() / (d.std(ddof=1) / math.sqrt(3))
+    assert res.unit == "episode pairs" and res.size_a == 3
+    assert res.t == pytest.approx(t) and res.p == pytest.approx(2 * stats.t.sf(abs(t), 2))
+    same = evstats.paired_test(a, a)
+    assert math.isnan(same.p) and same.reason == evstats.NO_VARIANCE
 
 
 def test_tables_of_different_protocols_are_refused(tables, tmp_path, capsys):
@@ -247,8 +312,12 @@ def test_decision_quality_and_the_mask_comparison(tmp_path):
     assert dq.loc["deep_scene_sets", "stopped_at_lane_end_s"] == 8.0
     text = page.build_report(inputs, tmp_path / "r.md", tmp_path / "f", "test")
     comp = text[text.index("Action mask against the paper's plain argmax"):]
-    p = stats.ttest_ind([r["mean_speed"] for r in masked], [r["mean_speed"] for r in plain], equal_var=False).pvalue
-    assert f"| {page.fmt_p(p)} |" in comp and "refused <= 10 %: met" in comp
+    # the same seeds on both sides: paired episode by episode (rows are in the same (n, seed) order)
+    d = np.array([m["mean_speed"] - q["mean_speed"] for m, q in zip(masked, plain)])
+    assert [(m["n_vehicles"], m["seed"]) for m in masked] == [(q["n_vehicles"], q["seed"]) for q in plain]
+    p = 2 * stats.t.sf(abs(d.mean() / (d.std(ddof=1) / math.sqrt(len(d)))), len(d) - 1)
+    assert f"| {len(d)} episode pairs on the same seeds (paired t) | {page.fmt_p(p)} |" in comp
+    assert "refused <= 10 %: met" in comp
     assert "stopped at lane ends <= 2 s: met" in comp  # mean of 0, 1, 2 s
     # both curves in the overview's speed table, each under its own label
     assert "| n | Deep Scene-Sets (shared last layer) | Deep Scene-Sets (shared last layer) + gate mask |" in text
@@ -350,3 +419,21 @@ def test_compute_line_counts_each_training_run_once_and_stacked_seeds_as_shared_
                                        "in the kept episodes).")
     text = page.build_report(inputs, tables[0].parent / "r.md", tables[0].parent / "f", "test")
     assert "Compute behind this page: 1 training run(s)" in text
+
+
+def test_rows_copied_from_another_table_do_not_claim_its_wall_time(tables, tmp_path):
+    """A table of rows copied from a bigger evaluation (manifest derived_from) keeps that run's manifest;
+    its wall time is not this table's: the budget row says so and the compute line counts the rows' own
+    episode time."""
+    import json
+
+    manifest = json.loads((tables[0] / "manifest.json").read_text())
+    manifest.update(derived_from="docs/results/fast_lanes (the rows of lc2013 only)", wall_s=9999.0)
+    (tables[0] / "manifest.json").write_text(json.dumps(manifest))
+    inputs = page.load_inputs(tables)
+    text = page.build_report(inputs, tmp_path / "r.md", tmp_path / "f", "test")
+    row = next(ln for ln in text.splitlines() if ln.startswith(f"| `{tables[0]}`"))
+    assert "| - (rows copied) |" in row and "rows copied from docs/results/fast_lanes" in row
+    df = pd.read_csv(tables[0] / "results.csv")
+    want = (df["wall_s"].sum() + 12.0) / 3600  # the copied rows' episodes + the other table's manifest
+    assert f"{want:.2f} h of evaluation wall time over 2 table(s) (a table of rows copied" in text

@@ -46,8 +46,9 @@ from scene_decider.evaluation.stats import (
     curve_stats,
     decision_quality,
     fast_lane_stats,
-    welch_of_values,
-    welch_test,
+    claim_test,
+    compare_groups,
+    paired_test,
 )
 
 #: goals for a policy's proposals (issue #13): at most this share of requests refused, at most this
@@ -212,8 +213,12 @@ def _budget_section(inputs: ReportInputs) -> list[str]:
     for src, manifest, df in inputs.sources:
         machine = manifest.get("machine", {})
         mdesc = f"{machine.get('cpu', '?')}, {machine.get('cores', '?')} cores" if machine else "unknown"
-        rows.append([f"`{src}`", protocol_line(manifest), str(len(df)), fmt_duration(manifest.get("wall_s")),
-                     fmt_duration(episodes_time(df)), mdesc, f"`{manifest.get('command', '?')}`"])
+        derived = manifest.get("derived_from")
+        rows.append([f"`{src}`", protocol_line(manifest), str(len(df)),
+                     "- (rows copied)" if derived else fmt_duration(manifest.get("wall_s")),
+                     fmt_duration(episodes_time(df)), mdesc,
+                     f"rows copied from {derived}, written by `{manifest.get('command', '?')}`" if derived
+                     else f"`{manifest.get('command', '?')}`"])
     lines += ["Evaluation runs (wall time: every call that wrote the table, resumes and episodes recomputed "
               "later included; episode time: the kept episodes' own wall times summed, what a rerun costs "
               "one worker):", ""]
@@ -250,12 +255,22 @@ def compute_line(inputs: ReportInputs) -> str:
                 runs[(agent.get("training_run"), tr.get("weights_sha256"))] = tr
     train_s = sum(t["wall_s"] for t in runs.values())
     process_s = sum(t["wall_s"] / max(1, int(t.get("seeds_in_process") or 1)) for t in runs.values())
-    eval_s = sum(float(m.get("wall_s") or 0.0) for _, m, _ in inputs.sources)
+    eval_s = sum(evaluation_wall_s(m, df) for _, m, df in inputs.sources)
     episode_s = sum(episodes_time(df) for _, _, df in inputs.sources)
+    copied = any(m.get("derived_from") for _, m, _ in inputs.sources)
     return (f"Compute behind this page: {len(runs)} training run(s), {train_s / 3600:.2f} h of training wall time "
             f"({process_s / 3600:.2f} h of process time: runs trained stacked in one process share it), "
             f"{eval_s / 3600:.2f} h of evaluation wall time over {len(inputs.sources)} table(s) "
-            f"({episode_s / 3600:.2f} h of episode time in the kept episodes).")
+            + ("(a table of rows copied from another counts its episodes' time) " if copied else "")
+            + f"({episode_s / 3600:.2f} h of episode time in the kept episodes).")
+
+
+def evaluation_wall_s(manifest: dict, df: pd.DataFrame) -> float:
+    """[s] the evaluation wall time a table stands for: its manifest's, or for rows copied from another
+    table (``derived_from``; the manifest's wall time is the whole source run's) the rows' episode time."""
+    if manifest.get("derived_from"):
+        return episodes_time(df)
+    return float(manifest.get("wall_s") or 0.0)
 
 
 def episodes_time(df: pd.DataFrame) -> float:
@@ -322,14 +337,13 @@ def _overview_section(ctx: _Context, scen: str) -> list[str]:
     trows = []
     for g in [g for g in drawn if g not in RULE_GROUPS]:
         for r in refs:
-            res = welch_test(df, scen, g, r, ctx.n_top[scen])
+            res = claim_test(df, scen, g, r, ctx.n_top[scen])
             if res is not None:
                 trows.append([f"{display_label(g, df)} vs {display_label(r, df)}",
-                              f"{res.mean_a:.3f} vs {res.mean_b:.3f}",
-                              f"{res.size_a} vs {res.size_b} {res.unit}", fmt(res.t, 2), fmt_p(res.p)])
+                              f"{res.mean_a:.3f} vs {res.mean_b:.3f}", res.samples, fmt(res.t, 2), fmt_p(res.p)])
     if trows:
-        lines += [f"Learned agents against the references at {ctx.n_top[scen]} vehicles (Welch's t-test; a "
-                  "reference comparison, not one of the paper's claims):", ""]
+        lines += [f"Learned agents against the references at {ctx.n_top[scen]} vehicles (two-sided t-tests as "
+                  "in the agreement table; a reference comparison, not one of the paper's claims):", ""]
         lines += md_table(["comparison", "mean speed [m/s]", "samples", "t", "p"], trows) + [""]
     return lines
 
@@ -351,17 +365,17 @@ def _comparison_section(ctx: _Context, comp: Comparison, summary_rows: list) -> 
     lines += _speed_table(df, comp.scenario, groups)
     trows = []
     for claim in comp.claims:
-        res = welch_test(df, comp.scenario, claim.better, claim.worse, n)
+        res = claim_test(df, comp.scenario, claim.better, claim.worse, n)
         v = verdict(res)
         name = f"{display_label(claim.better, df)} > {display_label(claim.worse, df)}"
         summary_rows.append([comp.title, name, str(n), fmt_p(res.p) if res else "-", v])
         if res is None:
             trows.append([name, "-", "-", "-", "-", v])
             continue
-        trows.append([name, f"{res.mean_a:.3f} vs {res.mean_b:.3f}", f"{res.size_a} vs {res.size_b} {res.unit}",
-                      fmt(res.t, 2), fmt_p(res.p), v])
+        trows.append([name, f"{res.mean_a:.3f} vs {res.mean_b:.3f}", res.samples, fmt(res.t, 2), fmt_p(res.p), v])
     if trows:
-        lines += [f"Welch's t-test at {n} vehicles (paper's claim: left is faster):", ""]
+        lines += [f"Two-sided t-tests at {n} vehicles (paper's claim: left is faster; the test per row as in "
+                  "the agreement table):", ""]
         lines += md_table(["claim", "mean speed [m/s]", "samples", "t", "p", "ours vs paper"], trows) + [""]
     return lines
 
@@ -382,15 +396,16 @@ def _fast_lane_section(ctx: _Context, summary_rows: list) -> list[str]:
              str(int(r["size"]))] for g, r in overall.sort_values("mean", ascending=False).iterrows()]
     lines += md_table(["agent", "share of time on a fast lane (all n)", "std over episodes", "episodes"], rows)
     lines.append("")
-    ref = sub[sub["group"] == "lc2013"]["fast_lane_share"].to_numpy()
+    ref = sub[sub["group"] == "lc2013"]
     learned = [g for g in overall.index if g not in RULE_GROUPS]
     if len(ref) < 2 or not learned:
         return lines
     trows = []
     for g in learned:
-        res = welch_of_values(sub[sub["group"] == g]["fast_lane_share"].to_numpy(), ref)
+        res = compare_groups(sub[sub["group"] == g], ref, "fast_lane_share")
         v = verdict(res)
-        trows.append([display_label(g, df), f"{100 * res.mean_a:.1f} % vs {100 * res.mean_b:.1f} %", fmt_p(res.p), v])
+        trows.append([display_label(g, df), f"{100 * res.mean_a:.1f} % vs {100 * res.mean_b:.1f} %", res.samples,
+                      fmt_p(res.p), v])
         if "+" in g:  # a masked curve: not the paper's setting, so not one of its claims
             continue
         summary_rows.append(["Fast Lanes: time on a fast lane",
@@ -402,8 +417,9 @@ def _fast_lane_section(ctx: _Context, summary_rows: list) -> list[str]:
                              f"the learned agent is on a fast lane {100 * PAPER_FAST_LANE_SHARE:.1f} % of the time",
                              "all", "-", f"{display_label(g, df)}: {100 * x.mean():.1f} % "
                              f"({'lower' if x.mean() < PAPER_FAST_LANE_SHARE else 'higher'} than the paper's)"])
-    lines += ["Welch's t-test of the per-episode share, learned agent vs rule-based (all traffic levels):", ""]
-    lines += md_table(["agent", "share vs rule-based", "p", "ours vs paper"], trows) + [""]
+    lines += ["Two-sided t-test of the share over all traffic levels, learned agent vs rule-based (over training "
+              "runs where an agent has several, as in the agreement table):", ""]
+    lines += md_table(["agent", "share vs rule-based", "samples", "p", "ours vs paper"], trows) + [""]
     return lines
 
 
@@ -461,8 +477,10 @@ def _mask_comparison(df: pd.DataFrame, dq: pd.DataFrame) -> list[str]:
             continue
         p = plain.iloc[0]
         sub = df[df["scenario"] == r.scenario]
-        res = welch_of_values(sub[sub["group"] == r.group]["mean_speed"], sub[sub["group"] == base]["mean_speed"])
-        top = welch_test(df, r.scenario, r.group, base, int(sub["n_vehicles"].max()))
+        n_top = int(sub["n_vehicles"].max())
+        masked, plain_eps = sub[sub["group"] == r.group], sub[sub["group"] == base]
+        res = paired_test(masked, plain_eps)
+        top = paired_test(masked[masked["n_vehicles"] == n_top], plain_eps[plain_eps["n_vehicles"] == n_top])
         met = lambda ok: "met" if ok else "not met"
         goals = [f"refused <= {100 * GOAL_REFUSED_SHARE:.0f} %: {met(r.refused_share <= GOAL_REFUSED_SHARE)}",
                  f"stopped at lane ends <= {GOAL_STOPPED_AT_LANE_END_S:.0f} s: "
@@ -471,17 +489,17 @@ def _mask_comparison(df: pd.DataFrame, dq: pd.DataFrame) -> list[str]:
                  "speed not below the unmasked: " + ("met" if not _significantly_slower(res)
                                                      and not _significantly_slower(top) else "not met")]
         rows.append([r.scenario, display_label(r.group, df), f"{res.mean_a:.3f} vs {res.mean_b:.3f}",
-                     f"{res.size_a} vs {res.size_b} {res.unit}", fmt_p(res.p),
-                     f"{top.mean_a:.3f} vs {top.mean_b:.3f}, p = {fmt_p(top.p)}" if top else "-",
+                     res.samples, fmt_p(res.p), f"{top.mean_a:.3f} vs {top.mean_b:.3f}, p = {fmt_p(top.p)}",
                      f"{_pct(r.refused_share, '-')} vs {_pct(p.refused_share, '-')}",
                      f"{_num(r.stopped_at_lane_end_s)} vs {_num(p.stopped_at_lane_end_s)}", "; ".join(goals)])
     if not rows:
         return []
-    return (["Action mask against the paper's plain argmax (same policy, same scenarios; Welch's t-test of the "
-             "per-episode mean speed over all traffic levels and at the largest; the speed goal counts as met "
+    return (["Action mask against the paper's plain argmax (same policy, same scenarios; two-sided paired t-test "
+             "of the per-episode mean speed, episode against the same seed's, over all traffic levels and at the "
+             "largest; the speed goal counts as met "
              f"unless the masked policy is significantly slower in either, p < {SIGNIFICANCE}):", ""]
             + md_table(["scenario", "masked policy", "mean speed [m/s] masked vs plain", "samples", "p",
-                        "at the largest n: masked vs plain [m/s], Welch p",
+                        "at the largest n: masked vs plain [m/s], paired p",
                         "refused masked vs plain", "stopped at lane ends [s] masked vs plain", "goals"], rows)
             + [""])
 
@@ -490,11 +508,15 @@ def _agreement_section(summary_rows: list) -> list[str]:
     if not summary_rows:
         return []
     return (["## Agreement with the paper's findings", "",
-             f"Verdicts from Welch's t-test at the largest traffic level in the tables, significance level "
-             f"{SIGNIFICANCE}: 'agrees'/'disagrees' need p < 0.05; otherwise the direction of our difference "
-             "is given. Read them with the budgets below: our networks are trained far less than the "
-             "paper's where the budget table says so, and a group with one training run is compared over "
-             "episodes, not over training runs.", ""]
+             f"Verdicts from two-sided t-tests at the largest traffic level in the tables, significance level "
+             f"{SIGNIFICANCE}: 'agrees'/'disagrees' need p < 0.05 and the direction of the paper's claim / the "
+             "opposite; otherwise the direction of our difference is given. The unit is a training run: two "
+             "groups with several runs each are compared by Welch's t-test of the runs' means; a group with "
+             "several runs against one with a single run or a rule-based agent (evaluated on the same scenario "
+             "seeds) by a one-sample t-test of the runs' means against that single mean; two single runs by "
+             "Welch's t-test over their episodes (then the test says nothing about training-run variance). "
+             "Read them with the budgets below: our networks are trained far less than the paper's where the "
+             "budget table says so.", ""]
             + md_table(["comparison", "paper's claim", "n", "p", "ours"], summary_rows) + [""])
 
 

@@ -1,7 +1,7 @@
 """What the paper found (method.md, Evaluation): its figures' comparisons, directional claims and budget.
 
 :data:`COMPARISONS` lists each figure of the paper with the groups it compares and the claims the
-report tests; :func:`verdict` turns a Welch test of a claim into "agrees" / "disagrees" / "not
+report tests; :func:`verdict` turns the t-test of a claim into "agrees" / "disagrees" / "not
 significant (direction)" or says why no test was possible.
 """
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from scene_decider.evaluation.stats import SIGNIFICANCE, TOO_FEW, WelchResult
+from scene_decider.evaluation.stats import SIGNIFICANCE, TOO_FEW, TestResult
 
 REFERENCE_GROUPS = ("lc2013", "keep")
 PAPER_STEPS = 1_250_000  # method.md, Learning
@@ -70,7 +70,7 @@ COMPARISONS: tuple[Comparison, ...] = (
 )
 
 
-def verdict(res: WelchResult | None) -> str:
+def verdict(res: TestResult | None) -> str:
     """'agrees' / 'disagrees' (p < 0.05) or 'not significant' with the direction, for better-vs-worse."""
     if res is None:
         return "not evaluated (a group is missing)"

@@ -2,7 +2,7 @@
 
 The command; the work is in small modules:
 
-- :mod:`.stats`         curves over traffic levels, Welch's t-test, fast-lane share, decision quality
+- :mod:`.stats`         curves over traffic levels, the t-tests (over training runs), fast-lane share, decision quality
 - :mod:`.figures`       the PNG figures (matplotlib)
 - :mod:`.paper_claims`  the paper's comparisons, claims and budget; verdicts
 - :mod:`.page`          loading the tables (one protocol per scenario) and the Markdown page
@@ -11,7 +11,7 @@ The command; the work is in small modules:
 For each comparison of the paper the page draws mean speed vs number of vehicles, one curve per
 agent group (and per action mask), with a band of one standard deviation over training runs where a
 group has several, else over the scenarios of its single run. At the largest traffic level in the
-tables it runs Welch's t-test for each of the paper's claims and states whether our numbers agree.
+tables it runs a two-sided t-test (over training runs where a group has several) for each of the paper's claims and states whether our numbers agree.
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ from scene_decider.evaluation.paper_claims import (  # noqa: F401
     verdict,
 )
 from scene_decider.evaluation.results import ResultsError
-from scene_decider.evaluation.stats import WelchResult, curve_stats, welch_test  # noqa: F401
+from scene_decider.evaluation.stats import TestResult, claim_test, curve_stats  # noqa: F401
 
 label = display_label  # the name older callers use
 

@@ -4,11 +4,24 @@ Pure functions of a results table (:mod:`.results`); the report (:mod:`.page`) f
 *curve* is one group of the table (``group`` column); the report gives each action mask of a group
 its own curve (:func:`scene_decider.evaluation.groups.curve_key`).
 
-Welch's t-test (``scipy.stats.ttest_ind(equal_var=False)``) compares per-run means where both
-groups have >= 2 training runs, else per-episode values. It cannot be computed with fewer than two
-samples on a side (``reason`` "too few samples"), nor when neither side varies (``reason`` "no
-variance"): then equal means give no p-value and different means give p = 0 with an infinite t (the
-limit of the test), said so in ``reason``.
+Tests between two groups (:func:`compare_groups`; every p-value is two-sided, the verdicts add the
+direction of the means):
+
+- both groups have >= 2 training runs: Welch's t-test (``scipy.stats.ttest_ind(equal_var=False)``)
+  of the per-run means (the unit is a training run);
+- one group has >= 2 training runs and the other exactly one (a single learned run, or a rule-based
+  agent), each run evaluated on the other's scenario seeds: a one-sample t-test
+  (``scipy.stats.ttest_1samp``) of the runs' means against the single group's mean on those seeds
+  (the unit is still a training run; pooling the runs' episodes would count one run's 20 scenarios
+  as 20 independent samples of the architecture and overstate the evidence by orders of magnitude);
+- otherwise (one run on each side, or different seeds) Welch's t-test of the per-episode values.
+
+:func:`paired_test` compares two single-run groups on the same seeds episode by episode
+(``scipy.stats.ttest_rel``; the action mask against the same policy's plain argmax).
+
+A test cannot be computed with fewer than two samples (``reason`` "too few samples"), nor when no
+side varies (``reason`` "no variance"): then equal means give no p-value and different means give
+p = 0 with an infinite t (the limit of the test), said so in ``reason``.
 """
 from __future__ import annotations
 
@@ -25,8 +38,8 @@ NO_VARIANCE = "no variance in either group"
 
 
 @dataclass(frozen=True)
-class WelchResult:
-    """Welch's t-test of a metric between two groups (at one traffic level, or over all: n_vehicles 0)."""
+class TestResult:
+    """A two-sided t-test of a metric between two groups (at one traffic level, or over all: n_vehicles 0)."""
 
     n_vehicles: int
     mean_a: float
@@ -35,22 +48,54 @@ class WelchResult:
     size_b: int
     t: float
     p: float
-    unit: str  # "training runs" or "episodes"
+    unit: str  # "training runs", "episodes", "training runs vs one" or "episode pairs"
     reason: str = ""  # why p is NaN or degenerate: TOO_FEW, NO_VARIANCE, "" for a regular test
 
+    @property
+    def samples(self) -> str:
+        """The samples behind the test, for a table cell: '10 vs 10 training runs (Welch)'."""
+        if self.unit == "episode pairs":
+            return f"{self.size_a} episode pairs on the same seeds (paired t)"
+        if self.unit == "training runs vs one":
+            return (f"{self.size_a} vs {self.size_b} runs (one-sample t of the runs' means against the single "
+                    "run's mean on the same seeds)")
+        return f"{self.size_a} vs {self.size_b} {self.unit} (Welch)"
 
-def welch(xa: np.ndarray, xb: np.ndarray) -> tuple[float, float, str]:
-    """(t, p, reason) of Welch's t-test between two samples; see the module docstring for degenerate cases."""
-    from scipy import stats
 
-    xa, xb = np.asarray(xa, float), np.asarray(xb, float)
-    if len(xa) < 2 or len(xb) < 2:
+def _degenerate(xa: np.ndarray, xb: np.ndarray) -> tuple[float, float, str] | None:
+    """(t, p, reason) where no regular test exists: too few samples, or no variance on any side."""
+    if len(xa) < 2 or len(xb) < 1:
         return math.nan, math.nan, TOO_FEW
     if np.ptp(xa) == 0 and np.ptp(xb) == 0:
         if xa[0] == xb[0]:
             return math.nan, math.nan, NO_VARIANCE
         return math.copysign(math.inf, xa[0] - xb[0]), 0.0, NO_VARIANCE
+    return None
+
+
+def welch(xa: np.ndarray, xb: np.ndarray) -> tuple[float, float, str]:
+    """(t, p, reason) of Welch's two-sided t-test between two samples (degenerate cases: module docstring)."""
+    from scipy import stats
+
+    xa, xb = np.asarray(xa, float), np.asarray(xb, float)
+    if len(xb) < 2:
+        return math.nan, math.nan, TOO_FEW
+    bad = _degenerate(xa, xb)
+    if bad:
+        return bad
     res = stats.ttest_ind(xa, xb, equal_var=False)
+    return float(res.statistic), float(res.pvalue), ""
+
+
+def one_sample(x: np.ndarray, mean: float) -> tuple[float, float, str]:
+    """(t, p, reason) of the two-sided one-sample t-test of ``x`` against a fixed ``mean``."""
+    from scipy import stats
+
+    x = np.asarray(x, float)
+    bad = _degenerate(x, np.array([mean], float))
+    if bad:
+        return bad
+    res = stats.ttest_1samp(x, mean)
     return float(res.statistic), float(res.pvalue), ""
 
 
@@ -58,6 +103,62 @@ def run_means(df: pd.DataFrame) -> pd.DataFrame:
     """Mean speed per (group, training run, scenario, n): the mean over the scenarios of one run."""
     return (df.groupby(["scenario", "group", "training_run", "n_vehicles"], as_index=False)
               .agg(mean_speed=("mean_speed", "mean"), episodes=("mean_speed", "size")))
+
+
+def _seeds_covered(runs: pd.DataFrame, reference: pd.DataFrame) -> bool:
+    """True if every training run in ``runs`` was evaluated on exactly the reference's (n, seed) episodes."""
+    want = set(zip(reference["n_vehicles"], reference["seed"]))
+    return len(want) == len(reference) and all(
+        len(part) == len(want) and set(zip(part["n_vehicles"], part["seed"])) == want
+        for _, part in runs.groupby("training_run"))
+
+
+def compare_groups(a: pd.DataFrame, b: pd.DataFrame, metric: str = "mean_speed", n_vehicles: int = 0) -> TestResult:
+    """The two-sided test of ``metric`` between the episodes ``a`` and ``b`` (module docstring: which test)."""
+    a, b = a[a[metric].notna()], b[b[metric].notna()]
+    ra, rb = a.groupby("training_run")[metric].mean(), b.groupby("training_run")[metric].mean()
+    if len(ra) >= 2 and len(rb) >= 2:
+        xa, xb = ra.to_numpy(float), rb.to_numpy(float)
+        t, p, reason = welch(xa, xb)
+        return TestResult(int(n_vehicles), float(xa.mean()), float(xb.mean()), len(xa), len(xb), t, p,
+                          "training runs", reason)
+    if len(ra) >= 2 and len(rb) == 1 and _seeds_covered(a, b):
+        t, p, reason = one_sample(ra.to_numpy(float), float(b[metric].mean()))
+        return TestResult(int(n_vehicles), float(ra.mean()), float(b[metric].mean()), len(ra), 1, t, p,
+                          "training runs vs one", reason)
+    if len(rb) >= 2 and len(ra) == 1 and _seeds_covered(b, a):
+        t, p, reason = one_sample(rb.to_numpy(float), float(a[metric].mean()))
+        return TestResult(int(n_vehicles), float(a[metric].mean()), float(rb.mean()), 1, len(rb), -t, p,
+                          "training runs vs one", reason)
+    xa, xb = a[metric].to_numpy(float), b[metric].to_numpy(float)
+    t, p, reason = welch(xa, xb)
+    return TestResult(int(n_vehicles), float(xa.mean()) if len(xa) else math.nan,
+                      float(xb.mean()) if len(xb) else math.nan, len(xa), len(xb), t, p, "episodes", reason)
+
+
+def paired_test(a: pd.DataFrame, b: pd.DataFrame, metric: str = "mean_speed") -> TestResult:
+    """Two-sided paired t-test of ``metric`` over the episodes of ``a`` and ``b`` on the same (n, seed).
+
+    Falls back to :func:`compare_groups` unless both are one training run on exactly the same seeds.
+    """
+    from scipy import stats
+
+    if a["training_run"].nunique() != 1 or b["training_run"].nunique() != 1 or not _seeds_covered(a, b):
+        return compare_groups(a, b, metric)
+    key = ["n_vehicles", "seed"]
+    m = a[key + [metric]].merge(b[key + [metric]], on=key, suffixes=("_a", "_b")).dropna()
+    xa, xb = m[f"{metric}_a"].to_numpy(float), m[f"{metric}_b"].to_numpy(float)
+    d = xa - xb
+    if len(d) < 2:
+        t, p, reason = math.nan, math.nan, TOO_FEW
+    elif np.ptp(d) == 0:
+        t, p, reason = (math.nan, math.nan, NO_VARIANCE) if d[0] == 0 else (math.copysign(math.inf, d[0]), 0.0,
+                                                                             NO_VARIANCE)
+    else:
+        res = stats.ttest_rel(xa, xb)
+        t, p, reason = float(res.statistic), float(res.pvalue), ""
+    return TestResult(0, float(xa.mean()) if len(xa) else math.nan, float(xb.mean()) if len(xb) else math.nan,
+                      len(d), len(d), t, p, "episode pairs", reason)
 
 
 def curve_stats(df: pd.DataFrame, scenario: str, group: str) -> pd.DataFrame:
@@ -78,27 +179,13 @@ def curve_stats(df: pd.DataFrame, scenario: str, group: str) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def welch_test(df: pd.DataFrame, scenario: str, group_a: str, group_b: str, n_vehicles: int) -> WelchResult | None:
-    """Welch's t-test of mean speed, group_a vs group_b at n_vehicles, or None if either has no data there."""
+def claim_test(df: pd.DataFrame, scenario: str, group_a: str, group_b: str, n_vehicles: int) -> TestResult | None:
+    """The test of mean speed, group_a vs group_b at n_vehicles (:func:`compare_groups`); None if either has no data."""
     sub = df[(df["scenario"] == scenario) & (df["n_vehicles"] == n_vehicles)]
     a, b = sub[sub["group"] == group_a], sub[sub["group"] == group_b]
     if a.empty or b.empty:
         return None
-    ra, rb = run_means(a), run_means(b)
-    if len(ra) >= 2 and len(rb) >= 2:
-        xa, xb, unit = ra["mean_speed"].to_numpy(), rb["mean_speed"].to_numpy(), "training runs"
-    else:
-        xa, xb, unit = a["mean_speed"].to_numpy(), b["mean_speed"].to_numpy(), "episodes"
-    t, p, reason = welch(xa, xb)
-    return WelchResult(int(n_vehicles), float(xa.mean()), float(xb.mean()), len(xa), len(xb), t, p, unit, reason)
-
-
-def welch_of_values(xa, xb, n_vehicles: int = 0, unit: str = "episodes") -> WelchResult:
-    """Welch's t-test of two samples of any metric (e.g. fast-lane shares over all traffic levels)."""
-    xa, xb = np.asarray(xa, float), np.asarray(xb, float)
-    t, p, reason = welch(xa, xb)
-    return WelchResult(n_vehicles, float(xa.mean()) if len(xa) else math.nan,
-                       float(xb.mean()) if len(xb) else math.nan, len(xa), len(xb), t, p, unit, reason)
+    return compare_groups(a, b, "mean_speed", n_vehicles)
 
 
 def fast_lane_stats(df: pd.DataFrame) -> pd.DataFrame:
