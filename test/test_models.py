@@ -21,14 +21,14 @@ def random_scene(rng, k=12, n_lanes=4):
 
 CONFIGS = [ModelConfig.paper(a) for a in ARCHS] + [
     ModelConfig.paper("scene_sets", multi_rho=True), ModelConfig.paper("scene_sets", shared_last=False),
-    ModelConfig.paper("deepsets", closest_lanes=True),
+    ModelConfig.paper("deepsets", closest_lanes=True), ModelConfig.paper("deepsets", all_lanes=True),
     ModelConfig.paper("gcn", graph=GraphConfig(edges="close_agent", edge_weights=True), vehicle_features=3),
     ModelConfig.paper("scene_graphs", rho=(80,), graph=GraphConfig(lane_edges="on_lane+agent+adjacent")),
 ]
 
 
 @pytest.mark.parametrize("cfg", CONFIGS, ids=lambda c: c.arch + ("-mr" if c.multi_rho else "")
-                         + ("-ns" if not c.shared_last else "") + ("-cl" if c.closest_lanes else ""))
+                         + ("-ns" if not c.shared_last else "") + ("-cl" if c.closest_lanes else "") + ("-al" if c.all_lanes else ""))
 def test_permutation_invariance_within_each_object_type(cfg):
     rng = np.random.default_rng(0)
     torch.manual_seed(0)
@@ -199,7 +199,7 @@ def test_prepare_groups_are_views_of_one_pass():
 
 
 @pytest.mark.parametrize("cfg", CONFIGS, ids=lambda c: c.arch + ("-mr" if c.multi_rho else "")
-                         + ("-ns" if not c.shared_last else "") + ("-cl" if c.closest_lanes else ""))
+                         + ("-ns" if not c.shared_last else "") + ("-cl" if c.closest_lanes else "") + ("-al" if c.all_lanes else ""))
 def test_grouped_seeds_equal_each_minibatch_alone(cfg):
     """K seeds' minibatches side by side (models.grouped, padded rows) through 2K stacked nets give
     each seed's two nets exactly the result of its own minibatch through a two-net model."""
@@ -278,3 +278,40 @@ def test_social_cnn_sparse_first_layer_equals_the_dense_grid_convolution(kernels
     torch.testing.assert_close(q, q_ref, rtol=1e-5, atol=1e-5)
     for g, g_ref in zip(grads, grads_ref):
         torch.testing.assert_close(g, g_ref, rtol=1e-4, atol=1e-5)
+
+
+def test_all_lanes_deep_sets_sees_every_lane_in_a_fixed_slot():
+    """The paper's Fast Lanes Deep Sets: the lane features in fixed slots by relative lane index -3..3
+    (zeros where a state has no lane there); the closest-lanes baseline sees only -1..1. Oracle: the
+    slots written out by hand."""
+    lanes = np.array([[0.0, 0.2, 1.0, -1.0], [0.0, 1.0, 1.0, 0.0], [0.1, 0.3, 0.0, 2.0], [0.0, 0.5, 1.0, 4.0]],
+                     np.float32)
+    scene = SceneFeatures(np.array([[0.1, 0.0, 0.0, 0.45]], np.float32), lanes, np.array([0.8, 1.0, 1.0], np.float32))
+    x = prepare_features([scene], ModelConfig.paper("deepsets", all_lanes=True))
+    want = np.zeros((7, 4), np.float32)
+    want[-1 + 3], want[0 + 3], want[2 + 3] = lanes[0], lanes[1], lanes[2]  # dl = 4 is beyond the slots
+    np.testing.assert_array_equal(x.extra.numpy().reshape(7, 4), want)
+    closest = prepare_features([scene], ModelConfig.paper("deepsets", closest_lanes=True)).extra.numpy().reshape(3, 4)
+    np.testing.assert_array_equal(closest, np.stack([lanes[0], lanes[1], np.zeros(4, np.float32)]))
+    assert prepare_features([scene], ModelConfig.paper("deepsets")).extra.shape[-1] == 0
+    # the network reads the slots: the fast lane two to the left changes the Q-values of all_lanes only
+    far = SceneFeatures(scene.vehicles, lanes[[0, 1, 3]], scene.static)  # without the lane at dl = 2
+    torch.manual_seed(0)
+    for cfg, differs in ((ModelConfig.paper("deepsets", all_lanes=True), True),
+                         (ModelConfig.paper("deepsets", closest_lanes=True), False)):
+        m = build_model(cfg, 2).eval()
+        with torch.no_grad():
+            q1, q2 = m(prepare_features([scene], cfg)), m(prepare_features([far], cfg))
+        assert (not torch.equal(q1, q2)) == differs
+    with pytest.raises(ValueError, match="exclude each other"):
+        ModelConfig.paper("deepsets", all_lanes=True, closest_lanes=True)
+
+
+def test_all_lanes_variant_round_trips_through_its_group():
+    from scene_decider.evaluation.groups import apply_variant, group_of
+
+    c = apply_variant("deepsets_all_lanes", ModelConfig.paper("deepsets"))
+    assert c.all_lanes and not c.closest_lanes and group_of(c) == "deepsets_all_lanes"
+    assert group_of(apply_variant("deepsets", c)) == "deepsets"
+    assert group_of(apply_variant("deepsets_closest_lanes", c)) == "deepsets_closest_lanes"
+    assert ModelConfig.from_dict({"arch": "deepsets", "closest_lanes": False}).all_lanes is False  # older files

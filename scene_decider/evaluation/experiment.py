@@ -57,7 +57,7 @@ log = logging.getLogger(__name__)
 PAPER_VARIANTS: dict[str, tuple[str, ...]] = {
     "highway": ("graph_q_all_close", "graph_q_agent_only", "deepsets", "vbin", "social_cnn"),
     "fast_lanes": ("deep_scene_sets", "deep_scene_sets_separate", "deep_scene_sets_multi_rho",
-                   "deep_scene_graphs", "deepsets", "deepsets_closest_lanes"),
+                   "deep_scene_graphs", "deepsets_all_lanes", "deepsets_closest_lanes"),
 }
 EXPERIMENT_FILE = "experiment.json"
 #: TrainConfig fields the experiment sets itself (Ray gives every trial one CPU thread)

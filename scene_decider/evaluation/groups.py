@@ -19,8 +19,9 @@ from typing import Any
 VARIANTS: dict[str, tuple[str, dict[str, Any], dict[str, Any]]] = {
     "graph_q_all_close": ("gcn", {}, {"edges": "all_close"}),
     "graph_q_agent_only": ("gcn", {}, {"edges": "close_agent"}),
-    "deepsets": ("deepsets", {"closest_lanes": False}, {}),
-    "deepsets_closest_lanes": ("deepsets", {"closest_lanes": True}, {}),
+    "deepsets": ("deepsets", {"closest_lanes": False, "all_lanes": False}, {}),
+    "deepsets_all_lanes": ("deepsets", {"closest_lanes": False, "all_lanes": True}, {}),
+    "deepsets_closest_lanes": ("deepsets", {"closest_lanes": True, "all_lanes": False}, {}),
     "vbin": ("vbin", {}, {}),
     "social_cnn": ("social_cnn", {}, {}),
     "deep_scene_sets": ("scene_sets", {"shared_last": True, "multi_rho": False}, {}),
@@ -45,9 +46,12 @@ class DisplayName:
 DISPLAY_NAMES: dict[str, DisplayName] = {
     "graph_q_all_close": DisplayName("Graph-Q (all close vehicle edges)", "Graph-Q", "GCN, all-close-vehicle edges"),
     "graph_q_agent_only": DisplayName("Graph-Q (agent-only edges)", "Graph-Q", "GCN, agent-only edges"),
-    "deepsets": DisplayName("Deep Sets", "DeepSet-Q", "Deep Sets over the vehicles"),
+    "deepsets": DisplayName("Deep Sets", "DeepSet-Q", "Deep Sets over the vehicles (no lane input)"),
+    "deepsets_all_lanes": DisplayName("Deep Sets (all lanes, fixed)", "DeepSet-Q",
+                                      "Deep Sets over the vehicles + every lane's features in fixed slots "
+                                      "(relative lane -3..3)"),
     "deepsets_closest_lanes": DisplayName("Deep Sets (closest lanes)", "DeepSet-Q",
-                                          "Deep Sets over the vehicles on the closest lanes"),
+                                          "Deep Sets over the vehicles + the own, left and right lane's features"),
     "vbin": DisplayName("VBIN", "VBIN",
                         "fixed input of the 6 surrounding vehicles (leader, follower on own and side lanes)"),
     "social_cnn": DisplayName("Social-CNN", "Social-CNN", "CNN over an 80 x 5 grid of the lanes ahead and behind"),
@@ -101,6 +105,8 @@ def group_of(model_config) -> str:
     if arch == "gcn":
         return "graph_q_agent_only" if model_config.graph.edges == "close_agent" else "graph_q_all_close"
     if arch == "deepsets":
+        if model_config.all_lanes:
+            return "deepsets_all_lanes"
         return "deepsets_closest_lanes" if model_config.closest_lanes else "deepsets"
     if arch == "scene_sets":
         if model_config.multi_rho:

@@ -366,16 +366,16 @@ def _comparison_section(ctx: _Context, comp: Comparison, summary_rows: list) -> 
     trows = []
     for claim in comp.claims:
         res = claim_test(df, comp.scenario, claim.better, claim.worse, n)
-        v = verdict(res)
-        name = f"{display_label(claim.better, df)} > {display_label(claim.worse, df)}"
+        v = verdict(res, claim.similar)
+        name = f"{display_label(claim.better, df)} {'≈' if claim.similar else '>'} {display_label(claim.worse, df)}"
         summary_rows.append([comp.title, name, str(n), fmt_p(res.p) if res else "-", v])
         if res is None:
             trows.append([name, "-", "-", "-", "-", v])
             continue
         trows.append([name, f"{res.mean_a:.3f} vs {res.mean_b:.3f}", res.samples, fmt(res.t, 2), fmt_p(res.p), v])
     if trows:
-        lines += [f"Two-sided t-tests at {n} vehicles (paper's claim: left is faster; the test per row as in "
-                  "the agreement table):", ""]
+        lines += [f"Two-sided t-tests at {n} vehicles (paper's claim: left is faster, or with ≈ the two are "
+                  "alike; the test per row as in the agreement table):", ""]
         lines += md_table(["claim", "mean speed [m/s]", "samples", "t", "p", "ours vs paper"], trows) + [""]
     return lines
 

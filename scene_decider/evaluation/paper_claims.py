@@ -19,10 +19,12 @@ PAPER_FAST_LANE_SHARE = 0.39  # method.md: the learned agent drives on the fast 
 
 @dataclass(frozen=True)
 class Claim:
-    """A directional finding of the paper: ``better`` has a higher mean speed than ``worse``."""
+    """A finding of the paper: ``better`` has a higher mean speed than ``worse``, or with ``similar`` the two
+    perform alike (then ``better``/``worse`` are only the order of the two)."""
 
     better: str
     worse: str
+    similar: bool = False
 
 
 @dataclass(frozen=True)
@@ -56,11 +58,14 @@ COMPARISONS: tuple[Comparison, ...] = (
                "rarely uses the fast lanes (the learned agent is on a fast lane 39.0 % of the time).",
                (Claim("deep_scene_sets", "deep_scene_graphs"), Claim("deep_scene_sets", "lc2013"),
                 Claim("deep_scene_graphs", "lc2013"))),
-    Comparison("fast_lanes_inputs", "Fast Lanes: Deep Scene-Sets vs Deep Sets vs Deep Sets (closest lanes)",
-               "fast_lanes", ("deep_scene_sets", "deepsets", "deepsets_closest_lanes"),
-               "Deep Scene-Sets beat Deep Sets; Deep Sets restricted to the closest lanes collapses.",
-               (Claim("deep_scene_sets", "deepsets"), Claim("deep_scene_sets", "deepsets_closest_lanes"),
-                Claim("deepsets", "deepsets_closest_lanes"))),
+    Comparison("fast_lanes_inputs", "Fast Lanes: Deep Scene-Sets vs Deep Sets (all lanes) vs Deep Sets (closest lanes)",
+               "fast_lanes", ("deep_scene_sets", "deepsets_all_lanes", "deepsets_closest_lanes"),
+               "Deep Sets with a fixed feature representation of the exact same lane features (missing lanes "
+               "filled with dummy values) perform similarly to Deep Scene-Sets; Deep Sets restricted to the "
+               "own, left and right lane cannot see the fast lane and collapse.",
+               (Claim("deep_scene_sets", "deepsets_all_lanes", similar=True),
+                Claim("deep_scene_sets", "deepsets_closest_lanes"),
+                Claim("deepsets_all_lanes", "deepsets_closest_lanes"))),
     Comparison("fast_lanes_ablation", "Fast Lanes: shared vs separate last layer vs multiple rho", "fast_lanes",
                ("deep_scene_sets", "deep_scene_sets_separate", "deep_scene_sets_multi_rho"),
                "Sharing the last encoder layer between object types helps slightly and beats separate "
@@ -70,12 +75,18 @@ COMPARISONS: tuple[Comparison, ...] = (
 )
 
 
-def verdict(res: TestResult | None) -> str:
-    """'agrees' / 'disagrees' (p < 0.05) or 'not significant' with the direction, for better-vs-worse."""
+def verdict(res: TestResult | None, similar: bool = False) -> str:
+    """For better-vs-worse: 'agrees' / 'disagrees' (p < 0.05) or 'not significant' with the direction.
+    For a claim that the two are ``similar``: 'agrees (no significant difference)' at p >= 0.05, else
+    'disagrees' with which side is faster."""
     if res is None:
         return "not evaluated (a group is missing)"
     if math.isnan(res.p):
         return f"no test possible ({res.reason or TOO_FEW})"
+    if similar:
+        if res.p < SIGNIFICANCE:
+            return f"disagrees (the {'first' if res.mean_a > res.mean_b else 'second'} is faster)"
+        return "agrees (no significant difference)"
     direction = "same direction" if res.mean_a > res.mean_b else "opposite direction"
     if res.p < SIGNIFICANCE:
         return "agrees" if res.mean_a > res.mean_b else "disagrees"

@@ -30,6 +30,7 @@ class ModelConfig:
     gcn: tuple[int, ...] = (80,)  # GCN layer widths (gcn, scene_graphs)
     head: tuple[int, ...] = (100, 100)  # Q head hidden layers, then Linear(3)
     closest_lanes: bool = False  # deepsets: add own/left/right lane features (12) to x_static
+    all_lanes: bool = False  # deepsets: add every lane's features at relative index -3..3 (28, zeros where none)
     graph: GraphConfig = field(default_factory=GraphConfig)
     # Social-CNN
     grid_cells: int = 80  # longitudinal cells over [-d_max, d_max]
@@ -46,6 +47,8 @@ class ModelConfig:
             raise ValueError("ModelConfig.vehicle_features must be 3 or 4")
         if not self.phi or any(d <= 0 for d in self.phi + self.rho + self.gcn + self.head):
             raise ValueError("ModelConfig: layer widths must be positive and phi non-empty")
+        if self.closest_lanes and self.all_lanes:
+            raise ValueError("ModelConfig: closest_lanes and all_lanes exclude each other (pick one lane input)")
         if self.arch in ("gcn", "scene_graphs") and not self.gcn:
             raise ValueError(f"ModelConfig: {self.arch} needs at least one GCN layer")
         if self.arch in ("scene_sets", "scene_graphs") and self.shared_last and len(self.phi) == 1 \
@@ -58,7 +61,8 @@ class ModelConfig:
 
     @property
     def uses_lanes(self) -> bool:
-        return self.arch in ("scene_sets", "scene_graphs") or (self.arch == "deepsets" and self.closest_lanes)
+        return self.arch in ("scene_sets", "scene_graphs") or (
+            self.arch == "deepsets" and (self.closest_lanes or self.all_lanes))
 
     @property
     def uses_graph(self) -> bool:

@@ -26,6 +26,9 @@ warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta"
 VBIN_SLOTS = 6  # leader/follower on right (-1), own (0), left (+1) lane (graphs.neighbour_nodes order)
 VBIN_FEATURES = 2  # (dr, dv) per slot; a missing leader is (1, 0), a missing follower (-1, 0)
 CLOSEST_LANE_OFFSETS = (-1, 0, 1)
+#: relative lane indices of the fixed all-lanes input (``ModelConfig.all_lanes``): every lane of a road of
+#: up to 4 lanes (Fast Lanes: 3 + a fast lane) from any lane of it; lanes further away are not seen
+ALL_LANE_OFFSETS = tuple(range(-3, 4))
 
 
 class ModelInput(NamedTuple):
@@ -112,7 +115,7 @@ def prepare(veh: np.ndarray, veh_n: np.ndarray, lane: np.ndarray, lane_n: np.nda
     ``graphs``: the states' graphs if precomputed (``graphs.gather_graphs``), else built here.
     One builder per input kind: object rows (:func:`_vehicle_rows`, :func:`_graph_nodes`,
     :func:`_grid_rows`), graph (:func:`_graph`), fixed per-state extras (:func:`_vbin_slots`,
-    :func:`_closest_lanes`).
+    :func:`_fixed_lanes`).
     """
     veh = np.asarray(veh, np.float32).reshape(-1, 4)
     lane = np.asarray(lane, np.float32).reshape(-1, 4)
@@ -141,8 +144,8 @@ def prepare(veh: np.ndarray, veh_n: np.ndarray, lane: np.ndarray, lane_n: np.nda
                        config.graph.lane_nodes)
     if config.arch == "vbin":
         extra = _vbin_slots(veh, veh_n)
-    if config.arch == "deepsets" and config.closest_lanes:
-        extra = _closest_lanes(lane, lane_n)
+    if config.arch == "deepsets" and (config.closest_lanes or config.all_lanes):
+        extra = _fixed_lanes(lane, lane_n, CLOSEST_LANE_OFFSETS if config.closest_lanes else ALL_LANE_OFFSETS)
     if config.arch == "social_cnn":
         vehicles, cell = _grid_rows(veh, veh_n, state_local, config)
 
@@ -224,13 +227,14 @@ def _vbin_slots(veh, veh_n) -> np.ndarray:
     return slots
 
 
-def _closest_lanes(lane, lane_n) -> np.ndarray:
-    """[S, 12] features of the own, left and right lane (zeros where a lane is missing)."""
+def _fixed_lanes(lane, lane_n, offsets) -> np.ndarray:
+    """[S, 4 * len(offsets)] the features of the lane at each relative index of ``offsets``, in that order
+    (zeros, the dummy values, where a state has no lane there): the fixed lane representation of Deep Sets."""
     s = len(lane_n)
     lane_seg = segment_ids(lane_n)
-    cl = np.zeros((s, len(CLOSEST_LANE_OFFSETS), 4), np.float32)
+    cl = np.zeros((s, len(offsets), 4), np.float32)
     dl = np.rint(lane[:, 3]).astype(np.int64)
-    for j, o in enumerate(CLOSEST_LANE_OFFSETS):
+    for j, o in enumerate(offsets):
         hit = dl == o
         cl[lane_seg[hit], j] = lane[hit]
     return cl.reshape(s, -1)

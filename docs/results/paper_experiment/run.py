@@ -1,18 +1,20 @@
 """The paper's experiment over training runs (issue #13, item 2): every variant of both figures, the
 paper's network sizes, several training seeds each, every run evaluated on the full protocol.
 
-    nice -n 19 .venv/bin/python docs/results/paper_experiment/run.py            # run / resume all four
+    nice -n 19 .venv/bin/python docs/results/paper_experiment/run.py            # run / resume all five
     .venv/bin/python docs/results/paper_experiment/run.py --status              # how far it got
     .venv/bin/python docs/results/paper_experiment/run.py --print-commands      # the commands it runs
     .venv/bin/python docs/results/paper_experiment/run.py --stash --report      # results so far -> the repo
     nice -n 19 .venv/bin/python docs/results/paper_experiment/run.py --ahead highway-paper-10seeds:deepsets:1
 
-Four `scene-decider experiment` commands, one after the other (each resumes where it stopped: rerun
+Five `scene-decider experiment` commands, one after the other (each resumes where it stopped: rerun
 this script after an interruption, Ctrl-C or a killed session; finished trials are not run again,
 a running one restarts from its trainer checkpoint, every 10,000 steps):
 
 - highway-paper-10seeds: Graph-Q (all-close edges) and Deep Sets, seeds 0..9;
-- fast_lanes-paper-10seeds: Deep Scene-Sets (shared), Deep Scene-Graphs and Deep Sets, seeds 0..9;
+- fast_lanes-paper-10seeds: Deep Scene-Sets (shared), Deep Scene-Graphs and Deep Sets (vehicles only), seeds 0..9;
+- fast_lanes-deepsets-all-lanes-10seeds: the paper's Fast Lanes Deep Sets (the vehicles + every lane's features
+  in fixed slots, relative lane -3..3, zeros where no lane), seeds 0..9;
 - highway-paper-5seeds: Graph-Q (agent-only edges), VBIN and Social-CNN, seeds 0..4;
 - fast_lanes-paper-5seeds: Deep Scene-Sets separate and multiple rho, Deep Sets (closest lanes), seeds 0..4.
 
@@ -50,6 +52,9 @@ RECIPE = ["--configs", "paper", "--steps", str(STEPS), "--tau", "1e-3", "--gamma
 EXPERIMENTS = [
     ("highway-paper-10seeds", "data/highway", ("graph_q_all_close", "deepsets"), "0..9"),
     ("fast_lanes-paper-10seeds", "data/fast_lanes", ("deep_scene_sets", "deep_scene_graphs", "deepsets"), "0..9"),
+    # the paper's Fast Lanes Deep Sets (fixed representation of all lanes' features); fast_lanes-paper-10seeds'
+    # deepsets sees no lanes (added 2026-12-15 when an audit found it; those runs stay, labelled as such)
+    ("fast_lanes-deepsets-all-lanes-10seeds", "data/fast_lanes", ("deepsets_all_lanes",), "0..9"),
     ("highway-paper-5seeds", "data/highway", ("graph_q_agent_only", "vbin", "social_cnn"), "0..4"),
     ("fast_lanes-paper-5seeds", "data/fast_lanes",
      ("deep_scene_sets_separate", "deep_scene_sets_multi_rho", "deepsets_closest_lanes"), "0..4"),
@@ -311,7 +316,7 @@ def main(argv=None) -> int:
     global STORAGE
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--status", action="store_true", help="print how far every experiment got")
-    p.add_argument("--print-commands", action="store_true", help="print the four commands and exit")
+    p.add_argument("--print-commands", action="store_true", help="print the five commands and exit")
     p.add_argument("--only", choices=[e[0] for e in EXPERIMENTS], action="append",
                    help="run only this experiment (repeatable)")
     p.add_argument("--num-cpus", type=int, default=2, help="trials at a time (one CPU each)")
