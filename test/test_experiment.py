@@ -381,3 +381,21 @@ def test_status_lines_name_running_and_pending_runs(tmp_path, monkeypatch):
     assert any("State of the experiment" in ln for ln in run_mod.experiment_state())
     monkeypatch.setattr(run_mod, "STORAGE", tmp_path / "absent")
     assert "not found" in run_mod.experiment_state()[-1]
+
+
+def test_a_stored_spec_from_before_a_new_config_field_still_resumes(tmp_path):
+    """experiment.json written before a ModelConfig field existed (e.g. all_lanes) is the same experiment:
+    the stored configs read back with the field's default. A real difference is still refused."""
+    (tmp_path / "data").mkdir()
+    cfg = _cfg(tmp_path, variants=("deepsets",), seeds=(0, 1))
+    trials = experiment.write_spec(cfg)
+    spec = cfg.resolve().path / experiment.EXPERIMENT_FILE
+    stored = json.loads(spec.read_text())
+    for t in stored["trials"]:
+        del t["train_config"]["model"]["all_lanes"]  # as written before 2026-12-15
+    spec.write_text(json.dumps(stored))
+    assert experiment.write_spec(cfg) == trials
+    stored["trials"][0]["train_config"]["steps"] += 1
+    spec.write_text(json.dumps(stored))
+    with pytest.raises(experiment.ExperimentError, match="different trial list"):
+        experiment.write_spec(cfg)

@@ -301,6 +301,19 @@ def _init_ray(address: str | None, num_cpus: int | None) -> None:
                  log_to_driver=False, runtime_env=runtime_env)
 
 
+def _with_defaults(trials) -> object:
+    """The stored trial list with every train_config read back through TrainConfig (so a config field added
+    after the experiment started, with its default, does not make the same experiment look different);
+    the list unchanged where a trial does not read back (then it differs, as it should)."""
+    from scene_decider.training.config import TrainConfig
+
+    try:
+        return [{**t, "train_config": json.loads(json.dumps(TrainConfig.from_dict(t["train_config"]).to_dict()))}
+                for t in trials]
+    except (KeyError, TypeError, ValueError):
+        return trials
+
+
 def write_spec(cfg: ExperimentConfig) -> list[dict]:
     """Check the dataset and write ``<storage>/<name>/experiment.json`` (configuration + trial list), or
     check that the stored one is this experiment; returns the trial list as stored."""
@@ -317,7 +330,7 @@ def write_spec(cfg: ExperimentConfig) -> list[dict]:
             why = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
             raise ExperimentError(f"{spec_path}: not the spec of an experiment ({why}); choose another --name "
                                   "or remove the file") from None
-        if stored_trials != trials or not same_evaluation(stored_eval, cfg.evaluation):
+        if _with_defaults(stored_trials) != trials or not same_evaluation(stored_eval, cfg.evaluation):
             raise ExperimentError(
                 f"{spec_path}: an experiment named {cfg.name!r} with a different trial list or evaluation "
                 "exists; rerun the same command to resume it, or choose another --name")
