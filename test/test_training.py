@@ -140,6 +140,19 @@ def test_checkpoint_resume_continues_identically(tmp_path):
     other = dataclasses.replace(cfg, lr=5e-4)
     with pytest.raises(ValueError, match="checkpoint.pt"):
         Trainer(ds, other, tmp_path / "part")
+    # one written before a config field existed (ModelConfig.all_lanes) resumes: the field takes its default
+    path = tmp_path / "part" / CHECKPOINT
+    st = torch.load(path, weights_only=True)
+    saved = json.loads(st["config"])
+    del saved["model"]["all_lanes"]
+    st["config"] = json.dumps(saved)
+    torch.save(st, path)
+    assert Trainer(ds, cfg, tmp_path / "part").step == 50
+    saved["model"]["all_lanes"] = True  # a real difference is still refused
+    st["config"] = json.dumps(saved)
+    torch.save(st, path)
+    with pytest.raises(ValueError, match="different config"):
+        Trainer(ds, cfg, tmp_path / "part")
 
 
 def test_time_limit_stops_with_a_checkpoint(tmp_path):

@@ -469,6 +469,10 @@ class Trainer:
     def _check(self, path: Path, k: int) -> dict:
         st = _load(path)
         saved = json.loads(st["config"])  # a JSON object (checked by _load)
+        try:  # fields added since the checkpoint was written read back with their defaults
+            saved = json.loads(json.dumps(TrainConfig.from_dict(saved).to_dict()))
+        except (KeyError, TypeError, ValueError):
+            pass  # not a config this code reads: compared as saved, so it differs
         mine = json.loads(json.dumps(self.configs[k].to_dict()))  # tuples -> lists, as saved
         # the step budget and logging may change on resume; everything that shapes the run may not
         for key in ("steps", "checkpoint_every", "log_every", "threads"):
