@@ -302,11 +302,15 @@ class Fuzzer:
 
 
 def no_input_keep_delay(t: RosPeer, commands: list, watchdog_timeout: float) -> float:
-    """Stop all input; [s] of wall time from the last input to the receipt of the gate's own WATCHDOG KEEP."""
+    """Stop all input; [s] of wall time from the last input to the receipt of the gate's own WATCHDOG KEEP.
+
+    Measured from just before the last input is published: the gate cannot have received it earlier, so
+    the delay is a lower bound of the gate's own (taken after publish, the gate's receipt of the set
+    could precede it: 0.19999 s against a 0.2 s watchdog in one clean-clone run)."""
     t.spin(0.5)  # let the last answers drain
     scene = base_scene(t.now())
-    t.publish_scene(scene)
     t_last = time.monotonic()
+    t.publish_scene(scene)
     n = len(commands)
     t.wait_for("the gate's own no-input KEEP",
                lambda: any("own input timeout" in c.reason_text for c in commands[n:]), 10.0)
