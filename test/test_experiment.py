@@ -399,6 +399,11 @@ def test_a_stored_spec_from_before_a_new_config_field_still_resumes(tmp_path):
     spec.write_text(json.dumps(stored))
     with pytest.raises(experiment.ExperimentError, match="different trial list"):
         experiment.write_spec(cfg)
+    stored["trials"][0]["train_config"]["steps"] -= 1
+    del stored["trials"][0]["train_config"]["model"]["closest_lanes"]  # not a field added later: a difference
+    spec.write_text(json.dumps(stored))
+    with pytest.raises(experiment.ExperimentError, match="different trial list"):
+        experiment.write_spec(cfg)
 
 
 def test_summary_for_docs_results_carries_the_verdicts_over_training_runs(tmp_path, monkeypatch):

@@ -305,6 +305,9 @@ def test_all_lanes_deep_sets_sees_every_lane_in_a_fixed_slot():
         assert (not torch.equal(q1, q2)) == differs
     with pytest.raises(ValueError, match="exclude each other"):
         ModelConfig.paper("deepsets", all_lanes=True, closest_lanes=True)
+    for arch in ("gcn", "scene_sets", "vbin"):  # an input the network would ignore is refused, not trained
+        with pytest.raises(ValueError, match="inputs of deepsets only"):
+            ModelConfig.paper(arch, all_lanes=True)
 
 
 def test_all_lanes_variant_round_trips_through_its_group():

@@ -72,15 +72,13 @@ def test_report_builds_page_and_figures(tables, tmp_path):
     assert "REDUCED protocol" in text and "scene-decider evaluate --scenario fast_lanes" in text
     assert "Not evaluated" in text and "Deep Scene-Sets (multiple rho)" in text
     assert "](figures/fast_lanes_architectures.png)" in text
-    # 3 training runs vs the rule-based agent on the same seeds: the unit is a run, not an episode.
-    # Oracle: the one-sample t statistic by hand, its two-sided p from Student's t with k - 1 dof.
+    # 3 training runs vs the rule-based agent on the same seeds: the unit is a run, not an episode
     df = pd.concat([pd.read_csv(t / "results.csv") for t in tables])
     a = df[(df.group == "deep_scene_sets") & (df.n_vehicles == 90)].groupby("training_run")["mean_speed"].mean()
     b = df[(df.group == "lc2013") & (df.n_vehicles == 90) & (df.scenario == "fast_lanes")]["mean_speed"]
-    k = len(a)
-    t = (a.mean() - b.mean()) / (a.std(ddof=1) / math.sqrt(k))
-    p = 2 * stats.t.sf(abs(t), k - 1)
-    assert f"| 3 vs 1 runs (one-sample t of the runs' means against the single run's mean on the same seeds) " \
+    ref = stats.ttest_1samp(a, b.mean())
+    t, p = ref.statistic, ref.pvalue
+    assert f"| 3 vs 1 runs: the runs' means against the rule-based agent's mean on the same seeds (one-sample t) " \
            f"| {page.fmt(t, 2)} | {page.fmt_p(p)} | agrees |" in text
     pooled = stats.ttest_ind(df[(df.group == "deep_scene_sets") & (df.n_vehicles == 90)]["mean_speed"], b,
                              equal_var=False).pvalue
@@ -186,7 +184,7 @@ def test_model_card_with_reserved_markers(tables, tmp_path):
         assert "Decision quality" in text and "| none |" in text  # one row per action mask
 
 
-def _result(t, p, reason):
+def _result(t, p, reason, *_):
     return evstats.TestResult(0, 0.0, 0.0, 2, 2, t, p, "episodes", reason)
 
 
@@ -198,54 +196,77 @@ def test_verdict_says_why_no_test_was_possible():
     assert math.isnan(flat.p) and paper_claims.verdict(flat) == "no test possible (no variance in either group)"
     assert (apart[1], apart[0], apart[2]) == (0.0, math.inf, evstats.NO_VARIANCE)
     regular = evstats.welch([1.0, 2.0, 3.0], [2.0, 3.0, 5.0])
-    assert regular[1] == pytest.approx(stats.ttest_ind([1, 2, 3], [2, 3, 5], equal_var=False).pvalue)
-    assert regular[2] == ""
+    ref = stats.ttest_ind([1, 2, 3], [2, 3, 5], equal_var=False)
+    assert regular[:2] == pytest.approx((ref.statistic, ref.pvalue)) and regular[2] == ""
+    assert regular[4] == pytest.approx(ref.df)
     assert evstats.one_sample([2.0, 2.0], 2.0)[2] == evstats.NO_VARIANCE
     assert evstats.one_sample([3.0, 3.0], 2.0)[:2] == (math.inf, 0.0)
     assert math.isnan(evstats.one_sample([3.0], 2.0)[1])
 
 
-def _episodes(group, runs, speeds, seeds=((90, 0), (90, 1), (90, 2))):
+def _episodes(group, runs, speeds, seeds=((90, 0), (90, 1), (90, 2)), kind="policy"):
     """One row per (run, seed): speeds[run index][seed index]."""
-    return pd.DataFrame([{"group": group, "training_run": run, "n_vehicles": n, "seed": seed,
+    return pd.DataFrame([{"group": group, "training_run": run, "agent_kind": kind, "n_vehicles": n, "seed": seed,
                           "mean_speed": speeds[i][j]} for i, run in enumerate(runs)
                          for j, (n, seed) in enumerate(seeds)])
 
 
 def test_compare_groups_picks_the_unit_of_the_test():
-    """Several runs vs several: Welch of run means; several vs one on the same seeds: one-sample t of the
-    run means against the one's mean (either side); different seeds: Welch over episodes. Oracles by hand."""
+    """The unit is a training run. Oracles: SciPy's own tests on the per-run means (Welch; one-sample against a
+    rule-based agent; Student's pooled t with a sample of one, which is Crawford-Howell, against one run)."""
     many = _episodes("a", ["r1", "r2", "r3"], [[8.0, 9.0, 10.0], [8.5, 9.5, 9.0], [7.0, 8.0, 8.0]])
     other = _episodes("b", ["s1", "s2"], [[7.0, 7.5, 7.0], [6.0, 6.5, 7.5]])
-    ref = _episodes("lc", ["-"], [[6.0, 7.0, 8.0]])
+    lc = _episodes("lc", ["-"], [[6.0, 7.0, 8.0]], kind="lc2013")
+    single = _episodes("c", ["c1"], [[6.0, 7.0, 8.0]])
+    xa, xb = [9.0, 9.0, 23 / 3], [43 / 6, 20 / 3]
     res = evstats.compare_groups(many, other)
-    xa, xb = np.array([9.0, 9.0, 23 / 3]), np.array([43 / 6, 20 / 3])
-    va, vb = xa.var(ddof=1) / 3, xb.var(ddof=1) / 2
-    t = (xa.mean() - xb.mean()) / math.sqrt(va + vb)
-    dof = (va + vb) ** 2 / (va ** 2 / 2 + vb ** 2 / 1)
-    assert res.unit == "training runs" and res.t == pytest.approx(t) and res.p == pytest.approx(2 * stats.t.sf(abs(t), dof))
-    one = evstats.compare_groups(many, ref)
-    t1 = (xa.mean() - 7.0) / (xa.std(ddof=1) / math.sqrt(3))
-    assert one.unit == "training runs vs one" and (one.size_a, one.size_b) == (3, 1)
-    assert one.t == pytest.approx(t1) and one.p == pytest.approx(2 * stats.t.sf(abs(t1), 2))
-    flipped = evstats.compare_groups(ref, many)
-    assert flipped.t == pytest.approx(-t1) and flipped.p == pytest.approx(one.p) and flipped.mean_a == 7.0
-    elsewhere = ref.assign(seed=ref["seed"] + 100)  # not the runs' seeds: nothing to condition on
-    ep = evstats.compare_groups(many, elsewhere)
-    assert ep.unit == "episodes" and ep.size_a == 9
-    assert ep.p == pytest.approx(stats.ttest_ind(many["mean_speed"], ref["mean_speed"], equal_var=False).pvalue)
-    partial = many[~((many["training_run"] == "r3") & (many["seed"] == 2))]  # one run lacks an episode
-    assert evstats.compare_groups(partial, ref).unit == "episodes"
+    ref = stats.ttest_ind(xa, xb, equal_var=False)
+    assert res.unit == "training runs" and (res.t, res.p) == pytest.approx((ref.statistic, ref.pvalue))
+    lo, hi = res.ci(0.95)
+    assert (lo, hi) == pytest.approx(tuple(ref.confidence_interval(0.95)))
+    one = evstats.compare_groups(many, lc)
+    ref1 = stats.ttest_1samp(xa, 7.0)
+    assert one.unit == "training runs vs reference" and (one.size_a, one.size_b) == (3, 1)
+    assert (one.t, one.p) == pytest.approx((ref1.statistic, ref1.pvalue))
+    flipped = evstats.compare_groups(lc, many)
+    assert flipped.t == pytest.approx(-one.t) and flipped.p == pytest.approx(one.p) and flipped.mean_a == 7.0
+    ch = evstats.compare_groups(many, single)
+    ref2 = stats.ttest_ind(xa, [7.0], equal_var=True)
+    assert ch.unit == "training runs vs one run" and (ch.t, ch.p) == pytest.approx((ref2.statistic, ref2.pvalue))
+    assert ch.p > one.p  # the single run's own variance counts
+    elsewhere = lc.assign(seed=lc["seed"] + 100)  # no episode in common: nothing to test
+    assert evstats.compare_groups(many, elsewhere).reason == evstats.TOO_FEW
+    # a run lacking an episode (or with the metric unmeasured there): still over runs, on the shared episodes
+    partial = many[~((many["training_run"] == "r3") & (many["seed"] == 2))]
+    sub = evstats.compare_groups(partial, lc)
+    shared = [np.mean(v[:2]) for v in ([8.0, 9.0], [8.5, 9.5], [7.0, 8.0])]
+    ref3 = stats.ttest_1samp(shared, 6.5)
+    assert sub.unit == "training runs vs reference" and sub.dropped == 2 + 1
+    assert (sub.t, sub.p) == pytest.approx((ref3.statistic, ref3.pvalue)) and "left out" in sub.samples
+    unmeasured = many.assign(mean_speed=many["mean_speed"].where(~((many["training_run"] == "r3")
+                                                                   & (many["seed"] == 2))))
+    assert evstats.compare_groups(unmeasured, lc).p == pytest.approx(sub.p)
+
+
+def test_equivalence_verdict_needs_the_interval_inside_the_margin():
+    m = paper_claims.EQUIVALENCE_MARGIN
+    tight = evstats.TestResult(90, 6.30, 6.25, 10, 10, 0.5, 0.6, "training runs", "", 0.05, 18)
+    wide = evstats.TestResult(90, 6.30, 6.00, 10, 10, 1.2, 0.25, "training runs", "", 0.25, 18)
+    apart = evstats.TestResult(90, 6.30, 5.50, 10, 10, 4.0, 0.001, "training runs", "", 0.2, 18)
+    lo, hi = tight.ci(0.90)
+    assert -m < lo < hi < m and paper_claims.verdict(tight, similar=True).startswith("agrees (equivalent")
+    assert paper_claims.verdict(wide, similar=True).startswith("not shown either way")
+    assert paper_claims.verdict(apart, similar=True) == "disagrees (the first is faster)"
+    assert paper_claims.verdict(apart) == "agrees"  # the same numbers for a better-than claim
 
 
 def test_paired_test_pairs_episodes_by_seed():
     a = _episodes("a+mask", ["r"], [[8.0, 9.0, 10.5]])
     b = _episodes("a", ["r"], [[7.5, 9.0, 10.0]]).iloc[::-1]  # order must not matter
     res = evstats.paired_test(a, b)
-    d = np.array([0.5, 0.0, 0.5])
-    t = d.mean() / (d.std(ddof=1) / math.sqrt(3))
+    ref = stats.ttest_rel([8.0, 9.0, 10.5], [7.5, 9.0, 10.0])
     assert res.unit == "episode pairs" and res.size_a == 3
-    assert res.t == pytest.approx(t) and res.p == pytest.approx(2 * stats.t.sf(abs(t), 2))
+    assert (res.t, res.p) == pytest.approx((ref.statistic, ref.pvalue))
     same = evstats.paired_test(a, a)
     assert math.isnan(same.p) and same.reason == evstats.NO_VARIANCE
 
@@ -313,10 +334,9 @@ def test_decision_quality_and_the_mask_comparison(tmp_path):
     text = page.build_report(inputs, tmp_path / "r.md", tmp_path / "f", "test")
     comp = text[text.index("Action mask against the paper's plain argmax"):]
     # the same seeds on both sides: paired episode by episode (rows are in the same (n, seed) order)
-    d = np.array([m["mean_speed"] - q["mean_speed"] for m, q in zip(masked, plain)])
     assert [(m["n_vehicles"], m["seed"]) for m in masked] == [(q["n_vehicles"], q["seed"]) for q in plain]
-    p = 2 * stats.t.sf(abs(d.mean() / (d.std(ddof=1) / math.sqrt(len(d)))), len(d) - 1)
-    assert f"| {len(d)} episode pairs on the same seeds (paired t) | {page.fmt_p(p)} |" in comp
+    p = stats.ttest_rel([m["mean_speed"] for m in masked], [q["mean_speed"] for q in plain]).pvalue
+    assert f"| {len(masked)} episode pairs on the same seeds (paired t) | {page.fmt_p(p)} |" in comp
     assert "refused <= 10 %: met" in comp
     assert "stopped at lane ends <= 2 s: met" in comp  # mean of 0, 1, 2 s
     # both curves in the overview's speed table, each under its own label

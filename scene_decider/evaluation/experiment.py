@@ -302,16 +302,14 @@ def _init_ray(address: str | None, num_cpus: int | None) -> None:
 
 
 def _with_defaults(trials) -> object:
-    """The stored trial list with every train_config read back through TrainConfig (so a config field added
-    after the experiment started, with its default, does not make the same experiment look different);
-    the list unchanged where a trial does not read back (then it differs, as it should)."""
-    from scene_decider.training.config import TrainConfig
+    """The stored trial list with the config fields added since it was written (training.config.ADDED_FIELDS,
+    only those), so that they do not make the same experiment look different; anything else still does."""
+    from scene_decider.training.config import with_added_fields
 
-    try:
-        return [{**t, "train_config": json.loads(json.dumps(TrainConfig.from_dict(t["train_config"]).to_dict()))}
-                for t in trials]
-    except (KeyError, TypeError, ValueError):
+    if not isinstance(trials, list):
         return trials
+    return [{**t, "train_config": with_added_fields(t["train_config"])}
+            if isinstance(t, dict) and isinstance(t.get("train_config"), dict) else t for t in trials]
 
 
 def write_spec(cfg: ExperimentConfig) -> list[dict]:

@@ -28,6 +28,7 @@ from scene_decider.evaluation.groups import (
 )
 from scene_decider.evaluation.paper_claims import (
     COMPARISONS,
+    EQUIVALENCE_MARGIN,
     PAPER_FAST_LANE_SHARE,
     PAPER_RUNS,
     PAPER_STEPS,
@@ -472,7 +473,7 @@ def _significantly_slower(res) -> bool:
 
 
 def _mask_comparison(df: pd.DataFrame, dq: pd.DataFrame) -> list[str]:
-    """Each masked curve against the same policy without a mask: speed (Welch), refused share, stops, goals."""
+    """Each masked curve against the same policy without a mask: speed (paired t), refused share, stops, goals."""
     rows = []
     for r in dq[dq["action_mask"] != "none"].itertuples():
         base = r.group.partition("+")[0]
@@ -513,14 +514,17 @@ def _agreement_section(summary_rows: list) -> list[str]:
         return []
     return (["## Agreement with the paper's findings", "",
              f"Verdicts from two-sided t-tests at the largest traffic level in the tables, significance level "
-             f"{SIGNIFICANCE}: 'agrees'/'disagrees' need p < 0.05 and the direction of the paper's claim / the "
-             "opposite; otherwise the direction of our difference is given. The unit is a training run: two "
-             "groups with several runs each are compared by Welch's t-test of the runs' means; a group with "
-             "several runs against one with a single run or a rule-based agent (evaluated on the same scenario "
-             "seeds) by a one-sample t-test of the runs' means against that single mean; two single runs by "
-             "Welch's t-test over their episodes (then the test says nothing about training-run variance). "
-             "Read them with the budgets below: our networks are trained far less than the paper's where the "
-             "budget table says so.", ""]
+             f"{SIGNIFICANCE}: for 'A > B', 'agrees'/'disagrees' need p < 0.05 and the direction of the paper's "
+             "claim / the opposite, otherwise the direction of our difference is given; for 'A ≈ B' (the paper: "
+             "alike), 'disagrees' needs p < 0.05 and 'agrees' a 90 % confidence interval of the difference within "
+             f"±{EQUIVALENCE_MARGIN} m/s (two one-sided tests), otherwise 'not shown either way'. The unit is a "
+             "training run, on the episodes every run of both groups has: two groups with several runs are "
+             "compared by Welch's t-test of the runs' means; several runs against a rule-based agent by a "
+             "one-sample t-test of the runs' means against its mean on the same seeds; several runs against a "
+             "single training run by Crawford and Howell's single-case t-test; two single runs by Welch's "
+             "t-test over their episodes (which then says nothing about the variance between training runs). "
+             "Read them with the training budgets: our networks are trained far less than the paper's where "
+             "the budget table says so.", ""]
             + md_table(["comparison", "paper's claim", "n", "p", "ours"], summary_rows) + [""])
 
 

@@ -75,10 +75,16 @@ COMPARISONS: tuple[Comparison, ...] = (
 )
 
 
+#: [m/s] a claim that two variants perform alike "agrees" when the 90 % confidence interval of the
+#: difference of mean speeds lies within +- this (two one-sided tests at 0.05); our choice, the paper
+#: gives no margin: ~4 % of the learned agents' mean speed at 90 vehicles, a fifth of their lead over LC2013
+EQUIVALENCE_MARGIN = 0.25
+
+
 def verdict(res: TestResult | None, similar: bool = False) -> str:
     """For better-vs-worse: 'agrees' / 'disagrees' (p < 0.05) or 'not significant' with the direction.
-    For a claim that the two are ``similar``: 'agrees (no significant difference)' at p >= 0.05, else
-    'disagrees' with which side is faster."""
+    For a claim that the two are ``similar`` (an equivalence claim): 'disagrees' at p < 0.05, 'agrees' when
+    the 90 % CI of the difference lies within +-EQUIVALENCE_MARGIN, otherwise 'not shown either way'."""
     if res is None:
         return "not evaluated (a group is missing)"
     if math.isnan(res.p):
@@ -86,7 +92,12 @@ def verdict(res: TestResult | None, similar: bool = False) -> str:
     if similar:
         if res.p < SIGNIFICANCE:
             return f"disagrees (the {'first' if res.mean_a > res.mean_b else 'second'} is faster)"
-        return "agrees (no significant difference)"
+        lo, hi = res.ci(0.90)
+        m = EQUIVALENCE_MARGIN
+        if -m < lo and hi < m:
+            return f"agrees (equivalent within ±{m} m/s: 90 % CI of the difference [{lo:.2f}, {hi:.2f}])"
+        ci = f"[{lo:.2f}, {hi:.2f}]" if not math.isnan(lo) else "undefined"
+        return f"not shown either way (no significant difference; the 90 % CI {ci} m/s exceeds ±{m})"
     direction = "same direction" if res.mean_a > res.mean_b else "opposite direction"
     if res.p < SIGNIFICANCE:
         return "agrees" if res.mean_a > res.mean_b else "disagrees"

@@ -5,23 +5,27 @@ Pure functions of a results table (:mod:`.results`); the report (:mod:`.page`) f
 its own curve (:func:`scene_decider.evaluation.groups.curve_key`).
 
 Tests between two groups (:func:`compare_groups`; every p-value is two-sided, the verdicts add the
-direction of the means):
+direction of the means). The unit is a training run; only episodes every run of both groups has
+(the same (n, seed) pairs, the metric measured) are used, so a run's missing or unmeasured episode
+never changes the unit:
 
-- both groups have >= 2 training runs: Welch's t-test (``scipy.stats.ttest_ind(equal_var=False)``)
-  of the per-run means (the unit is a training run);
-- one group has >= 2 training runs and the other exactly one (a single learned run, or a rule-based
-  agent), each run evaluated on the other's scenario seeds: a one-sample t-test
-  (``scipy.stats.ttest_1samp``) of the runs' means against the single group's mean on those seeds
-  (the unit is still a training run; pooling the runs' episodes would count one run's 20 scenarios
-  as 20 independent samples of the architecture and overstate the evidence by orders of magnitude);
-- otherwise (one run on each side, or different seeds) Welch's t-test of the per-episode values.
+- both groups have >= 2 training runs: Welch's t-test of the per-run means;
+- one group has >= 2 runs, the other is a rule-based agent (or anything not trained): a one-sample
+  t-test of the runs' means against the agent's mean on the same seeds (conditional on the seeds; pooling
+  the runs' episodes would count one run's 20 scenarios as 20 independent samples of the architecture);
+- one group has >= 2 runs, the other a single *training run*: Crawford & Howell's test of a single case
+  against a sample, t = (mean_runs - single) / (s * sqrt(1 + 1/k)) with k - 1 degrees of freedom (the
+  single run is itself one draw of its architecture; a one-sample test would ignore its variance);
+- both are single runs (or rule-based): Welch's t-test of the per-episode values, which then says
+  nothing about the variance between training runs.
 
-:func:`paired_test` compares two single-run groups on the same seeds episode by episode
-(``scipy.stats.ttest_rel``; the action mask against the same policy's plain argmax).
+:func:`paired_test` compares two single-run groups on the same seeds episode by episode (the action
+mask against the same policy's plain argmax). :meth:`TestResult.ci` gives the confidence interval of
+the difference of means, for the equivalence verdicts of :mod:`.paper_claims`.
 
-A test cannot be computed with fewer than two samples (``reason`` "too few samples"), nor when no
-side varies (``reason`` "no variance"): then equal means give no p-value and different means give
-p = 0 with an infinite t (the limit of the test), said so in ``reason``.
+A test cannot be computed with too few samples (``reason`` "too few samples"), nor when nothing
+varies (``reason`` "no variance"): then equal means give no p-value and different means give p = 0 with
+an infinite t (the limit of the test), said so in ``reason``.
 """
 from __future__ import annotations
 
@@ -48,55 +52,82 @@ class TestResult:
     size_b: int
     t: float
     p: float
-    unit: str  # "training runs", "episodes", "training runs vs one" or "episode pairs"
+    unit: str  # a key of UNITS
     reason: str = ""  # why p is NaN or degenerate: TOO_FEW, NO_VARIANCE, "" for a regular test
+    se: float = math.nan  # standard error of mean_a - mean_b
+    dof: float = math.nan  # degrees of freedom of t
+    dropped: int = 0  # episodes left out because not every run of both groups has them
+
+    def ci(self, level: float = 0.95) -> tuple[float, float]:
+        """The two-sided confidence interval of mean_a - mean_b at ``level`` (NaNs without a regular test)."""
+        from scipy import stats
+
+        if self.reason or not (self.se > 0 and self.dof > 0):
+            return math.nan, math.nan
+        half = float(stats.t.ppf(0.5 + level / 2, self.dof)) * self.se
+        d = self.mean_a - self.mean_b
+        return d - half, d + half
 
     @property
     def samples(self) -> str:
         """The samples behind the test, for a table cell: '10 vs 10 training runs (Welch)'."""
-        if self.unit == "episode pairs":
-            return f"{self.size_a} episode pairs on the same seeds (paired t)"
-        if self.unit == "training runs vs one":
-            return (f"{self.size_a} vs {self.size_b} runs (one-sample t of the runs' means against the single "
-                    "run's mean on the same seeds)")
-        return f"{self.size_a} vs {self.size_b} {self.unit} (Welch)"
+        text = UNITS[self.unit].format(a=self.size_a, b=self.size_b)
+        return text + (f"; {self.dropped} episode(s) not shared by every run left out" if self.dropped else "")
 
 
-def _degenerate(xa: np.ndarray, xb: np.ndarray) -> tuple[float, float, str] | None:
-    """(t, p, reason) where no regular test exists: too few samples, or no variance on any side."""
-    if len(xa) < 2 or len(xb) < 1:
+#: TestResult.unit -> how its samples read in a table
+UNITS = {
+    "training runs": "{a} vs {b} training runs (Welch)",
+    "training runs vs reference": "{a} vs {b} runs: the runs' means against the rule-based agent's mean on the "
+                                  "same seeds (one-sample t)",
+    "training runs vs one run": "{a} vs {b} training runs (Crawford-Howell t of a single run against the others)",
+    "episodes": "{a} vs {b} episodes (Welch)",
+    "episode pairs": "{a} episode pairs on the same seeds (paired t)",
+}
+
+
+def _t_test(diff: float, se: float, dof: float) -> tuple[float, float, str]:
+    """(t, p, reason) of a two-sided t-test of ``diff`` with standard error ``se`` and ``dof`` degrees of freedom."""
+    from scipy import stats
+
+    if not dof > 0:
         return math.nan, math.nan, TOO_FEW
-    if np.ptp(xa) == 0 and np.ptp(xb) == 0:
-        if xa[0] == xb[0]:
+    if se == 0:
+        if diff == 0:
             return math.nan, math.nan, NO_VARIANCE
-        return math.copysign(math.inf, xa[0] - xb[0]), 0.0, NO_VARIANCE
-    return None
+        return math.copysign(math.inf, diff), 0.0, NO_VARIANCE
+    t = diff / se
+    return float(t), float(2 * stats.t.sf(abs(t), dof)), ""
 
 
-def welch(xa: np.ndarray, xb: np.ndarray) -> tuple[float, float, str]:
-    """(t, p, reason) of Welch's two-sided t-test between two samples (degenerate cases: module docstring)."""
-    from scipy import stats
-
+def welch(xa, xb) -> tuple[float, float, str, float, float]:
+    """(t, p, reason, se, dof) of Welch's two-sided t-test between two samples (each needs >= 2 values)."""
     xa, xb = np.asarray(xa, float), np.asarray(xb, float)
-    if len(xb) < 2:
-        return math.nan, math.nan, TOO_FEW
-    bad = _degenerate(xa, xb)
-    if bad:
-        return bad
-    res = stats.ttest_ind(xa, xb, equal_var=False)
-    return float(res.statistic), float(res.pvalue), ""
+    if len(xa) < 2 or len(xb) < 2:
+        return math.nan, math.nan, TOO_FEW, math.nan, math.nan
+    va, vb = xa.var(ddof=1) / len(xa), xb.var(ddof=1) / len(xb)
+    se = math.sqrt(va + vb)
+    dof = (va + vb) ** 2 / (va ** 2 / (len(xa) - 1) + vb ** 2 / (len(xb) - 1)) if se > 0 else math.inf
+    return (*_t_test(float(xa.mean() - xb.mean()), se, dof), se, dof)
 
 
-def one_sample(x: np.ndarray, mean: float) -> tuple[float, float, str]:
-    """(t, p, reason) of the two-sided one-sample t-test of ``x`` against a fixed ``mean``."""
-    from scipy import stats
-
+def one_sample(x, mean: float) -> tuple[float, float, str, float, float]:
+    """(t, p, reason, se, dof) of the two-sided one-sample t-test of ``x`` against a fixed ``mean``."""
     x = np.asarray(x, float)
-    bad = _degenerate(x, np.array([mean], float))
-    if bad:
-        return bad
-    res = stats.ttest_1samp(x, mean)
-    return float(res.statistic), float(res.pvalue), ""
+    if len(x) < 2:
+        return math.nan, math.nan, TOO_FEW, math.nan, math.nan
+    se = float(x.std(ddof=1)) / math.sqrt(len(x))
+    return (*_t_test(float(x.mean() - mean), se, len(x) - 1), se, len(x) - 1)
+
+
+def single_case(x, y: float) -> tuple[float, float, str, float, float]:
+    """(t, p, reason, se, dof) of Crawford & Howell's test of ``x``'s mean against one observation ``y``:
+    se = s * sqrt(1 + 1/k), k - 1 degrees of freedom (Student's pooled t-test with a sample of one)."""
+    x = np.asarray(x, float)
+    if len(x) < 2:
+        return math.nan, math.nan, TOO_FEW, math.nan, math.nan
+    se = float(x.std(ddof=1)) * math.sqrt(1 + 1 / len(x))
+    return (*_t_test(float(x.mean() - y), se, len(x) - 1), se, len(x) - 1)
 
 
 def run_means(df: pd.DataFrame) -> pd.DataFrame:
@@ -105,60 +136,73 @@ def run_means(df: pd.DataFrame) -> pd.DataFrame:
               .agg(mean_speed=("mean_speed", "mean"), episodes=("mean_speed", "size")))
 
 
-def _seeds_covered(runs: pd.DataFrame, reference: pd.DataFrame) -> bool:
-    """True if every training run in ``runs`` was evaluated on exactly the reference's (n, seed) episodes."""
-    want = set(zip(reference["n_vehicles"], reference["seed"]))
-    return len(want) == len(reference) and all(
-        len(part) == len(want) and set(zip(part["n_vehicles"], part["seed"])) == want
-        for _, part in runs.groupby("training_run"))
+def _learned(df: pd.DataFrame) -> bool:
+    """True if the episodes are a trained policy's (not a rule-based agent's)."""
+    if "agent_kind" in df.columns:
+        return bool((df["agent_kind"] == "policy").any())
+    return bool((df["training_run"] != "-").any())
+
+
+def _shared_episodes(a: pd.DataFrame, b: pd.DataFrame, metric: str) -> tuple[pd.DataFrame, pd.DataFrame, int]:
+    """``a`` and ``b`` restricted to the (n, seed) episodes that every training run of both has, with the
+    metric measured; and how many episodes that left out."""
+    a, b = a[a[metric].notna()], b[b[metric].notna()]
+    keys = None
+    for df in (a, b):
+        for _, part in df.groupby("training_run"):
+            mine = set(zip(part["n_vehicles"], part["seed"]))
+            keys = mine if keys is None else keys & mine
+    keys = keys or set()
+
+    def keep(df):
+        return df[[k in keys for k in zip(df["n_vehicles"], df["seed"])]]
+
+    ka, kb = keep(a), keep(b)
+    return ka, kb, len(a) + len(b) - len(ka) - len(kb)
 
 
 def compare_groups(a: pd.DataFrame, b: pd.DataFrame, metric: str = "mean_speed", n_vehicles: int = 0) -> TestResult:
     """The two-sided test of ``metric`` between the episodes ``a`` and ``b`` (module docstring: which test)."""
-    a, b = a[a[metric].notna()], b[b[metric].notna()]
+    a, b, dropped = _shared_episodes(a, b, metric)
     ra, rb = a.groupby("training_run")[metric].mean(), b.groupby("training_run")[metric].mean()
+    n = int(n_vehicles)
     if len(ra) >= 2 and len(rb) >= 2:
-        xa, xb = ra.to_numpy(float), rb.to_numpy(float)
-        t, p, reason = welch(xa, xb)
-        return TestResult(int(n_vehicles), float(xa.mean()), float(xb.mean()), len(xa), len(xb), t, p,
-                          "training runs", reason)
-    if len(ra) >= 2 and len(rb) == 1 and _seeds_covered(a, b):
-        t, p, reason = one_sample(ra.to_numpy(float), float(b[metric].mean()))
-        return TestResult(int(n_vehicles), float(ra.mean()), float(b[metric].mean()), len(ra), 1, t, p,
-                          "training runs vs one", reason)
-    if len(rb) >= 2 and len(ra) == 1 and _seeds_covered(b, a):
-        t, p, reason = one_sample(rb.to_numpy(float), float(a[metric].mean()))
-        return TestResult(int(n_vehicles), float(a[metric].mean()), float(rb.mean()), 1, len(rb), -t, p,
-                          "training runs vs one", reason)
-    xa, xb = a[metric].to_numpy(float), b[metric].to_numpy(float)
-    t, p, reason = welch(xa, xb)
-    return TestResult(int(n_vehicles), float(xa.mean()) if len(xa) else math.nan,
-                      float(xb.mean()) if len(xb) else math.nan, len(xa), len(xb), t, p, "episodes", reason)
+        res, unit, ma, mb = welch(ra, rb), "training runs", float(ra.mean()), float(rb.mean())
+    elif len(ra) >= 2 and len(rb) == 1 or len(rb) >= 2 and len(ra) == 1:
+        many, one, flip = (ra, b, 1.0) if len(ra) >= 2 else (rb, a, -1.0)
+        learned = _learned(one)
+        t, p, reason, se, dof = (single_case if learned else one_sample)(many.to_numpy(float), float(one[metric].mean()))
+        res = (flip * t, p, reason, se, dof)
+        unit = "training runs vs one run" if learned else "training runs vs reference"
+        ma, mb = (float(ra.mean()), float(b[metric].mean())) if flip > 0 else (float(a[metric].mean()), float(rb.mean()))
+    else:
+        xa, xb = a[metric].to_numpy(float), b[metric].to_numpy(float)
+        res, unit = welch(xa, xb), "episodes"
+        ma, mb = (float(xa.mean()) if len(xa) else math.nan), (float(xb.mean()) if len(xb) else math.nan)
+        ra, rb = xa, xb
+    t, p, reason, se, dof = res
+    return TestResult(n, ma, mb, len(ra), len(rb), t, p, unit, reason, se, dof, dropped)
 
 
 def paired_test(a: pd.DataFrame, b: pd.DataFrame, metric: str = "mean_speed") -> TestResult:
     """Two-sided paired t-test of ``metric`` over the episodes of ``a`` and ``b`` on the same (n, seed).
 
-    Falls back to :func:`compare_groups` unless both are one training run on exactly the same seeds.
+    :func:`compare_groups` unless both are one training run each; episodes only one side has are left out.
     """
-    from scipy import stats
-
-    if a["training_run"].nunique() != 1 or b["training_run"].nunique() != 1 or not _seeds_covered(a, b):
+    if a["training_run"].nunique() != 1 or b["training_run"].nunique() != 1:
         return compare_groups(a, b, metric)
+    a, b, dropped = _shared_episodes(a, b, metric)
     key = ["n_vehicles", "seed"]
-    m = a[key + [metric]].merge(b[key + [metric]], on=key, suffixes=("_a", "_b")).dropna()
+    m = a[key + [metric]].merge(b[key + [metric]], on=key, suffixes=("_a", "_b"))
     xa, xb = m[f"{metric}_a"].to_numpy(float), m[f"{metric}_b"].to_numpy(float)
     d = xa - xb
     if len(d) < 2:
-        t, p, reason = math.nan, math.nan, TOO_FEW
-    elif np.ptp(d) == 0:
-        t, p, reason = (math.nan, math.nan, NO_VARIANCE) if d[0] == 0 else (math.copysign(math.inf, d[0]), 0.0,
-                                                                             NO_VARIANCE)
+        t, p, reason, se, dof = math.nan, math.nan, TOO_FEW, math.nan, math.nan
     else:
-        res = stats.ttest_rel(xa, xb)
-        t, p, reason = float(res.statistic), float(res.pvalue), ""
+        se, dof = float(d.std(ddof=1)) / math.sqrt(len(d)), len(d) - 1
+        t, p, reason = _t_test(float(d.mean()), se, dof)
     return TestResult(0, float(xa.mean()) if len(xa) else math.nan, float(xb.mean()) if len(xb) else math.nan,
-                      len(d), len(d), t, p, "episode pairs", reason)
+                      len(d), len(d), t, p, "episode pairs", reason, se, dof, dropped)
 
 
 def curve_stats(df: pd.DataFrame, scenario: str, group: str) -> pd.DataFrame:

@@ -49,6 +49,8 @@ class ModelConfig:
             raise ValueError("ModelConfig: layer widths must be positive and phi non-empty")
         if self.closest_lanes and self.all_lanes:
             raise ValueError("ModelConfig: closest_lanes and all_lanes exclude each other (pick one lane input)")
+        if (self.closest_lanes or self.all_lanes) and self.arch != "deepsets":
+            raise ValueError(f"ModelConfig: closest_lanes / all_lanes are inputs of deepsets only, not {self.arch}")
         if self.arch in ("gcn", "scene_graphs") and not self.gcn:
             raise ValueError(f"ModelConfig: {self.arch} needs at least one GCN layer")
         if self.arch in ("scene_sets", "scene_graphs") and self.shared_last and len(self.phi) == 1 \
@@ -97,7 +99,7 @@ def sample_config(arch: str, rng: np.random.Generator, vehicle_features: int = 4
     Each sampled stack (phi, rho, GCN) draws a layer count and ONE width shared by all its layers
     (phi (80, 80), never (20, 80)). Fields not listed keep ``ModelConfig.paper(arch)``'s value: the
     Q head (100, 100) of every arch but vbin, no rho for gcn and social_cnn, the 80 x 5 grid, ``multi_rho``,
-    ``closest_lanes`` and the graph's edge strategy (the experiment's variants force those).
+    ``closest_lanes``, ``all_lanes`` and the graph's edge strategy (the experiment's variants force those).
 
     - deepsets: phi 1-3 layers x {5, 20, 80, 100}; rho 1-3 layers x {5, 20, 100}.
     - gcn: phi as above; GCN 1-3 layers x {20, 80}; edge weights on/off.

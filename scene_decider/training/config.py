@@ -57,6 +57,27 @@ class TrainConfig:
         return from_dict(cls, d)
 
 
+#: config fields added after experiments and checkpoints were first written, with the value every older
+#: file meant: ``with_added_fields`` fills exactly these into a stored TrainConfig dict, nothing else
+ADDED_FIELDS: dict[tuple[str, ...], object] = {("model", "all_lanes"): False}  # 2026-12-15
+
+
+def with_added_fields(stored: dict) -> dict:
+    """A copy of a stored TrainConfig dict (experiment.json, checkpoint) with the ADDED_FIELDS it lacks, so
+    that a file written before a field existed compares equal to the same config now; any other
+    difference stays a difference."""
+    import copy
+
+    out = copy.deepcopy(stored)
+    for path, value in ADDED_FIELDS.items():
+        node = out
+        for key in path[:-1]:
+            node = node.get(key) if isinstance(node, dict) else None
+        if isinstance(node, dict) and path[-1] not in node:
+            node[path[-1]] = value
+    return out
+
+
 #: TrainConfig fields that are not command-line options of their own (--arch/--model-json, --seeds)
 NOT_OPTIONS = ("model", "seed")
 

@@ -41,7 +41,7 @@ from scene_decider.dataset import DatasetError, OfflineDataset, load_dataset
 from scene_decider.features import FeatureConfig
 from scene_decider.models import build_model, prepare
 from scene_decider.models.grouped import group_seeds
-from scene_decider.training.config import TrainConfig
+from scene_decider.training.config import TrainConfig, with_added_fields
 
 log = logging.getLogger(__name__)
 CHECKPOINT = "checkpoint.pt"
@@ -469,10 +469,7 @@ class Trainer:
     def _check(self, path: Path, k: int) -> dict:
         st = _load(path)
         saved = json.loads(st["config"])  # a JSON object (checked by _load)
-        try:  # fields added since the checkpoint was written read back with their defaults
-            saved = json.loads(json.dumps(TrainConfig.from_dict(saved).to_dict()))
-        except (KeyError, TypeError, ValueError):
-            pass  # not a config this code reads: compared as saved, so it differs
+        saved = with_added_fields(saved)  # fields added since the checkpoint was written (only those)
         mine = json.loads(json.dumps(self.configs[k].to_dict()))  # tuples -> lists, as saved
         # the step budget and logging may change on resume; everything that shapes the run may not
         for key in ("steps", "checkpoint_every", "log_every", "threads"):

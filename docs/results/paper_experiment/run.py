@@ -249,7 +249,8 @@ def write_summary(progress: Path, out: Path) -> None:
              "[paper_experiment/progress.md](results/paper_experiment/progress.md), which has the per-n tables, "
              "the figures and the per-run table (divergences). The sections above compare the shipped single runs "
              "over episodes; where the two disagree, these are the paper's protocol.", "",
-             *agreement, compute.replace("Compute behind this page", "Compute behind these verdicts", 1), "",
+             *[ln.replace("Read them with the training budgets", "Read them with the training budgets (in "
+                          "progress.md)") for ln in agreement], compute.replace("Compute behind this page", "Compute behind these verdicts", 1), "",
              *(["### Comparisons with a variant not finished yet", "", *missing, ""] if missing else []),
              *experiment_state()]
     out.write_text("\n".join(lines).rstrip("\n") + "\n")
