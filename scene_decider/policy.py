@@ -136,10 +136,19 @@ class Policy:
         range: ``{"vehicle length": 1}`` for a value clipped into it, ``{"vehicle dl (not clipped)": 2}``
         for one the policy reads as it is (lane offsets beyond the training data's lanes); empty when
         none. A feature the network does not read, such as the length with 3 vehicle features or the
-        lanes of Graph-Q, is not reported)."""
+        lanes of Graph-Q, is not reported). A Deep Sets network with fixed lane slots (closest_lanes,
+        all_lanes) also reports the lanes it cannot see, with no slot for their offset:
+        ``{"lane (no fixed slot: not seen)": 2}``."""
+        from scene_decider.models.inputs import fixed_lane_offsets
+
         raw = scene_features(scene, self.feature_config)
         outside = {(k if k in _CLIPPED_NAMES else f"{k} (not clipped)"): v
                    for k, v in self.feature_ranges.outside(raw, clipped_only=False).items() if k in self._reads}
+        slots = fixed_lane_offsets(self.model_config)
+        if slots and len(raw.lanes):
+            unseen = int((~np.isin(np.rint(raw.lanes[:, 3]), slots)).sum())
+            if unseen:
+                outside["lane (no fixed slot: not seen)"] = unseen
         return self.feature_ranges.clip(raw), outside
 
     def __call__(self, scene: Scene) -> tuple[int, np.ndarray]:

@@ -390,3 +390,22 @@ def test_shipped_and_saved_files_pass_the_strict_checks(tmp_path):
     assert set(json.loads((d / "policy.json").read_text())) == policy_mod.CONFIG_KEYS
     pol = policy_mod.load(d)
     assert pol.feature_config == FeatureConfig(d_max=60.0, v_allowed=12.5) and pol.last_outside == {}
+
+
+def test_fixed_lane_slots_report_the_lanes_they_cannot_see(tmp_path):
+    """Deep Sets with fixed lane slots (all_lanes: -3..3, closest_lanes: -1..1) cannot see a lane further
+    away: the policy says so (what the decider puts on /diagnostics), and such a lane does not change it."""
+    base = make_scene()
+    six = dataclasses.replace(base, ego=dataclasses.replace(base.ego, lane_index=0),
+                              lanes=tuple(Lane(index=i, passable=True) for i in range(6)))
+    cut = dataclasses.replace(six, lanes=six.lanes[:4])
+    for fields, unseen in (({"all_lanes": True}, 2), ({"closest_lanes": True}, 4), ({}, None)):
+        cfg = ModelConfig.paper("deepsets", **fields)
+        pol = policy_mod.load(policy_mod.save(tmp_path / str(sorted(fields)), build_model(cfg, 2), cfg,
+                                              metadata={"dataset": "fast_lanes"}))
+        _, q6 = pol(six)
+        assert pol.last_outside.get("lane (no fixed slot: not seen)") == unseen
+        _, q4 = pol(cut)
+        if fields.get("all_lanes"):
+            np.testing.assert_array_equal(q6, q4)  # lanes 4 and 5 to the left are not read
+        assert "lane (no fixed slot: not seen)" not in pol.last_outside or fields.get("closest_lanes")

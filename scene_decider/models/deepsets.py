@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from scene_decider.models.config import ModelConfig
-from scene_decider.models.inputs import ALL_LANE_OFFSETS, CLOSEST_LANE_OFFSETS, ModelInput
+from scene_decider.models.inputs import ModelInput, fixed_lane_offsets
 from scene_decider.models.layers import QHead, StackedMLP, segment_sum, with_static
 
 
@@ -23,7 +23,7 @@ class DeepSetsQ(nn.Module):
         self.phi = StackedMLP(n, config.vehicle_features, config.phi)
         self.rho = StackedMLP(n, self.phi.out_dim, config.rho) if config.rho else None
         d = self.rho.out_dim if self.rho is not None else self.phi.out_dim
-        offsets = CLOSEST_LANE_OFFSETS if config.closest_lanes else ALL_LANE_OFFSETS if config.all_lanes else ()
+        offsets = fixed_lane_offsets(config)
         self.head = QHead(n, d + 3 + 4 * len(offsets), config.head)
         self.fixed_lanes = bool(offsets)
 

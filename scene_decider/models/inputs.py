@@ -31,6 +31,13 @@ CLOSEST_LANE_OFFSETS = (-1, 0, 1)
 ALL_LANE_OFFSETS = tuple(range(-3, 4))
 
 
+def fixed_lane_offsets(config: ModelConfig) -> tuple[int, ...]:
+    """The relative lane indices whose features a Deep Sets network reads in fixed slots (() for none)."""
+    if config.arch != "deepsets":
+        return ()
+    return CLOSEST_LANE_OFFSETS if config.closest_lanes else ALL_LANE_OFFSETS if config.all_lanes else ()
+
+
 class ModelInput(NamedTuple):
     """One minibatch of B states as tensors; unused fields are empty."""
 
@@ -144,8 +151,8 @@ def prepare(veh: np.ndarray, veh_n: np.ndarray, lane: np.ndarray, lane_n: np.nda
                        config.graph.lane_nodes)
     if config.arch == "vbin":
         extra = _vbin_slots(veh, veh_n)
-    if config.arch == "deepsets" and (config.closest_lanes or config.all_lanes):
-        extra = _fixed_lanes(lane, lane_n, CLOSEST_LANE_OFFSETS if config.closest_lanes else ALL_LANE_OFFSETS)
+    if fixed_lane_offsets(config):
+        extra = _fixed_lanes(lane, lane_n, fixed_lane_offsets(config))
     if config.arch == "social_cnn":
         vehicles, cell = _grid_rows(veh, veh_n, state_local, config)
 
