@@ -301,7 +301,7 @@ def _init_ray(address: str | None, num_cpus: int | None) -> None:
                  log_to_driver=False, runtime_env=runtime_env)
 
 
-def _with_defaults(trials) -> object:
+def _with_added_fields(trials) -> object:
     """The stored trial list with the config fields added since it was written (training.config.ADDED_FIELDS,
     only those), so that they do not make the same experiment look different; anything else still does."""
     from scene_decider.training.config import with_added_fields
@@ -328,7 +328,7 @@ def write_spec(cfg: ExperimentConfig) -> list[dict]:
             why = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
             raise ExperimentError(f"{spec_path}: not the spec of an experiment ({why}); choose another --name "
                                   "or remove the file") from None
-        if _with_defaults(stored_trials) != trials or not same_evaluation(stored_eval, cfg.evaluation):
+        if _with_added_fields(stored_trials) != trials or not same_evaluation(stored_eval, cfg.evaluation):
             raise ExperimentError(
                 f"{spec_path}: an experiment named {cfg.name!r} with a different trial list or evaluation "
                 "exists; rerun the same command to resume it, or choose another --name")

@@ -151,8 +151,9 @@ def prepare(veh: np.ndarray, veh_n: np.ndarray, lane: np.ndarray, lane_n: np.nda
                        config.graph.lane_nodes)
     if config.arch == "vbin":
         extra = _vbin_slots(veh, veh_n)
-    if fixed_lane_offsets(config):
-        extra = _fixed_lanes(lane, lane_n, fixed_lane_offsets(config))
+    slots = fixed_lane_offsets(config)
+    if slots:
+        extra = _fixed_lanes(lane, lane_n, slots)
     if config.arch == "social_cnn":
         vehicles, cell = _grid_rows(veh, veh_n, state_local, config)
 
