@@ -237,8 +237,13 @@ def write_summary(progress: Path, out: Path) -> None:
     """docs/results/paper_experiment/summary.md: progress.md's agreement table and compute line with the
     experiment's state, for docs/results.md (docs/results/run.sh includes it as a section)."""
     text = progress.read_text()
-    start = text.index("## Agreement with the paper's findings")
-    agreement = text[start:text.index("\n## ", start + 1)].split("\n")[1:]
+    head = "## Agreement with the paper's findings"
+    if head in text:
+        start = text.index(head)
+        end = text.find("\n## ", start + 1)
+        agreement = text[start:end if end >= 0 else len(text)].split("\n")[1:]
+    else:  # the report writes the section only once a claim of the paper can be tested
+        agreement = ["No comparison of the paper can be tested with the runs stashed so far.", ""]
     compute = next((ln for ln in text.splitlines() if ln.startswith("Compute behind this page")), "")
     missing = [ln for ln in text[text.index("## Not evaluated"):].splitlines()[1:] if ln.startswith("- ")] \
         if "## Not evaluated" in text else []
