@@ -19,13 +19,15 @@ trainer does) or only for executed ones (``penalize='executed'``).
 
 **Episodes** end by truncation after ``episode_length`` decisions (default 200 = 400 s after a 20 s
 warm-up), or terminate when the ego collides (SUMO's ``--collision.action warn``; does not happen
-with SUMO's safety checks in practice).
+with SUMO's safety checks in practice). ``info['time']`` is SUMO's clock: its first 0.5 s step only
+inserts the vehicles, so the first decision is at t = 20.5 s and a default episode ends at 420.5 s.
 
 ``reset(seed=s)`` is reproducible: the seed fixes n (unless given), positions, driver types and
 SUMO's seed, so the same seed gives the same traffic for every agent. ``reset`` options override
 the constructor's: ``n_vehicles``, ``episode_length``, ``lane_change_penalty``, ``penalize``,
 ``ego_lane_changes`` ('agent', or 'sumo' to let LC2013 drive the ego: the rule-based controller),
-``placement`` (a :class:`sumo_bridge.scenarios.Placement`).
+``placement`` (a :class:`sumo_bridge.scenarios.Placement`). Options are checked (:class:`EnvConfig`):
+a wrong type raises TypeError, a value out of range (NaN and infinities included) ValueError.
 
 ``info`` of reset and step: ``seed``, ``n_vehicles``, ``decision``, ``time`` [s], ``speed`` [m/s],
 ``speed_reward``, ``can_change_left`` / ``can_change_right`` (SUMO's verdict for the next
@@ -34,6 +36,7 @@ decision); step adds ``requested``, ``executed``, ``refused``, ``lane_change`` (
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -52,9 +55,45 @@ EGO_LANE_CHANGES = ("agent", "sumo")
 PENALIZE = ("requested", "executed")
 
 
+def _int_option(name: str, value: Any, minimum: int, none_ok: bool = False) -> int | None:
+    """``value`` as a Python int >= ``minimum`` (int or numpy integer; not bool, not an integral float)."""
+    if value is None and none_ok:
+        return None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an int{' or None' if none_ok else ''}, got {value!r} ({type(value).__name__})")
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}{' or None' if none_ok else ''}, got {value}")
+    return int(value)
+
+
+def _number_option(name: str, value: Any, minimum: float, strict: bool, none_ok: bool = False) -> float | None:
+    """``value`` as a finite Python float >= (``strict``: >) ``minimum`` (any real number except bool)."""
+    or_none = " or None" if none_ok else ""
+    if value is None and none_ok:
+        return None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a number{or_none}, got {value!r} ({type(value).__name__})")
+    number = float(value)
+    if not math.isfinite(number) or number < minimum or (strict and number == minimum):
+        raise ValueError(f"{name} must be a finite number {'>' if strict else '>='} {minimum:g}{or_none}, "
+                         f"got {number!r}")
+    return number
+
+
+def _choice_option(name: str, value: Any, choices: tuple[str, ...]) -> None:
+    if not (isinstance(value, str) and value in choices):
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+
+
 @dataclass(frozen=True)
 class EnvConfig:
-    """Options of the environment (every field can also be given to ``reset`` in ``options``)."""
+    """Options of the environment (every field can also be given to ``reset`` in ``options``).
+
+    Checked on construction: a value of the wrong type raises TypeError, one out of range (NaN and
+    infinities included) ValueError, both naming the option. Integer options take ``int`` or numpy
+    integers (stored as ``int``; ``bool`` and integral floats such as 40.0 are refused); the two
+    number options take any real number except ``bool`` (stored as ``float``).
+    """
 
     scenario: str = "highway"  # 'highway' or 'fast_lanes'
     n_vehicles: int | None = None  # traffic vehicles (ego not counted); None: drawn per episode from the scenario's range
@@ -66,19 +105,22 @@ class EnvConfig:
     sim: SimConfig = field(default_factory=SimConfig)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.scenario, str):
+            raise TypeError(f"scenario must be a str, got {self.scenario!r} ({type(self.scenario).__name__})")
         get_scenario(self.scenario)
-        if self.n_vehicles is not None and self.n_vehicles < 0:
-            raise ValueError(f"n_vehicles must be >= 0 or None, got {self.n_vehicles}")
-        if self.episode_length < 1:
-            raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
-        if self.lane_change_penalty < 0:
-            raise ValueError(f"lane_change_penalty must be >= 0, got {self.lane_change_penalty}")
-        if self.penalize not in PENALIZE:
-            raise ValueError(f"penalize must be one of {PENALIZE}, got {self.penalize!r}")
-        if self.ego_lane_changes not in EGO_LANE_CHANGES:
-            raise ValueError(f"ego_lane_changes must be one of {EGO_LANE_CHANGES}, got {self.ego_lane_changes!r}")
-        if self.desired_speed is not None and self.desired_speed <= 0:
-            raise ValueError(f"desired_speed must be > 0, got {self.desired_speed}")
+        if not isinstance(self.sim, SimConfig):
+            raise TypeError(f"sim must be a SimConfig or a dict of its fields, got {self.sim!r} "
+                            f"({type(self.sim).__name__})")
+        checked = {
+            "n_vehicles": _int_option("n_vehicles", self.n_vehicles, 0, none_ok=True),
+            "episode_length": _int_option("episode_length", self.episode_length, 1),
+            "lane_change_penalty": _number_option("lane_change_penalty", self.lane_change_penalty, 0.0, strict=False),
+            "desired_speed": _number_option("desired_speed", self.desired_speed, 0.0, strict=True, none_ok=True),
+        }
+        _choice_option("penalize", self.penalize, PENALIZE)
+        _choice_option("ego_lane_changes", self.ego_lane_changes, EGO_LANE_CHANGES)
+        for name, value in checked.items():  # numpy numbers -> Python ones (same values)
+            object.__setattr__(self, name, value)
 
 
 _OPTION_KEYS = ("n_vehicles", "episode_length", "lane_change_penalty", "penalize", "desired_speed",
@@ -142,6 +184,8 @@ class SceneDeciderEnv(gymnasium.Env):
         ``config``, and/or single :class:`EnvConfig` fields as keywords (they override ``config``)."""
         if render_mode is not None:
             raise ValueError("SceneDeciderEnv has no render modes (use sumo-gui on the scenario files)")
+        if config is not None and not isinstance(config, EnvConfig):
+            raise TypeError(f"config must be an EnvConfig or None, got {config!r} ({type(config).__name__})")
         if config is None:
             base = EnvConfig(scenario=scenario or "highway")
         elif scenario is not None and get_scenario(scenario).name != get_scenario(config.scenario).name:
@@ -236,7 +280,7 @@ class SceneDeciderEnv(gymnasium.Env):
         }
 
 
-class FeatureObservation(gymnasium.Wrapper):
+class FeatureObservation(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs):
     """Observations as the paper's feature arrays (``scene_features``); the Scene goes to ``info['scene']``.
 
     Space: ``Dict(vehicles=Sequence(Box(4,), stack=True), lanes=Sequence(Box(4,), stack=True),
@@ -245,7 +289,10 @@ class FeatureObservation(gymnasium.Wrapper):
     """
 
     def __init__(self, env: gymnasium.Env, feature_config: FeatureConfig = FeatureConfig()) -> None:
-        super().__init__(env)
+        # Gymnasium's wrapper convention: the arguments go into ``env.spec.additional_wrappers``, so
+        # ``env.spec.make()`` (and check_env's close check) rebuilds the same wrapped environment
+        gymnasium.utils.RecordConstructorArgs.__init__(self, feature_config=feature_config)
+        gymnasium.Wrapper.__init__(self, env)
         self.feature_config = feature_config
         row = lambda k: spaces.Box(-np.inf, np.inf, (k,), np.float32)  # noqa: E731
         self.observation_space = spaces.Dict({

@@ -3,6 +3,7 @@ determinism, reward and agents. Hand-placed scenarios make the expected values c
 from __future__ import annotations
 
 import math
+import re
 import subprocess
 import sys
 from dataclasses import replace
@@ -264,11 +265,16 @@ def test_gymnasium_checker_and_feature_wrapper():
     env = SceneDeciderEnv("fast_lanes", n_vehicles=40, episode_length=5)
     try:
         check_env(env, skip_render_check=True)
+        raw_obs, _ = env.reset(seed=2)
+        raw = scene_features(raw_obs)
         wrapped = FeatureObservation(env)
         obs, info = wrapped.reset(seed=2)
         assert obs in wrapped.observation_space
         f = scene_features(info["scene"])
-        np.testing.assert_array_equal(obs["vehicles"], f.vehicles)
+        for key, value in (("vehicles", raw.vehicles), ("lanes", raw.lanes), ("static", raw.static)):
+            # the same seed gives the same arrays as the raw environment's Scene, bit for bit
+            assert obs[key].dtype == value.dtype and obs[key].tobytes() == value.tobytes()
+            np.testing.assert_array_equal(obs[key], getattr(f, key))
         obs, *_ , info = wrapped.step(0)
         assert obs in wrapped.observation_space and obs["static"].shape == (3,)
     finally:
@@ -276,6 +282,129 @@ def test_gymnasium_checker_and_feature_wrapper():
     space = SceneSpace(seed=0)
     assert all(space.sample() in space for _ in range(20))
     assert "not a scene" not in space
+
+
+@pytest.mark.filterwarnings("ignore:.*is different from the unwrapped version")
+@pytest.mark.filterwarnings("ignore:.*A Box observation space m")
+def test_gymnasium_checker_passes_on_the_wrapped_registered_env():
+    """check_env on FeatureObservation(gym.make(id)): its close check rebuilds the env from ``spec``, which
+    needs the wrapper to record its constructor arguments (gymnasium.utils.RecordConstructorArgs)."""
+    from gymnasium.utils.env_checker import check_env
+
+    from scene_decider.features import FeatureConfig
+
+    config = FeatureConfig(v_allowed=12.0)
+    env = FeatureObservation(gymnasium.make("SceneDecider/FastLanes-v0", n_vehicles=40, episode_length=5),
+                             feature_config=config)
+    try:
+        check_env(env, skip_render_check=True)
+        wrapper_spec = env.spec.additional_wrappers[-1]
+        assert wrapper_spec.entry_point == "sumo_bridge.env:FeatureObservation"
+        assert wrapper_spec.kwargs == {"feature_config": config}
+    finally:
+        env.close()
+    remade = env.spec.make()  # the same stack: registered env, then the wrapper with its config
+    try:
+        assert isinstance(remade, FeatureObservation) and remade.feature_config == config
+        assert remade.unwrapped.config.n_vehicles == 40
+    finally:
+        remade.close()
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"lane_change_penalty": float("nan")}, "lane_change_penalty must be a finite number >= 0, got nan"),
+    ({"lane_change_penalty": float("inf")}, "lane_change_penalty must be a finite number >= 0, got inf"),
+    ({"lane_change_penalty": -0.5}, "lane_change_penalty must be a finite number >= 0, got -0.5"),
+    ({"desired_speed": float("nan")}, "desired_speed must be a finite number > 0 or None, got nan"),
+    ({"desired_speed": float("inf")}, "desired_speed must be a finite number > 0 or None, got inf"),
+    ({"desired_speed": float("-inf")}, "desired_speed must be a finite number > 0 or None, got -inf"),
+    ({"desired_speed": 0.0}, "desired_speed must be a finite number > 0 or None, got 0.0"),
+    ({"n_vehicles": -1}, "n_vehicles must be >= 0 or None, got -1"),
+    ({"episode_length": 0}, "episode_length must be >= 1, got 0"),
+    ({"penalize": None}, "penalize must be one of ('requested', 'executed'), got None"),
+    ({"penalize": np.array(["executed"])}, "penalize must be one of ('requested', 'executed'), got array(["),
+    ({"ego_lane_changes": 1}, "ego_lane_changes must be one of ('agent', 'sumo'), got 1"),
+])
+def test_out_of_range_or_non_finite_options_are_refused(options, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        SceneDeciderEnv("highway", **options)
+    with pytest.raises(ValueError, match=re.escape(message)):
+        gymnasium.make("SceneDecider/FastLanes-v0", **options)
+    env = SceneDeciderEnv("highway")
+    try:  # reset options are checked the same way, before SUMO starts
+        with pytest.raises(ValueError, match=re.escape(message)):
+            env.reset(seed=1, options=options)
+        assert env.sim is None
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"n_vehicles": 40.5}, "n_vehicles must be an int or None, got 40.5 (float)"),
+    ({"n_vehicles": 40.0}, "n_vehicles must be an int or None, got 40.0 (float)"),
+    ({"n_vehicles": "40"}, "n_vehicles must be an int or None, got '40' (str)"),
+    ({"n_vehicles": True}, "n_vehicles must be an int or None, got True (bool)"),
+    ({"n_vehicles": np.bool_(True)}, "n_vehicles must be an int or None, got np.True_ (bool)"),
+    ({"episode_length": "5"}, "episode_length must be an int, got '5' (str)"),
+    ({"episode_length": 2.5}, "episode_length must be an int, got 2.5 (float)"),
+    ({"episode_length": None}, "episode_length must be an int, got None (NoneType)"),
+    ({"lane_change_penalty": "0.1"}, "lane_change_penalty must be a number, got '0.1' (str)"),
+    ({"lane_change_penalty": False}, "lane_change_penalty must be a number, got False (bool)"),
+    ({"lane_change_penalty": None}, "lane_change_penalty must be a number, got None (NoneType)"),
+    ({"desired_speed": "10"}, "desired_speed must be a number or None, got '10' (str)"),
+])
+def test_options_of_the_wrong_type_are_refused_naming_the_option(options, message):
+    with pytest.raises(TypeError, match=re.escape(message)):
+        SceneDeciderEnv("highway", **options)
+    with pytest.raises(TypeError, match=re.escape(message)):
+        gymnasium.make("SceneDecider/Highway-v0", **options)
+    env = SceneDeciderEnv("highway")
+    try:
+        with pytest.raises(TypeError, match=re.escape(message)):
+            env.reset(seed=1, options=options)
+        assert env.sim is None
+    finally:
+        env.close()
+
+
+def test_constructor_arguments_of_the_wrong_type_are_refused():
+    with pytest.raises(TypeError, match=re.escape("scenario must be a str, got 3 (int)")):
+        SceneDeciderEnv(scenario=3)
+    with pytest.raises(TypeError, match=re.escape("sim must be a SimConfig or a dict of its fields, got 'x' (str)")):
+        SceneDeciderEnv("highway", sim="x")
+    with pytest.raises(TypeError, match=re.escape("config must be an EnvConfig or None, got {} (dict)")):
+        SceneDeciderEnv("highway", config={})
+
+
+def test_valid_options_keep_their_values_numpy_numbers_become_python_ones():
+    """Integer-valued options take int and numpy integers (stored as int); the two number options take any
+    real number except bool (stored as float). Valid values mean what they meant before."""
+    cfg = EnvConfig(n_vehicles=np.int64(40), episode_length=np.int32(150), lane_change_penalty=0,
+                    desired_speed=np.float32(10.0))
+    assert cfg == EnvConfig(n_vehicles=40, episode_length=150, lane_change_penalty=0.0, desired_speed=10.0)
+    assert type(cfg.n_vehicles) is int and type(cfg.episode_length) is int
+    assert type(cfg.lane_change_penalty) is float and type(cfg.desired_speed) is float
+    assert EnvConfig(n_vehicles=None, desired_speed=None).n_vehicles is None
+    default = EnvConfig()
+    assert (default.n_vehicles, default.episode_length, default.lane_change_penalty, default.desired_speed) == (
+        None, 200, 0.01, None)
+    env = SceneDeciderEnv("highway", episode_length=np.int64(3), lane_change_penalty=np.float64(0.25))
+    assert env.config.episode_length == 3 and env.config.lane_change_penalty == 0.25
+
+
+def test_time_is_sumos_clock_first_decision_after_the_insertion_step_and_warmup():
+    """Vehicles are inserted (not moved) in SUMO's first 0.5 s step, then the 20 s warm-up runs: the first
+    decision is at t = 20.5 s, a default 200-decision episode ends at 420.5 s (docs/environment.md)."""
+    env = SceneDeciderEnv("highway", n_vehicles=30, episode_length=2)
+    try:
+        scene, info = env.reset(seed=1)
+        assert info["time"] == scene.stamp == pytest.approx(0.5 + 20.0)
+        _, _, _, truncated, info = env.step(0)
+        assert info["time"] == pytest.approx(22.5) and not truncated
+        _, _, _, truncated, info = env.step(0)
+        assert info["time"] == pytest.approx(24.5) and truncated
+    finally:
+        env.close()
 
 
 def _episode(env, agent, seed):
