@@ -456,3 +456,20 @@ def test_closed_or_displaced_simulation_refuses_calls():
     b.close()
     with pytest.raises(RuntimeError, match="closed"):
         b.step(Action.KEEP)
+
+
+@pytest.mark.parametrize("field, value", [("step_length", math.nan), ("warmup", math.nan), ("warmup", -1.0),
+                                          ("sensor_range", math.nan), ("sensor_range", math.inf),
+                                          ("lane_change_duration", math.nan), ("lane_change_duration", 0.0),
+                                          ("context_radius", math.nan), ("decision_steps", 0)])
+def test_sim_config_refuses_non_finite_and_out_of_range(field, value):
+    """NaN passed SimConfig's `<= 0` / `< 0` checks (a NaN sensor_range also got past context_radius)."""
+    with pytest.raises(ValueError, match=f"SimConfig.{field} must be"):
+        SimConfig(**{field: value})
+
+
+@pytest.mark.parametrize("field, value", [("decision_steps", 4.0), ("warmup", "20"), ("backend", None),
+                                          ("extra_args", ["--x"])])
+def test_sim_config_refuses_wrong_types(field, value):
+    with pytest.raises(ValueError, match=f"SimConfig.{field}: expected"):
+        SimConfig(**{field: value})
