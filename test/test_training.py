@@ -257,6 +257,59 @@ def test_k_seed_resume_is_exact_and_checkpoints_are_per_seed(tmp_path):
         Trainer(ds, cfg, seeds=[1, 2], out_dirs=[tmp_path / "part" / "seed-1", tmp_path / "fresh"])
 
 
+@pytest.mark.parametrize("seeds", [[0], [0, 1]])
+def test_logged_loss_after_an_off_grid_resume_equals_the_uninterrupted_run(tmp_path, seeds):
+    """The review's case: 60 steps straight vs 30 (a finished run, or a time limit / Ctrl-C stop) then
+    resumed to 60, log_every 1000: the same weights, and the same logged (final) loss."""
+    ds = load_dataset(synthetic_dataset(tmp_path / "data"))
+    cfg = TrainConfig(model=ModelConfig.paper("scene_sets"), steps=60, batch_size=16, chunk_steps=16,
+                      checkpoint_every=30, lr=1e-3, tau=0.01)  # log_every: the default 1000
+    full = Trainer(ds, cfg, tmp_path / "full", seeds=seeds)
+    m_full = full.train(progress=False)
+    first = Trainer(ds, cfg, tmp_path / "part", seeds=seeds)
+    first.train(30, progress=False)  # ends (and logs) off the log grid
+    again = Trainer(ds, cfg, tmp_path / "part", seeds=seeds)
+    m_again = again.train(progress=False)
+    for a, b in zip(full.online.state_dict().values(), again.online.state_dict().values()):
+        assert torch.equal(a, b)
+    assert [s["final_loss"] for s in m_again["seeds"]] == [s["final_loss"] for s in m_full["seeds"]]
+    assert [h[-1]["loss"] for h in again.histories] == [h[-1]["loss"] for h in full.histories]
+    # a stop in the middle of a log window (--max-minutes, Ctrl-C: no log at the stop) resumes the same way
+    ref = Trainer(ds, dataclasses.replace(cfg, log_every=20), tmp_path / "ref", seeds=seeds)
+    ref.train(progress=False)
+    run = Trainer(ds, dataclasses.replace(cfg, log_every=20), tmp_path / "stop2", seeds=seeds)
+    run.train(25, progress=False)
+    run.stop_requested = True  # as Ctrl-C at step 25 of 60: the checkpoint holds the window 21..25
+    run.train(progress=False)
+    resumed = Trainer(ds, dataclasses.replace(cfg, log_every=20), tmp_path / "stop2", seeds=seeds)
+    assert resumed.step == 25
+    resumed.train(progress=False)
+    assert [[r["loss"] for r in h if r["step"] > 25] for h in resumed.histories] == \
+        [[r["loss"] for r in h if r["step"] > 25] for h in ref.histories]
+
+
+def test_checkpoint_without_the_loss_window_still_resumes(tmp_path):
+    """Checkpoints written before loss_sum/loss_steps existed resume to the same weights (the first log
+    then averages the steps since the resume, as it did)."""
+    ds = load_dataset(synthetic_dataset(tmp_path / "data"))
+    cfg = TrainConfig(model=ModelConfig.paper("deepsets"), steps=40, batch_size=16, chunk_steps=16, log_every=10)
+    full = Trainer(ds, cfg, tmp_path / "full")
+    full.train(progress=False)
+    part = Trainer(ds, cfg, tmp_path / "part")
+    part.train(23, progress=False)
+    path = tmp_path / "part" / CHECKPOINT
+    st = torch.load(path, weights_only=True)
+    assert st["loss_steps"] == 3 and st["loss_sum"].dim() == 0  # the window 21..23
+    del st["loss_sum"], st["loss_steps"]
+    torch.save(st, path)
+    again = Trainer(ds, cfg, tmp_path / "part")
+    assert again.step == 23
+    again.train(progress=False)
+    for a, b in zip(full.online.state_dict().values(), again.online.state_dict().values()):
+        assert torch.equal(a, b)
+    assert again.history[-1]["loss"] == full.history[-1]["loss"]  # step 40: the window 31..40, after the resume
+
+
 def test_snapshots_cumulative_wall_time_and_noop_rerun(tmp_path):
     from scene_decider.policy import load
 

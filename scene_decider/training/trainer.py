@@ -19,6 +19,13 @@ Checkpoints are per seed (``<seed dir>/checkpoint.pt``, written atomically, load
 ``weights_only=True``): that seed's online and target weights (the two-net model ``build_model(config,
 2)`` saves), its Adam state, the step, the config and the cumulative training wall time. A seed can so
 be resumed alone or beside any other seeds; resuming continues bit-identically.
+
+Logged loss: ``train/loss`` at step t (and ``final_loss``) is the mean loss over the steps since the
+last multiple of ``log_every`` before t. The running sum and its step count are part of the
+checkpoint (``loss_sum``, ``loss_steps``) and the last log of a call that ends off that grid does not
+reset them, so a run stopped or finished off the grid and resumed logs what the uninterrupted run
+logs. Checkpoints written before these entries existed resume with the sum at zero (the first log
+after such a resume averages the steps since the resume).
 """
 from __future__ import annotations
 
@@ -82,7 +89,8 @@ def read_checkpoint_step(out_dir: str | Path) -> int:
     return int(_load(path)["step"])
 
 
-#: the entries of a checkpoint (Trainer.state_dict); torch_rng, train_wall_s and last_log are optional
+#: the entries of a checkpoint (Trainer.state_dict); torch_rng, train_wall_s, last_log, loss_sum and
+#: loss_steps are optional (older checkpoints lack the last two)
 CHECKPOINT_KEYS = ("online", "target", "opt", "step", "config")
 
 
@@ -188,6 +196,9 @@ class Trainer:
             self._graphs = build_graphs_chunked(dataset.veh, dataset.veh_ptr, dataset.lane, dataset.lane_ptr,
                                                 config.model.graph, self.features.d_max)
         self.histories: list[list[dict]] = [[] for _ in self.seeds]
+        #: loss summed over the steps since the last multiple of log_every (per seed), and their number
+        self._loss_sum = torch.zeros(self.k if self.k > 1 else (), device=self.device)
+        self._loss_steps = 0
         self._last_log: list[dict | None] = [None] * self.k  # the last log record before this run's resume
         self.stop_requested = False
         if resume and self.out_dirs is not None:
@@ -317,8 +328,7 @@ class Trainer:
         t0 = time.perf_counter()
         t_mark = t0  # wall time up to t_mark is in train_wall_s
         t_log, s_log, start_step = t0, self.step, self.step
-        loss_acc = torch.zeros(self.k if self.k > 1 else (), device=self.device)
-        n_acc = 0
+        loss_acc = self._loss_sum  # in place: what a checkpoint saves (module docstring, "Logged loss")
         q = None
         stopped_early = False
         restore = self._catch_sigint() if catch_sigint else (lambda: None)
@@ -330,16 +340,19 @@ class Trainer:
                     break
                 loss, q = self.update(*self.batch(self.step))
                 loss_acc += loss
-                n_acc += 1
+                self._loss_steps += 1
                 self.step += 1
-                if self.step % cfg.log_every == 0 or self.step == total:
+                on_grid = self.step % cfg.log_every == 0
+                if on_grid or self.step == total:
                     now = time.perf_counter()
+                    n_acc = self._loss_steps
                     self._log(writers, loss_acc / n_acc, q, (self.step - s_log) / max(now - t_log, 1e-9))
                     bar.set_postfix(loss=f"{float(loss_acc.mean()) / n_acc:.4f}", refresh=False)
                     bar.update(self.step - s_log)
                     t_log, s_log = now, self.step
-                    loss_acc.zero_()
-                    n_acc = 0
+                    if on_grid:  # off the grid (the end of this call) the window goes on in a later call
+                        loss_acc.zero_()
+                        self._loss_steps = 0
                 if snapshot_every and self.step % snapshot_every == 0:
                     self.save_snapshots()
                 if self.out_dirs is not None and self.step % cfg.checkpoint_every == 0 and self.step < total:
@@ -440,7 +453,8 @@ class Trainer:
                 "opt": self._seed_opt_state(k), "step": self.step,
                 "config": json.dumps(self.configs[k].to_dict(), sort_keys=True),
                 "torch_rng": torch.get_rng_state(), "train_wall_s": float(self.train_wall_s[k]),
-                "last_log": json.dumps(self.histories[k][-1] if self.histories[k] else self._last_log[k])}
+                "last_log": json.dumps(self.histories[k][-1] if self.histories[k] else self._last_log[k]),
+                "loss_sum": self._slice(self._loss_sum.reshape(-1), k).reshape(()), "loss_steps": int(self._loss_steps)}
 
     def save_checkpoint(self, path: str | Path | None = None) -> None:
         """Every seed's checkpoint into its directory (``path``: the file of a one-seed trainer)."""
@@ -530,7 +544,24 @@ class Trainer:
         self.step = int(states[0]["step"])
         self.train_wall_s = [float(st.get("train_wall_s", 0.0)) for st in states]
         self._last_log = [json.loads(st.get("last_log", "null")) for st in states]
+        self._load_loss_window(states)
         self._chunk_id = None
+
+    def _load_loss_window(self, states: Sequence[dict]) -> None:
+        """The running loss sum of the checkpoints (module docstring, "Logged loss"); zero where a
+        checkpoint predates it or the seeds' windows differ (then every seed starts a new window)."""
+        counts = {st.get("loss_steps", 0) for st in states}
+        sums = [st.get("loss_sum") for st in states]
+        n = counts.pop() if len(counts) == 1 else None
+        ok = (isinstance(n, int) and not isinstance(n, bool) and n > 0
+              and all(isinstance(t, torch.Tensor) and t.dim() == 0 and t.is_floating_point() for t in sums)
+              and all(bool(torch.isfinite(t)) for t in sums))
+        self._loss_sum.zero_()
+        self._loss_steps = 0
+        if ok:
+            loaded = sums[0] if self.k == 1 else torch.stack(sums)
+            self._loss_sum.copy_(loaded.to(self._loss_sum.dtype))
+            self._loss_steps = n
 
     # ---- policies -----------------------------------------------------------------------------
     def save_policy(self, path: str | Path, metadata: dict | None = None, k: int = 0) -> Path:
