@@ -83,8 +83,9 @@ class OnnxRuntimePolicy:
                 raise ValueError(f"policy {policy.source}: ONNX Runtime Q-values differ from PyTorch by {err:.2e} "
                                  f"(> {tolerance})")
 
-    def __call__(self, scene: Scene):
-        f, self.last_outside = self.policy.read(scene)  # as Policy.__call__
+    def __call__(self, scene: Scene, *, validated: bool = False):
+        """As :meth:`scene_decider.policy.Policy.__call__` (the same scene check, skipped with ``validated``)."""
+        f, self.last_outside = self.policy.read(scene, validated=validated)  # as Policy.__call__
         feeds = {k: v.numpy() for k, v in zip(self._names_all, self._inputs(self.policy, [f])) if k in self._names}
         q = self.session.run(None, feeds)[0][0]
         return int(np.argmax(q)), q

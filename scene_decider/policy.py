@@ -23,11 +23,23 @@ same way from ``metadata['dataset']`` when that names a SUMO scenario and raises
 decider sees online is what the network saw offline. The Q-values are the mean of the two online
 Q-networks of clipped double Q; the action is their argmax (0 keep, 1 left, 2 right).
 ``Policy.q_values(list of SceneFeatures)`` is the batched entry point for fast evaluation.
+
+Input checks: a scene given to ``Policy(scene)``, :meth:`Policy.read` or :meth:`Policy.features` is
+checked with :func:`scene_decider.scene.validate_scene` (NaN or infinite numbers, speeds < 0, a
+desired speed of 0, unknown classes, ...): a bad one raises SceneValidationError (a ValueError)
+naming the field, never NaN Q-values or a decision; a non-Scene raises TypeError. The object-count
+limit of validate_scene is a resource guard of the nodes and is not applied here. A caller that has
+validated the scene itself passes ``validated=True`` (the decider, whose
+:mod:`scene_decider.nodes.convert` validates every scene it builds), so the check runs once.
+``q_values``/``act`` refuse an element that is not a SceneFeatures of finite float arrays of the
+right shapes (TypeError/ValueError naming its index).
 """
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import sys
 import typing
 from pathlib import Path
 from typing import Sequence
@@ -40,7 +52,7 @@ from scene_decider.atomic_write import write_atomically, write_text_atomically
 from scene_decider.features import (CLIPPED_FEATURES, LANE_FEATURES, STATIC_FEATURES, VEHICLE_FEATURES, FeatureConfig,
                                     FeatureRangeError, FeatureRanges, SceneFeatures, is_finite_number, scene_features,
                                     sumo_training_ranges)
-from scene_decider.scene import Scene
+from scene_decider.scene import Scene, validate_scene
 
 FORMAT = "scene_decider.policy"
 _CLIPPED_NAMES = frozenset(f"{g} {n}" for g, names in CLIPPED_FEATURES.items() for n in names)
@@ -111,9 +123,16 @@ class Policy:
                                 + [f"static {n}" for n in STATIC_FEATURES]
                                 + ([f"lane {n}" for n in LANE_FEATURES] if model_config.uses_lanes else []))
 
-    @torch.inference_mode()
     def q_values(self, features: Sequence[SceneFeatures]) -> np.ndarray:
-        """Q-values [B, 3] (float32) of B states given as SceneFeatures (clipped to the training range)."""
+        """Q-values [B, 3] (float32) of B states given as SceneFeatures (clipped to the training range).
+
+        TypeError/ValueError naming the element unless each is a SceneFeatures of finite arrays
+        (vehicles [K, 4], lanes [L, 4], static [3])."""
+        _check_features(features)
+        return self._q_values(features)
+
+    @torch.inference_mode()
+    def _q_values(self, features: Sequence[SceneFeatures]) -> np.ndarray:
         from scene_decider.models import prepare_features
 
         if len(features) == 0:
@@ -123,24 +142,31 @@ class Policy:
         return self.model(x).mean(0).numpy()
 
     def act(self, features: Sequence[SceneFeatures]) -> tuple[np.ndarray, np.ndarray]:
-        """Greedy actions [B] (int64) and Q-values [B, 3] of B states."""
+        """Greedy actions [B] (int64) and Q-values [B, 3] of B states (checked as in :meth:`q_values`)."""
         q = self.q_values(features)
         return q.argmax(1).astype(np.int64), q
 
-    def features(self, scene: Scene) -> SceneFeatures:
-        """The scene's features as this policy reads them: ``scene_features``, clipped to the training range."""
+    def features(self, scene: Scene, *, validated: bool = False) -> SceneFeatures:
+        """The scene's features as this policy reads them: ``scene_features``, clipped to the training range.
+
+        The scene is checked first (module docstring, "Input checks") unless ``validated``."""
+        if not validated:
+            check_scene(scene)
         return self.feature_ranges.clip(scene_features(scene, self.feature_config))
 
-    def read(self, scene: Scene) -> tuple[SceneFeatures, dict[str, int]]:
+    def read(self, scene: Scene, *, validated: bool = False) -> tuple[SceneFeatures, dict[str, int]]:
         """(:meth:`features`, how many values of each feature the network reads lay outside the training
         range: ``{"vehicle length": 1}`` for a value clipped into it, ``{"vehicle dl (not clipped)": 2}``
         for one the policy reads as it is (lane offsets beyond the training data's lanes); empty when
         none. A feature the network does not read, such as the length with 3 vehicle features or the
         lanes of Graph-Q, is not reported). A Deep Sets network with fixed lane slots (closest_lanes,
         all_lanes) also reports the lanes it cannot see, with no slot for their offset:
-        ``{"lane (no fixed slot: not seen)": 2}``."""
+        ``{"lane (no fixed slot: not seen)": 2}``. The scene is checked first (module docstring, "Input
+        checks") unless ``validated``: the caller has run ``validate_scene`` on it."""
         from scene_decider.models.inputs import fixed_lane_offsets
 
+        if not validated:
+            check_scene(scene)
         raw = scene_features(scene, self.feature_config)
         outside = {(k if k in _CLIPPED_NAMES else f"{k} (not clipped)"): v
                    for k, v in self.feature_ranges.outside(raw, clipped_only=False).items() if k in self._reads}
@@ -151,18 +177,54 @@ class Policy:
                 outside["lane (no fixed slot: not seen)"] = unseen
         return self.feature_ranges.clip(raw), outside
 
-    def __call__(self, scene: Scene) -> tuple[int, np.ndarray]:
+    def __call__(self, scene: Scene, *, validated: bool = False) -> tuple[int, np.ndarray]:
         """(action, q_values[3]) for one scene: 0 keep, 1 left, 2 right.
 
-        ``last_outside`` then holds the scene's values outside the training range (:meth:`read`): the
-        decider reports them on /diagnostics.
+        A scene that fails ``validate_scene`` raises SceneValidationError naming the field, a
+        non-Scene TypeError; ``validated=True`` skips that check for a caller that has made it (the
+        decider). ``last_outside`` then holds the scene's values outside the training range
+        (:meth:`read`): the decider reports them on /diagnostics.
         """
-        f, self.last_outside = self.read(scene)
-        a, q = self.act([f])
-        return int(a[0]), q[0]
+        f, self.last_outside = self.read(scene, validated=validated)
+        q = self._q_values([f])
+        return int(q[0].argmax()), q[0]
 
     def __repr__(self) -> str:
         return f"Policy(arch={self.model_config.arch!r}, source={self.source!r})"
+
+
+def check_scene(scene) -> None:
+    """TypeError unless ``scene`` is a Scene; SceneValidationError (a ValueError) naming the first bad field
+    otherwise (:func:`scene_decider.scene.validate_scene`, without its object-count limit)."""
+    if not isinstance(scene, Scene):
+        raise TypeError(f"a policy takes a scene_decider.scene.Scene, got {type(scene).__name__}")
+    validate_scene(scene, max_objects=sys.maxsize)
+
+
+#: the arrays of SceneFeatures: name -> number of columns (None: a vector of len(STATIC_FEATURES))
+_FEATURE_COLUMNS = {"vehicles": len(VEHICLE_FEATURES), "lanes": len(LANE_FEATURES), "static": None}
+
+
+def _check_features(features) -> None:
+    """TypeError/ValueError naming the element unless ``features`` is a sequence of SceneFeatures of finite
+    float arrays: vehicles [K, 4], lanes [L, 4], static [3]."""
+    if isinstance(features, SceneFeatures) or not isinstance(features, Sequence):
+        raise TypeError(f"q_values/act take a list of SceneFeatures, got {type(features).__name__} "
+                        f"(one scene: policy(scene))")
+    for i, f in enumerate(features):
+        if not isinstance(f, SceneFeatures):
+            hint = " (a Scene: use policy(scene) or policy.features(scene))" if isinstance(f, Scene) else ""
+            raise TypeError(f"features[{i}] must be a SceneFeatures, got {type(f).__name__}{hint}")
+        for name, cols in _FEATURE_COLUMNS.items():
+            a = getattr(f, name)
+            shape = (len(STATIC_FEATURES),) if cols is None else (None, cols)
+            if (not isinstance(a, np.ndarray) or a.ndim != len(shape) or a.dtype.kind != "f"
+                    or any(w is not None and w != n for w, n in zip(shape, a.shape))):
+                want = f"[{len(STATIC_FEATURES)}]" if cols is None else f"[N, {cols}]"
+                got = f"{a.dtype} {list(a.shape)}" if isinstance(a, np.ndarray) else type(a).__name__
+                raise ValueError(f"features[{i}].{name} must be a float array {want}, got {got}")
+            if not np.isfinite(a).all():
+                raise ValueError(f"features[{i}].{name} holds NaN or infinite values")
 
 
 #: the top-level keys of policy.json (what ``save`` writes); any other key is refused
@@ -197,6 +259,9 @@ def load(path: str | Path) -> Policy:
     """
     from scene_decider.models import build_model
 
+    if not isinstance(path, (str, os.PathLike)):
+        raise PolicyError(f"policy path must be a str or os.PathLike (a policy directory or its {CONFIG_FILE}), "
+                          f"got {type(path).__name__} {path!r}")
     cfg_path, w_path = _paths(path)
     given = Path(path)
     if given.is_file() and given.name not in (CONFIG_FILE, WEIGHTS_FILE):

@@ -146,14 +146,14 @@ def test_shipped_policies_unchanged_in_range_and_clipped_out_of_range(name):
     a1, q1 = pol(replace(base, lanes=lanes_1k))
     np.testing.assert_array_equal(q9, q1)
     assert a9 == a1
-    truck = dataclasses.replace(base, vehicles=base.vehicles[:1] + (dataclasses.replace(base.vehicles[0], length=30.0),))
-    pol(truck)
+    truck = dataclasses.replace(base, vehicles=base.vehicles[:1] + (dataclasses.replace(base.vehicles[0], id="truck", length=30.0),))
+    pol(truck)  # (unique ids: a scene with two vehicles of one id is refused, like the decider refuses it)
     assert ("vehicle length" in pol.last_outside) == (pol.model_config.vehicle_features == 4)
     everything = pol.feature_ranges.outside(scene_features(truck, pol.feature_config))
     assert "vehicle length" in everything and set(pol.last_outside) <= set(everything)
     # a vehicle five lanes away: its lane offset is beyond the training data's, and read unclipped
     far = dataclasses.replace(base, vehicles=base.vehicles[:1] + (dataclasses.replace(
-        base.vehicles[0], lane_index=base.ego.lane_index + 5),))
+        base.vehicles[0], id="far", lane_index=base.ego.lane_index + 5),))
     pol(far)
     assert pol.last_outside.get("vehicle dl (not clipped)") == 1
 
@@ -409,3 +409,73 @@ def test_fixed_lane_slots_report_the_lanes_they_cannot_see(tmp_path):
         if fields.get("all_lanes"):
             np.testing.assert_array_equal(q6, q4)  # lanes 4 and 5 to the left are not read
         assert "lane (no fixed slot: not seen)" not in pol.last_outside or fields.get("closest_lanes")
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_invalid_inputs_are_refused_naming_the_field(name):
+    """The review's cases (finding 3): NaN/inf scenes gave NaN Q-values and KEEP or a real lane change,
+    desired speed 0 a ZeroDivisionError, None an AttributeError, act([scene]) a broadcasting error."""
+    from pathlib import Path
+
+    from scene_decider.scene import SceneValidationError
+
+    pol = policy_mod.load(Path(policy_mod.__file__).parent / "policies" / name)
+    scene = sumo_like_scene(3)
+    assert scene.vehicles
+    v0 = scene.vehicles[0]
+    nan, inf = float("nan"), float("inf")
+    bad = {"ego.speed": dataclasses.replace(scene, ego=dataclasses.replace(scene.ego, speed=nan)),
+           "ego.s": dataclasses.replace(scene, ego=dataclasses.replace(scene.ego, s=nan)),
+           "ego.desired_speed": dataclasses.replace(scene, ego=dataclasses.replace(scene.ego, desired_speed=0.0)),
+           r"vehicles\[0\].speed": dataclasses.replace(scene, vehicles=(dataclasses.replace(v0, speed=nan),)
+                                                       + scene.vehicles[1:]),
+           r"vehicles\[0\].s ": dataclasses.replace(scene, vehicles=(dataclasses.replace(v0, s=inf),)
+                                                    + scene.vehicles[1:])}
+    for field, sc in bad.items():
+        for call in (pol, pol.read, pol.features):
+            with pytest.raises(SceneValidationError, match=field):
+                call(sc)
+    for not_a_scene in (None, scene_features(scene), "scene"):
+        with pytest.raises(TypeError, match="Scene"):
+            pol(not_a_scene)
+    with pytest.raises(TypeError, match=r"features\[0\] must be a SceneFeatures, got Scene"):
+        pol.act([scene])
+    with pytest.raises(TypeError, match="list of SceneFeatures"):
+        pol.q_values(scene_features(scene))
+    f = scene_features(scene)
+    with pytest.raises(ValueError, match=r"features\[1\].vehicles holds NaN"):
+        pol.q_values([f, f._replace(vehicles=np.full((2, 4), np.nan, np.float32))])
+    with pytest.raises(ValueError, match=r"features\[0\].static must be a float array \[3\]"):
+        pol.q_values([f._replace(static=np.zeros(2, np.float32))])
+    # a valid scene: the same answer with and without the check (validated=True: the decider's call)
+    a, q = pol(scene)
+    a2, q2 = pol(scene, validated=True)
+    assert a == a2 and np.array_equal(q, q2)
+    np.testing.assert_array_equal(pol.q_values([pol.features(scene)])[0], q)
+    # more objects than the nodes' max_objects default (1000) is not an invalid scene for the policy
+    many = dataclasses.replace(scene, vehicles=tuple(dataclasses.replace(v0, id=f"m{i}", s=v0.s + 500.0 + i * 0.01)
+                                                     for i in range(1001)) + scene.vehicles)
+    assert pol(many)[0] == a  # vehicles 500 m away are beyond d_max: the same scene for the network
+
+
+@pytest.mark.parametrize("path", [5, None, 2.5, ["a"]])
+def test_load_of_a_non_path_is_a_policy_error(path):
+    with pytest.raises(policy_mod.PolicyError, match="policy path must be a str or os.PathLike"):
+        policy_mod.load(path)
+
+
+def test_onnx_runtime_backend_checks_scenes_like_the_policy(tmp_path):
+    from scene_decider.deployed_policy import OnnxRuntimePolicy
+    from scene_decider.scene import SceneValidationError
+
+    cfg = ModelConfig.paper("scene_sets")
+    torch.manual_seed(3)
+    pol = policy_mod.load(policy_mod.save(tmp_path / "p", build_model(cfg, 2), cfg))
+    ort_pol = OnnxRuntimePolicy(pol)
+    scene = make_scene(4)
+    bad = dataclasses.replace(scene, ego=dataclasses.replace(scene.ego, speed=float("nan")))
+    with pytest.raises(SceneValidationError, match="ego.speed"):
+        ort_pol(bad)
+    a, q = ort_pol(scene)
+    a2, q2 = ort_pol(scene, validated=True)  # the decider's call: it validated the scene itself
+    assert a == a2 and np.array_equal(q, q2)

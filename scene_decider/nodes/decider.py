@@ -318,7 +318,7 @@ class Decider(LifecycleNode):
         finally:
             self.supervisor.clamped_speeds += len(clamped)
         try:
-            action, q = self._policy(scene)
+            action, q = self._policy(scene, validated=True)  # scene_from_node_inputs validated it
             q = np.asarray(q, dtype=np.float64)
             if q.shape != (3,) or not np.all(np.isfinite(q)) or int(action) not in (0, 1, 2):
                 raise ValueError(f"policy returned action {action!r}, Q-values {q.tolist()}")
