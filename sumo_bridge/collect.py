@@ -14,6 +14,11 @@ of the same command skips the shards present and computes only the missing ones,
 or duplicated. ``--transitions N`` is rounded up to whole shards; shards are added while fewer than
 N transitions exist (only an episode ending early, in a collision, makes that necessary).
 
+Seeds: the base seed is an integer >= 0, and a collection whose episodes would use a scenario seed
+of the evaluation or validation protocols (:data:`RESERVED_SEEDS`) is refused before anything is
+written, so training data never shares a traffic scenario with the episodes that judge or select
+the policies trained on it.
+
 Each worker process holds one libsumo. The format (flat arrays plus offsets, compressed) and the
 loader are :mod:`scene_decider.dataset`; ``manifest.json`` records scenario, seeds, settings,
 package versions, per-shard and total counts.
@@ -36,6 +41,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from scene_decider import machine
+from scene_decider.evaluation.protocol import EVAL_SEED_BASE, VALIDATION_SEED_BASE
 from scene_decider.dataset import (FORMAT_VERSION, DatasetError, Episode, read_manifest, write_manifest,
                                    write_shard)
 from scene_decider.features import (LANE_FEATURES, STATIC_FEATURES, VEHICLE_FEATURES, FeatureConfig,
@@ -45,6 +51,11 @@ DEFAULT_BASE_SEED = 1_000_000  # far from the small evaluation seeds
 DEFAULT_EPISODE_LENGTH = 200  # decisions (400 s)
 DEFAULT_EPISODES_PER_SHARD = 10
 AGENT_NAME = "random_lane_change"
+#: scenario seeds kept clear of training data: the evaluation and validation protocols use seed_base + 100 n + k
+#: (scene_decider.evaluation.protocol; k < 100), and these blocks hold every such seed for n < 1000, far more
+#: vehicles than a scenario has room for
+RESERVED_SEEDS: dict[str, range] = {"evaluation": range(EVAL_SEED_BASE, EVAL_SEED_BASE + 100_000),
+                                    "validation": range(VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + 100_000)}
 #: manifest fields that must match for a resume
 RESUME_KEYS = ("format_version", "scenario", "base_seed", "episode_length", "episodes_per_shard", "agent",
                "sim_config", "feature_config")
@@ -61,6 +72,22 @@ class CollectConfig:
     warmup: float = 20.0  # [s]
     cache_dir: str | None = None
     backend: str = "libsumo"  # "traci" only for the benchmark's baseline
+
+    def __post_init__(self) -> None:
+        if isinstance(self.base_seed, bool) or not isinstance(self.base_seed, int) or self.base_seed < 0:
+            raise ValueError(f"base seed (--seed) must be an integer >= 0, got {self.base_seed!r}")
+
+    def check_episode_seeds(self, episodes: int) -> None:
+        """ValueError unless the scenario seeds of episodes 0 .. episodes - 1 avoid :data:`RESERVED_SEEDS`."""
+        used = range(self.base_seed, self.base_seed + episodes)
+        for name, reserved in RESERVED_SEEDS.items():
+            if used and used.start < reserved.stop and reserved.start < used.stop:
+                clear = " and ".join(f"[{r.start:,}, {r.stop:,})" for r in RESERVED_SEEDS.values())
+                raise ValueError(
+                    f"base seed (--seed) {self.base_seed}: episodes 0..{episodes - 1} would use scenario seeds "
+                    f"{used.start:,}..{used.stop - 1:,} (base seed + episode), which meet the {name} seeds, kept "
+                    f"clear in [{reserved.start:,}, {reserved.stop:,}); choose a base seed whose episodes stay "
+                    f"outside {clear}, such as the default {DEFAULT_BASE_SEED:,}")
 
     def episode_seed(self, episode: int) -> int:
         return self.base_seed + episode
@@ -296,8 +323,9 @@ def collect(out: str | Path, transitions: int, config: CollectConfig = CollectCo
     if transitions < 1:
         raise ValueError("transitions must be >= 1")
     out = Path(out)
-    manifest = _prepare_output(out, config, transitions)
     per_shard = config.episode_length * config.episodes_per_shard
+    config.check_episode_seeds(math.ceil(transitions / per_shard) * config.episodes_per_shard)  # before any file
+    manifest = _prepare_output(out, config, transitions)
     run = {"started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "workers": workers, "shards_written": 0,
            "transitions_written": 0, "wall_s": None, "host_cpus": os.cpu_count()}
     manifest["runs"].append(run)
@@ -313,6 +341,8 @@ def collect(out: str | Path, transitions: int, config: CollectConfig = CollectCo
             if max_shards is not None:
                 need = min(need, max_shards - run["shards_written"])
             todo, next_shard = _missing_shards(manifest, next_shard, need)
+            if todo:  # shards beyond the first estimate (episodes ended early) use later seeds
+                config.check_episode_seeds((max(todo) + 1) * config.episodes_per_shard)
             results, pool = _shard_summaries(todo, out, config, workers, pool)
             for summary in results:
                 _record_shard(manifest, run, summary, out, t0)
@@ -344,9 +374,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--transitions", type=int, required=True, help="at least this many transitions (whole shards)")
     p.add_argument("--out", required=True, help="dataset directory (created; an existing one is resumed)")
     p.add_argument("--workers", type=int, default=2, help="worker processes, one libsumo each (1: in-process)")
-    p.add_argument("--seed", type=int, default=DEFAULT_BASE_SEED, help="base seed: episode e uses seed + e")
+    p.add_argument("--seed", type=int, default=DEFAULT_BASE_SEED,
+                   help="base seed (>= 0): episode e uses scenario seed seed + e; episodes on the evaluation or "
+                        "validation seeds (" + ", ".join(f"[{r.start:,}, {r.stop:,})" for r in RESERVED_SEEDS.values())
+                        + ") are refused")
     p.add_argument("--episode-length", type=int, default=DEFAULT_EPISODE_LENGTH, help="decisions (2 s) per episode")
-    p.add_argument("--episodes-per-shard", type=int, default=DEFAULT_EPISODES_PER_SHARD)
+    p.add_argument("--episodes-per-shard", type=int, default=DEFAULT_EPISODES_PER_SHARD,
+                   help="episodes per shard file (shard k holds episodes k*E .. k*E + E - 1); part of what "
+                        "defines the collection: a resume must use the same value")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -357,6 +392,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.workers < 1 or args.episode_length < 1 or args.episodes_per_shard < 1 or args.transitions < 1:
             raise ValueError("--workers, --episode-length, --episodes-per-shard and --transitions must be >= 1")
+        if args.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {args.seed}")
         config = CollectConfig(scenario=args.scenario, base_seed=args.seed, episode_length=args.episode_length,
                                episodes_per_shard=args.episodes_per_shard)
         out = Path(args.out)

@@ -66,10 +66,22 @@ def _train(data, out, *extra):
     ("--max-minutes", "nan", "--max-minutes"),          # silently no limit
     ("--device", "foo", "--device 'foo'"),              # RuntimeError traceback
     ("--model-json", '{"graph": 5}', "graph"),          # TypeError traceback
+    ("--seeds", "-1", "--seeds: seeds must be integers in [0, 2**63), got [-1]"),  # after writing files
+    ("--seeds", "0,-3", "--seeds"),
+    ("--seeds", str(2 ** 64), "--seeds"),               # torch.manual_seed overflow
 ])
 def test_train_refuses_bad_options_before_any_work(data, tmp_path, capsys, option, value, needle):
     _error(capsys, _train(data, tmp_path / "out", option, value), needle)
     assert not (tmp_path / "out").exists()
+
+
+def test_train_config_refuses_seeds_numpy_or_torch_cannot_take():
+    from scene_decider.training import TrainConfig
+
+    for seed in (-1, 2 ** 63, 1.5, True):
+        with pytest.raises(ValueError, match="TrainConfig.seed must be an integer in"):
+            TrainConfig(seed=seed)
+    assert TrainConfig(seed=2 ** 63 - 1).seed == 2 ** 63 - 1
 
 
 def test_train_refuses_a_file_for_a_directory(data, tmp_path, capsys):

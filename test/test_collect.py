@@ -162,3 +162,38 @@ def test_cli_two_workers_interrupted_and_resumed(reference, tmp_path):
         for key in SHARD_KEYS:
             np.testing.assert_array_equal(a[key], b[key], err_msg=f"{name}:{key}")
     assert "transitions/s" in res.stdout
+
+
+def test_bad_base_seeds_are_refused_naming_the_option_before_anything_is_written(tmp_path, capsys):
+    """--seed -1 failed deep in the workers ("expected non-negative integer", no option named) after the
+    manifest was written; --seed 903000 collected training data on the evaluation seeds."""
+    out = tmp_path / "data"
+    base = ["--scenario", "highway", "--transitions", "120", "--out", str(out), "--episode-length", "6",
+            "--episodes-per-shard", "2", "--workers", "1", "--no-progress"]
+    for seed, reason in (("-1", "--seed must be >= 0, got -1"),
+                         ("903000", "meet the evaluation seeds"),
+                         ("999990", "meet the evaluation seeds"),  # 20 episodes: 999,990 .. 1,000,009
+                         ("699990", "meet the validation seeds")):
+        assert col.main(base + ["--seed", seed]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("scene-decider collect: ") and reason in err and err.count("\n") == 1, err
+        assert "--seed" in err
+        assert not out.exists()
+    # the API: the same checks (the loop repeats the range check for shards beyond the first estimate)
+    with pytest.raises(ValueError, match=r"base seed \(--seed\) must be an integer >= 0"):
+        col.CollectConfig(base_seed=-1)
+    edge = col.CollectConfig(base_seed=899_990, episodes_per_shard=2)
+    edge.check_episode_seeds(10)  # seeds 899,990 .. 899,999
+    with pytest.raises(ValueError, match="899,990..900,000"):
+        edge.check_episode_seeds(11)
+    with pytest.raises(ValueError, match="evaluation seeds"):
+        col.collect(out, 10, col.CollectConfig(base_seed=900_000, episode_length=5, episodes_per_shard=1),
+                    workers=1, progress=False)
+    assert not out.exists()
+    # every seed the protocols can produce lies in the reserved blocks
+    from scene_decider.evaluation.protocol import MAX_SCENARIOS_PER_COUNT, EvaluationProtocol
+    counts = tuple(range(1, 200))  # more vehicles than either scenario holds (at most 143)
+    for proto in (EvaluationProtocol("highway", counts, MAX_SCENARIOS_PER_COUNT),
+                  EvaluationProtocol.validation("fast_lanes", counts, MAX_SCENARIOS_PER_COUNT)):
+        reserved = col.RESERVED_SEEDS["evaluation" if proto.seed_base == 900_000 else "validation"]
+        assert all(sc.seed in reserved for sc in proto.scenarios())

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass, field
 
 from scene_decider.dataclass_dict import from_dict
@@ -12,6 +13,10 @@ from scene_decider.models.config import ModelConfig
 
 def _f(default, help: str):
     return field(default=default, metadata={"help": help})
+
+
+#: seeds are integers in [0, MAX_SEED): numpy's seed streams take no negative seed, torch.manual_seed none >= 2**64
+MAX_SEED = 2 ** 63
 
 
 @dataclass(frozen=True)
@@ -34,6 +39,8 @@ class TrainConfig:
     threads: int = _f(1, "torch intra-op threads per process")
 
     def __post_init__(self) -> None:
+        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or not 0 <= self.seed < MAX_SEED:
+            raise ValueError(f"TrainConfig.seed must be an integer in [0, 2**63), got {self.seed!r}")
         for name in ("batch_size", "chunk_steps", "checkpoint_every", "log_every", "threads"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"TrainConfig.{name} must be positive, got {getattr(self, name)}")
