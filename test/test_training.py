@@ -413,7 +413,16 @@ def test_train_options_come_from_the_dataclass(capsys):
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--help"])
     text = capsys.readouterr().out
-    assert "(default: 1250000)" in text and "shipped policies" in text and "--snapshot-every" in text
+    flat = " ".join(text.split())
+    assert "(default: 1250000)" in flat and "shipped policies" in flat and "--snapshot-every" in flat
+    # the shipped policies' budgets are not restated (they went stale: "0.49M steps in 50 min", "0.2-0.5M"):
+    # the help points to the files that record them, and those exist
+    import re
+    from pathlib import Path
+    assert not re.search(r"\d\.\d+M|\d+ min\b", flat.replace("1.25M", "")), flat  # the paper's 1.25M stays
+    root = Path(__file__).resolve().parent.parent
+    assert "scene_decider/policies/*/MODEL_CARD.md" in flat and len(list(root.glob("scene_decider/policies/*/MODEL_CARD.md"))) >= 2
+    assert "docs/results/learning_curves/table.md" in flat and (root / "docs/results/learning_curves/table.md").exists()
     assert parse_int_list(["0..3", "7"]) == (0, 1, 2, 3, 7) and parse_int_list("2,5") == (2, 5)
     with pytest.raises(ValueError):
         parse_int_list("3..1")

@@ -5,10 +5,9 @@ Example (Deep Scene-Sets on Fast Lanes, 10 seeds, a policy snapshot every 50k st
     scene-decider train --dataset data/fast_lanes --arch scene_sets --steps 1250000 \\
         --seeds 0..9 --snapshot-every 50000 --out runs/deepscene_q
 
-Budget: the shipped policies (DeepScene-Q 0.49M steps in 50 min, Graph-Q 0.2M in 26 min, tau 1e-3,
-one core of the 2-core development machine each) already beat SUMO's LC2013 controller significantly
-(docs/results.md); the paper trains 1.25M steps with tau 1e-4. Fewer than ~100k steps rarely gives
-a useful policy.
+Budget: the paper trains 1.25M steps with tau 1e-4. The shipped policies' step counts, tau and
+training wall times (and the machine) are in their model cards, scene_decider/policies/*/MODEL_CARD.md;
+docs/results/learning_curves/table.md shows the validation mean speed at each budget on the way.
 
 The seeds are laid out automatically (docs/learning.md, "Several runs at once"): how many seeds
 train stacked in one process and how many processes run side by side (--seeds-per-process and

@@ -24,8 +24,8 @@ class TrainConfig:
     """One run: network, optimization and data sampling (method.md, Learning)."""
 
     model: ModelConfig = field(default_factory=ModelConfig)
-    steps: int = _f(1_250_000, "optimization steps (the paper's 1.25M take ~1.5-2 h per seed on one core; "
-                               "the shipped policies used 0.2-0.5M)")
+    steps: int = _f(1_250_000, "optimization steps (the paper's 1.25M; the shipped policies' budgets and training "
+                               "times are in scene_decider/policies/*/MODEL_CARD.md)")
     batch_size: int = _f(64, "transitions per minibatch")
     lr: float = _f(1e-4, "Adam learning rate")
     tau: float = _f(1e-4, "soft target update theta' <- tau theta + (1 - tau) theta' (the paper's 1e-4; "
