@@ -53,7 +53,7 @@ def load_checked_policy(path: str | Path):
 class OnnxRuntimePolicy:
     """A loaded policy whose network runs in ONNX Runtime (``backend:=onnxruntime``).
 
-    Features and input preparation are the policy's own (:func:`scene_decider.export.onnx_inputs`,
+    Features and input preparation are the policy's own (:func:`scene_decider.export.onnx_feeds`,
     i.e. ``scene_features`` + ``prepare_features``); only the forward pass moves to ONNX Runtime,
     exported by :func:`scene_decider.export.export_onnx` at configure time and checked against
     PyTorch on probe scenes.
@@ -64,15 +64,15 @@ class OnnxRuntimePolicy:
 
         import onnxruntime as ort
 
-        from scene_decider.export import INPUT_NAMES, export_onnx, onnx_inputs
+        from scene_decider.export import export_onnx, onnx_feeds
 
-        self.policy, self._inputs, self._names_all = policy, onnx_inputs, INPUT_NAMES
+        self.policy, self._feeds = policy, onnx_feeds
         with tempfile.TemporaryDirectory() as tmp:
             path = export_onnx(policy, Path(tmp) / "policy.onnx")
             opts = ort.SessionOptions()
             opts.intra_op_num_threads = opts.inter_op_num_threads = threads
             self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-        self._names = {i.name for i in self.session.get_inputs()}
+        self._names = [i.name for i in self.session.get_inputs()]
         self.source = policy.source
         self.last_outside: dict[str, int] = {}
         for scene in probe_scenes():
@@ -86,8 +86,7 @@ class OnnxRuntimePolicy:
     def __call__(self, scene: Scene, *, validated: bool = False):
         """As :meth:`scene_decider.policy.Policy.__call__` (the same scene check, skipped with ``validated``)."""
         f, self.last_outside = self.policy.read(scene, validated=validated)  # as Policy.__call__
-        feeds = {k: v.numpy() for k, v in zip(self._names_all, self._inputs(self.policy, [f])) if k in self._names}
-        q = self.session.run(None, feeds)[0][0]
+        q = self.session.run(None, self._feeds(self.policy, [f], self._names))[0][0]
         return int(np.argmax(q)), q
 
     def __repr__(self) -> str:

@@ -2,10 +2,22 @@
 
 The ONNX graph takes the ModelInput tensors of one batch (the adjacency of graph models as a dense
 [N, N] A_hat, since ONNX has no sparse matmul) and returns the policy's Q-values [B, 3] (the mean of
-the two Q-networks). Object counts (B, vehicles, lanes, nodes) are dynamic axes. Build the inputs
-with :func:`onnx_inputs` (the same ``models.prepare_features`` the PyTorch policy uses).
+the two Q-networks). Object counts (B, vehicles, lanes, nodes) are dynamic axes.
+
+Feeding it: a graph keeps only the inputs its network reads (4 or 5 of the 8 INPUT_NAMES; the
+shipped Graph-Q takes static, veh, veh_seg, adj), so feed by name, not by position. ``onnx_feeds(policy,
+features_list, session)`` gives the dict for ``session.run(None, feeds)`` (from the same
+``models.prepare_features`` the PyTorch policy uses); ``onnx_inputs`` gives all 8 tensors in
+INPUT_NAMES order, which is not the session's input order: zipping them with
+``session.get_inputs()`` feeds the wrong tensors.
 
     scene-decider export-onnx scene_decider/policies/deepscene_q_fast_lanes --out /tmp/ds.onnx
+
+    import onnxruntime, scene_decider.policy as P
+    from scene_decider.export import onnx_feeds
+    pol = P.load("scene_decider/policies/deepscene_q_fast_lanes")
+    sess = onnxruntime.InferenceSession("/tmp/ds.onnx", providers=["CPUExecutionProvider"])
+    q = sess.run(None, onnx_feeds(pol, [pol.features(scene)], sess))[0]  # [1, 3]
 """
 from __future__ import annotations
 
@@ -49,7 +61,9 @@ class OnnxPolicy(nn.Module):
 
 
 def onnx_inputs(policy, features_list) -> tuple[torch.Tensor, ...]:
-    """The ONNX graph's inputs for a list of SceneFeatures (dense A_hat for graph models)."""
+    """All 8 input tensors for a list of SceneFeatures, in INPUT_NAMES order (dense A_hat for graph models).
+
+    An exported graph takes only some of them: feed it with :func:`onnx_feeds`."""
     from scene_decider.models import prepare_features
 
     clip = policy.feature_ranges.clip  # the features the policy reads (clipped to its training range)
@@ -61,6 +75,19 @@ def onnx_inputs(policy, features_list) -> tuple[torch.Tensor, ...]:
     else:
         adj = torch.zeros(0, 0)
     return (x.static, x.veh, x.veh_seg, x.lane, x.lane_seg, x.extra, x.cell, adj)
+
+
+def onnx_feeds(policy, features_list, session_or_names) -> dict[str, np.ndarray]:
+    """``{input name: array}`` for ``session.run(None, feeds)``: the tensors of :func:`onnx_inputs` by name,
+    only those the exported graph takes (``session_or_names``: an onnxruntime InferenceSession or its input
+    names)."""
+    names = ([i.name for i in session_or_names.get_inputs()] if hasattr(session_or_names, "get_inputs")
+             else list(session_or_names))
+    unknown = sorted(set(names) - set(INPUT_NAMES))
+    if unknown:
+        raise ValueError(f"inputs {unknown} are not inputs of an exported policy ({list(INPUT_NAMES)})")
+    tensors = dict(zip(INPUT_NAMES, onnx_inputs(policy, features_list)))
+    return {k: tensors[k].numpy() for k in names}
 
 
 def export_onnx(policy, path: str | Path, example=None) -> Path:
@@ -100,9 +127,7 @@ def check_onnx(policy, path: str | Path, features_list) -> float:
     import onnxruntime as ort
 
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    names = [i.name for i in sess.get_inputs()]
-    args = dict(zip(INPUT_NAMES, onnx_inputs(policy, features_list)))
-    q_onnx = sess.run(None, {k: args[k].numpy() for k in names})[0]
+    q_onnx = sess.run(None, onnx_feeds(policy, features_list, sess))[0]
     q_torch = policy.q_values(features_list)
     return float(np.abs(q_onnx - q_torch).max())
 

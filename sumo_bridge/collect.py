@@ -370,7 +370,8 @@ def collect(out: str | Path, transitions: int, config: CollectConfig = CollectCo
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="scene-decider collect", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--scenario", required=True, choices=["highway", "fast_lanes"])
+    p.add_argument("--scenario", required=True, choices=["highway", "fast_lanes"],
+                   help="SUMO scenario (n drawn per episode from its training range)")
     p.add_argument("--transitions", type=int, required=True, help="at least this many transitions (whole shards)")
     p.add_argument("--out", required=True, help="dataset directory (created; an existing one is resumed)")
     p.add_argument("--workers", type=int, default=2, help="worker processes, one libsumo each (1: in-process)")

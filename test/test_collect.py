@@ -197,3 +197,9 @@ def test_bad_base_seeds_are_refused_naming_the_option_before_anything_is_written
                   EvaluationProtocol.validation("fast_lanes", counts, MAX_SCENARIOS_PER_COUNT)):
         reserved = col.RESERVED_SEEDS["evaluation" if proto.seed_base == 900_000 else "validation"]
         assert all(sc.seed in reserved for sc in proto.scenarios())
+
+
+def test_every_option_has_a_help_text():
+    """--episodes-per-shard had none."""
+    for action in col._parser()._actions:
+        assert action.help and action.help.strip(), action.option_strings

@@ -479,3 +479,29 @@ def test_onnx_runtime_backend_checks_scenes_like_the_policy(tmp_path):
     a, q = ort_pol(scene)
     a2, q2 = ort_pol(scene, validated=True)  # the decider's call: it validated the scene itself
     assert a == a2 and np.array_equal(q, q2)
+
+
+@pytest.mark.parametrize("arch", ["gcn", "scene_sets"])
+def test_onnx_feeds_are_the_sessions_inputs_by_name(tmp_path, arch, capsys):
+    """export-onnx's help said "build the inputs with onnx_inputs": 8 tensors in INPUT_NAMES order, while a
+    graph takes 4-5 named inputs; zipping them with the session's names fed the wrong tensors."""
+    import onnxruntime as ort
+
+    from scene_decider.export import INPUT_NAMES, export_onnx, main, onnx_feeds
+
+    cfg = ModelConfig.paper(arch)
+    torch.manual_seed(4)
+    pol = policy_mod.load(policy_mod.save(tmp_path / "p", build_model(cfg, 2), cfg))
+    sess = ort.InferenceSession(str(export_onnx(pol, tmp_path / "p.onnx")), providers=["CPUExecutionProvider"])
+    names = [i.name for i in sess.get_inputs()]
+    assert len(names) < len(INPUT_NAMES)
+    feats = [pol.features(make_scene(s, n=3 + s)) for s in range(4)]
+    for source in (sess, names):
+        feeds = onnx_feeds(pol, feats, source)
+        assert list(feeds) == names
+        np.testing.assert_allclose(sess.run(None, feeds)[0], pol.q_values(feats), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="not inputs of an exported policy"):
+        onnx_feeds(pol, feats, ["bogus"])
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "onnx_feeds(policy" in " ".join(capsys.readouterr().out.split())

@@ -185,6 +185,9 @@ def test_cli_trains_resumes_and_saves_policy(tmp_path):
             "--vehicle-features", "3", "--edges", "close_agent", "--edge-weights"]
     assert main(args) == 0
     pol = load(tmp_path / "run" / "seed-0" / "policy")
+    from scene_decider.machine import machine_description
+    m = machine_description()  # the report showed "training machine ?" for these policies
+    assert pol.metadata["machine"] == f"{m['cpu']}, {m['cores']} cores"
     assert pol.model_config.vehicle_features == 3 and pol.model_config.graph.edges == "close_agent"
     assert pol.model_config.graph.edge_weights
     assert json.loads((tmp_path / "run" / "seed-0" / "metrics.json").read_text())["steps"] == 20
