@@ -6,7 +6,7 @@ The rounds of test/fuzz_nodes.py (the default suite runs 150 in test/test_nodes_
 add one malformed input set or proposal to a valid probe scene. Prints progress every 100 rounds
 and a JSON summary: input sets, malformed ones, failures (a probe not decided normally within
 10 s) and probes over the 1 s recovery goal, approved changes for malformed input (must be 0), memory growth of each process, the
-delay of the gate's own no-input KEEP. Exit 1 if any check fails.
+delay until the gate reports the silence after the last input (one command for the last scene, none after). Exit 1 if any check fails.
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ def main(argv=None) -> int:
     import rclpy
 
     from scene_decider.ros_env import ros_environment
-    from test_nodes_fuzz import WATCHDOG, run_fuzz
+    from test_nodes_fuzz import DIAGNOSTICS_PERIOD, WATCHDOG, run_fuzz
 
     domain = args.domain_id if args.domain_id is not None else 1 + (os.getpid() * 13) % 100
     env = ros_environment(domain)
@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     r["over_recovery_goal"] = r["over_recovery_goal"][:20]
     print(json.dumps(r, indent=1, default=str))
     ok = (not r["failures_first"] and not r["approved_for_malformed"] and not r["decider_changes_for_malformed"]
-          and not r["over_recovery_goal_count"] and WATCHDOG <= r["no_input_keep_s"] <= WATCHDOG + 0.3
+          and not r["over_recovery_goal_count"] and WATCHDOG <= r["silence_reported_s"] <= WATCHDOG + DIAGNOSTICS_PERIOD + 0.3
           and all(g < 50 for g in r["memory_growth_mb"].values()))
     print(f"[fuzz] {'PASS' if ok else 'FAIL'}; node logs in {tmp}", flush=True)
     return 0 if ok else 1

@@ -10,8 +10,8 @@ unless it is broken. Half the rounds are malformed, so a third of all
 sets (bursts aside) is. Checked per round: the probe is answered with an approved LEFT (a new probe every
 0.15 s until one is; the time it takes is recorded against the ``RECOVERY`` goal of 1 s); no command for a
 malformed set or proposal is an approved change; the decider
-answers malformed sets with KEEP. At the end: both processes alive, the gate's own KEEP when inputs
-stop, memory growth of each process.
+answers malformed sets with KEEP. At the end: both processes alive, one command for the last scene and the gate's /diagnostics
+when inputs stop, memory growth of each process.
 """
 from __future__ import annotations
 
@@ -301,24 +301,28 @@ class Fuzzer:
                 if p.source != "/fuzz" and p.action != Cmd.KEEP and stamp_to_ns(p.header.stamp) in self.bad_stamps]
 
 
-def no_input_keep_delay(t: RosPeer, commands: list, watchdog_timeout: float) -> float:
-    """Stop all input; [s] of wall time from the last input to the receipt of the gate's own WATCHDOG KEEP.
+def silence_reported_delay(t: RosPeer, commands: list, watchdog_timeout: float) -> float:
+    """Stop all input after one last scene: it gets exactly one command (its answer; no second, contradicting
+    KEEP for its stamp when the silence is noticed), and the gate reports the silence on /diagnostics.
+    Returns [s] of wall time from the last input to the receipt of that WARN.
 
     Measured from just before the last input is published: the gate cannot have received it earlier, so
     the delay is a lower bound of the gate's own (taken after publish, the gate's receipt of the set
     could precede it: 0.19999 s against a 0.2 s watchdog in one clean-clone run)."""
     t.spin(0.5)  # let the last answers drain
     scene = base_scene(t.now())
+    stamp = stamp_to_ns(seconds_to_stamp(scene.stamp))
+    n, d = len(commands), len(t.diagnostics)
     t_last = time.monotonic()
     t.publish_scene(scene)
-    n = len(commands)
-    t.wait_for("the gate's own no-input KEEP",
-               lambda: any("own input timeout" in c.reason_text for c in commands[n:]), 10.0)
+    t.wait_for("the gate's /diagnostics on the silence",
+               lambda: any("no complete input set" in s.message for s in t.diagnostics[d:]), 10.0)
     delay = time.monotonic() - t_last
-    keep = next(c for c in commands[n:] if "own input timeout" in c.reason_text)
-    assert (keep.action, keep.approved, keep.reason) == (Cmd.KEEP, False, Cmd.REASON_WATCHDOG)
-    assert stamp_to_ns(keep.header.stamp) == stamp_to_ns(seconds_to_stamp(scene.stamp))  # the world as last seen
+    t.spin(3 * watchdog_timeout)
+    for_last = [c for c in commands[n:] if stamp_to_ns(c.header.stamp) == stamp]
+    assert len(for_last) == 1, [(c.action, c.reason, c.reason_text) for c in for_last]
+    assert not any("own input timeout" in c.reason_text for c in commands[n:])
     return delay
 
 
-__all__ = ["Fuzzer", "RECOVERY", "base_scene", "dataclasses", "no_input_keep_delay", "rss_kb"]
+__all__ = ["Fuzzer", "RECOVERY", "base_scene", "dataclasses", "silence_reported_delay", "rss_kb"]

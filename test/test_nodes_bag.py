@@ -71,8 +71,8 @@ def test_record_then_replay_twice_gives_identical_decisions(ros_env, ros_context
             m = store.deserialize_cdr(raw, conn.msgtype)
             stamp = m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
             if conn.topic == COMMAND and m.reason == Cmd.REASON_WATCHDOG and "own input timeout" in m.reason_text:
-                # the gate's own no-input KEEP (wall-time timer) while no object lists come: before the bridge's
-                # first scene (stamped 0) or after its last (stamped with the last scene), once per silence
+                # the gate's own no-input KEEP (wall-time timer) while no input set has a command: before the
+                # bridge's first scene (stamped 0); after an answered scene the silence gets no command
                 silence_keeps.append((stamp, m))
                 continue
             stamps.setdefault(conn.topic, []).append(stamp)

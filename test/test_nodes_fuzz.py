@@ -1,12 +1,12 @@
 """Fuzzing the real decider and safety_gate processes over DDS (test/fuzz_nodes.py; bench/fuzz_nodes.py runs
 thousands of input sets): 0 crashes, 0 approved changes for malformed input, recovery within 1 s, the gate's own
-no-input KEEP, bounded memory growth. Wall-time goals (recovery within 1 s) are printed here and
+silence reported once, bounded memory growth. Wall-time goals (recovery within 1 s) are printed here and
 checked by the bench."""
 from __future__ import annotations
 
 import os
 
-from fuzz_nodes import RECOVERY, Fuzzer, no_input_keep_delay, rss_kb
+from fuzz_nodes import RECOVERY, Fuzzer, rss_kb, silence_reported_delay
 from node_harness import STARTUP_TIMEOUT, RosPeer, make_policy, node_command, remaps, start, start_decider, stop
 from scene_decider.nodes.closed_loop import config_file
 from scene_decider_msgs.msg import LaneChangeCommand as Cmd
@@ -15,13 +15,15 @@ PROPOSAL = "/decider/output/proposal"
 COMMANDS = "/safety_gate/output/command"
 ROUNDS = int(os.environ.get("FUZZ_ROUNDS", "150"))
 WATCHDOG = 0.2
+DIAGNOSTICS_PERIOD = 0.25  # [s] the gate's: bounds when the silence shows on /diagnostics
 
 
 def start_nodes(ros_env, tmp_path, policy):
     decider = start_decider(ros_env, tmp_path / "decider.log", autostart="true", policy_path=str(policy), action_mask="none")
     gate = start(node_command("scene_decider.nodes.safety_gate", "--params-file",
                               str(config_file("safety_gate.param.yaml")), *remaps("safety_gate", proposal=PROPOSAL),
-                              "-p", "min_time_between_changes:=0.0", "-p", f"watchdog_timeout:={WATCHDOG}"),
+                              "-p", "min_time_between_changes:=0.0", "-p", f"watchdog_timeout:={WATCHDOG}",
+                              "-p", f"diagnostics_period:={DIAGNOSTICS_PERIOD}"),
                  ros_env, tmp_path / "gate.log")
     return decider, gate
 
@@ -49,7 +51,7 @@ def run_fuzz(ros_env, ros_context, tmp_path, rounds: int, seed: int = 0, progres
             if progress is not None and (i + 1) % 100 == 0:
                 progress(i + 1, fz)
         growth_mb = {p.args[2]: (rss_kb(p.pid) - rss0[p.pid]) / 1024 for p in procs}
-        delay = no_input_keep_delay(t, commands, WATCHDOG)
+        delay = silence_reported_delay(t, commands, WATCHDOG)
         assert all(p.poll() is None for p in procs)
         return {"rounds": rounds, "input_sets": fz.sets, "malformed_sets": fz.malformed_sets,
                 "burst_sets": fz.burst_sets, "malformed_rounds": fz.malformed,
@@ -59,7 +61,7 @@ def run_fuzz(ros_env, ros_context, tmp_path, rounds: int, seed: int = 0, progres
                 "recovery_max_s": max(fz.recovery, default=float("nan")),
                 "recovery_p50_s": sorted(fz.recovery)[len(fz.recovery) // 2] if fz.recovery else float("nan"),
                 "over_recovery_goal": fz.slow,
-                "memory_growth_mb": growth_mb, "no_input_keep_s": delay}
+                "memory_growth_mb": growth_mb, "silence_reported_s": delay}
     finally:
         t.close()
         stop(decider)
@@ -74,5 +76,5 @@ def test_fuzz_decider_and_gate_over_dds(ros_env, ros_context, tmp_path):
     assert r["failures"] == [], r["failures"][:5]  # every malformed input is followed by a normal decision
     # the 1 s goal is a wall-time figure (bench/fuzz_nodes.py reports it); here it is printed, not required
     print(f"recovery over {RECOVERY} s: {len(r['over_recovery_goal'])} of {r['rounds']} rounds")
-    assert r["no_input_keep_s"] >= WATCHDOG  # and it came (its delay is a wall-time figure, printed)
+    assert r["silence_reported_s"] >= WATCHDOG  # and it came (its delay is a wall-time figure, printed)
     assert all(g < 50 for g in r["memory_growth_mb"].values()), r["memory_growth_mb"]

@@ -79,35 +79,79 @@ def test_unanswered_object_lists_get_a_watchdog_keep_after_watchdog_timeout(gate
     assert sup.tick() == []  # that KEEP stands for the silence after it too
 
 
-def test_no_input_keep_even_with_a_silent_decider_once_per_silence(gate):
+def test_no_input_keep_before_any_input_then_one_command_per_input_set(gate):
     sup, clock = gate
     assert sup.tick() == []
     clock.advance(0.21)
-    assert only(sup.tick()).stamp_ns == clock.now  # nothing ever arrived: stamped now
-    stamp = clock.now
-    sup.on_input_set(stamp, scene_at(stamp))
-    only(sup.on_proposal(prop(stamp, Action.KEEP)))
-    clock.advance(0.15)
-    assert sup.tick() == []
-    clock.advance(0.06)
-    c = only(sup.tick())  # stamped with the newest object lists, never with a time a later scene could carry
-    assert (c.action, c.stamp_ns, c.result.reason) == (Action.KEEP, stamp, Reason.WATCHDOG)
-    assert "own input timeout" in c.result.text and sup.status()[0] == "WARN"
+    c = only(sup.tick())  # nothing ever arrived: one KEEP, stamped now
+    assert (c.action, c.stamp_ns, c.result.reason) == (Action.KEEP, clock.now, Reason.WATCHDOG)
+    assert "own input timeout" in c.result.text
     clock.advance(1.0)
     assert sup.tick() == []  # once per silence
-    sup.on_input_set(clock.now, scene_at(clock.now))  # re-armed by new input
-    only(sup.on_proposal(prop(clock.now, Action.KEEP)))
+    stamp = clock.now
+    sup.on_input_set(stamp, scene_at(stamp))
+    assert only(sup.on_proposal(prop(stamp))).result.approved  # an approved LEFT for this set
     clock.advance(0.21)
-    assert only(sup.tick()).result.reason == Reason.WATCHDOG
-    assert sup.counts["no_input_keeps"] == 3
+    # the silence after an answered set gives no second command for its stamp (a KEEP 0.2 s after the LEFT
+    # for the same scene contradicted it for a consumer acting on the newest command: outside review
+    # 2026-12-15, every scene of the realtime closed loop got one); it is reported instead
+    assert sup.tick() == []
+    assert sup.status() == ("WARN", "no complete input set for 0.2 s")
+    assert "no second command" in sup.last_event and sup.counts["input_silences"] == 2
+    clock.advance(1.0)
+    assert sup.tick() == [] and sup.counts["input_silences"] == 2  # once per silence
+    sup.on_input_set(clock.now, scene_at(clock.now))
+    clock.advance(0.21)
+    c = only(sup.tick())  # a set without an answer still gets its own watchdog KEEP
+    assert (c.stamp_ns, c.result.reason) == (clock.now - round(0.21 * NS), Reason.WATCHDOG)
+    assert sup.counts["no_input_keeps"] == 1
+
+
+def test_every_input_set_gets_exactly_one_command(gate):
+    """Scenes at 1-5 Hz (gaps longer than watchdog_timeout), answered or not: one command per stamp."""
+    sup, clock = gate
+    commands = []
+    for k, (gap, answer) in enumerate([(0.5, Action.LEFT), (0.25, None), (1.0, Action.KEEP), (0.3, Action.RIGHT),
+                                       (2.0, None), (0.2, Action.LEFT)]):
+        stamp = clock.now
+        commands += sup.on_input_set(stamp, scene_at(stamp))
+        if answer is not None:
+            commands += sup.on_proposal(prop(stamp, answer))
+        for _ in range(round(gap / 0.01)):
+            clock.advance(0.01)
+            commands += sup.tick()
+    stamps = [c.stamp_ns for c in commands]
+    assert len(stamps) == len(set(stamps)) == 6, [(c.stamp_ns, c.action, c.result.reason) for c in commands]
+
+
+def test_a_change_for_a_stamp_no_input_set_had_is_not_approved(gate):
+    """Outside review 2026-12-15: a LEFT stamped between two sets was approved and the older set got no
+    command at all; now the change is refused and each set gets its own answer."""
+    sup, clock = gate
+    st1 = clock.now
+    sup.on_input_set(st1, scene_at(st1))
+    clock.advance(0.04)
+    st2 = clock.now
+    sup.on_input_set(st2, scene_at(st2))
+    c = only(sup.on_proposal(prop(st1 + 10 * MS)))
+    assert (c.action, c.result.approved, c.result.reason) == (Action.KEEP, False, Reason.INVALID_INPUT)
+    assert "answers no input set" in c.result.text and sup.counts["approved_changes"] == 0
+    assert set(sup.pending) == {st1, st2}  # both still wait for their own answer
+    assert only(sup.on_proposal(prop(st2))).result.approved  # the newest set's own proposal is checked as usual
+    assert sup.on_proposal(prop(st1 + 10 * MS)) == []  # a repeat is late
 
 
 def test_no_input_timeout_runs_on_wall_time_while_sim_time_stands_still(gate):
     sup, clock = gate
-    sup.on_input_set(clock.now, scene_at(clock.now))
-    only(sup.on_proposal(prop(clock.now, Action.KEEP)))
+    stamp = clock.now
+    sup.on_input_set(stamp, scene_at(stamp))  # not answered: its watchdog KEEP comes on wall time
     clock.advance(0.25, sim=False)
-    assert only(sup.tick()).result.reason == Reason.WATCHDOG
+    c = only(sup.tick())
+    assert (c.stamp_ns, c.result.reason) == (stamp, Reason.WATCHDOG)
+    sup.on_input_set(stamp + NS, scene_at(stamp + NS))
+    only(sup.on_proposal(prop(stamp + NS, Action.KEEP)))
+    clock.advance(0.25, sim=False)  # and the silence after an answered set is seen on wall time too
+    assert sup.tick() == [] and sup.status()[0] == "WARN" and sup.counts["input_silences"] == 1
 
 
 def test_proposal_ahead_of_its_object_lists_waits_for_them(gate):

@@ -11,9 +11,10 @@ so a future stamp never reaches the synchronizer), matched into sets (:mod:`scen
 converted (:mod:`scene_decider.nodes.convert`) and handed to
 :class:`scene_decider.safety.supervisor.GateSupervisor`, which decides what to publish and when:
 each proposal is checked by :func:`scene_decider.safety.rss.gate_decision` against the newest
-object lists; object lists not answered within ``watchdog_timeout``, no object lists at all for
-``watchdog_timeout``, and a decider whose DDS liveliness is lost for ``liveliness_grace`` all give
-KEEP with ``REASON_WATCHDOG``. The command carries ``approved``, ``proposed_action``, ``reason`` and
+object lists; object lists not answered within ``watchdog_timeout``, and a decider whose DDS
+liveliness is lost for ``liveliness_grace`` give KEEP with ``REASON_WATCHDOG``; no complete input set
+for ``watchdog_timeout`` is reported on /diagnostics (a KEEP only while the newest set has no command:
+every input set gets exactly one). The command carries ``approved``, ``proposed_action``, ``reason`` and
 ``reason_text``; its action is the proposal's when approved, else KEEP; its stamp is the proposal's
 (the scene's), or the gate's clock for the no-input and liveliness KEEPs. What the gate guarantees,
 and what not: docs/safety.md.
@@ -231,7 +232,11 @@ class SafetyGate(Node):
                                 f"{info.last_policy_kind}); check liveliness_lease <= decider_liveliness_lease")
 
     def _on_watchdog_timer(self) -> None:
-        self._publish(self.supervisor.tick())
+        silences = self.supervisor.counts["input_silences"]
+        commands = self.supervisor.tick()
+        self._publish(commands)
+        if self.supervisor.counts["input_silences"] > silences and not commands:
+            self.get_logger().warning(self.supervisor.last_event, throttle_duration_sec=1.0)
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:

@@ -28,10 +28,11 @@ Transitions (each returns commands to publish):
   decider shows life again (liveliness regained or a proposal); once confirmed, pending object lists
   are answered with KEEP (or one KEEP stamped now when none are pending).
 * :meth:`tick` (the node calls it every 10 ms): confirms liveliness losses, answers object lists
-  not answered within ``watchdog_timeout`` with KEEP, releases expired deferred proposals, and
-  publishes one KEEP (``WATCHDOG``, stamped with the newest object lists, or now before any) when no
-  object lists at all arrived for ``watchdog_timeout`` (the gate's own input timeout: it does not
-  rely on the decider).
+  not answered within ``watchdog_timeout`` with KEEP, releases expired deferred proposals, and, when
+  no complete input set arrived for ``watchdog_timeout`` (the gate's own input timeout: it does not
+  rely on the decider), reports the silence once (``count input_silences``, /diagnostics WARN) and
+  publishes one KEEP (``WATCHDOG``) only if the newest set has no command yet (before any input, after
+  a restart): every input set gets exactly one command.
 """
 from __future__ import annotations
 
@@ -83,7 +84,7 @@ def stamp_problem(sec: int, nanosec: int, now_ns: int, max_future_ns: int) -> st
 class GateConfig:
     """Timing of the gate's supervision ([s]; the node's parameters of the same names)."""
 
-    watchdog_timeout: float = 0.2  # object lists unanswered this long -> KEEP; no object lists this long -> KEEP
+    watchdog_timeout: float = 0.2  # object lists unanswered this long -> KEEP; no input set this long -> reported
     proposal_wait: float = 0.05  # a proposal newer than the newest object lists waits this long for them
     liveliness_grace: float = 0.05  # a liveliness loss counts once it lasted this long
     sync_tolerance: float = 0.01  # a proposal belongs to object lists stamped within this
@@ -143,7 +144,7 @@ class GateSupervisor:
         self._silence_reported = False
         self.counts: dict[str, int] = {r.name.lower(): 0 for r in Reason}
         self.counts.update({"approved_changes": 0, "late_proposals": 0, "reordered_inputs": 0,
-                            "screened_inputs": 0, "no_input_keeps": 0, "liveliness_blips": 0,
+                            "screened_inputs": 0, "no_input_keeps": 0, "input_silences": 0, "liveliness_blips": 0,
                             "input_restarts": 0})
         self.last_event = ""
 
@@ -229,6 +230,7 @@ class GateSupervisor:
                             confidence=p.confidence, fallback=p.reason == DECIDER_FALLBACK, text=p.reason_text)
         last = None if self.last_change_ns is None else (self.last_change_ns - base_ns) / NS
         now = (now_ns - base_ns) / NS
+        known = p.stamp_ns in self.pending or p.stamp_ns == self.newest.stamp_ns
         if p.stamp_problem is not None:
             result = GateResult(False, Reason.INVALID_INPUT, f"proposal {p.stamp_problem}")
         elif self.newest.error is not None and p.action != KEEP:
@@ -238,13 +240,20 @@ class GateSupervisor:
         else:
             result = gate_decision(self.newest.scene, proposal, now, self.params, last_change_stamp=last,
                                    ego_age=self.newest.ego_age, map_age=self.newest.map_age)
+        if result.approved and p.action != KEEP and not known:
+            # a decider stamps its proposal with its object lists' stamp; a change for a stamp no input set had
+            # answers none of them (the sets keep waiting for their own answer or watchdog KEEP)
+            result = GateResult(False, Reason.INVALID_INPUT,
+                                f"proposal stamped {p.stamp_ns / NS:.9f} s answers no input set the gate has "
+                                f"(newest {(self.newest.stamp_ns or 0) / NS:.9f} s)")
         action = p.action if result.approved else KEEP
         if result.approved and action != KEEP:
             self.last_change_ns = now_ns
             self.counts["approved_changes"] += 1
-        known = p.stamp_ns in self.pending or p.stamp_ns == self.newest.stamp_ns
-        if known or p.reason != DECIDER_FALLBACK:  # a fallback for no scene here does not use up a scene's stamp
+        if known:
             self._mark_answered(p.stamp_ns)
+        elif p.reason != DECIDER_FALLBACK:  # a fallback for no scene here does not use up a scene's stamp
+            self._mark_answered(p.stamp_ns, older_pending=False)  # a repeat is late; the sets still wait
         return self._command(action, p.stamp_ns, result, p)
 
     # ------------------------------------------------------------------ liveliness
@@ -293,12 +302,21 @@ class GateSupervisor:
                 out.append(self._evaluate(p))
         if not self._silence_reported and not self.pending and mono - self._last_input_mono > timeout_ns:
             self._silence_reported = True
-            self.counts["no_input_keeps"] += 1
-            # stamped with the newest object lists (KEEP for the world as last seen): a stamp taken from a
-            # simulation clock could equal the next scene's, and a consumer could take it as that scene's answer
-            stamp = self.newest.stamp_ns if self.newest.stamp_ns is not None else self.clock.now_ns()
-            out.append(self._watchdog(stamp, f"no object lists for {cfg.watchdog_timeout:.3f} s "
-                                             "(the gate's own input timeout)", answer=False))
+            self.counts["input_silences"] += 1
+            stamp = self.newest.stamp_ns
+            if stamp is not None and stamp in self._answered_set:
+                # one command per input set: the newest set has its answer, and a second command for its stamp
+                # (a KEEP after an approved change) would contradict it for a consumer that acts on the newest
+                # command; the silence is reported on /diagnostics and in the log instead
+                self.last_event = (f"no complete input set for {cfg.watchdog_timeout:.3f} s after the one stamped "
+                                   f"{stamp / NS:.9f} s (answered; no second command for it)")
+            else:
+                # nothing answered yet (no input ever, or none since a restart): one KEEP, stamped with the
+                # newest object lists if any (a stamp from a simulation clock could equal the next scene's)
+                self.counts["no_input_keeps"] += 1
+                out.append(self._watchdog(stamp if stamp is not None else self.clock.now_ns(),
+                                          f"no complete input set for {cfg.watchdog_timeout:.3f} s "
+                                          "(the gate's own input timeout)", answer=False))
         return out
 
     # ------------------------------------------------------------------ helpers
@@ -313,13 +331,14 @@ class GateSupervisor:
             self.last_event = f"{result.reason.name}: {result.text}"
         return GateCommand(action, stamp_ns, result, p)
 
-    def _mark_answered(self, stamp_ns: int) -> None:
+    def _mark_answered(self, stamp_ns: int, older_pending: bool = True) -> None:
+        """Remember ``stamp_ns`` as answered; ``older_pending``: it also answers the older pending sets."""
         if stamp_ns not in self._answered_set:
             if len(self._answered) >= self.config.answered_memory:
                 self._answered_set.discard(self._answered.popleft())
             self._answered.append(stamp_ns)
             self._answered_set.add(stamp_ns)
-        for s in [s for s in self.pending if s <= stamp_ns]:
+        for s in [s for s in self.pending if s <= stamp_ns and (older_pending or s == stamp_ns)]:
             del self.pending[s]
 
     def answered(self, stamp_ns: int) -> bool:
@@ -333,5 +352,5 @@ class GateSupervisor:
         if self.newest.error is not None:
             return "WARN", f"invalid input: {self.newest.error}"
         if silent_s > self.config.watchdog_timeout and not math.isinf(silent_s):
-            return "WARN", f"no object lists for {silent_s:.1f} s: commanded KEEP"
+            return "WARN", f"no complete input set for {silent_s:.1f} s"
         return "OK", "gating"
