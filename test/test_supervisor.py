@@ -111,8 +111,8 @@ def test_every_input_set_gets_exactly_one_command(gate):
     """Scenes at 1-5 Hz (gaps longer than watchdog_timeout), answered or not: one command per stamp."""
     sup, clock = gate
     commands = []
-    for k, (gap, answer) in enumerate([(0.5, Action.LEFT), (0.25, None), (1.0, Action.KEEP), (0.3, Action.RIGHT),
-                                       (2.0, None), (0.2, Action.LEFT)]):
+    for gap, answer in [(0.5, Action.LEFT), (0.25, None), (1.0, Action.KEEP), (0.3, Action.RIGHT), (2.0, None),
+                        (0.2, Action.LEFT)]:
         stamp = clock.now
         commands += sup.on_input_set(stamp, scene_at(stamp))
         if answer is not None:
