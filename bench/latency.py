@@ -7,7 +7,8 @@ Part 1 (one process): scenes from a real Fast Lanes run in libsumo (60 vehicles)
 back to back (hot caches) and, for the two forward paths, one call every 50 ms as in the node:
     model forward    the network alone on prepared inputs (policy.model(x))
     q_values         input preparation + forward (Policy.q_values of one SceneFeatures)
-    policy(scene)    features + preparation + forward (what the decider calls)
+    policy(scene)    features + preparation + forward (what the decider calls: validated=True, the scene
+                     was validated in the message conversion, timed under msgs -> Scene)
     msgs -> Scene    scene_decider.nodes.convert.scene_from_messages (validation included)
     onnxruntime      the same network exported by scene_decider.export, in ONNX Runtime (1 thread)
 Part 2 (three processes over DDS, localhost, a domain of its own): this script publishes the four
@@ -76,7 +77,7 @@ def bench_policy(policy_path: str, scenes, repeat: int, paced_n: int = 100) -> N
     prepared = [prepare_features([f], pol.model_config, pol.feature_config) for f in feats]
     k = len(scenes)
     for i in range(50):  # warm-up
-        pol(scenes[i % k])
+        pol(scenes[i % k], validated=True)
     times = {"model forward": [], "q_values": [], "policy(scene)": [], "msgs -> Scene": []}
     with torch.inference_mode():
         for i in range(repeat):
@@ -92,7 +93,7 @@ def bench_policy(policy_path: str, scenes, repeat: int, paced_n: int = 100) -> N
     for i in range(repeat):
         s = scenes[i % k]
         t0 = time.perf_counter()
-        pol(s)
+        pol(s, validated=True)
         times["policy(scene)"].append(time.perf_counter() - t0)
     for i in range(repeat):
         m = msgs[i % k]
@@ -128,7 +129,7 @@ def bench_policy(policy_path: str, scenes, repeat: int, paced_n: int = 100) -> N
     for i in range(paced_n):
         time.sleep(0.05)
         t0 = time.perf_counter()
-        pol(scenes[i % k])
+        pol(scenes[i % k], validated=True)
         paced["policy(scene) @20 Hz"].append(time.perf_counter() - t0)
     if "onnxruntime forward" in times:
         paced["onnxruntime fwd @20 Hz"] = []
