@@ -150,6 +150,19 @@ def test_bad_input_never_crashes_the_decider_and_yields_keep_plus_diagnostic(ros
                    30.0, (decider,))
         diagnostic_with("missing signs")
 
+        # all four arrive, but with unusable stamps: the missing-input text says they were dropped, not just missing
+        # (outside review 2026-12-15: it read "missing vehicles, lanes, signs, ego" although all four arrived)
+        def bad_nanosec(msgs):
+            for m in msgs.values():
+                m.header.stamp.nanosec = 1_000_000_000
+
+        n = len(proposals)
+        t.publish_scene(simple_scene(t.now()), mutate=bad_nanosec)
+        t.wait_for("the missing-input fallback after dropped inputs",
+                   lambda: any("dropped for their stamps" in p.reason_text for p in proposals[n:]), 30.0, (decider,))
+        keep = next(p for p in proposals[n:] if "dropped for their stamps" in p.reason_text)
+        assert "input message(s) dropped" in keep.reason_text and "nanosec 1000000000" in keep.reason_text, keep.reason_text
+
         d = t.diagnostics[-1]
         values = {kv.key: kv.value for kv in d.values}
         assert int(values["fallbacks invalid_input"]) >= len(BAD_INPUTS)

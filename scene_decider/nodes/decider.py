@@ -181,6 +181,7 @@ class Decider(LifecycleNode):
         self.supervisor = DeciderSupervisor(self._decider_config(), SystemClock(self._now_ns))
         self._last_diag_mono = 0.0
         self._last_matched_ns = None
+        self._screened_at_match = 0  # supervisor.screened_inputs when the last set was matched
         self._last_change_stamp: float | None = None  # [s] stamp of the last change the mask let through
         self.mask_overrides = 0  # proposals where the mask replaced the argmax
         self.outside_decisions = 0  # decisions whose features lay partly outside the policy's training range
@@ -299,7 +300,7 @@ class Decider(LifecycleNode):
             return
         matched = self._sync.add(topic, msg, now)
         if matched is not None:
-            self._last_matched_ns = now
+            self._last_matched_ns, self._screened_at_match = now, self.supervisor.screened_inputs
             self._decide(matched)
 
     def _decide(self, m: MatchedSet) -> None:
@@ -435,6 +436,9 @@ class Decider(LifecycleNode):
         missing = self._sync.missing_since(self._last_matched_ns)
         # no topic missing: the synchronizer says why its messages form no set (stamps apart, a map too old, ...)
         detail = f"missing {', '.join(missing)}" if missing else self._sync.unmatched_reason()
+        dropped = self.supervisor.screened_inputs - self._screened_at_match
+        if dropped > 0:  # messages did arrive, but with unusable stamps (the topics then count as missing)
+            detail += f"; {dropped} input message(s) dropped for their stamps since (last: {self.supervisor.last_screened})"
         fallback = self.supervisor.tick(detail)
         if fallback is not None:
             self._publish_fallback(fallback)
