@@ -31,7 +31,7 @@ def main(argv=None) -> int:
     import rclpy
 
     from scene_decider.ros_env import ros_environment
-    from test_nodes_fuzz import DIAGNOSTICS_PERIOD, WATCHDOG, run_fuzz
+    from test_nodes_fuzz import DIAGNOSTICS_PERIOD, INPUT_TIMEOUT, run_fuzz
 
     domain = args.domain_id if args.domain_id is not None else 1 + (os.getpid() * 13) % 100
     env = ros_environment(domain)
@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     r["over_recovery_goal"] = r["over_recovery_goal"][:20]
     print(json.dumps(r, indent=1, default=str))
     ok = (not r["failures_first"] and not r["approved_for_malformed"] and not r["decider_changes_for_malformed"]
-          and not r["over_recovery_goal_count"] and WATCHDOG <= r["silence_reported_s"] <= WATCHDOG + DIAGNOSTICS_PERIOD + 0.3
+          and not r["over_recovery_goal_count"] and INPUT_TIMEOUT <= r["silence_reported_s"] <= INPUT_TIMEOUT + DIAGNOSTICS_PERIOD + 0.3
           and all(g < 50 for g in r["memory_growth_mb"].values()))
     print(f"[fuzz] {'PASS' if ok else 'FAIL'}; node logs in {tmp}", flush=True)
     return 0 if ok else 1

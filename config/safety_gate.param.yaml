@@ -32,8 +32,9 @@
     unseen_speed_factor: 1.2         # [-] an unseen follower beyond the horizon drives this x the target lane's limit
     lateral_speed_threshold: 0.2     # [m/s] lateral speed towards the target lane that counts as changing into it
     max_future_stamp: 0.05           # [s] stamps up to this far ahead of the gate's clock are accepted (clock skew)
-    watchdog_timeout: 0.2            # [s] object lists not answered by a valid proposal within this, or no object
-                                     #     lists at all for this long -> KEEP (REASON_WATCHDOG)
+    watchdog_timeout: 0.2            # [s] object lists not answered by a valid proposal within this -> KEEP (REASON_WATCHDOG)
+    input_timeout: 3.0               # [s] no complete input set for this long -> reported (/diagnostics WARN, log);
+                                     #     a KEEP only while the newest set has no command (no input yet, a restart)
     decider_liveliness_lease: 0.1    # [s] liveliness lease requested from the decider's proposals (>= its liveliness_lease)
     proposal_wait: 0.05              # [s] a proposal newer than the newest object lists waits this long for them
     liveliness_grace: 0.05           # [s] a lost decider liveliness counts once it lasted this long (KEEP <= lease + grace)

@@ -301,14 +301,14 @@ class Fuzzer:
                 if p.source != "/fuzz" and p.action != Cmd.KEEP and stamp_to_ns(p.header.stamp) in self.bad_stamps]
 
 
-def silence_reported_delay(t: RosPeer, commands: list, watchdog_timeout: float) -> float:
+def silence_reported_delay(t: RosPeer, commands: list, input_timeout: float) -> float:
     """Stop all input after one last scene: it gets exactly one command (its answer; no second, contradicting
     KEEP for its stamp when the silence is noticed), and the gate reports the silence on /diagnostics.
     Returns [s] of wall time from the last input to the receipt of that WARN.
 
     Measured from just before the last input is published: the gate cannot have received it earlier, so
     the delay is a lower bound of the gate's own (taken after publish, the gate's receipt of the set
-    could precede it: 0.19999 s against a 0.2 s watchdog in one clean-clone run)."""
+    could precede it: 0.19999 s against a 0.2 s timeout in one clean-clone run)."""
     t.spin(0.5)  # let the last answers drain
     scene = base_scene(t.now())
     stamp = stamp_to_ns(seconds_to_stamp(scene.stamp))
@@ -318,7 +318,7 @@ def silence_reported_delay(t: RosPeer, commands: list, watchdog_timeout: float) 
     t.wait_for("the gate's /diagnostics on the silence",
                lambda: any("no complete input set" in s.message for s in t.diagnostics[d:]), 10.0)
     delay = time.monotonic() - t_last
-    t.spin(3 * watchdog_timeout)
+    t.spin(input_timeout)
     for_last = [c for c in commands[n:] if stamp_to_ns(c.header.stamp) == stamp]
     assert len(for_last) == 1, [(c.action, c.reason, c.reason_text) for c in for_last]
     assert not any("own input timeout" in c.reason_text for c in commands[n:])

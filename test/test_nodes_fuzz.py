@@ -15,6 +15,7 @@ PROPOSAL = "/decider/output/proposal"
 COMMANDS = "/safety_gate/output/command"
 ROUNDS = int(os.environ.get("FUZZ_ROUNDS", "150"))
 WATCHDOG = 0.2
+INPUT_TIMEOUT = 0.5  # [s] the gate's: no complete input set this long is a silence (reported)
 DIAGNOSTICS_PERIOD = 0.25  # [s] the gate's: bounds when the silence shows on /diagnostics
 
 
@@ -23,7 +24,7 @@ def start_nodes(ros_env, tmp_path, policy):
     gate = start(node_command("scene_decider.nodes.safety_gate", "--params-file",
                               str(config_file("safety_gate.param.yaml")), *remaps("safety_gate", proposal=PROPOSAL),
                               "-p", "min_time_between_changes:=0.0", "-p", f"watchdog_timeout:={WATCHDOG}",
-                              "-p", f"diagnostics_period:={DIAGNOSTICS_PERIOD}"),
+                              "-p", f"diagnostics_period:={DIAGNOSTICS_PERIOD}", "-p", f"input_timeout:={INPUT_TIMEOUT}"),
                  ros_env, tmp_path / "gate.log")
     return decider, gate
 
@@ -51,7 +52,7 @@ def run_fuzz(ros_env, ros_context, tmp_path, rounds: int, seed: int = 0, progres
             if progress is not None and (i + 1) % 100 == 0:
                 progress(i + 1, fz)
         growth_mb = {p.args[2]: (rss_kb(p.pid) - rss0[p.pid]) / 1024 for p in procs}
-        delay = silence_reported_delay(t, commands, WATCHDOG)
+        delay = silence_reported_delay(t, commands, INPUT_TIMEOUT)
         assert all(p.poll() is None for p in procs)
         return {"rounds": rounds, "input_sets": fz.sets, "malformed_sets": fz.malformed_sets,
                 "burst_sets": fz.burst_sets, "malformed_rounds": fz.malformed,
@@ -76,5 +77,5 @@ def test_fuzz_decider_and_gate_over_dds(ros_env, ros_context, tmp_path):
     assert r["failures"] == [], r["failures"][:5]  # every malformed input is followed by a normal decision
     # the 1 s goal is a wall-time figure (bench/fuzz_nodes.py reports it); here it is printed, not required
     print(f"recovery over {RECOVERY} s: {len(r['over_recovery_goal'])} of {r['rounds']} rounds")
-    assert r["silence_reported_s"] >= WATCHDOG  # and it came (its delay is a wall-time figure, printed)
+    assert r["silence_reported_s"] >= INPUT_TIMEOUT  # and it came (its delay is a wall-time figure, printed)
     assert all(g < 50 for g in r["memory_growth_mb"].values()), r["memory_growth_mb"]

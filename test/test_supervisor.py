@@ -82,29 +82,91 @@ def test_unanswered_object_lists_get_a_watchdog_keep_after_watchdog_timeout(gate
 def test_no_input_keep_before_any_input_then_one_command_per_input_set(gate):
     sup, clock = gate
     assert sup.tick() == []
-    clock.advance(0.21)
+    clock.advance(3.01)  # input_timeout
     c = only(sup.tick())  # nothing ever arrived: one KEEP, stamped now
     assert (c.action, c.stamp_ns, c.result.reason) == (Action.KEEP, clock.now, Reason.WATCHDOG)
     assert "own input timeout" in c.result.text
-    clock.advance(1.0)
+    clock.advance(5.0)
     assert sup.tick() == []  # once per silence
     stamp = clock.now
     sup.on_input_set(stamp, scene_at(stamp))
     assert only(sup.on_proposal(prop(stamp))).result.approved  # an approved LEFT for this set
     clock.advance(0.21)
+    assert sup.tick() == [] and sup.status()[0] == "OK"  # inputs every 2 s (the realtime loop) are no silence
+    clock.advance(2.8)
     # the silence after an answered set gives no second command for its stamp (a KEEP 0.2 s after the LEFT
     # for the same scene contradicted it for a consumer acting on the newest command: outside review
     # 2026-12-15, every scene of the realtime closed loop got one); it is reported instead
     assert sup.tick() == []
-    assert sup.status() == ("WARN", "no complete input set for 0.2 s")
+    assert sup.status() == ("WARN", "no complete input set for 3.0 s")
     assert "no second command" in sup.last_event and sup.counts["input_silences"] == 2
-    clock.advance(1.0)
+    clock.advance(10.0)
     assert sup.tick() == [] and sup.counts["input_silences"] == 2  # once per silence
     sup.on_input_set(clock.now, scene_at(clock.now))
     clock.advance(0.21)
-    c = only(sup.tick())  # a set without an answer still gets its own watchdog KEEP
+    c = only(sup.tick())  # a set without an answer still gets its own watchdog KEEP ...
     assert (c.stamp_ns, c.result.reason) == (clock.now - round(0.21 * NS), Reason.WATCHDOG)
+    clock.advance(3.0)
+    assert sup.tick() == [] and sup.counts["input_silences"] == 3  # ... and the silence after it is counted
     assert sup.counts["no_input_keeps"] == 1
+
+
+def test_a_clock_stamped_keep_never_reuses_an_answered_stamp(gate):
+    """Review of the change: with simulation time standing still, the liveliness KEEP (nothing pending) was
+    stamped with the gate's clock, the stamp of the set whose LEFT it had just approved."""
+    sup, clock = gate
+    stamp = clock.now
+    sup.on_input_set(stamp, scene_at(stamp))
+    assert only(sup.on_proposal(prop(stamp))).result.approved
+    clock.advance(0.2, sim=False)  # sim time stands still: the gate's clock still reads the set's stamp
+    assert sup.on_liveliness(0) == []
+    clock.advance(0.06, sim=False)
+    assert sup.tick() == [] and not sup.decider_alive  # the loss is confirmed, but no second command for the stamp
+    assert "answered set" in sup.last_event and sup.status()[0] == "ERROR"
+
+
+def test_a_deferred_change_is_dropped_once_its_set_has_a_command(gate):
+    """Review of the change: with liveliness_grace < proposal_wait a LEFT deferred for a set was approved after the
+    dead-decider path had answered the set with KEEP."""
+    clock = FakeClock()
+    sup = GateSupervisor(PARAMS, GateConfig(liveliness_grace=0.0, proposal_wait=0.1), clock)
+    old = clock.now
+    sup.on_input_set(old, scene_at(old))
+    only(sup.on_proposal(prop(old, Action.KEEP)))
+    clock.advance(0.1)
+    new = clock.now
+    assert sup.on_proposal(prop(new)) == [] and new in sup.deferred
+    clock.advance(0.01)
+    assert only(sup.on_liveliness(0)).result.reason == Reason.WATCHDOG  # decider dead at once (grace 0)
+    c = only(sup.on_input_set(new, scene_at(new)))  # its set: KEEP at once
+    assert (c.stamp_ns, c.action, c.result.reason) == (new, Action.KEEP, Reason.WATCHDOG)
+    clock.advance(0.2)
+    assert sup.tick() == [] and sup.counts["approved_changes"] == 0
+
+
+def test_a_flood_of_unmatched_proposals_never_makes_the_gate_forget_an_answered_set(gate):
+    clock = FakeClock()
+    sup = GateSupervisor(PARAMS, GateConfig(answered_memory=3), clock)
+    stamp = clock.now
+    sup.on_input_set(stamp, scene_at(stamp))
+    assert only(sup.on_proposal(prop(stamp))).result.approved
+    for k in range(10):  # changes stamped with no set's stamp: refused, remembered apart
+        assert not only(sup.on_proposal(prop(stamp - (k + 1) * MS))).result.approved
+    assert sup.on_proposal(prop(stamp)) == []  # still late
+    clock.advance(3.01)
+    assert sup.tick() == []  # and the silence gives no second command for it
+
+
+def test_a_set_superseded_before_its_answer_is_answered_by_the_newer_one(gate):
+    sup, clock = gate
+    st1 = clock.now
+    sup.on_input_set(st1, scene_at(st1))
+    clock.advance(0.05)
+    st2 = clock.now
+    sup.on_input_set(st2, scene_at(st2))
+    assert only(sup.on_proposal(prop(st2))).result.approved  # checked on the newest scene, answers st1 as well
+    assert not sup.pending and sup.answered(st1)
+    assert sup.on_proposal(prop(st1)) == [] and sup.counts["late_proposals"] == 1  # late, not "no input set"
 
 
 def test_every_input_set_gets_exactly_one_command(gate):
@@ -150,7 +212,7 @@ def test_no_input_timeout_runs_on_wall_time_while_sim_time_stands_still(gate):
     assert (c.stamp_ns, c.result.reason) == (stamp, Reason.WATCHDOG)
     sup.on_input_set(stamp + NS, scene_at(stamp + NS))
     only(sup.on_proposal(prop(stamp + NS, Action.KEEP)))
-    clock.advance(0.25, sim=False)  # and the silence after an answered set is seen on wall time too
+    clock.advance(3.01, sim=False)  # and the silence after an answered set is seen on wall time too
     assert sup.tick() == [] and sup.status()[0] == "WARN" and sup.counts["input_silences"] == 1
 
 

@@ -13,8 +13,8 @@ converted (:mod:`scene_decider.nodes.convert`) and handed to
 each proposal is checked by :func:`scene_decider.safety.rss.gate_decision` against the newest
 object lists; object lists not answered within ``watchdog_timeout``, and a decider whose DDS
 liveliness is lost for ``liveliness_grace`` give KEEP with ``REASON_WATCHDOG``; no complete input set
-for ``watchdog_timeout`` is reported on /diagnostics (a KEEP only while the newest set has no command:
-every input set gets exactly one). The command carries ``approved``, ``proposed_action``, ``reason`` and
+for ``input_timeout`` is reported on /diagnostics (a KEEP only while the newest set has no command:
+no stamp gets two commands). The command carries ``approved``, ``proposed_action``, ``reason`` and
 ``reason_text``; its action is the proposal's when approved, else KEEP; its stamp is the proposal's
 (the scene's), or the gate's clock for the no-input and liveliness KEEPs. What the gate guarantees,
 and what not: docs/safety.md.
@@ -89,6 +89,9 @@ class SafetyGate(Node):
                               "scene's stamp", min_value=0.001, max_value=3600.0, read_only=True)
         d("watchdog_timeout", 0.2, "[s] object lists not answered by a valid proposal within this -> KEEP",
           min_value=0.001, max_value=60.0)
+        d("input_timeout", 3.0, "[s] no complete input set for this long -> reported on /diagnostics and in the log "
+                                "(a KEEP only while the newest set has no command); as the decider's input_timeout",
+          min_value=0.001, max_value=3600.0)
         d("decider_liveliness_lease", 0.1, "[s] liveliness lease requested from ~/input/proposal (>= the "
                                            "decider's liveliness_lease); 0 disables", min_value=0.0,
           max_value=60.0, read_only=True)
@@ -162,6 +165,7 @@ class SafetyGate(Node):
 
     def _gate_config(self) -> GateConfig:
         return GateConfig(watchdog_timeout=float(self._p("watchdog_timeout")),
+                          input_timeout=float(self._p("input_timeout")),
                           proposal_wait=float(self._p("proposal_wait")),
                           liveliness_grace=float(self._p("liveliness_grace")),
                           sync_tolerance=float(self._p("sync_tolerance")))
@@ -235,8 +239,8 @@ class SafetyGate(Node):
         silences = self.supervisor.counts["input_silences"]
         commands = self.supervisor.tick()
         self._publish(commands)
-        if self.supervisor.counts["input_silences"] > silences and not commands:
-            self.get_logger().warning(self.supervisor.last_event, throttle_duration_sec=1.0)
+        if self.supervisor.counts["input_silences"] > silences:
+            self.get_logger().warning(f"input silence: {self.supervisor.last_event}", throttle_duration_sec=1.0)
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:

@@ -84,11 +84,12 @@ def stamp_problem(sec: int, nanosec: int, now_ns: int, max_future_ns: int) -> st
 class GateConfig:
     """Timing of the gate's supervision ([s]; the node's parameters of the same names)."""
 
-    watchdog_timeout: float = 0.2  # object lists unanswered this long -> KEEP; no input set this long -> reported
+    watchdog_timeout: float = 0.2  # object lists unanswered this long -> KEEP for them
+    input_timeout: float = 3.0  # no complete input set this long -> reported (a KEEP only if the newest has none)
     proposal_wait: float = 0.05  # a proposal newer than the newest object lists waits this long for them
     liveliness_grace: float = 0.05  # a liveliness loss counts once it lasted this long
-    sync_tolerance: float = 0.01  # a proposal belongs to object lists stamped within this
-    answered_memory: int = 256  # answered stamps remembered (duplicates and late proposals are dropped)
+    sync_tolerance: float = 0.01  # a deferred proposal is released by object lists stamped up to this after it
+    answered_memory: int = 256  # answered set stamps remembered (duplicates and late proposals are dropped)
 
 
 @dataclass(frozen=True)
@@ -134,8 +135,10 @@ class GateSupervisor:
         self.newest = _Newest()
         self.pending: OrderedDict[int, int] = OrderedDict()  # scene stamp -> monotonic receipt, awaiting a proposal
         self.deferred: OrderedDict[int, tuple[ProposalIn, int]] = OrderedDict()  # proposal -> monotonic receipt
-        self._answered: deque[int] = deque()
+        self._answered: deque[int] = deque()  # stamps of input sets with a command (their own or a newer set's)
         self._answered_set: set[int] = set()
+        self._unmatched: deque[int] = deque()  # stamps of proposals no set had (kept apart: they never evict a set)
+        self._unmatched_set: set[int] = set()
         self.last_change_ns: int | None = None
         self.decider_seen = False
         self.decider_alive = False
@@ -184,15 +187,21 @@ class GateSupervisor:
         ages = ages_ns or {}
         self.newest = _Newest(stamp_ns, replace(scene, stamp=0.0) if scene is not None and error is None else None,
                               error, ages.get("ego", 0) / NS, ages.get("lanes", 0) / NS)
-        if stamp_ns in self._answered_set:
+        if self._is_answered(stamp_ns):
             return []
         if self.decider_seen and not self.decider_alive and self._lost_since is None:
+            for p_ns in [p for p in self.deferred if p <= stamp_ns]:
+                del self.deferred[p_ns]  # the set is answered with KEEP now: a proposal for it must not follow
+                self.counts["late_proposals"] += 1
             return [self._watchdog(stamp_ns, "decider liveliness lost: object lists answered with KEEP")]
         self.pending[stamp_ns] = mono
         out: list[GateCommand] = []
         tol = round(self.config.sync_tolerance * NS)
         for p_ns in [p for p in self.deferred if p <= stamp_ns + tol]:
             proposal, _ = self.deferred.pop(p_ns)
+            if self._is_answered(p_ns):
+                self.counts["late_proposals"] += 1
+                continue
             out.append(self._evaluate(proposal))
         return out
 
@@ -203,6 +212,8 @@ class GateSupervisor:
         self.deferred.clear()
         self._answered.clear()
         self._answered_set.clear()
+        self._unmatched.clear()
+        self._unmatched_set.clear()
         if self.last_change_ns is not None:
             self.last_change_ns = self.clock.now_ns()  # as for a backward clock jump: the wait restarts here
         self.last_event = (f"inputs restarted: stamp {stamp_ns / NS:.9f} s after {(previous_ns or 0) / NS:.9f} s "
@@ -211,7 +222,7 @@ class GateSupervisor:
     # ------------------------------------------------------------------ proposals
     def on_proposal(self, p: ProposalIn) -> list[GateCommand]:
         self._alive_evidence()
-        if p.stamp_ns in self._answered_set or p.stamp_ns in self.deferred:
+        if self._is_answered(p.stamp_ns) or p.stamp_ns in self.deferred:
             self.counts["late_proposals"] += 1
             return []
         newest = self.newest.stamp_ns
@@ -281,7 +292,7 @@ class GateSupervisor:
         text = "decider liveliness lost (no proposal publisher alive)"
         if self.pending:
             return [self._watchdog(s, text) for s in list(self.pending)]
-        return [self._watchdog(self.clock.now_ns(), text, answer=False)]
+        return self._unanswered_keep(self.clock.now_ns(), text)
 
     # ------------------------------------------------------------------ time
     def tick(self) -> list[GateCommand]:
@@ -295,29 +306,41 @@ class GateSupervisor:
             if mono - t_recv > timeout_ns:
                 out.append(self._watchdog(s, f"no valid proposal within {cfg.watchdog_timeout:.3f} s of the object "
                                              f"lists stamped {s / NS:.9f} s"))
-                self._silence_reported = True  # that KEEP also stands for the silence that may follow
         for p_ns, (p, t_recv) in list(self.deferred.items()):
             if mono - t_recv > cfg.proposal_wait * NS:
                 del self.deferred[p_ns]
+                if self._is_answered(p_ns):  # its set got a command meanwhile (e.g. a watchdog KEEP): no second one
+                    self.counts["late_proposals"] += 1
+                    continue
                 out.append(self._evaluate(p))
-        if not self._silence_reported and not self.pending and mono - self._last_input_mono > timeout_ns:
+        if not self._silence_reported and not self.pending and mono - self._last_input_mono > cfg.input_timeout * NS:
             self._silence_reported = True
             self.counts["input_silences"] += 1
             stamp = self.newest.stamp_ns
-            if stamp is not None and stamp in self._answered_set:
-                # one command per input set: the newest set has its answer, and a second command for its stamp
+            text = f"no complete input set for {cfg.input_timeout:.3f} s (the gate's own input timeout)"
+            if stamp is not None and self._is_answered(stamp):
+                # one command per input set: the newest set has its command, and a second one for its stamp
                 # (a KEEP after an approved change) would contradict it for a consumer that acts on the newest
                 # command; the silence is reported on /diagnostics and in the log instead
-                self.last_event = (f"no complete input set for {cfg.watchdog_timeout:.3f} s after the one stamped "
-                                   f"{stamp / NS:.9f} s (answered; no second command for it)")
+                self.last_event = f"{text} after the set stamped {stamp / NS:.9f} s (answered; no second command)"
             else:
-                # nothing answered yet (no input ever, or none since a restart): one KEEP, stamped with the
-                # newest object lists if any (a stamp from a simulation clock could equal the next scene's)
-                self.counts["no_input_keeps"] += 1
-                out.append(self._watchdog(stamp if stamp is not None else self.clock.now_ns(),
-                                          f"no complete input set for {cfg.watchdog_timeout:.3f} s "
-                                          "(the gate's own input timeout)", answer=False))
+                # no set answered yet (no input ever, or none since a restart): one KEEP, stamped with the newest
+                # object lists if any (a stamp from a simulation clock could equal the next scene's)
+                out += self._unanswered_keep(stamp if stamp is not None else self.clock.now_ns(), text)
         return out
+
+    def _unanswered_keep(self, stamp_ns: int, text: str) -> list[GateCommand]:
+        """A KEEP that answers no set (the input timeout, a liveliness loss with nothing pending), unless its stamp
+        is an answered set's (a gate clock standing still under simulation time): then reported, not sent."""
+        self.last_event = text
+        if self._is_answered(stamp_ns):
+            self.last_event = f"{text} (no command: stamp {stamp_ns / NS:.9f} s is an answered set's)"
+            return []
+        if "input timeout" in text:
+            self.counts["no_input_keeps"] += 1
+        # a set that later arrives with this stamp (a clock standing still) is not answered again: this KEEP stands
+        self._remember(stamp_ns, self._unmatched, self._unmatched_set, self.config.answered_memory)
+        return [self._watchdog(stamp_ns, text, answer=False)]
 
     # ------------------------------------------------------------------ helpers
     def _watchdog(self, stamp_ns: int, text: str, answer: bool = True) -> GateCommand:
@@ -331,18 +354,33 @@ class GateSupervisor:
             self.last_event = f"{result.reason.name}: {result.text}"
         return GateCommand(action, stamp_ns, result, p)
 
+    def _is_answered(self, stamp_ns: int) -> bool:
+        return stamp_ns in self._answered_set or stamp_ns in self._unmatched_set
+
+    @staticmethod
+    def _remember(stamp_ns: int, order: deque[int], members: set[int], size: int) -> None:
+        if stamp_ns not in members:
+            if len(order) >= size:
+                members.discard(order.popleft())
+            order.append(stamp_ns)
+            members.add(stamp_ns)
+
     def _mark_answered(self, stamp_ns: int, older_pending: bool = True) -> None:
-        """Remember ``stamp_ns`` as answered; ``older_pending``: it also answers the older pending sets."""
-        if stamp_ns not in self._answered_set:
-            if len(self._answered) >= self.config.answered_memory:
-                self._answered_set.discard(self._answered.popleft())
-            self._answered.append(stamp_ns)
-            self._answered_set.add(stamp_ns)
-        for s in [s for s in self.pending if s <= stamp_ns and (older_pending or s == stamp_ns)]:
+        """Remember ``stamp_ns`` as answered; ``older_pending``: it also answers the older pending sets (their
+        stamps are remembered too, so a late proposal for one is dropped as late). A stamp no set had
+        (``older_pending=False`` from :meth:`_evaluate`) goes to a memory of its own: a flood of such proposals
+        can never make the gate forget that a set was answered."""
+        if not older_pending:
+            self._remember(stamp_ns, self._unmatched, self._unmatched_set, self.config.answered_memory)
+            return
+        for s in [s for s in self.pending if s < stamp_ns]:
             del self.pending[s]
+            self._remember(s, self._answered, self._answered_set, self.config.answered_memory)
+        self.pending.pop(stamp_ns, None)
+        self._remember(stamp_ns, self._answered, self._answered_set, self.config.answered_memory)
 
     def answered(self, stamp_ns: int) -> bool:
-        return stamp_ns in self._answered_set
+        return self._is_answered(stamp_ns)
 
     def status(self) -> tuple[str, str]:
         """(level, message) for /diagnostics: ERROR while the decider is dead, WARN on invalid or no input."""
@@ -351,6 +389,6 @@ class GateSupervisor:
             return "ERROR", "decider not alive: commanding KEEP"
         if self.newest.error is not None:
             return "WARN", f"invalid input: {self.newest.error}"
-        if silent_s > self.config.watchdog_timeout and not math.isinf(silent_s):
+        if silent_s > self.config.input_timeout and not math.isinf(silent_s):
             return "WARN", f"no complete input set for {silent_s:.1f} s"
         return "OK", "gating"
