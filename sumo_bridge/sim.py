@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import atexit
 import math
+import numbers
 import shutil
 import tempfile
 import warnings
@@ -43,7 +44,6 @@ from typing import Any
 
 from traci.constants import CMD_GET_VEHICLE_VARIABLE
 
-from scene_decider.dataclass_dict import check_field_types
 from scene_decider.scene import Action, Scene
 from sumo_bridge.observe import CONTEXT_VARS, EgoReading, RingSensor, VehicleInfo
 from sumo_bridge.scenarios import (EGO_ID, Placement, ScenarioSpec, build_scenario, get_scenario, sample_placement,
@@ -68,18 +68,19 @@ class SimConfig:
     extra_args: tuple[str, ...] = ()  # appended to the SUMO command line
 
     def __post_init__(self) -> None:
-        check_field_types(self)
         if self.backend not in ("libsumo", "traci"):
             raise ValueError(f"SimConfig.backend must be 'libsumo' or 'traci', got {self.backend!r}")
         for name, lowest, strict in (("step_length", 0.0, True), ("lane_change_duration", 0.0, True),
                                      ("warmup", 0.0, False), ("sensor_range", 0.0, True),
                                      ("context_radius", 0.0, True)):
             value = getattr(self, name)  # NaN fails every comparison, so test for the good range
-            if not (math.isfinite(value) and (value > lowest if strict else value >= lowest)):
+            number = isinstance(value, numbers.Real) and not isinstance(value, bool)
+            if not (number and math.isfinite(value) and (value > lowest if strict else value >= lowest)):
                 raise ValueError(f"SimConfig.{name} must be a finite number {'>' if strict else '>='} {lowest:g}, "
                                  f"got {value!r}")
-        if self.decision_steps < 1:
-            raise ValueError(f"SimConfig.decision_steps must be >= 1, got {self.decision_steps}")
+        steps = self.decision_steps
+        if isinstance(steps, bool) or not isinstance(steps, numbers.Integral) or steps < 1:
+            raise ValueError(f"SimConfig.decision_steps must be an integer >= 1, got {steps!r}")
         if self.context_radius < self.sensor_range:
             raise ValueError("SimConfig.context_radius must be >= sensor_range")
 

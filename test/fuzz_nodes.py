@@ -21,6 +21,7 @@ import random
 import time
 from pathlib import Path
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from scene_decider_msgs.msg import LaneChangeCommand as Cmd
 from scene_decider_msgs.msg import Lane as LaneMsg
 from scene_decider_msgs.msg import TrafficSign as SignMsg
@@ -306,17 +307,24 @@ def silence_reported_delay(t: RosPeer, commands: list, input_timeout: float) -> 
     KEEP for its stamp when the silence is noticed), and the gate reports the silence on /diagnostics.
     Returns [s] of wall time from the last input to the receipt of that WARN.
 
-    Measured from just before the last input is published: the gate cannot have received it earlier, so
-    the delay is a lower bound of the gate's own (taken after publish, the gate's receipt of the set
-    could precede it: 0.19999 s against a 0.2 s timeout in one clean-clone run)."""
-    t.spin(0.5)  # let the last answers drain
+    The WARN counted is the first after an OK of the gate that follows the last scene (a WARN of an earlier
+    silence can still be in flight when the scene goes out). Measured from just before the last input is
+    published: the gate cannot have received it earlier, so the delay is a lower bound of the gate's own."""
+    t.spin(min(0.2, input_timeout / 2))  # let the last answers drain (shorter than input_timeout: no silence)
     scene = base_scene(t.now())
     stamp = stamp_to_ns(seconds_to_stamp(scene.stamp))
     n, d = len(commands), len(t.diagnostics)
     t_last = time.monotonic()
     t.publish_scene(scene)
+
+    def gate_status(level: bytes, start: int) -> int | None:
+        return next((i for i in range(start, len(t.diagnostics)) if t.diagnostics[i].level == level
+                     and t.diagnostics[i].name.startswith("/safety_gate")), None)
+
+    t.wait_for("the gate's OK after the last scene", lambda: gate_status(DiagnosticStatus.OK, d) is not None, 10.0)
+    ok = gate_status(DiagnosticStatus.OK, d)
     t.wait_for("the gate's /diagnostics on the silence",
-               lambda: any("no complete input set" in s.message for s in t.diagnostics[d:]), 10.0)
+               lambda: any("no complete input set" in s.message for s in t.diagnostics[ok:]), 10.0)
     delay = time.monotonic() - t_last
     t.spin(input_timeout)
     for_last = [c for c in commands[n:] if stamp_to_ns(c.header.stamp) == stamp]

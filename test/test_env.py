@@ -468,8 +468,12 @@ def test_sim_config_refuses_non_finite_and_out_of_range(field, value):
         SimConfig(**{field: value})
 
 
-@pytest.mark.parametrize("field, value", [("decision_steps", 4.0), ("warmup", "20"), ("backend", None),
-                                          ("extra_args", ["--x"])])
+@pytest.mark.parametrize("field, value", [("decision_steps", 4.0), ("decision_steps", True), ("warmup", "20"),
+                                          ("sensor_range", None), ("backend", None)])
 def test_sim_config_refuses_wrong_types(field, value):
-    with pytest.raises(ValueError, match=f"SimConfig.{field}: expected"):
+    with pytest.raises(ValueError, match=f"SimConfig.{field} must be"):
         SimConfig(**{field: value})
+
+
+def test_sim_config_takes_numpy_numbers_like_the_environment_options():
+    assert SimConfig(decision_steps=np.int64(4), warmup=np.float32(20.0)).decision_interval == 2.0

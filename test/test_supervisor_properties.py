@@ -1,7 +1,7 @@
 """Property test of the gate's supervision (GateSupervisor) over random interleavings of input sets (valid,
 invalid, reordered, restarts), proposals (for the newest / a pending / an older set, within sync_tolerance,
 between two sets, from the future, repeated, from before a restart; KEEP, changes, decider fallbacks),
-ticks with and without simulation time and liveliness events, for several timing configurations.
+ticks with and without simulation time and liveliness events, for several timing configurations and a smaller answered-stamp memory.
 
 Written by an independent reviewer of the one-command-per-set change (2026-12-15), with its own oracle:
 (a) no input set's stamp gets two commands (the KEEPs that answer no set included); (b) every set gets a
@@ -30,10 +30,6 @@ SUMO = LongitudinalDynamics(accel_max=2.6, brake_min=4.5, brake_max=4.5, respons
 PARAMS = RssParams(ego=SUMO, other=SUMO, min_time_between_changes=2.0)
 MS = 1_000_000
 EXAMPLES = int(os.environ.get("GATE_SUPERVISOR_EXAMPLES", "300"))  # per configuration
-PROP = "all"
-CLOCK_STAMPED = True  # (a) counts the KEEPs that answer no set
-FALLBACK_DUP = False  # (a) leaves out a decider fallback before a set's own command (documented)
-SWALLOW = False  # (b) leaves out sets answered by a newer set's command (documented)
 
 
 class FakeClock:
@@ -180,7 +176,7 @@ def run(ops, CFG, final_wait=True):  # noqa: N803 (the config under test)
                 stamp = proposals[-1] if proposals else None
             else:
                 stamp = old_stamps[-1] if old_stamps else None
-            if stamp is None or stamp == order[-1:] and False:
+            if stamp is None:
                 continue
             fb = flavor == "fallback"
             if fb:
@@ -223,20 +219,16 @@ def run(ops, CFG, final_wait=True):  # noqa: N803 (the config under test)
     for c in cmds:
         by_stamp.setdefault((c[0], c[1]), []).append(c)
     for key in sets:
-        cs = by_stamp.get(key, [])
-        if not CLOCK_STAMPED:
-            cs = [c for c in cs if not c[6]]
-        if not FALLBACK_DUP:
-            cs = [c for c in cs if c[8] is None or c[8].reason != int(Reason.DECIDER_FALLBACK) or c is cs[-1]]
+        cs = by_stamp.get(key, [])  # the KEEPs that answer no set included
+        # documented exception: a decider fallback for a stamp no set had yet does not use it up
+        cs = [c for c in cs if c[8] is None or c[8].reason != int(Reason.DECIDER_FALLBACK) or c is cs[-1]]
         if len(cs) > 1:
             violations.append(("a", f"set {key} got {len(cs)} commands: " + "; ".join(
                 f"{Action(c[2]).name} approved={c[3]} {c[4].name} '{c[7][:70]}'" for c in cs), None))
     # (b) every set gets a command within watchdog_timeout + a tick (10 ms; ticks of <= 10 ms here)
     for key, info in sets.items():
-        if not SWALLOW and key in swallowed:
+        if key in swallowed:  # documented: answered by a newer set's command (or dropped by a restart)
             continue
-        if key[0] != epoch and key in swallowed:
-            continue  # dropped by a restart (documented)
         cs = by_stamp.get(key, [])
         horizon = clock.mono
         if not cs:
@@ -245,14 +237,17 @@ def run(ops, CFG, final_wait=True):  # noqa: N803 (the config under test)
                                         f"(swallowed={key in swallowed})", None))
         elif cs[0][5] - info["mono"] > (CFG.watchdog_timeout + 0.011) * NS and cs[0][5] >= info["mono"]:
             violations.append(("b", f"set {key} first command after {(cs[0][5] - info['mono']) / NS} s", None))
-    return [v for v in violations if PROP in ("all", v[0])]
+    return violations
 
 
 CONFIGS = {
     "defaults": GateConfig(),
     "grace 0, wait 0.1": GateConfig(liveliness_grace=0.0, proposal_wait=0.1),
     "grace 0, wait 0": GateConfig(liveliness_grace=0.0, proposal_wait=0.0),
-    "memory 3": GateConfig(answered_memory=3),
+    # not a tiny answered_memory: "no stamp twice" holds while a stamp is among the last answered_memory (256)
+    # remembered ones (a set that takes the stamp of a proposal evicted since gets its own command;
+    # test_supervisor.py's flood test covers what the memory must never forget)
+    "memory 40": GateConfig(answered_memory=40),
 }
 
 

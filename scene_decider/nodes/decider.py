@@ -248,6 +248,7 @@ class Decider(LifecycleNode):
         if self._sync is not None:
             self._sync.reset()
         self._last_matched_ns = None
+        self._screened_at_match = self.supervisor.screened_inputs  # drops before this activation are not counted
         self._active = True
         self.supervisor.activate()
         self.get_logger().info("active: deciding")

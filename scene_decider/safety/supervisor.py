@@ -29,10 +29,10 @@ Transitions (each returns commands to publish):
   are answered with KEEP (or one KEEP stamped now when none are pending).
 * :meth:`tick` (the node calls it every 10 ms): confirms liveliness losses, answers object lists
   not answered within ``watchdog_timeout`` with KEEP, releases expired deferred proposals, and, when
-  no complete input set arrived for ``watchdog_timeout`` (the gate's own input timeout: it does not
+  no complete input set arrived for ``input_timeout`` (the gate's own input timeout: it does not
   rely on the decider), reports the silence once (``count input_silences``, /diagnostics WARN) and
   publishes one KEEP (``WATCHDOG``) only if the newest set has no command yet (before any input, after
-  a restart): every input set gets exactly one command.
+  a restart): no stamp gets two commands (docs/ros.md, "Watchdog").
 """
 from __future__ import annotations
 
@@ -326,18 +326,19 @@ class GateSupervisor:
             else:
                 # no set answered yet (no input ever, or none since a restart): one KEEP, stamped with the newest
                 # object lists if any (a stamp from a simulation clock could equal the next scene's)
-                out += self._unanswered_keep(stamp if stamp is not None else self.clock.now_ns(), text)
+                out += self._unanswered_keep(stamp if stamp is not None else self.clock.now_ns(), text,
+                                             count="no_input_keeps")
         return out
 
-    def _unanswered_keep(self, stamp_ns: int, text: str) -> list[GateCommand]:
+    def _unanswered_keep(self, stamp_ns: int, text: str, count: str | None = None) -> list[GateCommand]:
         """A KEEP that answers no set (the input timeout, a liveliness loss with nothing pending), unless its stamp
         is an answered set's (a gate clock standing still under simulation time): then reported, not sent."""
         self.last_event = text
         if self._is_answered(stamp_ns):
             self.last_event = f"{text} (no command: stamp {stamp_ns / NS:.9f} s is an answered set's)"
             return []
-        if "input timeout" in text:
-            self.counts["no_input_keeps"] += 1
+        if count is not None:
+            self.counts[count] += 1
         # a set that later arrives with this stamp (a clock standing still) is not answered again: this KEEP stands
         self._remember(stamp_ns, self._unmatched, self._unmatched_set, self.config.answered_memory)
         return [self._watchdog(stamp_ns, text, answer=False)]

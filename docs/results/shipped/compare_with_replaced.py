@@ -10,7 +10,7 @@ docs/results/masked/<scenario>/results.csv (one set of rows per action mask, e.g
 (same n, scenario index and seed; a paired t-test over the episode differences), separately for
 each action mask (a table holding two masks is never pooled). Prints mean speed over all n and at
 the largest n, the refused share of requests, and the new policy with the decider's default mask
-against the replaced one's plain argmax.
+against the replaced one's plain argmax (there also Welch's unpaired test, which issue #13 names).
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ import subprocess
 from pathlib import Path
 
 import pandas as pd
-from scipy.stats import ttest_rel
+from scipy.stats import ttest_ind, ttest_rel
 
 REPO = Path(__file__).resolve().parents[3]
 EPISODE = ["n_vehicles", "scenario_index", "seed"]
@@ -82,7 +82,10 @@ def main() -> None:
     # "mean speed not below today's"); Highway's masked table has only the `gate` mask
     deployed = next((s for s in (f"mask {DEFAULT_MASK}", "mask gate") if s in new_s), None)
     if deployed and "plain argmax" in old_s:
-        print("  " + paired(new_s[deployed], old_s["plain argmax"], f"new with {deployed} vs replaced plain argmax, all n"))
+        new, old = new_s[deployed], old_s["plain argmax"]
+        welch = ttest_ind(new.mean_speed, old.mean_speed, equal_var=False).pvalue  # the test issue #13 names
+        print("  " + paired(new, old, f"new with {deployed} vs replaced plain argmax, all n")
+              + f" (Welch's unpaired test: p = {welch:.2g})")
 
 
 if __name__ == "__main__":
