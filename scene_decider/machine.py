@@ -24,6 +24,13 @@ def machine_description() -> dict:
             "python": platform.python_version(), "hostname": platform.node()}
 
 
+def summary(description: dict | None = None) -> str:
+    """"<CPU model>, <N> cores" of a :func:`machine_description` (this machine's when None; "?" for an entry a
+    stored description lacks): the ``machine`` of a policy's metadata and of the results pages."""
+    d = machine_description() if description is None else description
+    return f"{d.get('cpu', '?')}, {d.get('cores', '?')} cores"
+
+
 EVALUATION_PACKAGES = ("torch", "torch_geometric", "libsumo", "gymnasium", "ray", "numpy", "pandas", "scipy", "matplotlib")
 
 

@@ -232,13 +232,10 @@ def save_and_evaluate_run(trainer, k: int, run: dict, out: Path, exp: dict) -> d
     (resumes); returns its metrics. No done marker: a caller outside the experiment (e.g.
     docs/results/paper_experiment/run.py --ahead) leaves the run to the experiment's trial, which
     then finds both done. ``exp``: the experiment's config (name, dataset, evaluation)."""
-    from scene_decider.evaluation.results import machine_description
-
-    machine = machine_description()
     wall = trainer.train_wall_s[k]
     policy_dir = trainer.save_policy(out / "policy", {
         "group": run["variant"], "experiment": exp["name"], "trial": run["name"], "sample": run["sample"],
-        "train_wall_s": wall, "machine": f"{machine['cpu']}, {machine['cores']} cores",
+        "train_wall_s": wall,  # the machine: save_policy records it
         "dataset_path": exp["dataset"]}, k)
     last = trainer.histories[k][-1] if trainer.histories[k] else (trainer._last_log[k] or {})
     metrics = {"step": trainer.step, "loss": last.get("loss"), "mean_q": last.get("mean_q"),

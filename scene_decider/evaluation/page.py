@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from scene_decider.machine import summary as machine_summary
 from scene_decider.evaluation.figures import plot_comparison, plot_fast_lane_share
 from scene_decider.evaluation.groups import (
     GROUP_LABELS,
@@ -217,7 +218,7 @@ def _budget_section(inputs: ReportInputs) -> list[str]:
     rows = []
     for src, manifest, df in inputs.sources:
         machine = manifest.get("machine", {})
-        mdesc = f"{machine.get('cpu', '?')}, {machine.get('cores', '?')} cores" if machine else "unknown"
+        mdesc = machine_summary(machine) if machine else "unknown"
         derived = manifest.get("derived_from")
         rows.append([f"`{src}`", protocol_line(manifest), str(len(df)),
                      "- (rows copied)" if derived else fmt_duration(manifest.get("wall_s")),

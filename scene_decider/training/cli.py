@@ -26,8 +26,8 @@ from pathlib import Path
 
 from scene_decider.graphs import EDGE_MODES
 from scene_decider.models.config import ARCHS, ModelConfig
-from scene_decider.training.config import (MAX_SEED, TrainConfig, add_train_config_arguments, parse_int_list,
-                                           train_config_kwargs)
+from scene_decider.training.config import (TrainConfig, add_train_config_arguments, parse_int_list, train_config_kwargs,
+                                           valid_seed)
 
 PROG = "scene-decider train"
 
@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         seeds = parse_int_list(ns.seeds)
         if not seeds or len(set(seeds)) != len(seeds):
             raise ValueError(f"--seeds: need distinct seeds, got {list(seeds)}")
-        out_of_range = [s for s in seeds if not 0 <= s < MAX_SEED]
+        out_of_range = [s for s in seeds if not valid_seed(s)]
         if out_of_range:
             raise ValueError(f"--seeds: seeds must be integers in [0, 2**63), got {out_of_range}")
         check_dataset(ns.dataset)

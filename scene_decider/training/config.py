@@ -19,6 +19,11 @@ def _f(default, help: str):
 MAX_SEED = 2 ** 63
 
 
+def valid_seed(seed) -> bool:
+    """An integer (not bool) in [0, MAX_SEED): what TrainConfig.seed and `train --seeds` accept."""
+    return not isinstance(seed, bool) and isinstance(seed, numbers.Integral) and 0 <= seed < MAX_SEED
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """One run: network, optimization and data sampling (method.md, Learning)."""
@@ -39,7 +44,7 @@ class TrainConfig:
     threads: int = _f(1, "torch intra-op threads per process")
 
     def __post_init__(self) -> None:
-        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or not 0 <= self.seed < MAX_SEED:
+        if not valid_seed(self.seed):
             raise ValueError(f"TrainConfig.seed must be an integer in [0, 2**63), got {self.seed!r}")
         for name in ("batch_size", "chunk_steps", "checkpoint_every", "log_every", "threads"):
             if getattr(self, name) <= 0:

@@ -573,7 +573,7 @@ class Trainer:
 
         meta = {"train_config": self.configs[k].to_dict(), "steps": self.step,
                 "train_wall_s": self.train_wall_s[k], "seeds_in_process": self.k,
-                "machine": machine_text(machine.machine_description()),
+                "machine": machine.summary(),
                 "dataset": self.ds.manifest.get("scenario") if isinstance(self.ds.manifest, dict) else None}
         meta.update(metadata or {})
         return policy.save(path, self.seed_model(k), self.config.model, self.features, meta,
@@ -594,11 +594,6 @@ class Trainer:
         if self.out_dirs is None:
             return []
         return [self.save_policy(d / SNAPSHOTS / f"step_{self.step}", metadata, k) for k, d in enumerate(self.out_dirs)]
-
-
-def machine_text(description: dict) -> str:
-    """The ``machine`` entry of a policy's metadata: "<CPU model>, <N> cores" (``machine.machine_description()``)."""
-    return f"{description['cpu']}, {description['cores']} cores"
 
 
 def _prepared_to(p, device):
