@@ -6,7 +6,8 @@ with one stamp, and a ``visualization_msgs/MarkerArray`` of the scene graph (veh
 the leader/follower edges of the graph builder); it executes gated commands on the ego.
 
 Topics (private, remappable):
-    ~/output/vehicles, ~/output/lanes, ~/output/signs, ~/output/ego   reliable, depth 5
+    ~/output/vehicles, ~/output/ego   reliable, depth 5
+    ~/output/lanes, ~/output/signs    reliable, transient-local, depth 1 (the map QoS)
     ~/output/markers   visualization_msgs/MarkerArray (frame ``frame_id``: x = s along the road,
                        y = lane index x lane width)
     ~/input/command    scene_decider_msgs/LaneChangeCommand from the safety gate (reliable)

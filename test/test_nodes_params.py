@@ -180,6 +180,15 @@ def test_help_lists_every_parameter_and_the_topics_and_starts_nothing(exe, ros_e
     topics = out.split("\ntopics:\n", 1)[1]
     for t in ("~/input/vehicles", "~/input/ego") if exe != "sumo_bridge" else ("~/output/vehicles", "~/input/command"):
         assert t in topics, topics
+    # each topic with its QoS, as docs/ros.md's table states it
+    expected_qos = {"decider": {"~/input/vehicles": "sensor-data QoS", "~/output/proposal": "reliable, depth 10, liveliness lease"},
+                    "safety_gate": {"~/input/vehicles": "sensor-data QoS", "~/input/proposal": "reliable, depth 10, liveliness lease 0.1 s",
+                                    "~/output/command": "reliable, depth 10"},
+                    "sumo_bridge": {"~/output/vehicles": "reliable, depth 5", "~/output/lanes": "reliable, transient-local, depth 1",
+                                    "~/input/command": "reliable, depth 10"}}[exe]
+    for t, qos in expected_qos.items():
+        line = next(ln for ln in topics.splitlines() if f" {t} " in ln)
+        assert line.rstrip().endswith(qos), line
     # nothing started: no simulation progress, no configure, and it returns quickly even on a loaded machine
     assert not cache.exists() or not any(cache.iterdir()), "--help started a simulation"
     assert "progress" not in out + res.stderr and "configur" not in res.stderr.lower(), res.stderr

@@ -291,8 +291,24 @@ def wants_help(argv: Sequence[str]) -> bool:
     return any(a in ("-h", "--help") for a in own_args(argv))
 
 
+def qos_summary(profile) -> str:
+    """A QoS profile in the words of docs/ros.md: 'sensor-data QoS' or 'reliable, transient-local, depth 1' etc."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy, qos_profile_sensor_data
+
+    if profile == qos_profile_sensor_data:
+        return "sensor-data QoS"
+    words = ["reliable" if profile.reliability == ReliabilityPolicy.RELIABLE else "best effort"]
+    if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL:
+        words.append("transient-local")
+    words.append("keep all" if profile.history == HistoryPolicy.KEEP_ALL else f"depth {profile.depth}")
+    lease = profile.liveliness_lease_duration.nanoseconds
+    if lease and lease < 2**63 - 1:
+        words.append(f"liveliness lease {lease / 1e9:g} s")
+    return ", ".join(words)
+
+
 def node_topics(node) -> list[tuple[str, str, str]]:
-    """(direction 'pub'/'sub', topic as written ('~/...' for private ones), type) of ``node``'s entities."""
+    """(direction 'pub'/'sub', topic as written ('~/...' for private ones), type and QoS) of ``node``'s entities."""
     fqn = node.get_fully_qualified_name()
     out = []
     for direction, entities in (("sub", node.subscriptions), ("pub", node.publishers)):
@@ -303,7 +319,8 @@ def node_topics(node) -> list[tuple[str, str, str]]:
             if name.startswith(fqn + "/"):
                 name = "~" + name[len(fqn):]
             t = e.msg_type
-            out.append((direction, name, f"{t.__module__.split('.')[0]}/msg/{t.__name__}"))
+            type_name = f"{t.__module__.split('.')[0]}/msg/{t.__name__}"
+            out.append((direction, name, f"{type_name:44} {qos_summary(e.qos_profile)}"))
     return sorted(out, key=lambda x: (x[0] != "sub", x[1]))
 
 
@@ -437,4 +454,4 @@ def init_tool(argv: Sequence[str], prog: str, order_hint: str = "the tool's own 
 
 __all__ = ["INPUT_PUB_QOS", "INPUT_SUB_QOS", "LatencyStats", "ParameterDoc", "ParameterError", "RateMeter",
            "check_choice", "command_qos", "declare", "declared_parameters", "diagnostic_array", "diagnostic_status", "help_text",
-           "init_tool", "node_topics", "own_args", "percentile", "refuse_unknown_overrides", "ros_argv", "run", "topic_name_problem", "wants_help"]
+           "init_tool", "node_topics", "own_args", "qos_summary", "percentile", "refuse_unknown_overrides", "ros_argv", "run", "topic_name_problem", "wants_help"]
