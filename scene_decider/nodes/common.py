@@ -454,4 +454,5 @@ def init_tool(argv: Sequence[str], prog: str, order_hint: str = "the tool's own 
 
 __all__ = ["INPUT_PUB_QOS", "INPUT_SUB_QOS", "LatencyStats", "ParameterDoc", "ParameterError", "RateMeter",
            "check_choice", "command_qos", "declare", "declared_parameters", "diagnostic_array", "diagnostic_status", "help_text",
-           "init_tool", "node_topics", "own_args", "qos_summary", "percentile", "refuse_unknown_overrides", "ros_argv", "run", "topic_name_problem", "wants_help"]
+           "init_tool", "node_topics", "own_args", "percentile", "qos_summary", "refuse_unknown_overrides", "ros_argv", "run",
+           "topic_name_problem", "wants_help"]
