@@ -246,6 +246,26 @@ def test_ship_from_selection_copies_the_run_and_writes_a_card_with_its_selection
     assert f"| {run.name} (shipped) | 8.400 | 70.0% | 28 |" in card and "| reference:old (reference) | 8.200 |" in card
     assert "700000 + 100 * n_vehicles + index" in card and "reference:old (beaten)" in card
     assert "proposing through the plain argmax" in card  # a selection.json without "mask" (older select_policy)
+    assert "A later rerun" not in card  # no other selection of this experiment and variant
+    # a later rerun of the selection over more runs (same experiment, variant, protocol) goes into the card;
+    # one of another variant, or on another protocol, does not
+    make_card = importlib.util.spec_from_file_location("make_model_card", tools / "make_model_card.py")
+    card_mod = importlib.util.module_from_spec(make_card)
+    make_card.loader.exec_module(card_mod)
+    selections = tmp_path / "selections"
+    rerun = {**sel, "chosen": "deep_scene_sets-c00-seed5",
+             "scores": {**sel["scores"], "deep_scene_sets-c00-seed5": {"episodes": 28, "mean_speed": 8.6,
+                                                                       "refused_share": 0.05, "collisions": 0}}}
+    for name, s in {"rerun": rerun, "other_variant": {**rerun, "variant": "deepsets"},
+                    "other_protocol": {**rerun, "protocol": {**proto, "seed_base": 1}}}.items():
+        (selections / name).mkdir(parents=True)
+        (selections / name / "selection.json").write_text(json.dumps(s))
+    assert card_mod.main("new_policy", shipped=ship_root, selections=selections) == 0
+    card = (dest / "MODEL_CARD.md").read_text()
+    assert card.count("A later rerun") == 1 and "over 3 finished runs" in card, card
+    assert "chose **another run, `deep_scene_sets-c00-seed5`** (not re-shipped)" in card
+    assert "| deep_scene_sets-c00-seed5 (chosen) | 8.600 | 5.0% | 28 |" in card
+    assert f"| {run.name} (shipped) | 8.400 | 70.0% | 28 |" in card  # the selection it was shipped from stays
     (run / "checkpoint.pt").unlink()
     assert ship_mod.main(["again", "--selection", str(tmp_path / "selection.json"),
                           "--ship-root", str(ship_root), "--keep-root", str(keep_root)]) == 2

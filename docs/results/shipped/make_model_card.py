@@ -13,13 +13,14 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[3]
 SHIPPED = REPO / "scene_decider" / "policies"  # the installed policies
+SELECTIONS = REPO / "docs" / "results" / "shipped" / "selection"  # select_policy.py --out directories
 TOOLS = "docs/results/shipped"  # this script, train_shipped.sh and the trainer checkpoints
 EVAL_START, EVAL_END = "<!-- EVALUATION START -->", "<!-- EVALUATION END -->"
 EVAL_PLACEHOLDER = ("_To be filled by the evaluation (scene_decider/evaluation): mean agent speed vs. number of "
                     "vehicles against the rule-based LC2013 controller on the fixed-seed protocol._")
 
 
-def main(name: str, shipped: Path = SHIPPED) -> int:
+def main(name: str, shipped: Path = SHIPPED, selections: Path = SELECTIONS) -> int:
     from scene_decider.evaluation.groups import DISPLAY_NAMES, SCENARIO_TITLES, group_of
     from scene_decider.features import VEHICLE_FEATURES
     from scene_decider.policy import load, ranges_markdown
@@ -46,7 +47,7 @@ def main(name: str, shipped: Path = SHIPPED) -> int:
     ranges_section = ranges_markdown(load(d))
     prov_file = d / "provenance.json"
     if prov_file.is_file():
-        training = _training_from_experiment(json.loads(prov_file.read_text()), tc, met, wall, name)
+        training = _training_from_experiment(json.loads(prov_file.read_text()), tc, met, wall, name, selections)
     else:
         training = f"""## Training
 - offline clipped double Q, seed {tc['seed']}, batch {tc['batch_size']}, Adam lr {tc['lr']}, gamma {tc['gamma']},
@@ -89,7 +90,7 @@ repository, not in the installed package: `{TOOLS}/{name}/train_checkpoint.pt`.
     return 0
 
 
-def _training_from_experiment(prov: dict, tc: dict, met: dict, wall: dict, name: str) -> str:
+def _training_from_experiment(prov: dict, tc: dict, met: dict, wall: dict, name: str, selections: Path) -> str:
     """The Training section of a policy shipped from an experiment run (ship_from_selection.py)."""
     proto = prov["selection_protocol"]
     rows = []
@@ -118,10 +119,33 @@ def _training_from_experiment(prov: dict, tc: dict, met: dict, wall: dict, name:
 
 | run | validation mean speed [m/s] | refused share | episodes |
 |---|---|---|---|
-""" + "\n".join(rows) + f"""
-
-  The trainer checkpoint to continue it: `{TOOLS}/{name}/train_checkpoint.pt`.
+""" + "\n".join(rows) + "\n\n" + _later_selections(prov, selections) + f"""  The trainer checkpoint to continue it: `{TOOLS}/{name}/train_checkpoint.pt`.
 """
+
+
+def _later_selections(prov: dict, selections: Path) -> str:
+    """Reruns of the selection over more finished runs of the same variant (select_policy.py --out
+    docs/results/shipped/selection/...): their choice and scores, so the card shows every run scored
+    ("" when there is none)."""
+    out = []
+    for f in sorted(selections.glob("*/selection.json")):
+        sel = json.loads(f.read_text())
+        if (sel.get("experiment") != prov["experiment"] or sel.get("variant") != prov["variant"]
+                or sel.get("protocol") != prov["selection_protocol"] or len(sel["scores"]) <= len(prov["scores"])):
+            continue
+        n_runs = sum(not run.startswith("reference:") for run in sel["scores"])
+        same = "the same run" if sel["chosen"] == prov["run"] else f"**another run, `{sel['chosen']}`** (not re-shipped)"
+        rows = [f"| {run}{' (chosen)' if run == sel['chosen'] else ''}"
+                f"{' (reference)' if run.startswith('reference:') else ''} | {sc['mean_speed']:.3f} | "
+                f"{'-' if sc.get('refused_share') is None else format(sc['refused_share'], '.1%')} | {int(sc['episodes'])} |"
+                for run, sc in sorted(sel["scores"].items(), key=lambda kv: -kv[1]["mean_speed"])]
+        out.append(f"""  A later rerun of the selection over {n_runs} finished runs, same protocol and mask
+  (`{f.parent.relative_to(REPO) if f.is_relative_to(REPO) else f.parent}`), chose {same}:
+
+| run | validation mean speed [m/s] | refused share | episodes |
+|---|---|---|---|
+""" + "\n".join(rows) + "\n\n")
+    return "".join(out)
 
 
 if __name__ == "__main__":
