@@ -457,3 +457,26 @@ def test_rows_copied_from_another_table_do_not_claim_its_wall_time(tables, tmp_p
     df = pd.read_csv(tables[0] / "results.csv")
     want = (df["wall_s"].sum() + 12.0) / 3600  # the copied rows' episodes + the other table's manifest
     assert f"{want:.2f} h of evaluation wall time over 2 table(s) (a table of rows copied" in text
+
+
+@pytest.mark.parametrize("masks", [(), ("gate+lane_end",), ("gate",), ("none",), ("none", "gate+lane_end"),
+                                   ("none", "gate"), ("gate", "gate+lane_end"), ("none", "gate", "gate+lane_end")])
+def test_suggested_full_protocol_command_evaluates_the_same_masks(masks):
+    """The reduced-protocol note's command, run through evaluate's own parser and mask expansion
+    (call by call), gives each policy exactly the masks of the reduced table, on the full protocol."""
+    import shlex
+
+    from scene_decider.evaluation.cli import build_parser, with_masks
+    from scene_decider.evaluation.runner import AgentSpec
+
+    cmd = page.full_protocol_command("fast_lanes", ["deep_scene_sets=p/pol", "lc2013"], "results/x", masks)
+    got = set()
+    for call in cmd.split(" && "):
+        argv = shlex.split(call)
+        assert argv[:2] == ["scene-decider", "evaluate"], call
+        args = build_parser().parse_args(argv[2:])
+        assert args.out == "results/x" and args.agents == ["deep_scene_sets=p/pol", "lc2013"]
+        assert args.n is None and args.scenarios is None and not (args.quick or args.validation)  # full protocol
+        policy = AgentSpec("policy", path="p/pol", group="deep_scene_sets")
+        got |= {a.mask for a in with_masks([policy], args.mask)}
+    assert got == (set(masks) or {"gate+lane_end"}), cmd

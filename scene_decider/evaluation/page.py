@@ -19,6 +19,7 @@ from pathlib import Path
 import pandas as pd
 
 from scene_decider.machine import summary as machine_summary
+from scene_decider.safety.action_mask import DEFAULT_MASK, MASK_MODES
 from scene_decider.evaluation.figures import plot_comparison, plot_fast_lane_share
 from scene_decider.evaluation.groups import (
     GROUP_LABELS,
@@ -112,12 +113,16 @@ def protocol_line(manifest: dict) -> str:
 
 
 def full_protocol_command(scenario: str, agents: Sequence[str], out: str, masks: Sequence[str] = ()) -> str:
-    """The ``evaluate`` command of the full protocol for these agents (``masks``: of their policies)."""
-    kinds = set(masks)
-    mask = ("" if not kinds or kinds == {"gate"} else f" --mask {next(iter(kinds))}" if len(kinds) == 1
-            else " --mask both" if kinds == {"none", "gate"} else " --mask all")
-    return ("scene-decider evaluate --scenario " + scenario + " "
-            + " ".join(f"--agent {shlex.quote(a)}" for a in agents) + mask + f" --out {out}")
+    """The ``evaluate`` command of the full protocol for these agents (``masks``: of their policies).
+
+    One call where one ``--mask`` choice gives exactly these masks (none given or only the default:
+    no option; none + the default: ``both``; all three: ``all``), else one call per mask into the
+    same ``out`` joined with ``&&`` (as docs/results/run.sh evaluates the masked table)."""
+    kinds = frozenset(masks)
+    options = {frozenset(): [""], frozenset({DEFAULT_MASK}): [""], frozenset({"none", DEFAULT_MASK}): [" --mask both"],
+               frozenset(MASK_MODES): [" --mask all"]}.get(kinds) or [f" --mask {k}" for k in sorted(kinds)]
+    call = "scene-decider evaluate --scenario " + scenario + " " + " ".join(f"--agent {shlex.quote(a)}" for a in agents)
+    return " && ".join(call + option + f" --out {out}" for option in options)
 
 
 # ---------------------------------------------------------------------------------------- inputs
