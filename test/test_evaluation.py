@@ -285,6 +285,17 @@ def test_cli_evaluates_agents_in_sumo_and_resumes(tmp_path, capsys):
     assert len(third) == 12
     same = third["wall_s"] == third["wall_s_before"]
     assert same[third.group != "deepsets"].all() and not same[third.group == "deepsets"].any()
+    # every call that wrote into the directory is recorded once, in order, and the page's budget lists them
+    first = "scene-decider evaluate " + " ".join(argv)
+    assert json.loads((out / "manifest.json").read_text())["commands"] == [first]  # resumes: the same call
+    plain = argv[:argv.index("--out")] + ["--mask", "none", "--out", str(out)]
+    assert cli.main(plain) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["commands"] == [first, "scene-decider evaluate " + " ".join(plain)]
+    assert manifest["command"] == manifest["commands"][-1]
+    from scene_decider.evaluation import page
+    assert page.commands_text(manifest) == f"`{manifest['commands'][0]}` and `{manifest['commands'][1]}`"
+    assert page.commands_text({"command": "x"}) == "`x`"  # a manifest from before the list
     # a different protocol in the same directory is refused
     assert cli.main(argv[:-4] + ["--episode-steps", "7", "--out", str(out)]) == 2
 

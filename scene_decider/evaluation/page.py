@@ -43,7 +43,7 @@ from scene_decider.evaluation.protocol import (
     PAPER_SCENARIOS_PER_COUNT,
     PAPER_VEHICLE_COUNTS,
 )
-from scene_decider.evaluation.results import ResultsError, read_manifest_if_any, read_table
+from scene_decider.evaluation.results import ResultsError, manifest_commands, read_manifest_if_any, read_table
 from scene_decider.evaluation.stats import (
     SIGNIFICANCE,
     curve_stats,
@@ -110,6 +110,11 @@ def protocol_line(manifest: dict) -> str:
     return (f"{full}: scenario {p.get('scenario')}, n = {', '.join(str(n) for n in p.get('vehicle_counts', []))}, "
             f"{p.get('scenarios_per_count')} scenarios per n, {p.get('episode_steps')} decisions "
             f"({p.get('episode_duration_s', 0):.0f} s) per episode, seeds {p.get('seed_formula', '?')}")
+
+
+def commands_text(manifest: dict) -> str:
+    """The command(s) that wrote a results directory, each in backticks (first recorded first)."""
+    return " and ".join(f"`{c}`" for c in manifest_commands(manifest)) or "`?`"
 
 
 def full_protocol_command(scenario: str, agents: Sequence[str], out: str, masks: Sequence[str] = ()) -> str:
@@ -228,8 +233,8 @@ def _budget_section(inputs: ReportInputs) -> list[str]:
         rows.append([f"`{src}`", protocol_line(manifest), str(len(df)),
                      "- (rows copied)" if derived else fmt_duration(manifest.get("wall_s")),
                      fmt_duration(episodes_time(df)), mdesc,
-                     f"rows copied from {derived}, written by `{manifest.get('command', '?')}`" if derived
-                     else f"`{manifest.get('command', '?')}`"])
+                     f"rows copied from {derived}, written by {commands_text(manifest)}" if derived
+                     else commands_text(manifest)])
     lines += ["Evaluation runs (wall time: every call that wrote the table, resumes and episodes recomputed "
               "later included; episode time: the kept episodes' own wall times summed, what a rerun costs "
               "one worker):", ""]

@@ -203,3 +203,12 @@ def git_commit(repo: str | Path | None = None) -> str:
         return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "") if out.returncode == 0 else ""
     except (OSError, subprocess.SubprocessError):
         return ""
+
+
+def manifest_commands(manifest: dict) -> list[str]:
+    """The commands of every call that wrote into a results directory, first first (``commands``;
+    manifests from before it was recorded: their one ``command``)."""
+    if manifest.get("commands"):
+        return list(manifest["commands"])
+    return [manifest["command"]] if manifest.get("command") else []
+

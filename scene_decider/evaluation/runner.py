@@ -57,6 +57,7 @@ from scene_decider.evaluation.results import (
     append_partial,
     complete_older_table,
     git_commit,
+    manifest_commands,
     read_partial,
     read_table,
     write_manifest,
@@ -425,13 +426,15 @@ def _gate_info(gate: str, params_path: str | None) -> dict | None:
 
 
 def _new_manifest(protocol, gate, gate_info, resolved, started, done_rows, workers, command) -> dict:
+    this_call = shlex.join(command) if command else "evaluate(...)"
     manifest = {
         "kind": "evaluation", "protocol": protocol.to_dict(), "gate": gate, "gate_params": gate_info,
         "agents": [{**asdict(s), "agent": s.label or s.group, "agent_kind": s.kind, "spec": s.spec, "training": t}
                    for s, t in resolved],  # + earlier agents whose rows this directory keeps (below)
         "machine": machine_description(), "workers": workers, "git_commit": git_commit(),
         "versions": package_versions(),
-        "command": shlex.join(command) if command else "evaluate(...)",
+        "command": this_call,
+        "commands": list(dict.fromkeys([*manifest_commands(started or {}), this_call])),  # every call, first first
         "started": (started or {}).get("started", time.strftime("%Y-%m-%dT%H:%M:%S%z")),
         "wall_s": float((started or {}).get("wall_s", 0.0)),
     }
