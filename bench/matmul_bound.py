@@ -37,8 +37,9 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from train import machine_text, synthetic_dataset  # noqa: E402
+from train import synthetic_dataset  # noqa: E402
 
+from scene_decider.machine import summary as machine_summary  # noqa: E402
 from scene_decider.training.parallel import MALLOC_TUNABLES  # noqa: E402
 
 os.environ.setdefault("GLIBC_TUNABLES", MALLOC_TUNABLES)
@@ -138,7 +139,7 @@ def main(argv=None) -> int:
     if not args.seconds > 0:
         ap.error("--seconds must be positive")
     t_start = time.time()
-    print(f"machine: {machine_text()}; load average at start {os.getloadavg()[0]:.2f}", flush=True)
+    print(f"machine: {machine_summary()}; load average at start {os.getloadavg()[0]:.2f}", flush=True)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         ds = str(synthetic_dataset(Path(tmp) / "synthetic"))

@@ -25,7 +25,6 @@ import argparse
 import json
 import multiprocessing as mp
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -33,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scene_decider.machine import cpu_model
+from scene_decider.machine import summary as machine_summary
 from scene_decider.training.parallel import MALLOC_TUNABLES
 
 os.environ.setdefault("GLIBC_TUNABLES", MALLOC_TUNABLES)  # inherited by the measured worker processes
@@ -328,11 +327,6 @@ def matmul_peak() -> float:
     return best
 
 
-def machine_text() -> str:
-    cpu = cpu_model(platform.machine())
-    return f"{cpu}, {os.cpu_count()} cores"
-
-
 def bench_arch(dataset: str, arch: str, seconds: float, layouts, peak: float, cores: int, naive_on: bool) -> dict:
     from scene_decider.training.layout import plan_layout
 
@@ -376,7 +370,7 @@ def main(argv=None) -> int:
     from scene_decider.training.layout import available_cores
 
     cores = available_cores()
-    print(f"machine: {machine_text()} ({cores} usable); load average {load0[0]:.2f} / {load0[1]:.2f} / {load0[2]:.2f} "
+    print(f"machine: {machine_summary()} ({cores} usable); load average {load0[0]:.2f} / {load0[1]:.2f} / {load0[2]:.2f} "
           f"(1/5/15 min) at the start; fp32 matmul peak (512^3, 1 thread) {peak / 1e9:.0f} GFLOP/s, "
           f"FLOP bound = {cores} x that")
     print(f"data: {dataset}; {seconds:g} s per measurement; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
@@ -399,7 +393,7 @@ def main(argv=None) -> int:
     load1 = os.getloadavg()
     print(f"duration {time.time() - t_start:.0f} s, load average at the end {load1[0]:.2f} / {load1[1]:.2f} / {load1[2]:.2f}")
     if ns.json:
-        Path(ns.json).write_text(json.dumps({"peak_flops": peak, "cores": cores, "machine": machine_text(),
+        Path(ns.json).write_text(json.dumps({"peak_flops": peak, "cores": cores, "machine": machine_summary(),
                                              "load_start": load0, "load_end": load1, "rows": rows}, indent=2,
                                             default=str))
     return 0
