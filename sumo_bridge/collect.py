@@ -393,8 +393,6 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.workers < 1 or args.episode_length < 1 or args.episodes_per_shard < 1 or args.transitions < 1:
             raise ValueError("--workers, --episode-length, --episodes-per-shard and --transitions must be >= 1")
-        if args.seed < 0:
-            raise ValueError(f"--seed must be >= 0, got {args.seed}")
         config = CollectConfig(scenario=args.scenario, base_seed=args.seed, episode_length=args.episode_length,
                                episodes_per_shard=args.episodes_per_shard)
         out = Path(args.out)

@@ -170,7 +170,7 @@ def test_bad_base_seeds_are_refused_naming_the_option_before_anything_is_written
     out = tmp_path / "data"
     base = ["--scenario", "highway", "--transitions", "120", "--out", str(out), "--episode-length", "6",
             "--episodes-per-shard", "2", "--workers", "1", "--no-progress"]
-    for seed, reason in (("-1", "--seed must be >= 0, got -1"),
+    for seed, reason in (("-1", "base seed (--seed) must be an integer >= 0, got -1"),
                          ("903000", "meet the evaluation seeds"),
                          ("999990", "meet the evaluation seeds"),  # 20 episodes: 999,990 .. 1,000,009
                          ("699990", "meet the validation seeds")):
