@@ -19,9 +19,20 @@ Per bag (one bag = one episode, split where the recording has a gap longer than 
 * **action** of decision k: the recorded command (``LaneChangeCommand.action`` of the first command
   stamped with the scene's stamp, the one the bridge executes, on ``--command-topic``; by default the one LaneChangeCommand
   topic of the bag or ``/safety_gate/output/command``); without one (``--action-source lane``, or no
-  command for that decision) the ego's own lane change: the direction of the first change of
-  ``EgoState.lane_index`` (or of a newly started ``lane_change_in_progress``) in (t_k, t_k+1].
-  ``executed``: a lane change in the commanded direction was observed in that period.
+  command for that decision) the ego's own lane change: the direction of the first lane change
+  that *starts* in the period, see :func:`lane_changes`.
+  ``executed``: that change goes in the commanded direction and completed (the lane index changed).
+* **lane changes** (:func:`lane_changes`, from every EgoState message in stamp order): one change
+  is one manoeuvre, however long it takes. It starts at the first message that sets
+  ``lane_change_in_progress`` (with a direction: newly, or in the other direction), or at a change of
+  ``lane_index`` that no change in progress explains; it completes when the lane index moves in its
+  direction before the flag is cleared. A change belongs to the one period (t_k, t_k+1] in which it
+  starts: the period runs from the ego message of decision k's scene (excluded) to that of decision
+  k+1 (included). So a 4 s change that starts at 1.5 s and crosses the lane at 2.5 s labels the
+  decision at 0 s (LEFT, executed) and not the one at 2 s (taken during the change: KEEP, unless a
+  command was recorded), and a change flagged and then aborted (the lane never changes) labels its
+  decision LEFT or RIGHT with ``executed`` False: what SUMO data holds for a requested change that
+  was not carried out (the trainer charges the lane-change penalty of the request, as for SUMO).
 * **reward**: the paper's speed reward ``1 - |v - v_des| / v_des`` of the ego's speed and desired
   speed at t_k+1 (the trainer subtracts the lane-change penalty, as for SUMO data).
 * **terminal**: a bag's end is a time limit, not a terminal state (``terminal`` False, the SUMO
@@ -206,6 +217,7 @@ class BagContents:
     egos: list[tuple[int, int, bool, int]]  # every ego message: (stamp ns, lane, lc in progress, lc direction)
     commands: dict[int, int]  # scene stamp ns -> commanded action (first command received for it)
     counts: dict[str, int]
+    ego_stamps: dict[int, int] = field(default_factory=dict)  # scene stamp ns -> stamp ns of the scene's ego
 
 
 def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig()) -> BagContents:
@@ -223,7 +235,7 @@ def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig
         store = _typestore(wanted)
         sync = SceneSynchronizer(tolerance_ns=round(config.sync_tolerance * 1e9), queue_size=16,
                                  policy=config.sync_policy, map_max_age_ns=round(config.map_max_age * 1e9))
-        scenes, egos, commands = [], [], {}
+        scenes, egos, commands, ego_stamps = [], [], {}, {}
         counts = {"messages": 0, "scenes": 0, "invalid_scenes": 0, "reordered_scenes": 0, "commands": 0}
         last_stamp = None
         for conn, log_ns, raw in reader.messages(connections=wanted):
@@ -254,11 +266,13 @@ def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig
                 continue
             last_stamp = matched.stamp_ns
             scenes.append((matched.stamp_ns, scene))
+            ego_stamps[matched.stamp_ns] = stamp_to_ns(matched.messages.ego.header.stamp)
             counts["scenes"] += 1
     finally:
         reader.close()
-    egos.sort()
-    return BagContents(scenes, egos, commands, counts)
+    egos.sort(key=lambda e: e[0])  # stable: of several messages with one stamp the first received comes first
+    egos = [e for k, e in enumerate(egos) if k == 0 or e[0] != egos[k - 1][0]]  # and is used, as for scenes
+    return BagContents(scenes, egos, commands, counts, ego_stamps)
 
 
 # ------------------------------------------------------------------------------ transitions
@@ -287,18 +301,52 @@ def decision_segments(scenes: Sequence[Stamped], config: BagConversionConfig) ->
     return [s for s in segments if len(s) >= 2]
 
 
-def lane_change_between(egos: Sequence[tuple[int, int, bool, int]], t0: int, t1: int, lane0: int,
-                        in_progress0: tuple[bool, int]) -> int:
-    """Direction (+1 left, -1 right, 0 none) of the ego's first lane change in (t0, t1]."""
-    i = bisect.bisect_right(egos, (t0, 2 ** 31, True, 2))
-    while i < len(egos) and egos[i][0] <= t1:
-        _, lane, in_progress, direction = egos[i]
-        if lane != lane0:
-            return 1 if lane > lane0 else -1
-        if in_progress and direction != 0 and in_progress0 != (True, direction):
-            return direction
-        i += 1
-    return 0
+@dataclass
+class LaneChange:
+    """One lane change of the ego, as its EgoState messages show it."""
+
+    start_ns: int  # stamp of its first message (the flag newly set, or the lane index changed)
+    direction: int  # +1 left, -1 right
+    completed: bool  # the lane index moved in ``direction`` before the change ended
+
+
+def lane_changes(egos: Sequence[tuple[int, int, bool, int]]) -> list[LaneChange]:
+    """The ego's lane changes in ``egos`` ((stamp ns, lane, in progress, direction), in stamp order).
+
+    A change starts at a message whose ``lane_change_in_progress`` is set with a direction the
+    previous message did not have in progress (a change in progress at the first message starts
+    there), or at a change of ``lane_index`` that the previous message's change in progress (same
+    direction) does not explain; such a lane-index change completes it at once. A flagged change
+    completes when the lane index moves in its direction while it is in progress, up to the message
+    that clears the flag; one flagged and cleared without that is not completed (aborted).
+    """
+    changes: list[LaneChange] = []
+    current: LaneChange | None = None  # the flagged change in progress at the previous message
+    prev_lane = prev_flag = None
+    for stamp, lane, in_progress, direction in egos:
+        flag = direction if in_progress and direction in (1, -1) else 0
+        crossed = 0 if prev_lane is None else (lane > prev_lane) - (lane < prev_lane)
+        started = None
+        if crossed and current is not None and prev_flag == crossed:
+            current.completed = True  # the change in progress reached its lane
+        elif crossed:
+            started = LaneChange(stamp, crossed, True)  # a lane change no flag announced
+            changes.append(started)
+        if flag and flag != prev_flag:
+            if started is None or started.direction != flag:
+                started = LaneChange(stamp, flag, False)
+                changes.append(started)
+            current = started
+        elif not flag:
+            current = None
+        prev_lane, prev_flag = lane, flag
+    return changes
+
+
+def change_in_period(changes: Sequence[LaneChange], b0: int, b1: int) -> LaneChange | None:
+    """The first of ``changes`` (in start order) that starts in (b0, b1] [ns]; None when none does."""
+    i = bisect.bisect_right([c.start_ns for c in changes], b0)
+    return changes[i] if i < len(changes) and changes[i].start_ns <= b1 else None
 
 
 _DIRECTION_ACTION = {0: int(Action.KEEP), 1: int(Action.LEFT), -1: int(Action.RIGHT)}
@@ -310,13 +358,13 @@ def episode_from_scenes(segment: Sequence[Stamped], contents: BagContents, confi
     """One episode: states at the decision scenes, recorded actions, speed rewards."""
     tol = _ns(config.sync_tolerance)
     stamps = sorted(contents.commands)
+    changes = lane_changes(contents.egos)
     states = [scene_features(s, config.feature_config) for _, s in segment]
     actions, rewards, executed = [], [], []
     for (t0, s0), (t1, s1) in itertools.pairwise(segment):
-        ego0 = s0.ego
-        # ego messages up to the next scene's own (stamped up to the tolerance after its vehicles)
-        direction = lane_change_between(contents.egos, t0, t1 + tol, ego0.lane_index,
-                                        (ego0.lane_change_in_progress, ego0.lane_change_direction))
+        # from the ego message the decision saw (excluded) to the next decision scene's (included)
+        change = change_in_period(changes, contents.ego_stamps.get(t0, t0), contents.ego_stamps.get(t1, t1))
+        direction = 0 if change is None else change.direction
         commanded = None
         if config.action_source != "lane" and stamps:
             j = bisect.bisect_left(stamps, t0 - tol)
@@ -335,7 +383,8 @@ def episode_from_scenes(segment: Sequence[Stamped], contents: BagContents, confi
             action = commanded
             counts["actions_from_command"] += 1
         actions.append(action)
-        executed.append(action != Action.KEEP and direction == _ACTION_DIRECTION[action])
+        executed.append(action != Action.KEEP and change is not None and change.completed
+                        and direction == _ACTION_DIRECTION[action])
         v, v_des = s1.ego.speed, s1.ego.desired_speed
         rewards.append(1.0 - abs(v - v_des) / v_des)
     return Episode(episode, states, actions, rewards, executed, terminated=terminal)

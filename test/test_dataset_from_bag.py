@@ -21,7 +21,7 @@ from scene_decider.recorded_dataset import (
     BagError,
     convert_bags,
     episodes_from_bag,
-    lane_change_between,
+    lane_changes,
     main,
 )
 
@@ -112,11 +112,49 @@ def test_actions_from_lane_changes_are_the_executed_ones(recorded):
 
 
 def test_lane_change_detection():
+    """One change is one manoeuvre (oracle: the changes written out by hand)."""
     egos = [(0, 1, False, 0), (500, 1, True, 1), (1000, 2, True, 1), (2000, 2, False, 0), (2500, 2, True, -1)]
-    assert lane_change_between(egos, 0, 1000, 1, (False, 0)) == 1  # started (in progress) within the period
-    assert lane_change_between(egos, 1000, 2000, 2, (True, 1)) == 0  # the same change still finishing
-    assert lane_change_between(egos, 2000, 3000, 2, (False, 0)) == -1
-    assert lane_change_between(egos[:1] + [(900, 0, False, 0)], 0, 1000, 1, (False, 0)) == -1
+    assert [(c.start_ns, c.direction, c.completed) for c in lane_changes(egos)] == [(500, 1, True), (2500, -1, False)]
+    # a lane-index change nobody flagged; the flag cleared in the message that shows the new lane; in progress
+    # at the first message; a flagged change that reverses direction; an abort
+    egos = [(0, 1, True, 1), (100, 2, False, 0), (200, 1, False, 0), (300, 1, True, 1), (400, 1, True, -1),
+            (500, 0, True, -1), (600, 0, True, 1), (700, 0, False, 0)]
+    assert [(c.start_ns, c.direction, c.completed) for c in lane_changes(egos)] == [
+        (0, 1, True), (200, -1, True), (300, 1, False), (400, -1, True), (600, 1, False)]
+
+
+def _lane_change_bag(path: Path, events: dict[float, tuple[int, bool, int]]) -> Path:
+    """A 10 Hz bag from 100 s to 112 s without commands; ``events``: time [s] -> (lane, in progress, direction)."""
+    from scene_decider.scene import EgoState, Lane, Scene
+
+    rec = BagRecorder(path, command=None)
+    state = (0, False, 0)
+    for k in range(121):
+        t = 100.0 + 0.1 * k
+        state = next((v for e, v in events.items() if abs(e - t) < 1e-6), state)
+        lane, flag, direction = state
+        rec.scene(Scene(stamp=t, ego=EgoState(8.0 * k, lane, 9.0, 10.0, lane_change_in_progress=flag,
+                                              lane_change_direction=direction),
+                        lanes=(Lane(0, True), Lane(1, True))))
+    rec.close()
+    return path
+
+
+@pytest.mark.parametrize(("events", "actions", "executed"), [
+    # a 2 s change: flagged at 101.5 s, on the new lane at 102.5 s, done at 103.5 s: the decision at 100 s only
+    ({101.5: (0, True, 1), 102.5: (1, True, 1), 103.5: (1, False, 0)}, [1, 0, 0, 0, 0, 0], [1, 0, 0, 0, 0, 0]),
+    ({100.3: (0, True, 1), 101.0: (1, True, 1), 101.8: (1, False, 0)}, [1, 0, 0, 0, 0, 0], [1, 0, 0, 0, 0, 0]),
+    ({102.5: (1, False, 0)}, [0, 1, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0]),  # seen only in lane_index
+    ({101.0: (0, True, 1), 102.5: (0, False, 0)}, [1, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0]),  # aborted
+    # first flagged in the scene of the decision at 102 s: it started before that decision, in the period of 100 s
+    ({102.0: (0, True, 1), 103.0: (1, False, 0)}, [1, 0, 0, 0, 0, 0], [1, 0, 0, 0, 0, 0]),
+    ({102.1: (0, True, -1), 102.2: (0, True, 1), 103.0: (1, False, 0)}, [0, 2, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0]),
+], ids=["spans_a_decision", "inside_a_period", "lane_index_only", "aborted", "flagged_at_a_decision",
+        "first_of_two_in_a_period"])
+def test_a_lane_change_labels_the_one_decision_in_whose_period_it_starts(tmp_path, events, actions, executed):
+    """(Was: a change spanning a decision stamp gave two executed LEFTs; an aborted one an executed LEFT.)"""
+    (ep,), _ = episodes_from_bag(_lane_change_bag(tmp_path / "lc", events))
+    assert ep.actions == actions and [int(x) for x in ep.executed] == executed
 
 
 def test_bags_without_the_needed_topics_are_refused(tmp_path):
