@@ -137,7 +137,61 @@ def _open_reader(path: Path):
     return reader
 
 
-def _typestore(connections) -> object:
+def summary_counts(summary) -> dict[str, int] | None:
+    """topic -> number of messages an MCAP summary's statistics state; None without statistics."""
+    if summary is None or summary.statistics is None:
+        return None
+    counts: dict[str, int] = {}
+    for cid, n in summary.statistics.channel_message_counts.items():
+        channel = summary.channels.get(cid)
+        if channel is not None:
+            counts[channel.topic] = counts.get(channel.topic, 0) + n
+    return counts
+
+
+def short_read(stated: dict[str, int] | None, read: dict[str, int], topics: Sequence[str]) -> str | None:
+    """Why the messages ``read`` per topic (of ``topics``) are fewer than ``stated``; None when they are not.
+
+    A reader that meets a damaged record inside an MCAP chunk stops there without an error, so what
+    it read is compared with the file's own statistics (None: nothing to compare with).
+    """
+    if stated is None:
+        return None
+    short = [(t, read.get(t, 0), stated[t]) for t in sorted(set(topics) & set(stated)) if read.get(t, 0) < stated[t]]
+    if not short:
+        return None
+    return (f"truncated or corrupted: read {sum(g for _, g, _ in short)} of the {sum(n for _, _, n in short)} "
+            f"messages its MCAP summary states on {', '.join(t for t, _, _ in short)} (the reader stopped at a "
+            f"damaged record)")
+
+
+def _stated_counts(bag: Path) -> dict[str, int] | None:
+    """topic -> message count the summaries of a bag directory's MCAP files state (None: not MCAP, or no statistics)."""
+    import yaml
+    from mcap.reader import make_reader
+
+    try:
+        info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        files = [bag / Path(f).name for f in info["relative_file_paths"]]
+    except (OSError, KeyError, TypeError, yaml.YAMLError):
+        return None
+    total: dict[str, int] = {}
+    for f in files:
+        if f.suffix != ".mcap":
+            return None
+        try:
+            with open(f, "rb") as fh:
+                counts = summary_counts(make_reader(fh).get_summary())
+        except Exception:  # noqa: BLE001 - an unreadable summary: the reader reports the file itself
+            return None
+        if counts is None:
+            return None
+        for t, n in counts.items():
+            total[t] = total.get(t, 0) + n
+    return total
+
+
+def _typestore(connections, path: Path | str = "") -> object:
     """A Jazzy typestore with the bag's own message definitions (installed ones as a fallback)."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -148,7 +202,11 @@ def _typestore(connections) -> object:
             continue
         text = getattr(c.msgdef, "data", "") if c.msgdef is not None else ""
         if text:
-            types.update(get_types_from_msg(text, c.msgtype))
+            try:
+                types.update(get_types_from_msg(text, c.msgtype))
+            except Exception as exc:  # noqa: BLE001 - rosbags' TypesysError for text it cannot parse
+                raise BagError(f"{path}: the message definition of {c.msgtype} stored in the bag cannot be parsed "
+                               f"(corrupted?): {' '.join(str(exc).split())[:120]}") from None
         elif c.msgtype.startswith(PKG + "/"):
             types.update(_installed_types())
     store.register(types)
@@ -232,12 +290,13 @@ def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig
         roles, command_topic = choose_topics(path, available, config)
         by_topic = {topic: role for role, topic in roles.items()}
         wanted = [c for c in reader.connections if c.topic in by_topic or c.topic == command_topic]
-        store = _typestore(wanted)
+        store = _typestore(wanted, path)
         sync = SceneSynchronizer(tolerance_ns=round(config.sync_tolerance * 1e9), queue_size=16,
                                  policy=config.sync_policy, map_max_age_ns=round(config.map_max_age * 1e9))
         scenes, egos, commands, ego_stamps = [], [], {}, {}
         counts = {"messages": 0, "scenes": 0, "invalid_scenes": 0, "reordered_scenes": 0, "commands": 0}
         last_stamp = None
+        read: dict[str, int] = {}
         for conn, log_ns, raw in reader.messages(connections=wanted):
             try:
                 msg = store.deserialize_cdr(raw, conn.msgtype)
@@ -245,6 +304,7 @@ def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig
                 raise BagError(f"{path}: cannot decode a {conn.msgtype} message on {conn.topic} at log time "
                                f"{log_ns} ns: {exc}") from exc
             counts["messages"] += 1
+            read[conn.topic] = read.get(conn.topic, 0) + 1
             if conn.topic == command_topic:
                 counts["commands"] += 1
                 commands.setdefault(stamp_to_ns(msg.header.stamp), int(msg.action))
@@ -268,6 +328,9 @@ def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig
             scenes.append((matched.stamp_ns, scene))
             ego_stamps[matched.stamp_ns] = stamp_to_ns(matched.messages.ego.header.stamp)
             counts["scenes"] += 1
+        problem = short_read(_stated_counts(reader.path), read, [c.topic for c in wanted])
+        if problem is not None:
+            raise BagError(f"{path}: {problem}")
     finally:
         reader.close()
     egos.sort(key=lambda e: e[0])  # stable: of several messages with one stamp the first received comes first
@@ -522,8 +585,18 @@ def iter_bag_messages(path: str | Path, topics: Sequence[str] = ()) -> Iterator[
     reader = _open_reader(path)
     try:
         conns = [c for c in reader.connections if not topics or c.topic in topics]
-        store = _typestore(conns)
+        store = _typestore(conns, path)
+        read: dict[str, int] = {}
         for conn, log_ns, raw in reader.messages(connections=conns):
-            yield conn.topic, conn.msgtype, log_ns, store.deserialize_cdr(raw, conn.msgtype)
+            try:
+                msg = store.deserialize_cdr(raw, conn.msgtype)
+            except Exception as exc:
+                raise BagError(f"{path}: cannot decode a {conn.msgtype} message on {conn.topic} at log time "
+                               f"{log_ns} ns: {exc}") from exc
+            read[conn.topic] = read.get(conn.topic, 0) + 1
+            yield conn.topic, conn.msgtype, log_ns, msg
+        problem = short_read(_stated_counts(reader.path), read, [c.topic for c in conns])
+        if problem is not None:
+            raise BagError(f"{path}: {problem}")
     finally:
         reader.close()

@@ -326,3 +326,37 @@ def test_bad_commands_options_and_out_paths_are_one_line_errors(tmp_path, capsys
                                                           "inf", "--sync-policy", "latest_map", *ok)
     assert main([str(bag), "--out", str(tmp_path / "d"), "--quiet", *ok]) == 0  # the lane changes, not the commands
     assert load_dataset(tmp_path / "d").num_transitions == 2
+
+
+def _corrupted_bag(path: Path, offset: int) -> Path:
+    """40 scenes at 2 Hz, 200 bytes XOR-ed at ``offset`` of the MCAP file."""
+    from scene_decider.scene import EgoState, Lane, Scene
+
+    rec = BagRecorder(path, command=None)
+    for k in range(40):
+        rec.scene(Scene(stamp=0.5 * k, ego=EgoState(5.0 * k, 0, 9.0, 10.0), lanes=(Lane(0, True),)))
+    rec.close()
+    f = path / f"{path.name}.mcap"
+    data = bytearray(f.read_bytes())
+    for k in range(offset, offset + 200):
+        data[k] ^= 0x5A
+    f.write_bytes(bytes(data))
+    return path
+
+
+def test_a_bag_the_reader_stops_in_silently_is_refused(tmp_path, capsys):
+    """A damaged record inside a chunk: the reader stops there without an error (was: converted part of the
+    bag, exit 0); its count falls short of the MCAP summary's statistics. A damaged stored definition: one line."""
+    from scene_decider.recorded_dataset import iter_bag_messages
+
+    bag = _corrupted_bag(tmp_path / "cut", 10000)
+    with pytest.raises(BagError, match=r"cut: truncated or corrupted: read \d+ of the 160 messages its MCAP summary"):
+        episodes_from_bag(bag)
+    with pytest.raises(BagError, match="truncated or corrupted"):
+        list(iter_bag_messages(bag))
+    assert main([str(bag), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert "truncated or corrupted" in capsys.readouterr().err
+    bag = _corrupted_bag(tmp_path / "schema", 21000)  # inside the summary's schema records
+    with pytest.raises(BagError, match="schema: the message definition of scene_decider_msgs/msg/VehicleArray "
+                                       "stored in the bag cannot be parsed"):
+        episodes_from_bag(bag)

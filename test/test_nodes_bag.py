@@ -321,6 +321,17 @@ def _foreign_bag(path: Path, topic: str = "/x/thing", type_name: str = "nope_msg
     return path
 
 
+def _corrupted(path: Path) -> Path:
+    """A bag of 300 messages with 200 bytes XOR-ed 1 kB into its chunk (review s9/bags F3)."""
+    _small_bag(path, 300)
+    f = path / f"{path.name}.mcap"
+    data = bytearray(f.read_bytes())
+    for k in range(1000, 1200):
+        data[k] ^= 0x5A
+    f.write_bytes(bytes(data))
+    return path
+
+
 def _bad_bags(tmp: Path) -> list[tuple[str, Path, list[str], str]]:
     """(what, bag path, extra options, expected text of the one stderr line)."""
     good = _small_bag(tmp / "good")
@@ -344,6 +355,8 @@ def _bad_bags(tmp: Path) -> list[tuple[str, Path, list[str], str]]:
             ("a truncated .mcap", bag_dir("truncated", data[:len(data) // 2], meta), [],
              "good.mcap: not a readable MCAP file"),
             ("a cut header", bag_dir("cut", data[:5]), [], "good.mcap: not a readable MCAP file"),
+            ("a record damaged inside its chunk (the reader stopped there silently: exit 0 or 1)",
+             _corrupted(tmp / "corrupt"), [], "of the 300 messages its MCAP summary states on /x/ego"),
             ("random bytes", bag_dir("random", bytes(range(256)) * 8), [], "good.mcap: not a readable MCAP file"),
             ("an empty .mcap", bag_dir("zero", b""), [], "good.mcap: not a readable MCAP file"),
             ("metadata.yaml not YAML", bag_dir("yaml", data, ":: [\n"), [], "metadata.yaml: not readable as YAML"),

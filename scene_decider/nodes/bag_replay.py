@@ -31,7 +31,8 @@ publisher) gets them, and so does a node that subscribes after the map was publi
 subscribers (``sync_policy:=exact``) match both.
 
 Exit status: 0; 1 when nobody subscribed to any replayed topic, or when ``--await`` got no answer
-at all; 2 for a bag that cannot be read (missing, truncated or corrupted MCAP, malformed
+at all; 2 for a bag that cannot be read (missing, truncated or corrupted MCAP (also one the
+reader stops in early: fewer messages than its summary statistics state), malformed
 metadata.yaml, a type not installed here) or an option that cannot work (a ``--topics`` or
 ``--remap`` topic the bag lacks, nothing to replay, a non-finite or non-positive ``--rate``), with
 one line naming the path or option; 130 on Ctrl-C.
@@ -115,20 +116,32 @@ def bag_topics(path: str | Path) -> dict[str, str]:
 def read_bag(path: str | Path, topics: list[str] | None = None):
     """(topic, type name, log time [ns], CDR bytes) of every message, in log-time order.
 
-    A truncated or corrupted file raises :class:`BagError` naming it.
+    A truncated or corrupted file raises :class:`BagError` naming it, also when the reader stops
+    early without an error (a damaged record inside a chunk): after the last message the counts
+    read are compared with the message counts of the file's summary statistics.
     """
     from mcap.reader import make_reader
+
+    from scene_decider.recorded_dataset import short_read, summary_counts
 
     f = mcap_file(path)
     try:
         with open(f, "rb") as fh:
             reader = make_reader(fh)
+            read: dict[str, int] = {}
             for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
                 if channel.message_encoding != "cdr":
                     raise BagError(f"{f}: channel {channel.topic} has encoding {channel.message_encoding!r}, not cdr")
                 if schema is None or not schema.name:
                     raise BagError(f"{f}: channel {channel.topic} has no schema (no message type)")
+                read[channel.topic] = read.get(channel.topic, 0) + 1
                 yield channel.topic, schema.name, message.log_time, message.data
+            summary = reader.get_summary()
+            if summary is not None:
+                wanted = [c.topic for c in summary.channels.values() if topics is None or c.topic in topics]
+                problem = short_read(summary_counts(summary), read, wanted)
+                if problem is not None:
+                    raise BagError(f"{f}: {problem}; not replaying part of it")
     except BagError:
         raise
     except Exception as exc:  # noqa: BLE001 - untrusted bytes: any failure is an unreadable file
