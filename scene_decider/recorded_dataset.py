@@ -40,7 +40,10 @@ Per bag (one bag = one episode, split where the recording has a gap longer than 
 
 Bags are rosbag2 directories (``metadata.yaml`` + MCAP or SQLite files: what ``bag_record`` and
 ``ros2 bag record`` write), read with ``rosbags`` and the message definitions stored in the bag
-(the installed ``scene_decider_msgs`` definitions for bags that store none). No rclpy.
+(the installed ``scene_decider_msgs`` definitions for bags that store none). A stored
+``scene_decider_msgs`` definition must be the installed one (same RIHS01 hash, computed from the
+text): a bag recorded by another version of the messages is refused, naming the topic and type,
+rather than read with fields missing. No rclpy.
 """
 from __future__ import annotations
 
@@ -191,16 +194,57 @@ def _stated_counts(bag: Path) -> dict[str, int] | None:
     return total
 
 
+def definition_problem(topic: str, type_name: str, text: str, installed) -> str | None:
+    """Why the ros2msg definition ``text`` a bag stores for ``type_name`` is not the installed one; None if it is.
+
+    Compares RIHS01 hashes: of the stored definition (computed from its text, not the hash the bag
+    states) and of the type in the typestore ``installed``. Types ``installed`` does not know, and
+    bags that store no definition, are not checked here.
+    """
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    if not text or type_name not in installed.types:
+        return None
+    want = installed.hash_rihs01(type_name)
+    try:
+        store = get_typestore(Stores.ROS2_JAZZY)
+        store.register({k: v for k, v in get_types_from_msg(text, type_name).items() if k not in store.types})
+        got = store.hash_rihs01(type_name)
+    except Exception as exc:  # noqa: BLE001 - rosbags' TypesysError for text it cannot parse
+        return (f"the message definition of {type_name} stored in the bag cannot be parsed (corrupted?): "
+                f"{' '.join(str(exc).split())[:120]}")
+    if got == want:
+        return None
+    return (f"topic {topic} ({type_name}) was recorded with another definition of that message than the installed "
+            f"one (RIHS01 {got[7:19]}... in the bag, {want[7:19]}... installed): recorded by another version of "
+            f"{type_name.split('/')[0]}; use that version to read it")
+
+
+def _installed_store():
+    """A Jazzy typestore with the installed scene_decider_msgs definitions."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(_installed_types())
+    return store
+
+
 def _typestore(connections, path: Path | str = "") -> object:
     """A Jazzy typestore with the bag's own message definitions (installed ones as a fallback)."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     store = get_typestore(Stores.ROS2_JAZZY)
     types = {}
+    installed = None
     for c in connections:
+        text = getattr(c.msgdef, "data", "") if c.msgdef is not None else ""
+        if text and c.msgtype.startswith(PKG + "/"):
+            installed = installed or _installed_store()
+            problem = definition_problem(c.topic, c.msgtype, text, installed)
+            if problem is not None:
+                raise BagError(f"{path}: {problem}")
         if c.msgtype in store.types or c.msgtype in types:
             continue
-        text = getattr(c.msgdef, "data", "") if c.msgdef is not None else ""
         if text:
             try:
                 types.update(get_types_from_msg(text, c.msgtype))

@@ -63,3 +63,28 @@ class BagRecorder:
 
     def close(self) -> None:
         self.writer.close()
+
+
+def old_definition_bag(path: Path, topic: str = "/perception/vehicles", n: int = 3) -> Path:
+    """A bag of ``n`` VehicleArray messages recorded with an earlier definition (no ``perception_range``),
+    storing that definition as a recorder of that version did."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from scene_decider.recorded_dataset import _installed_types
+
+    name = "scene_decider_msgs/msg/VehicleArray"
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types = _installed_types()
+    types.update(get_types_from_msg("std_msgs/Header header\nscene_decider_msgs/Vehicle[] vehicles\n", name))
+    store.register(types)
+    header = store.types["std_msgs/msg/Header"]
+    stamp = store.types["builtin_interfaces/msg/Time"]
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection(topic, name, typestore=store)
+        for role in ("lanes", "signs", "ego"):  # the other inputs (no messages), with the installed definitions
+            w.add_connection(TOPICS[role], f"scene_decider_msgs/msg/{TYPES[role]}", typestore=store)
+        for k in range(n):
+            msg = store.types[name](header=header(stamp=stamp(sec=k, nanosec=0), frame_id="road"), vehicles=[])
+            w.write(conn, 10 ** 9 * (k + 1), store.serialize_cdr(msg, name))
+    return path

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from recorded_bags import TOPICS, TYPES, BagRecorder
+from recorded_bags import TOPICS, TYPES, BagRecorder, old_definition_bag
 
 from scene_decider.dataset import load_dataset
 from scene_decider.recorded_dataset import (
@@ -360,3 +360,17 @@ def test_a_bag_the_reader_stops_in_silently_is_refused(tmp_path, capsys):
     with pytest.raises(BagError, match="schema: the message definition of scene_decider_msgs/msg/VehicleArray "
                                        "stored in the bag cannot be parsed"):
         episodes_from_bag(bag)
+
+
+def test_a_bag_of_an_earlier_message_definition_is_one_line(tmp_path, capsys):
+    """VehicleArray recorded before perception_range existed (was: an AttributeError traceback)."""
+    from scene_decider.recorded_dataset import iter_bag_messages
+
+    bag = old_definition_bag(tmp_path / "old")
+    assert main([str(bag), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and (
+        "old: topic /perception/vehicles (scene_decider_msgs/msg/VehicleArray) was recorded with another definition "
+        "of that message than the installed one (RIHS01 ") in err and "... installed)" in err, err
+    with pytest.raises(BagError, match="was recorded with another definition"):
+        list(iter_bag_messages(bag))

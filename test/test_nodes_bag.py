@@ -14,6 +14,7 @@ from rclpy.serialization import deserialize_message
 from scene_decider_msgs.msg import LaneChangeCommand as Cmd
 
 from node_harness import RosPeer, log_text, make_policy, simple_scene, start, stamp_of, stop
+from recorded_bags import old_definition_bag
 from scene_decider.nodes.closed_loop import config_file, input_remaps
 
 INPUTS = [f"/sumo_bridge/output/{t}" for t in ("vehicles", "lanes", "signs", "ego")]
@@ -371,6 +372,10 @@ def _bad_bags(tmp: Path) -> list[tuple[str, Path, list[str], str]]:
             ("--topics without messages", good, ["--topics", "/x/silent"], "no messages to replay on /x/silent"),
             ("--remap a topic the bag lacks", good, ["--remap", "/nope:=/y"], "--remap /nope: not in the bag"),
             ("a bag without messages", _small_bag(tmp / "no_messages", 0), [], "no messages to replay at all"),
+            ("an earlier definition of an installed type (was: replayed, and no typed subscriber decoded it)",
+             old_definition_bag(tmp / "old"), ["--topics", "/perception/vehicles"],
+             "old: topic /perception/vehicles (scene_decider_msgs/msg/VehicleArray) was recorded with another "
+             "definition of that message than the installed one (RIHS01 "),
             ("an unknown message type", _foreign_bag(tmp / "foreign"), [],
              "topic /x/thing has message type 'nope_msgs/msg/Thing', which is not installed here"),
             ("a recorded topic name ROS refuses", _foreign_bag(tmp / "badname", "/bad name", "std_msgs/msg/Int32"),

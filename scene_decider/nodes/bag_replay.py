@@ -33,7 +33,8 @@ subscribers (``sync_policy:=exact``) match both.
 Exit status: 0; 1 when nobody subscribed to any replayed topic, or when ``--await`` got no answer
 at all; 2 for a bag that cannot be read (missing, truncated or corrupted MCAP (also one the
 reader stops in early: fewer messages than its summary statistics state), malformed
-metadata.yaml, a type not installed here) or an option that cannot work (a ``--topics`` or
+metadata.yaml, a type not installed here or recorded with another definition of it: the RIHS01
+hash of the stored definition differs from the installed type's) or an option that cannot work (a ``--topics`` or
 ``--remap`` topic the bag lacks, nothing to replay, a non-finite or non-positive ``--rate``), with
 one line naming the path or option; 130 on Ctrl-C.
 
@@ -97,8 +98,9 @@ def mcap_file(path: str | Path) -> Path:
     raise BagError(f"{path}: not a bag directory or .mcap file")
 
 
-def bag_topics(path: str | Path) -> dict[str, str]:
-    """topic -> type name of every channel in the bag's MCAP summary (channels without messages included)."""
+def bag_schemas(path: str | Path) -> dict[str, tuple[str, str, str]]:
+    """topic -> (type name, schema encoding, schema text) of every channel in the bag's MCAP summary
+    (channels without messages included)."""
     from mcap.reader import make_reader
 
     f = mcap_file(path)
@@ -109,8 +111,33 @@ def bag_topics(path: str | Path) -> dict[str, str]:
         raise BagError(f"{f}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
     if summary is None:
         return {}
-    return {c.topic: (summary.schemas[c.schema_id].name if c.schema_id in summary.schemas else "")
-            for c in summary.channels.values()}
+    out = {}
+    for c in summary.channels.values():
+        schema = summary.schemas.get(c.schema_id)
+        out[c.topic] = ("", "", "") if schema is None else (
+            schema.name, schema.encoding, schema.data.decode("utf-8", errors="replace"))
+    return out
+
+
+def bag_topics(path: str | Path) -> dict[str, str]:
+    """topic -> type name of every channel in the bag's MCAP summary (channels without messages included)."""
+    return {t: v[0] for t, v in bag_schemas(path).items()}
+
+
+def definition_problem(topic: str, type_name: str, encoding: str, text: str) -> str | None:
+    """Why the recorded definition of ``type_name`` is not the installed one (RIHS01 hashes); None if it is."""
+    from scene_decider.nodes.bag_record import typestore_for
+    from scene_decider.recorded_dataset import definition_problem as problem
+
+    if encoding != "ros2msg" or not text:
+        return None
+    try:
+        installed = typestore_for([type_name])
+    except (FileNotFoundError, ValueError):
+        return None  # not installed here: import_type says so
+    parts = type_name.split("/")
+    full = f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else type_name
+    return problem(topic, full, text, installed)
 
 
 def read_bag(path: str | Path, topics: list[str] | None = None):
@@ -241,7 +268,8 @@ def load_units(args) -> tuple[dict, list[tuple[int | None, list[tuple]]], int]:
 
     try:
         messages = list(read_bag(args.bag, args.topics))
-        recorded = bag_topics(args.bag)
+        schemas = bag_schemas(args.bag)
+        recorded = {t: v[0] for t, v in schemas.items()}
     except OSError as exc:
         raise BagError(f"{args.bag}: {exc.strerror or exc}") from None
     recorded.update({m[0]: m[1] for m in messages})
@@ -262,6 +290,10 @@ def load_units(args) -> tuple[dict, list[tuple[int | None, list[tuple]]], int]:
         except (ImportError, AttributeError, ValueError) as exc:
             raise BagError(f"{args.bag}: topic {topic} has message type {type_name!r}, which is not installed here "
                            f"({type(exc).__name__}: {exc})") from None
+        _, encoding, text = schemas.get(topic, ("", "", ""))
+        problem = definition_problem(topic, type_name, encoding, text)
+        if problem is not None:  # its bytes would reach no typed subscriber of the installed type
+            raise BagError(f"{args.bag}: {problem}")
     if args.await_topic in classes:  # our own publications must not count as answers
         print(f"bag_replay: not replaying {args.await_topic}, the --await topic", flush=True)
         messages = [m for m in messages if m[0] != args.await_topic]
