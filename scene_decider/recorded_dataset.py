@@ -311,6 +311,28 @@ def choose_topics(path: Path, available: dict[str, str], config: BagConversionCo
     return roles, command
 
 
+def input_topics(path: str | Path, topics: Sequence[tuple[str, str]] = ()) -> dict[str, str]:
+    """role -> topic of a bag's four inputs, found as dataset-from-bag finds them: by message type,
+    ``topics`` ((role, topic) pairs, ``--topic ROLE=TOPIC``) naming the topic of a role where the bag
+    has several of its type. :class:`BagError` naming the bag otherwise."""
+    path = Path(path)
+    reader = _open_reader(path)
+    try:
+        available = {c.topic: c.msgtype for c in reader.connections}
+    finally:
+        reader.close()
+    roles, _ = choose_topics(path, available, BagConversionConfig(topics=tuple(topics), action_source="lane"))
+    return roles
+
+
+def topic_override(text: str) -> tuple[str, str]:
+    """``ROLE=/topic`` (the ``--topic`` option of dataset-from-bag and live_view) -> (role, topic)."""
+    role, sep, topic = text.partition("=")
+    if not sep or role not in INPUT_TYPES or not topic.startswith("/"):
+        raise argparse.ArgumentTypeError(f"expected ROLE=/topic with ROLE in {sorted(INPUT_TYPES)}, got {text!r}")
+    return role, topic
+
+
 @dataclass
 class BagContents:
     """What one bag holds for the conversion, in stamp order."""
@@ -574,13 +596,6 @@ def convert_bags(bags: Sequence[str | Path], out: str | Path, config: BagConvers
     return manifest
 
 
-def _topic_override(text: str) -> tuple[str, str]:
-    role, sep, topic = text.partition("=")
-    if not sep or role not in INPUT_TYPES or not topic.startswith("/"):
-        raise argparse.ArgumentTypeError(f"expected ROLE=/topic with ROLE in {sorted(INPUT_TYPES)}, got {text!r}")
-    return role, topic
-
-
 def _parser() -> argparse.ArgumentParser:
     d = BagConversionConfig()
     p = argparse.ArgumentParser(prog="scene-decider dataset-from-bag", description=__doc__.split("\n\n")[0],
@@ -596,7 +611,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="recorded command, the ego's lane change, or auto (command where recorded)")
     p.add_argument("--command-topic", default="", help=f"LaneChangeCommand topic (default: the bag's only one, "
                                                        f"or {DEFAULT_COMMAND_TOPIC})")
-    p.add_argument("--topic", action="append", type=_topic_override, default=[], metavar="ROLE=TOPIC",
+    p.add_argument("--topic", action="append", type=topic_override, default=[], metavar="ROLE=TOPIC",
                    help="input topic of a role (vehicles, lanes, signs, ego) when the bag has several of its type")
     p.add_argument("--bag-end", default=d.bag_end, choices=BAG_ENDS, help="what the end of a bag is")
     p.add_argument("--max-gap", type=float, default=d.max_gap, help="[s] a longer gap starts a new episode")

@@ -256,7 +256,7 @@ def test_a_bag_of_closed_loop_record_converts(ros_env, ros_domain, tmp_path):
     assert [x and a != 0 for x, a in zip(lane_changed, ep.actions)] == ep.executed
     view = LiveView(port=0)  # and the same bag through the live view
     try:
-        counts = serve_bag(view, str(bag), "/sumo_bridge/output", "/decider/output/proposal",
+        counts = serve_bag(view, str(bag), (), "/decider/output/proposal",
                            "/safety_gate/output/command", rate=0)
     finally:
         view.close()

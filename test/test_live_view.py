@@ -157,12 +157,76 @@ def test_bag_mode_serves_a_recorded_closed_loop(tmp_path):
             sleeps.append(dt)
             now[0] += dt
 
-        counts = serve_bag(view, str(bag), "/sumo_bridge/output", "/decider/output/proposal",
+        counts = serve_bag(view, str(bag), (), "/decider/output/proposal",
                            "/safety_gate/output/command", rate=2.0, sleep=sleep, clock=lambda: now[0])
     finally:
         view.close()
     assert counts == {"scenes": 3, "proposals": 3, "commands": 3, "invalid_scenes": 0}
     assert now[0] == pytest.approx((4.005 - 0.001) / 2)  # first message at 1 ms, the last at 4 s + 5 ms; rate 2
+
+
+DOCS_LAYOUT = {"vehicles": "/perception/vehicles", "lanes": "/map/lanes", "signs": "/perception/signs",
+               "ego": "/localization/ego"}  # integration.md's own bag layout: no shared prefix
+
+
+def _view_main(capsys, *argv) -> tuple[int, str, str]:
+    from scene_decider.nodes.live_view import main
+
+    rc = main(["--port", "0", "--rate", "0", *argv])
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_bag_mode_finds_the_inputs_by_type_as_dataset_from_bag(tmp_path, capsys):
+    """(Was: only PREFIX/{vehicles,lanes,signs,ego}, so the docs' layout gave 0 scenes and exit 0.)"""
+    bag = tmp_path / "drive"
+    rec = BagRecorder(bag, topics=DOCS_LAYOUT)
+    for k in range(3):
+        rec.scene(scene(2.0 * k))
+        rec.command(0, 2.0 * k)
+    rec.close()
+    rc, out, _ = _view_main(capsys, "--bag", str(bag))
+    assert rc == 0 and "bag done: {'scenes': 3, 'proposals': 0, 'commands': 3, 'invalid_scenes': 0}" in out, out
+    # a second VehicleArray topic: the same --topic hint as dataset-from-bag chooses
+    bag2 = tmp_path / "two"
+    rec = BagRecorder(bag2, topics=dict(DOCS_LAYOUT, vehicles="/perception/objects"), command=None)
+    rec.conns["vehicles2"] = rec.writer.add_connection("/perception/vehicles", "scene_decider_msgs/msg/VehicleArray",
+                                                        typestore=rec.store)
+    for k in range(3):
+        rec.scene(scene(2.0 * k))
+    rec.close()
+    rc, _, err = _view_main(capsys, "--bag", str(bag2))
+    assert rc == 2 and "choose one with --topic vehicles=TOPIC" in err and err.count("\n") == 1, err
+    rc, out, _ = _view_main(capsys, "--bag", str(bag2), "--topic", "vehicles=/perception/objects")
+    assert rc == 0 and "'scenes': 3" in out, out
+    rc, _, err = _view_main(capsys, "--bag", str(bag2), "--inputs", "/sumo_bridge/output")  # a prefix for all four
+    assert rc == 2 and "vehicles: topic /sumo_bridge/output/vehicles is absent" in err, err
+
+
+def test_bag_mode_refuses_an_unreadable_bag_with_one_line(tmp_path, capsys):
+    """(Was: a BagError traceback, exit 1.)"""
+    bag = tmp_path / "cut"
+    rec = BagRecorder(bag, topics=DOCS_LAYOUT)
+    for k in range(40):
+        rec.scene(scene(0.5 * k))
+    rec.close()
+    f = bag / "cut.mcap"
+    data = f.read_bytes()
+    (tmp_path / "afile").write_text("x")
+    f.write_bytes(data[:len(data) // 2])
+    for path, text in ((tmp_path / "nope", "nope: not a rosbag2 bag directory"),
+                       (tmp_path / "afile", "afile: not a rosbag2 bag directory"),
+                       (bag, "cut: cannot open bag")):
+        rc, out, err = _view_main(capsys, "--bag", str(path))
+        assert rc == 2 and err.startswith("live_view: error: ") and text in err and err.count("\n") == 1, err
+        assert "Traceback" not in err and "ws://" not in out  # refused before the server starts
+    damaged = bytearray(data)  # a record damaged inside the chunk: found while serving
+    for k in range(10000, 10200):
+        damaged[k] ^= 0x5A
+    f.write_bytes(bytes(damaged))
+    rc, out, err = _view_main(capsys, "--bag", str(bag))
+    assert rc == 2 and err.startswith("live_view: error: ") and err.count("\n") == 1, err
+    assert "truncated or corrupted" in err or "cannot decode" in err, err
 
 
 def test_layout_file_names_the_channels():

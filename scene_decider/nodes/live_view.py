@@ -2,6 +2,7 @@
 
     live_view                                   # ROS: the closed loop's topics -> ws://127.0.0.1:8765
     live_view --port 8766 --inputs /perception  # other topic names (PREFIX/{vehicles,lanes,signs,ego})
+    live_view --topic vehicles=/perception/objects --topic ego=/localization/ego   # one role's topic
     live_view --bag bags/run1                   # no ROS: serve a recorded bag at its recorded speed
     closed_loop --foxglove                      # the closed loop with this view (port 8765)
 
@@ -19,10 +20,15 @@ A Foxglove WebSocket server (foxglove-sdk) with these channels:
     /live/gate      JSON: the gate's decision: approved, executed action, proposed action, reason
                     (name and text)
 
-Inputs (ROS mode): the four scene topics, matched by :class:`scene_decider.nodes.sync.SceneSynchronizer`,
-the proposal and the gated command (``--proposal``, ``--command``). Bag mode reads the same topics
-from a rosbag2 bag with :func:`scene_decider.recorded_dataset.iter_bag_messages` (no rclpy), so a
-recording of ``closed_loop --record`` replays here; ``bag_replay`` into a running ``live_view`` works too.
+Inputs (ROS mode): the four scene topics (``--inputs PREFIX``/{vehicles,lanes,signs,ego}, default
+``/sumo_bridge/output``; ``--topic ROLE=TOPIC`` for one role), matched by
+:class:`scene_decider.nodes.sync.SceneSynchronizer`, the proposal and the gated command
+(``--proposal``, ``--command``). Bag mode reads a rosbag2 bag with
+:func:`scene_decider.recorded_dataset.iter_bag_messages` (no rclpy) and finds its four inputs as
+``dataset-from-bag`` does (:func:`scene_decider.recorded_dataset.input_topics`: by message type,
+``--topic ROLE=TOPIC`` where the bag has several topics of a type, ``--inputs PREFIX`` for all four),
+so a recording of ``closed_loop --record`` or of a car's own topics replays here; ``bag_replay`` into
+a running ``live_view`` works too. A bag that cannot be read is one line on stderr and exit status 2.
 The recorded MCAP bags themselves open in Foxglove directly (profile ros2, ros2msg schemas, CDR).
 """
 from __future__ import annotations
@@ -35,7 +41,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from scene_decider.nodes.input_topics import INPUT_TOPICS
+from scene_decider.recorded_dataset import topic_override
 from scene_decider.scene import Scene
+
+DEFAULT_INPUTS = "/sumo_bridge/output"  # ROS mode: prefix of the four scene topics
 
 LANE_WIDTH_VIS = 3.2  # [m] lateral spacing of lanes in the view (as sumo_bridge.markers)
 TOPIC_SCENE, TOPIC_TF, TOPIC_PROPOSAL, TOPIC_GATE = "/live/scene", "/live/tf", "/live/proposal", "/live/gate"
@@ -237,12 +246,16 @@ class SceneFeed:
             return None
 
 
-def serve_bag(view: LiveView, bag: str, inputs: str, proposal: str, command: str, rate: float = 1.0,
-              sleep=time.sleep, clock=time.monotonic, sync_policy: str = "exact") -> dict:
-    """Replay a bag into the view at ``rate`` x its recorded speed (``rate`` <= 0: as fast as possible)."""
-    from scene_decider.recorded_dataset import iter_bag_messages
+def serve_bag(view: LiveView, bag: str, topics: Sequence[tuple[str, str]], proposal: str, command: str,
+              rate: float = 1.0, sleep=time.sleep, clock=time.monotonic, sync_policy: str = "exact") -> dict:
+    """Replay a bag into the view at ``rate`` x its recorded speed (``rate`` <= 0: as fast as possible).
 
-    roles = {f"{inputs}/{t}": t for t in INPUT_TOPICS}
+    The inputs are found by :func:`scene_decider.recorded_dataset.input_topics` (``topics``: its
+    (role, topic) hints); a bag that cannot be read raises its ``BagError``.
+    """
+    from scene_decider.recorded_dataset import input_topics, iter_bag_messages
+
+    roles = {topic: role for role, topic in input_topics(bag, topics).items()}
     feed = SceneFeed(sync_policy)
     t0_bag = t0_wall = None
     for topic, _, log_ns, msg in iter_bag_messages(bag, [*roles, proposal, command]):
@@ -263,7 +276,7 @@ def serve_bag(view: LiveView, bag: str, inputs: str, proposal: str, command: str
     return dict(view.counts, invalid_scenes=feed.invalid)
 
 
-def _make_node(view: LiveView, inputs: str, proposal: str, command: str, sync_policy: str):
+def _make_node(view: LiveView, inputs: dict[str, str], proposal: str, command: str, sync_policy: str):
     """The ROS node feeding the view (rclpy imported only here)."""
     from rclpy.node import Node
     from scene_decider_msgs.msg import LaneChangeCommand
@@ -277,11 +290,11 @@ def _make_node(view: LiveView, inputs: str, proposal: str, command: str, sync_po
             super().__init__("live_view")
             self.feed = SceneFeed(sync_policy)
             for role, msg_type in INPUT_TYPES.items():
-                self.create_subscription(msg_type, f"{inputs}/{role}", self._on_input(role),
+                self.create_subscription(msg_type, inputs[role], self._on_input(role),
                                          input_sub_qos(role, sync_policy))
             self.create_subscription(LaneChangeCommand, proposal, view.show_proposal, common.command_qos())
             self.create_subscription(LaneChangeCommand, command, view.show_command, common.command_qos())
-            self.get_logger().info(f"Foxglove WebSocket server on port {view.port}; inputs {inputs}/*, "
+            self.get_logger().info(f"Foxglove WebSocket server on port {view.port}; inputs {inputs}, "
                                    f"proposal {proposal}, command {command}")
 
         def _on_input(self, role: str):
@@ -299,7 +312,11 @@ def _parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--port", type=int, default=8765, help="WebSocket port (0: any free port)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (0.0.0.0: every interface)")
-    p.add_argument("--inputs", default="/sumo_bridge/output", help="prefix of the four scene topics")
+    p.add_argument("--inputs", default=None, help=f"prefix of the four scene topics (ROS mode default "
+                                                 f"{DEFAULT_INPUTS}; bag mode: found by type)")
+    p.add_argument("--topic", action="append", type=topic_override, default=[], metavar="ROLE=TOPIC",
+                   help="the topic of one role (vehicles, lanes, signs, ego); in bag mode where the bag has "
+                        "several topics of its type (as dataset-from-bag --topic)")
     p.add_argument("--proposal", default="/decider/output/proposal", help="the decider's proposals")
     p.add_argument("--command", default="/safety_gate/output/command", help="the gate's commands")
     p.add_argument("--sync-policy", default="exact", choices=("exact", "latest_map"))
@@ -313,11 +330,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
     ns = _parser().parse_args(argv[:len(argv) - len(ros_args)])
+    hints = dict(ns.topic)
+    if ns.inputs is not None or not ns.bag:
+        hints = {role: hints.get(role, f"{ns.inputs or DEFAULT_INPUTS}/{role}") for role in INPUT_TOPICS}
+    if ns.bag:
+        from scene_decider.recorded_dataset import BagError, input_topics
+
+        try:
+            input_topics(ns.bag, tuple(hints.items()))  # before the server starts: a bad bag is one line
+        except BagError as exc:
+            print(f"live_view: error: {exc}", file=sys.stderr)
+            return 2
     view = LiveView(ns.port, ns.host)
     print(f"live_view: ws://{ns.host}:{view.port} (Foxglove: Open connection -> Foxglove WebSocket)", flush=True)
     try:
         if ns.bag:
-            counts = serve_bag(view, ns.bag, ns.inputs, ns.proposal, ns.command, ns.rate, sync_policy=ns.sync_policy)
+            try:
+                counts = serve_bag(view, ns.bag, tuple(hints.items()), ns.proposal, ns.command, ns.rate,
+                                   sync_policy=ns.sync_policy)
+            except BagError as exc:  # found while reading (a damaged message)
+                print(f"live_view: error: {exc}", file=sys.stderr)
+                return 2
             print(f"live_view: bag done: {counts}", flush=True)
             time.sleep(max(ns.linger, 0.0))
             return 0
@@ -325,7 +358,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from rclpy.executors import ExternalShutdownException
 
         rclpy.init(args=["live_view", *ros_args])
-        node = _make_node(view, ns.inputs, ns.proposal, ns.command, ns.sync_policy)
+        node = _make_node(view, hints, ns.proposal, ns.command, ns.sync_policy)
         try:
             rclpy.spin(node)
         except (KeyboardInterrupt, ExternalShutdownException):
