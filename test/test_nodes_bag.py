@@ -444,11 +444,19 @@ def test_the_tools_say_so_without_a_traceback_as_processes(ros_env, tmp_path):
              (module("scene_decider.nodes.bag_record", "-o", str(tmp_path / "b5"), "--max-messages", "-3"),
               "--max-messages must be >= 0"),
              (module("scene_decider.nodes.bag_record", "-o", str(tmp_path / "b6"), "--ros-args", "-r", "a:=b c"),
-              "bag_record: bad ROS arguments after --ros-args: failed to initialize rcl: Couldn't parse remap rule")]
+              "bag_record: bad ROS arguments after --ros-args: failed to initialize rcl: Couldn't parse remap rule"),
+             # were tracebacks (review s9/bags F6): a parameter of the wrong type, a remap that expands to a bad name
+             (module("scene_decider.nodes.bag_record", "-o", str(tmp_path / "b7"), "--ros-args", "-p",
+                     "use_sim_time:=maybe"),
+              "bag_record: bad ROS arguments after --ros-args: Trying to set parameter 'use_sim_time' to 'maybe'"),
+             (module("scene_decider.nodes.bag_replay", str(bag), "--ros-args", "-p", "use_sim_time:=maybe"),
+              "bag_replay: bad ROS arguments after --ros-args: Trying to set parameter 'use_sim_time' to 'maybe'"),
+             (module("scene_decider.nodes.bag_replay", str(bag), "--remap", "/x/ego:=bad//x"),
+              "--remap 'bad//x': not a topic name (topic name must not contain repeated '/')")]
     for cmd, text in cases:
         res = subprocess.run(cmd, env=ros_env, capture_output=True, text=True, timeout=120)
         assert res.returncode == 2 and "Traceback" not in res.stderr and text in res.stderr, (cmd, res.stderr)
-    assert not any((tmp_path / f"b{k}").exists() for k in range(1, 7))  # refused before a bag was started
+    assert not any((tmp_path / f"b{k}").exists() for k in range(1, 8))  # refused before a bag was started
 
 
 def test_the_recorder_skips_a_topic_of_a_type_it_cannot_record(tmp_path):

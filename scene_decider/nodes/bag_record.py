@@ -152,6 +152,20 @@ class BagWriter:
 
 # ------------------------------------------------------------------------------ the recorder node
 
+def create_tool_node(name: str, prog: str):
+    """(``rclpy.create_node(name)``, None), or (None, one line) when the ROS arguments cannot work:
+    a parameter override of the wrong type (``-p use_sim_time:=maybe``), a name rcl refuses."""
+    import rclpy
+    from rclpy.exceptions import NameValidationException, ParameterException
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+
+    try:
+        return rclpy.create_node(name), None
+    except (ParameterException, NameValidationException, rclpy_implementation.RCLError) as exc:
+        text = " ".join(str(exc).split()).split(", at ")[0]
+        return None, f"{prog}: bad ROS arguments after --ros-args: {text}"
+
+
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="bag_record", description=__doc__.split("\n\n")[0],
                                 epilog="topics: subscribes to each of --topics once a publisher of it is discovered "
@@ -228,10 +242,12 @@ def main(argv=None) -> int:
     argv = sys.argv if argv is None else argv
     args = parse_args(own_args(argv))
     problem = init_tool(ros_argv(argv), "bag_record")
+    if problem is None:
+        node, problem = create_tool_node("bag_record", "bag_record")
     if problem is not None:
         print(problem, file=sys.stderr)
+        rclpy.try_shutdown()
         return 2
-    node = rclpy.create_node("bag_record")
     try:
         wanted = list(dict.fromkeys(node.resolve_topic_name(t) for t in args.topics))
         bag = BagWriter(args.output, overwrite=args.overwrite)

@@ -206,9 +206,13 @@ def group_by_stamp(messages: list[tuple], stamps: list[int | None]) -> list[tupl
 
 
 def topic_name_problem(name: str) -> str | None:
+    """Why ``name`` cannot be published on; a relative name is checked as expanded (``bad//x``: ``/bad//x``)."""
     from scene_decider.nodes.common import topic_name_problem as problem  # rclpy, imported when needed
 
-    return problem(name)
+    found = problem(name)
+    if found is None and name and not name.startswith(("/", "~")):
+        found = problem("/" + name)
+    return found
 
 
 def parse_args(argv):
@@ -314,8 +318,7 @@ def load_units(args) -> tuple[dict, list[tuple[int | None, list[tuple]]], int]:
 class Replay:
     """The replaying node: one publisher per topic, /clock, the --await subscription, and the counts."""
 
-    def __init__(self, args, classes: dict) -> None:
-        import rclpy
+    def __init__(self, args, classes: dict, node) -> None:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
@@ -326,7 +329,7 @@ class Replay:
 
         self.args, self._clock_cls = args, Clock
         self.remap = dict(r.split(":=", 1) for r in args.remap)
-        self.node = rclpy.create_node("bag_replay")
+        self.node = node
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         qos = {latched: QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
@@ -412,8 +415,10 @@ class Replay:
 
 def main(argv=None) -> int:
     import rclpy
+    from rclpy.exceptions import NameValidationException
     from rclpy.executors import ExternalShutdownException
 
+    from scene_decider.nodes.bag_record import create_tool_node
     from scene_decider.nodes.common import init_tool, own_args, ros_argv
 
     argv = sys.argv if argv is None else argv
@@ -424,10 +429,18 @@ def main(argv=None) -> int:
         print(f"bag_replay: {exc}", file=sys.stderr)
         return 2
     problem = init_tool(ros_argv(argv), "bag_replay")
+    if problem is None:
+        node, problem = create_tool_node("bag_replay", "bag_replay")
+    if problem is None:
+        try:
+            replay = Replay(args, classes, node)
+        except NameValidationException as exc:  # a remapped name rcl refuses after expansion
+            problem = f"bag_replay: cannot publish: {' '.join(str(exc).split())}"
+            node.destroy_node()
     if problem is not None:
         print(problem, file=sys.stderr)
+        rclpy.try_shutdown()
         return 2
-    replay = Replay(args, classes)
     rc = 0
     try:
         _wait_for_peers(replay.node, replay.spin, replay.pubs, args)
