@@ -18,6 +18,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "report": ("scene_decider.evaluation.report", "turn result tables into docs/results.md and plots"),
     "export-onnx": ("scene_decider.export", "export a saved policy to ONNX and check it against PyTorch"),
     "dataset-from-bag": ("scene_decider.recorded_dataset", "turn recorded rosbag2 bags into an offline dataset"),
+    "recover-bag": ("scene_decider.recover_bag", "write what a killed recorder left into a finalized bag"),
 }
 
 

@@ -194,6 +194,19 @@ def _stated_counts(bag: Path) -> dict[str, int] | None:
     return total
 
 
+def definition_hash(type_name: str, text: str) -> str:
+    """RIHS01 hash of the ros2msg definition ``text`` (dependencies after ``MSG:`` lines) of ``type_name``.
+
+    Types of the text that a Jazzy typestore already has (std_msgs/Header, ...) keep the store's
+    definition. Raises rosbags' errors for text it cannot parse.
+    """
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register({k: v for k, v in get_types_from_msg(text, type_name).items() if k not in store.types})
+    return store.hash_rihs01(type_name)
+
+
 def definition_problem(topic: str, type_name: str, text: str, installed) -> str | None:
     """Why the ros2msg definition ``text`` a bag stores for ``type_name`` is not the installed one; None if it is.
 
@@ -201,15 +214,11 @@ def definition_problem(topic: str, type_name: str, text: str, installed) -> str 
     states) and of the type in the typestore ``installed``. Types ``installed`` does not know, and
     bags that store no definition, are not checked here.
     """
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
     if not text or type_name not in installed.types:
         return None
     want = installed.hash_rihs01(type_name)
     try:
-        store = get_typestore(Stores.ROS2_JAZZY)
-        store.register({k: v for k, v in get_types_from_msg(text, type_name).items() if k not in store.types})
-        got = store.hash_rihs01(type_name)
+        got = definition_hash(type_name, text)
     except Exception as exc:  # noqa: BLE001 - rosbags' TypesysError for text it cannot parse
         return (f"the message definition of {type_name} stored in the bag cannot be parsed (corrupted?): "
                 f"{' '.join(str(exc).split())[:120]}")

@@ -502,3 +502,97 @@ def test_the_recorder_skips_a_topic_of_a_type_it_cannot_record(tmp_path):
     assert node.created == ["/x/ego"] and subs["/x/thing"] is None and list(bag.topics) == ["/x/ego"]
     assert any(line.startswith("not recording /x/thing: its type nope_msgs/msg/Thing cannot be recorded here")
                for line in node.logger.lines), node.logger.lines
+
+
+def _killed_recording(tmp: Path, n: int = 3000) -> tuple[Path, list[bytes]]:
+    """What a recorder killed after writing ``n`` messages leaves on disk: the bag's file as the OS has it
+    while the writer is still open (no summary, no metadata.yaml). Returns (that bag directory, the messages)."""
+    import shutil
+
+    from rclpy.serialization import serialize_message
+    from scene_decider_msgs.msg import EgoState
+
+    from scene_decider.nodes.bag_record import BagWriter
+
+    bag = BagWriter(tmp / "live")
+    bag.add_topic("/x/ego", "scene_decider_msgs/msg/EgoState")
+    sent = []
+    for k in range(n):
+        msg = EgoState()
+        msg.header.stamp.sec, msg.lane_index = k, k % 3
+        sent.append(bytes(serialize_message(msg)))
+        bag.write("/x/ego", sent[-1], 10 ** 6 * (k + 1))
+    killed = tmp / "killed"
+    killed.mkdir()
+    shutil.copy(bag.file, killed / "killed.mcap")  # what SIGKILL leaves: the bytes the process handed to the OS
+    bag.close()
+    return killed, sent
+
+
+def test_a_killed_recorder_loses_only_its_last_chunk_and_recover_bag_finalizes_the_rest(tmp_path, capsys):
+    """(Was: 0 bytes on disk until the first 1 MiB chunk, nothing to recover; review s9/bags F5.)"""
+    from scene_decider.cli import main as cli_main
+    from scene_decider.nodes.bag_record import CHUNK_BYTES
+    from scene_decider.nodes.bag_replay import BagError, read_bag
+
+    killed, sent = _killed_recording(tmp_path)
+    size = (killed / "killed.mcap").stat().st_size
+    assert size > 2 * CHUNK_BYTES, size  # closed chunks reached the file
+    try:  # reading it as it is stays refused (truncated)
+        list(read_bag(killed))
+        raise AssertionError("a truncated bag was read")
+    except BagError as exc:
+        assert "not a readable MCAP file" in str(exc)
+    out = tmp_path / "recovered"
+    assert cli_main(["recover-bag", str(killed), str(out)]) == 0
+    text = capsys.readouterr().out
+    got = [m[3] for m in read_bag(out)]  # finalized: summary, statistics, metadata.yaml
+    assert len(sent) - len(got) < CHUNK_BYTES / 50 and got == sent[:len(got)], (len(got), len(sent))
+    assert f"recovered {len(got)} messages on 1 topics into {out}" in text and "the tail after it is lost" in text
+    assert (out / "metadata.yaml").is_file()
+    from scene_decider.recorded_dataset import iter_bag_messages
+
+    assert sum(1 for _ in iter_bag_messages(out)) == len(got)  # the rosbags reader and its definitions too
+    # nothing to recover; an existing output
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "empty" / "e.mcap").write_bytes(b"")
+    assert cli_main(["recover-bag", str(tmp_path / "empty"), str(tmp_path / "o2")]) == 2
+    assert cli_main(["recover-bag", str(killed), str(out)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2 and "nothing to recover" in err[0] and "exists" in err[1], err
+
+
+def test_a_bag_record_process_killed_with_sigkill_is_recovered(ros_env, ros_context, tmp_path):
+    """The real recorder, SIGKILL-ed 2 s after the last of 60 messages (its 1 s flush has run): all 60 come back."""
+    import signal
+
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from scene_decider_msgs.msg import EgoState
+
+    from scene_decider.nodes.bag_replay import read_bag
+    from scene_decider.recover_bag import main as recover_main
+
+    bag = tmp_path / "rec"
+    proc = start(module("scene_decider.nodes.bag_record", "-o", str(bag), "--topics", "/x/ego"), ros_env,
+                 tmp_path / "rec.log")
+    peer = RosPeer(ros_context, inputs={})
+    try:
+        pub = peer.node.create_publisher(EgoState, "/x/ego", QoSProfile(depth=100,
+                                                                       reliability=ReliabilityPolicy.RELIABLE))
+        peer.wait_for("the recorder's subscription", lambda: pub.get_subscription_count() > 0, 60.0, (proc,))
+        peer.spin(0.5)
+        for k in range(60):
+            msg = EgoState()
+            msg.header.stamp.sec, msg.lane_index = k, k % 3
+            pub.publish(msg)
+            peer.spin(0.02)
+        peer.spin(2.0)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        stop(proc)
+        peer.node.destroy_node()
+    assert not (bag / "metadata.yaml").exists()  # not finalized
+    assert recover_main([str(bag), str(tmp_path / "back")]) == 0, log_text(proc)
+    got = [deserialize_message(m[3], EgoState) for m in read_bag(tmp_path / "back")]
+    assert [(m.header.stamp.sec, m.lane_index) for m in got] == [(k, k % 3) for k in range(60)]

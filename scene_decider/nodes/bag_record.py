@@ -14,7 +14,11 @@ are the recorder's node clock at reception [ns] (sim time with ``use_sim_time:=t
 
 Recording starts for a topic as soon as a publisher of it is discovered and stops on Ctrl-C
 (SIGINT/SIGTERM), after ``--duration`` seconds or ``--max-messages`` messages; the bag is finalized
-in every case.
+in every case. A recorder that is killed (SIGKILL, power loss, out of memory) cannot finalize: the
+MCAP file then lacks its summary and ``metadata.yaml`` is missing, and the tools refuse it as
+truncated. To lose little, the writer closes an MCAP chunk every ``CHUNK_BYTES`` (64 KiB) and at
+least every ``FLUSH_PERIOD_S`` (1 s) and hands it to the OS (flushed; fsync-ed once a second), so
+``scene-decider recover-bag BAG OUT`` gets back all but the last second or so.
 """
 from __future__ import annotations
 
@@ -27,6 +31,8 @@ import sys
 import time
 from pathlib import Path
 
+CHUNK_BYTES = 64 * 1024  # close an MCAP chunk (a unit a killed recorder's file keeps whole) at this size
+FLUSH_PERIOD_S = 1.0  # [s] and at least this often, flushed to the OS (and fsync-ed)
 DEFAULT_TOPICS = ("/sumo_bridge/output/vehicles", "/sumo_bridge/output/lanes", "/sumo_bridge/output/signs",
                   "/sumo_bridge/output/ego")
 METADATA_VERSION = 9
@@ -124,6 +130,7 @@ class BagWriter:
         self.count = 0
         self.closed = False
         self._store = None
+        self._flushed_at = time.monotonic()
 
     def add_topic(self, topic: str, type_name: str, offered_qos=()) -> None:
         """Register ``topic`` of ``type_name`` (``pkg/msg/Type``); ``offered_qos``: rclpy QoS profiles."""
@@ -141,6 +148,28 @@ class BagWriter:
         self._writer.write(t["connection"], log_time_ns, data)
         t["count"] += 1
         self.count += 1
+        self.flush(due_only=True)
+
+    def flush(self, due_only: bool = False) -> None:
+        """Close the pending MCAP chunk and hand the file to the OS, so a killed recorder loses little.
+
+        ``due_only``: only when the chunk holds ``CHUNK_BYTES`` or ``FLUSH_PERIOD_S`` passed since the
+        last flush (then also fsync). Uses the rosbags MCAP writer's own ``close_chunk`` (rosbags
+        itself closes a chunk only at 1 MiB); a writer without it is left alone.
+        """
+        storage = getattr(self._writer, "storage", None)
+        chunk = getattr(storage, "chunk", None)
+        if self.closed or chunk is None or not chunk.msgs or not hasattr(storage, "close_chunk"):
+            return
+        now = time.monotonic()
+        periodic = now - self._flushed_at >= FLUSH_PERIOD_S
+        if due_only and not periodic and chunk.bio.tell() < CHUNK_BYTES:
+            return
+        storage.close_chunk()
+        storage.bio.flush()
+        if periodic or not due_only:
+            os.fsync(storage.bio.fileno())
+            self._flushed_at = now
 
     def close(self) -> Path:
         """Finish the MCAP file and write metadata.yaml; returns the bag directory."""
@@ -281,6 +310,8 @@ def main(argv=None) -> int:
                 last_poll = now
                 subscribe_discovered(node, bag, wanted, subs, args.all_at_once)
             executor.spin_once(timeout_sec=0.05)
+            if now - bag._flushed_at >= FLUSH_PERIOD_S:  # a quiet topic's last messages reach the disk too
+                bag.flush()
             if args.duration > 0 and now - t0 >= args.duration:
                 break
             if args.max_messages and bag.count >= args.max_messages:

@@ -1,0 +1,140 @@
+"""``scene-decider recover-bag IN OUT``: what a killed recorder left, as a finalized bag.
+
+    scene-decider recover-bag bags/drive bags/drive_recovered
+
+A recorder killed before it could finalize (SIGKILL, power loss, out of memory) leaves an MCAP
+file without its summary and no ``metadata.yaml``; ``bag_replay``, ``dataset-from-bag`` and
+``live_view --bag`` refuse it (truncated). This reads the file from its start with MCAP's stream
+reader, record by record, up to the first incomplete or damaged record, and writes the schemas,
+channels and messages read so far into a new bag directory ``OUT`` (rosbag2 + MCAP, finalized:
+summary, statistics and ``metadata.yaml``), which the tools then read. What the recorder still
+held in memory, and everything after a damaged record, is lost: the message says how many
+messages were recovered and where the file stopped being readable. ``bag_record`` closes a chunk
+every 64 KiB and at least every second, so that is about the last second of the recording.
+
+Messages keep their recorded CDR bytes and log times; each channel keeps its topic, type,
+message definition (its RIHS01 hash is computed from it) and serialization format; the offered
+QoS profiles are not carried over. Exit status 0; 2 with one line when ``IN`` holds no readable
+MCAP start or no message, or ``OUT`` exists. No rclpy.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+class RecoverError(ValueError):
+    """Nothing can be recovered (no MCAP file, no message), or the output exists; the message says why."""
+
+
+@dataclass
+class Recovered:
+    """What the stream reader read before it stopped."""
+
+    schemas: dict[int, tuple[str, str, str]] = field(default_factory=dict)  # id -> (name, encoding, text)
+    channels: dict[int, tuple[str, int, str]] = field(default_factory=dict)  # id -> (topic, schema id, encoding)
+    messages: list[tuple[int, int, bytes]] = field(default_factory=list)  # (channel id, log time ns, data)
+    stopped: str = ""  # why reading stopped before the footer ('' : the file is complete)
+    offset: int = 0  # [bytes] the end of the last complete record
+
+
+def source_file(path: str | Path) -> Path:
+    """The MCAP file of ``path``: the file itself or the one ``*.mcap`` of a directory."""
+    path = Path(path)
+    if path.is_dir():
+        found = sorted(path.glob("*.mcap"))
+        if len(found) != 1:
+            raise RecoverError(f"{path}: {len(found)} .mcap files (need exactly one)")
+        return found[0]
+    if not path.is_file():
+        raise RecoverError(f"{path}: no such bag directory or .mcap file")
+    return path
+
+
+def read_stream(file: Path) -> Recovered:
+    """Schemas, channels and messages of ``file`` up to its first incomplete or damaged record."""
+    from mcap.records import Channel, Footer, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    out = Recovered()
+    with open(file, "rb") as fh:
+        reader = StreamReader(fh, validate_crcs=True, record_size_limit=1 << 30)
+        try:
+            for record in reader.records:
+                if isinstance(record, Schema):
+                    out.schemas[record.id] = (record.name, record.encoding, record.data.decode("utf-8", "replace"))
+                elif isinstance(record, Channel):
+                    out.channels[record.id] = (record.topic, record.schema_id, record.message_encoding)
+                elif isinstance(record, Message):
+                    out.messages.append((record.channel_id, record.log_time, bytes(record.data)))
+                elif isinstance(record, Footer):
+                    break
+                out.offset = fh.tell()
+            else:
+                out.stopped = "no footer"
+        except Exception as exc:  # noqa: BLE001 - a cut or damaged record: what came before is kept
+            detail = " ".join(str(exc).split())
+            out.stopped = ("the file ends inside a record" if type(exc).__name__ == "EndOfFile" and not detail
+                           else f"{type(exc).__name__}: {detail or 'no detail'}"[:200])
+    return out
+
+
+def recover(src: str | Path, out: str | Path) -> dict:
+    """Write what :func:`read_stream` gets from ``src`` into the new bag directory ``out``; a summary dict."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from scene_decider.recorded_dataset import definition_hash
+
+    out = Path(out)
+    if out.exists():
+        raise RecoverError(f"{out}: exists (the recovered bag goes into a new directory)")
+    file = source_file(src)
+    got = read_stream(file)
+    usable = {cid: ch for cid, ch in got.channels.items() if ch[1] in got.schemas}
+    messages = [m for m in got.messages if m[0] in usable]
+    if not messages:
+        raise RecoverError(f"{file}: no complete message before {got.stopped or 'the end'} (at byte "
+                           f"{got.offset}): nothing to recover")
+    counts: dict[str, int] = {}
+    with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {}
+        for cid, (topic, sid, encoding) in sorted(usable.items()):
+            name, _, text = got.schemas[sid]
+            try:
+                rihs01 = definition_hash(name, text)
+            except Exception:  # noqa: BLE001 - a definition rosbags cannot parse: no hash (the readers say so)
+                rihs01 = "RIHS01_" + "0" * 64
+            conns[cid] = writer.add_connection(topic, name, msgdef=text, rihs01=rihs01,
+                                               serialization_format=encoding or "cdr")
+        for cid, log_ns, data in messages:
+            writer.write(conns[cid], log_ns, data)
+            counts[usable[cid][0]] = counts.get(usable[cid][0], 0) + 1
+    return {"source": str(file), "out": str(out), "messages": len(messages), "topics": counts,
+            "complete": not got.stopped, "stopped": got.stopped, "readable_bytes": got.offset,
+            "file_bytes": file.stat().st_size}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="scene-decider recover-bag", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("bag", help="the bag directory (or its .mcap file) a killed recorder left")
+    p.add_argument("out", help="new bag directory to write")
+    ns = p.parse_args(argv)
+    try:
+        s = recover(ns.bag, ns.out)
+    except (RecoverError, OSError) as exc:
+        print(f"scene-decider recover-bag: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"recovered {s['messages']} messages on {len(s['topics'])} topics into {s['out']}", flush=True)
+    if s["complete"]:
+        print(f"{s['source']} was complete: nothing was lost", flush=True)
+    else:
+        print(f"{s['source']}: readable up to byte {s['readable_bytes']} of {s['file_bytes']} ({s['stopped']}); "
+              f"the tail after it is lost", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
