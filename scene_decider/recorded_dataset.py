@@ -35,6 +35,10 @@ Per bag (one bag = one episode, split where the recording has a gap longer than 
   was not carried out (the trainer charges the lane-change penalty of the request, as for SUMO).
 * **reward**: the paper's speed reward ``1 - |v - v_des| / v_des`` of the ego's speed and desired
   speed at t_k+1 (the trainer subtracts the lane-change penalty, as for SUMO data).
+* **what is left out** is counted in the manifest's ``bags`` and in the line printed per bag:
+  invalid scenes, scenes dropped as out of stamp order (``reordered_scenes``: a clock that jumped
+  back), and recorded commands stamped at no decision (``commands_unused``: an invalid scene at a
+  decision stamp shifts every later decision, so commands recorded once per period go unused).
 * **terminal**: a bag's end is a time limit, not a terminal state (``terminal`` False, the SUMO
   data's convention); ``--bag-end terminal`` marks the last transition of every bag terminal.
 
@@ -547,12 +551,41 @@ def episodes_from_bag(path: str | Path, config: BagConversionConfig = BagConvers
         except BagError as exc:
             raise BagError(f"{path}: {exc}") from exc
         episodes.append(ep)
+    counts["commands_unused"] = unused_commands(contents.commands, [t for seg in segments for t, _ in seg],
+                                                _ns(config.sync_tolerance))
     summary = {"bag": str(path), "episodes": [ep.episode for ep in episodes],
                "transitions": sum(len(ep.actions) for ep in episodes), **counts}
     return episodes, summary
 
 
+def unused_commands(commands: dict[int, int], decisions: Sequence[int], tol: int) -> int:
+    """How many recorded command stamps [ns] are no decision stamp (within ``tol``): commands never used.
+
+    A decision grid that moved (an invalid scene at a decision stamp shifts every later decision)
+    strands commands recorded once per period; the summary says how many.
+    """
+    decisions = sorted(decisions)
+    unused = 0
+    for stamp in commands:
+        j = bisect.bisect_left(decisions, stamp - tol)
+        unused += not (j < len(decisions) and decisions[j] <= stamp + tol)
+    return unused
+
+
 # ------------------------------------------------------------------------------ the dataset
+
+def progress_line(i: int, n: int, bag, summary: dict, episodes: int) -> str:
+    """The line convert_bags prints per bag: what was used, and what was dropped or left unused."""
+    line = (f"[{i + 1}/{n}] {bag}: {summary['transitions']} transitions in {episodes} episode(s) "
+            f"({summary['scenes']} scenes, {summary['invalid_scenes']} invalid")
+    if summary["reordered_scenes"]:
+        line += f", {summary['reordered_scenes']} dropped as out of stamp order"
+    line += (f"; {summary['actions_from_command']} actions from commands, {summary['actions_from_lane']} "
+             f"from lane changes")
+    if summary["commands_unused"]:
+        line += f"; {summary['commands_unused']} recorded command(s) stamped at no decision, unused"
+    return line + ")"
+
 
 def convert_bags(bags: Sequence[str | Path], out: str | Path, config: BagConversionConfig = BagConversionConfig(),
                  progress: bool = True) -> dict:
@@ -570,10 +603,7 @@ def convert_bags(bags: Sequence[str | Path], out: str | Path, config: BagConvers
         episodes.extend(eps)
         summaries.append(summary)
         if progress:
-            print(f"[{i + 1}/{len(bags)}] {bag}: {summary['transitions']} transitions in {len(eps)} episode(s) "
-                  f"({summary['scenes']} scenes, {summary['invalid_scenes']} invalid, "
-                  f"{summary['actions_from_command']} actions from commands, {summary['actions_from_lane']} "
-                  f"from lane changes)", flush=True)
+            print(progress_line(i, len(bags), bag, summary, len(eps)), flush=True)
     out.mkdir(parents=True, exist_ok=True)
     shards = {}
     for k in range(0, len(episodes), EPISODES_PER_SHARD):

@@ -37,8 +37,9 @@ class BagRecorder:
         cdr = self.store.serialize_cdr(self.store.deserialize_cdr(serialize_message(msg), t), t)
         self.writer.write(self.conns[role], log_ns, cdr)
 
-    def scene(self, scene, skip=(), stamp_ns: int | None = None) -> None:
-        """The four messages of ``scene``, stamped ``stamp_ns`` when given (else the scene's stamp)."""
+    def scene(self, scene, skip=(), stamp_ns: int | None = None, log_ns: int | None = None) -> None:
+        """The four messages of ``scene``, stamped ``stamp_ns`` when given (else the scene's stamp), logged 1-4 ms
+        after ``log_ns`` when given (else after the stamp)."""
         from scene_decider.nodes.convert import (
             ns_to_stamp,
             scene_to_messages,
@@ -49,7 +50,7 @@ class BagRecorder:
         msgs = scene_to_messages(scene, stamp=ns_to_stamp(t))
         for k, role in enumerate(("vehicles", "lanes", "signs", "ego")):
             if role in self.conns and role not in skip:
-                self._write(role, getattr(msgs, role), t + 1_000_000 * (k + 1))
+                self._write(role, getattr(msgs, role), (t if log_ns is None else log_ns) + 1_000_000 * (k + 1))
 
     def command(self, action: int, stamp: float) -> None:
         from scene_decider.nodes.convert import (

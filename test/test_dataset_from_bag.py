@@ -374,3 +374,24 @@ def test_a_bag_of_an_earlier_message_definition_is_one_line(tmp_path, capsys):
         "of that message than the installed one (RIHS01 ") in err and "... installed)" in err, err
     with pytest.raises(BagError, match="was recorded with another definition"):
         list(iter_bag_messages(bag))
+
+
+def test_the_summary_line_says_what_was_dropped_or_unused(tmp_path, capsys):
+    """Scenes dropped as out of stamp order (a clock reset) and commands at no decision stamp were counted only in
+    the manifest, or nowhere (review s9/bags F8, F9)."""
+    from scene_decider.scene import EgoState, Lane, Scene
+
+    bag = tmp_path / "reset"
+    rec = BagRecorder(bag)
+    stamps = [10.0 + 0.5 * k for k in range(9)] + [5.0 + 0.5 * k for k in range(4)]  # back by 9 s after 14 s
+    for k, t in enumerate(stamps):  # logged in order, 0.5 s apart
+        rec.scene(Scene(stamp=t, ego=EgoState(10.0 * t, 0, 9.0, 10.0), lanes=(Lane(0, True),)),
+                  log_ns=10 ** 10 + 5 * 10 ** 8 * k)
+    for t in (10.0, 11.0, 13.0, 14.0):  # 11 and 13 s are no decision stamps (decisions at 10, 12, 14 s)
+        rec.command(0, t)
+    rec.close()
+    manifest = convert_bags([bag], tmp_path / "ds", progress=True)
+    line = capsys.readouterr().out
+    assert "(13 scenes" not in line and "9 scenes, 0 invalid, 4 dropped as out of stamp order" in line, line
+    assert "2 recorded command(s) stamped at no decision, unused" in line, line
+    assert manifest["bags"][0]["reordered_scenes"] == 4 and manifest["bags"][0]["commands_unused"] == 2
