@@ -58,6 +58,7 @@ from scene_decider.nodes.qos import MAP_PUB_QOS
 from scene_decider.nodes.sync import MAP_TOPICS
 from scene_decider.nodes.convert import INPUT_TYPES, scene_to_messages, seconds_to_stamp, stamp_to_ns
 from scene_decider.scene import Action, Scene
+from sumo_bridge.driver_types import MAX_VEHICLE_LENGTH
 from sumo_bridge.drive_metrics import (
     DURATION_MAX,
     N_VEHICLES_RANGE,
@@ -73,6 +74,8 @@ _REASON_NAMES = {getattr(LaneChangeCommand, n): n[len("REASON_"):].lower()
                  for n in dir(LaneChangeCommand) if n.startswith("REASON_")}
 _ACTIONS = (LaneChangeCommand.KEEP, LaneChangeCommand.LEFT, LaneChangeCommand.RIGHT)
 _ACTION_NAMES = {LaneChangeCommand.KEEP: "KEEP", LaneChangeCommand.LEFT: "LEFT", LaneChangeCommand.RIGHT: "RIGHT"}
+#: [m] the smallest sensor_range: above half the longest vehicle (7.25 m), so perception_range > 0 (0: unknown)
+SENSOR_RANGE_MIN = 8.0
 DIAGNOSTICS_PERIOD = 1.0  # [s] wall time between /diagnostics summaries
 #: why a command was ignored (not an answer to the newest scene); logged (throttled) unless quiet
 IGNORED_QUIET = ("late", "duplicate", "before_first_scene")
@@ -119,8 +122,14 @@ class SumoBridge(Node):
           read_only=True)
         d("decision_steps", 4, "SUMO steps (0.5 s) per decision period", min_value=1, max_value=100,
           read_only=True)
-        d("sensor_range", 80.0, "[m] along the road, ahead and behind (d_max)", min_value=1.0, max_value=1000.0,
-          read_only=True)
+        try:
+            d("sensor_range", 80.0, "[m] along the road, ahead and behind (d_max); the bridge states "
+                                    f"perception_range = sensor_range - {MAX_VEHICLE_LENGTH / 2:g} (half the longest "
+                                    "vehicle)", min_value=SENSOR_RANGE_MIN, max_value=1000.0, read_only=True)
+        except common.ParameterError as exc:
+            raise common.ParameterError(f"{exc}: vehicles are listed by their centre, so the bridge covers "
+                                        f"sensor_range - {MAX_VEHICLE_LENGTH / 2:g} m completely, and it must state "
+                                        "a positive perception_range (0 means 'unknown' to the gate)") from None
         d("sync_timeout", 1.0, "[s] wall time a sync-mode period waits for the command, then KEEP",
           min_value=0.001, max_value=600.0)
         d("realtime_factor", 1.0, "realtime mode: simulated seconds per wall second",

@@ -56,9 +56,15 @@ def perception_range(sensor_range: float) -> float:
     """[m] the range in which every vehicle any part of which lies is listed.
 
     Vehicles are listed by their centre within ``sensor_range``, so the guarantee is
-    ``sensor_range`` minus half the longest vehicle type (never below 0).
+    ``sensor_range`` minus half the longest vehicle type. A ``sensor_range`` at or below that half
+    length guarantees nothing and is refused (ValueError): the Scene's 0 means "unknown", and the
+    gate would then assume its own horizon for space nobody saw.
     """
-    return max(0.0, sensor_range - MAX_VEHICLE_LENGTH / 2.0)
+    if not sensor_range > MAX_VEHICLE_LENGTH / 2.0:
+        raise ValueError(f"sensor_range must be > {MAX_VEHICLE_LENGTH / 2.0:g} m (half the longest vehicle type): "
+                         f"vehicles are listed by their centre, so {sensor_range!r} m guarantees no range, and a "
+                         "perception_range of 0 would mean 'unknown'")
+    return sensor_range - MAX_VEHICLE_LENGTH / 2.0
 
 
 def sign_distance(spec: ScenarioSpec, lane_index: int, point: float, kind: SignKind) -> float:

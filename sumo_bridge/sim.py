@@ -45,12 +45,16 @@ from typing import Any
 from traci.constants import CMD_GET_VEHICLE_VARIABLE
 
 from scene_decider.scene import Action, Scene
+from sumo_bridge.driver_types import MAX_VEHICLE_LENGTH
 from sumo_bridge.observe import CONTEXT_VARS, EgoReading, RingSensor, VehicleInfo
 from sumo_bridge.scenarios import (EGO_ID, Placement, ScenarioSpec, build_scenario, get_scenario, sample_placement,
                                    sumo_binary, vehicles_xml)
 
 LANE_CHANGE_MODE_AGENT = 768  # no autonomous changes; TraCI requests respect others' gaps
 LANE_CHANGE_MODE_SUMO = 1621  # SUMO's default: LC2013 decides (rule-based controller)
+#: why sensor_range must exceed half the longest vehicle (sumo_bridge.observe.perception_range)
+SENSOR_RANGE_WHY = (" (half the longest vehicle type, in m: vehicles are listed by their centre, so a shorter range "
+                    "guarantees no range at all, and perception_range 0 would tell the gate 'unknown')")
 
 
 @dataclass(frozen=True)
@@ -70,14 +74,14 @@ class SimConfig:
     def __post_init__(self) -> None:
         if self.backend not in ("libsumo", "traci"):
             raise ValueError(f"SimConfig.backend must be 'libsumo' or 'traci', got {self.backend!r}")
-        for name, lowest, strict in (("step_length", 0.0, True), ("lane_change_duration", 0.0, True),
-                                     ("warmup", 0.0, False), ("sensor_range", 0.0, True),
-                                     ("context_radius", 0.0, True)):
+        for name, lowest, strict, why in (
+                ("step_length", 0.0, True, ""), ("lane_change_duration", 0.0, True, ""), ("warmup", 0.0, False, ""),
+                ("sensor_range", MAX_VEHICLE_LENGTH / 2.0, True, SENSOR_RANGE_WHY), ("context_radius", 0.0, True, "")):
             value = getattr(self, name)  # NaN fails every comparison, so test for the good range
             number = isinstance(value, numbers.Real) and not isinstance(value, bool)
             if not (number and math.isfinite(value) and (value > lowest if strict else value >= lowest)):
-                raise ValueError(f"SimConfig.{name} must be a finite number {'>' if strict else '>='} {lowest:g}, "
-                                 f"got {value!r}")
+                raise ValueError(f"SimConfig.{name} must be a finite number {'>' if strict else '>='} {lowest:g}"
+                                 f"{why}, got {value!r}")
         steps = self.decision_steps
         if isinstance(steps, bool) or not isinstance(steps, numbers.Integral) or steps < 1:
             raise ValueError(f"SimConfig.decision_steps must be an integer >= 1, got {steps!r}")

@@ -24,6 +24,14 @@ def straight_map():
     return CartesianAdapter(lanes, perception_range=100.0)
 
 
+@pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf, None])
+def test_a_perception_range_that_would_read_unknown_is_refused(bad):
+    """0 in the Scene means 'unknown' (the gate then assumes its horizon): an adapter never states it."""
+    lane = MapLane("L0", [(0.0, 0.0), (100.0, 0.0)], speed_limit=30.0)
+    with pytest.raises(ValueError, match="perception_range must be a finite number of metres > 0"):
+        CartesianAdapter([lane], perception_range=bad)
+
+
 def test_lane_order_is_geometric_with_lane_0_rightmost():
     a = straight_map()
     assert [a.lane_index(i) for i in ("R", "L2", "L1", "L0")] == [0, 1, 2, 3]

@@ -223,3 +223,14 @@ def test_an_unknown_parameter_name_is_refused(ros_env):
                          env=ros_env, capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
     assert "unknown parameter n_vehicle (did you mean n_vehicles?)" in res.stderr, res.stderr
+
+
+@pytest.mark.parametrize("sensor_range", ["1.0", "7.25", "7.9"])
+def test_a_sensor_range_that_would_state_unknown_is_refused(ros_env, sensor_range):
+    """At <= 7.25 m the bridge published perception_range 0 = 'unknown', so the gate assumed 80 m (review
+    s9/install F1); every accepted value states a positive range (8 m: 0.75 m)."""
+    res = subprocess.run([sys.executable, "-m", "sumo_bridge.node", "--ros-args", "-p",
+                          f"sensor_range:={sensor_range}"], env=ros_env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    assert f"parameter sensor_range must be a floating-point number in [8.0, 1000.0] [m], got {sensor_range}" \
+        in res.stderr and "0 means 'unknown'" in res.stderr, res.stderr

@@ -8,6 +8,7 @@ out by hand from these numbers.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import pytest
 from traci.constants import (VAR_LANE_INDEX, VAR_LANEPOSITION, VAR_LANEPOSITION_LAT, VAR_ROAD_ID, VAR_SPEED,
@@ -125,7 +126,9 @@ def test_ego_lane_change_in_progress(lat, lat_speed, requested, expected):
 
 def test_perception_range_is_the_sensor_range_less_half_the_longest_vehicle():
     assert perception_range(80.0) == 80.0 - 14.5 / 2  # the longest driver type is 14.5 m
-    assert perception_range(5.0) == 0.0
+    for blind in (5.0, 14.5 / 2, math.nan):  # would state 0 = "unknown" (review s9/install F1)
+        with pytest.raises(ValueError, match="sensor_range must be > 7.25 m"):
+            perception_range(blind)
     assert observe({"ego": r("e0", 100.0)}).perception_range == 72.75
 
 

@@ -29,3 +29,20 @@ def test_perception_range_and_lateral_state_of_other_vehicles(sim):
                 assert (v.lateral_velocity > 0) == (v.lane_change_direction > 0)  # REP-103: left is positive
         sim.advance(1)
     assert changing > 0  # SUMO's drivers change lanes in 60 s of dense traffic
+
+
+@pytest.mark.parametrize("sensor_range", [1.0, 7.0, MAX_VEHICLE_LENGTH / 2])
+def test_a_sensor_range_that_guarantees_no_range_is_refused(sensor_range):
+    """perception_range would be 0 = 'unknown', and the gate would assume its 80 m horizon (review s9/install F1)."""
+    from sumo_bridge.sim import SimConfig
+
+    with pytest.raises(ValueError, match=r"SimConfig.sensor_range must be a finite number > 7.25 \(half the longest"):
+        SimConfig(sensor_range=sensor_range)
+
+
+def test_the_shortest_accepted_sensor_range_states_a_positive_range(sumo_cache):
+    from sumo_bridge.sim import SimConfig
+
+    with SumoSimulation("fast_lanes", SimConfig(sensor_range=7.5)) as s:
+        s.reset(seed=1, n_vehicles=20)
+        assert s.scene().perception_range == pytest.approx(0.25)

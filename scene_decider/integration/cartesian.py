@@ -149,6 +149,13 @@ class CartesianAdapter:
         if len(lines) != len(lanes):
             raise ValueError("lane ids must be unique")
         self.reference = LineString(reference) if reference is not None else max(lines.values(), key=lambda g: g.length)
+        try:
+            range_ok = not isinstance(perception_range, bool) and math.isfinite(perception_range) and perception_range > 0
+        except TypeError:
+            range_ok = False
+        if not range_ok:
+            raise ValueError(f"perception_range must be a finite number of metres > 0, got {perception_range!r}: "
+                             "the Scene's 0 means 'unknown' (the gate would assume its own horizon)")
         self.frame_id, self.perception_range = frame_id, float(perception_range)
         self.lane_horizon, self.lane_margin = float(lane_horizon), float(lane_margin)
         offsets = {lane.id: self.lateral_offset(lines[lane.id].interpolate(0.5, normalized=True)) for lane in lanes}
