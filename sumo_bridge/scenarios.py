@@ -162,8 +162,28 @@ def network_sources(spec: ScenarioSpec) -> dict[str, str]:
             "connections.con.xml": "\n".join(cons) + "\n"}
 
 
+def route_time_guaranteed(spec: ScenarioSpec) -> float:
+    """[s] how long every vehicle is sure to stay on a route of ``ROUTE_REPEAT`` laps (about 14,380 s).
+
+    A route starts on the vehicle's edge, so at least ``ROUTE_REPEAT`` laps less one edge lie ahead,
+    and no vehicle drives faster than the speed limit (``speedFactor`` 1). The simulation renews
+    every route well before then (:meth:`sumo_bridge.sim.SumoSimulation.advance`), so none ends.
+    """
+    return (ROUTE_REPEAT * spec.ring_length - spec.edge_length) / spec.speed_limit
+
+
+def ring_route(spec: ScenarioSpec, first_edge: str) -> list[str]:
+    """The edges of ``ROUTE_REPEAT`` laps of the ring, beginning with ``first_edge``."""
+    k = EDGES.index(first_edge)
+    return [EDGES[(k + i) % len(EDGES)] for i in range(ROUTE_REPEAT * len(EDGES))]
+
+
 def routes_xml(spec: ScenarioSpec) -> str:
-    """Looping routes ``ring_e<k>`` that start on edge ``e<k>`` (no vehicle ever arrives)."""
+    """Looping routes ``ring_e<k>`` of ``ROUTE_REPEAT`` laps that start on edge ``e<k>``.
+
+    They would end after :func:`route_time_guaranteed` at the earliest; the simulation renews them
+    before that, so no vehicle ever arrives.
+    """
     lines = ["<routes>"]
     for k in range(len(EDGES)):
         order = " ".join(EDGES[(k + i) % len(EDGES)] for i in range(len(EDGES)))

@@ -47,6 +47,7 @@ from traci.constants import CMD_GET_VEHICLE_VARIABLE
 from scene_decider.scene import Action, Scene
 from sumo_bridge.driver_types import MAX_VEHICLE_LENGTH
 from sumo_bridge.observe import CONTEXT_VARS, EgoReading, RingSensor, VehicleInfo
+from sumo_bridge import scenarios
 from sumo_bridge.scenarios import (EGO_ID, Placement, ScenarioSpec, build_scenario, get_scenario, sample_placement,
                                    sumo_binary, vehicles_xml)
 
@@ -158,6 +159,8 @@ class SumoSimulation:
         self._sumo_drives_ego = False
         self._scene_cache: tuple[float, bool, Scene] | None = None
         self.collisions = 0  # vehicles in collisions since reset (counted per step)
+        self._renew_routes_at = math.inf  # [s] simulation time of the next route renewal (_renew_routes)
+        self.route_renewals = 0  # since reset
 
     # ---------------------------------------------------------------- lifecycle
 
@@ -223,6 +226,8 @@ class SumoSimulation:
         self._ego = _EgoTrack(ring=self.placement.ego.position)
         self._scene_cache = None
         self.collisions = 0
+        self._renew_routes_at = self._route_renewal_period()
+        self.route_renewals = 0
         api = self._api
         api.simulationStep()  # inserts every vehicle (depart = 0) at its departure position
         if EGO_ID not in api.vehicle.getIDList():
@@ -308,8 +313,31 @@ class SumoSimulation:
                     self._ego.collided = True
             if i % 16 == 15:  # keep the odometer's wrap detection within half a ring
                 self._update_ego()
+                self._renew_routes_if_due()
         self._update_ego()
+        self._renew_routes_if_due()
         self._scene_cache = None
+
+    def _route_renewal_period(self) -> float:
+        """[s] half of what a route guarantees: renewals come in time even 16 steps late."""
+        return scenarios.route_time_guaranteed(self.spec) / 2.0
+
+    def _renew_routes_if_due(self) -> None:
+        """Give every vehicle ``ROUTE_REPEAT`` laps again from its edge, every :meth:`_route_renewal_period`.
+
+        The routes of ``ROUTE_REPEAT`` laps would end after about 4 h of simulated time (the ego's after
+        ~24,500 s: the bridge then failed with "Vehicle 'ego' is not known"). The first renewal is at
+        about 7,190 s, so shorter episodes (every one the project collects or evaluates) never reach
+        one and run exactly as before; the route ahead stays the same ring, lap after lap.
+        """
+        now = float(self._api.simulation.getTime())
+        if now < self._renew_routes_at:
+            return
+        v = self._api.vehicle
+        for vid in v.getIDList():
+            v.setRoute(vid, scenarios.ring_route(self.spec, v.getRoadID(vid)))
+        self.route_renewals += 1
+        self._renew_routes_at = now + self._route_renewal_period()
 
     def _update_ego(self) -> None:
         v = self._api.vehicle

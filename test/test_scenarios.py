@@ -150,3 +150,34 @@ def test_placement_has_no_overlaps_and_uses_base_lanes(seed):
             assert gap >= dt.MIN_GAP - 1e-9
     with pytest.raises(ValueError, match="n_vehicles"):
         sc.sample_placement(spec, seed, 500)
+
+
+def test_no_vehicle_ever_reaches_the_end_of_its_route(monkeypatch):
+    """The routes of ROUTE_REPEAT laps ended (ego's after ~24,500 s: the bridge failed with "Vehicle 'ego' is
+    not known", traffic left from ~18,900 s on; review s9/install F2). With 2 laps they would end after ~167 s;
+    the simulation renews every route in time, so all vehicles stay, run after run."""
+    from sumo_bridge.sim import SumoSimulation
+
+    monkeypatch.setattr(sc, "ROUTE_REPEAT", 2)
+    guaranteed = sc.route_time_guaranteed(sc.FAST_LANES)
+    assert guaranteed == pytest.approx((2000.0 - 250.0) / 13.89)
+    with SumoSimulation("fast_lanes") as sim:
+        for episode in range(2):
+            sim.reset(seed=episode, n_vehicles=30, warmup=0.0)
+            ids = set(sim.api.vehicle.getIDList())
+            assert len(ids) == 31 and sim.route_renewals == 0
+            driven = sim.scene().ego.s
+            for _ in range(400):  # 800 s: > 4 times what a 2-lap route allows
+                sim.step(0)
+                assert set(sim.api.vehicle.getIDList()) == ids, sim.time
+            assert sim.scene().ego.s - driven > 2000.0, sim.scene().ego  # the ego drove more than its route
+            assert sim.route_renewals == 800.0 // (guaranteed / 2)
+
+
+def test_episodes_the_project_runs_never_renew_a_route():
+    """Every collected or evaluated episode (<= 300 s after a warm-up of <= 3600 s) keeps SUMO's routes from
+    the files untouched, so those simulations are what they were before route renewal existed."""
+    assert sc.route_time_guaranteed(sc.FAST_LANES) / 2 > 3600.0 + 300.0
+    assert sc.route_time_guaranteed(sc.HIGHWAY) / 2 > 3600.0 + 300.0
+    assert sc.ring_route(sc.HIGHWAY, "e2")[:5] == ["e2", "e3", "e0", "e1", "e2"]
+    assert len(sc.ring_route(sc.HIGHWAY, "e2")) == 4 * sc.ROUTE_REPEAT
