@@ -149,3 +149,64 @@ def test_bad_options_are_one_line_and_exit_2_before_anything_starts(tmp_path, ca
         line = err.strip().splitlines()[-1]
         assert exc.value.code == 2 and line.startswith("closed_loop: error: ") and text in line, (argv, err)
     assert parse_args(["--record", str(tmp_path / "new" / "bag"), "--json", str(tmp_path / "new" / "m.json")])
+
+
+def _children(pid: int) -> list[int]:
+    """The pids whose parent is ``pid`` (from /proc)."""
+    from pathlib import Path
+
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_sigterm_stops_every_node(ros_env, ros_domain, tmp_path):
+    """SIGTERM (timeout, CI, docker stop, systemd) left decider, safety_gate and sumo_bridge running as
+    orphans (review s9/install F3): now closed_loop stops them as on Ctrl-C and exits 128 + 15."""
+    import signal
+    import time
+
+    logs = tmp_path / "logs"
+    proc = subprocess.Popen([sys.executable, "-m", "scene_decider.nodes.closed_loop", "--duration", "100000",
+                             "--no-baseline", "--n-vehicles", "20", "--domain-id", str(ros_domain), "--keep-logs",
+                             str(logs)], env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    kids: list[int] = []
+    try:
+        deadline = time.monotonic() + 300.0
+        bridge_log = logs / "sumo_bridge_external.log"
+        while time.monotonic() < deadline and proc.poll() is None:  # until the bridge simulates
+            if bridge_log.exists() and "controller external; t =" in bridge_log.read_text(errors="replace"):
+                break
+            time.sleep(0.2)
+        kids = _children(proc.pid)
+        assert proc.poll() is None and len(kids) == 3, (kids, proc.poll())  # decider, safety_gate, sumo_bridge
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        leftover = [k for k in kids if _alive(k)]
+        for k in leftover:  # never leave orphans, even when the test fails
+            import os
+
+            os.killpg(k, signal.SIGKILL)
+    assert not leftover, f"nodes still running after SIGTERM: {leftover}"
+    assert proc.returncode == 128 + signal.SIGTERM, out[-2000:] + err[-2000:]
+    assert "[closed_loop] terminated by SIGTERM; the nodes are stopped" in err and "Traceback" not in err, err

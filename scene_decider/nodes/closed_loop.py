@@ -307,12 +307,40 @@ def option_problem(args) -> str | None:
     return None
 
 
+class Terminated(BaseException):
+    """SIGTERM or SIGHUP arrived: unwinds like Ctrl-C, so the ``finally`` blocks stop every node."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+#: signals that end closed_loop and its nodes; SIGINT (Ctrl-C) is Python's KeyboardInterrupt
+TERMINATION_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
+def _on_termination(signum, frame) -> None:
+    for sig in TERMINATION_SIGNALS:  # a second signal must not cut the shutdown of the nodes short
+        signal.signal(sig, signal.SIG_IGN)
+    raise Terminated(signum)
+
+
 def main(argv=None) -> int:
+    """The nodes run in sessions of their own (a terminal's Ctrl-C or a group kill reaches only us), so
+    every way closed_loop ends stops them: Ctrl-C, SIGTERM (timeout, CI, docker stop, systemd), SIGHUP."""
+    previous = {sig: signal.signal(sig, _on_termination) for sig in TERMINATION_SIGNALS}
     try:
         return _main(argv)
     except KeyboardInterrupt:  # the nodes were stopped in the finally blocks
         print("[closed_loop] interrupted", file=sys.stderr)
         return 130
+    except Terminated as exc:
+        print(f"[closed_loop] terminated by {signal.Signals(exc.signum).name}; the nodes are stopped",
+              file=sys.stderr)
+        return 128 + exc.signum
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _main(argv=None) -> int:
