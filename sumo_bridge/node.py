@@ -153,6 +153,12 @@ class SumoBridge(Node):
             raise ValueError(f"parameter controller must be 'external' or 'rule_based', got {self.p['controller']!r}")
         if self.p["scenario"] not in SCENARIOS:
             raise ValueError(f"parameter scenario must be one of {', '.join(SCENARIOS)}, got {self.p['scenario']!r}")
+        if self.p["metrics_file"]:  # found out now, not after a run of hours
+            from scene_decider.nodes.closed_loop import path_problem
+
+            problem = path_problem(Path(self.p["metrics_file"]), "file")
+            if problem is not None:
+                raise common.ParameterError(f"parameter metrics_file {self.p['metrics_file']!r} {problem}")
         self.wait_for = tuple(n.strip() for n in self.p["wait_for_nodes"].split(",") if n.strip())
         self.sim = None  # the SUMO simulation, started by start() (not by --help)
         self.rule_based = self.p["controller"] == "rule_based"
@@ -427,14 +433,23 @@ class SumoBridge(Node):
         self.done = True
 
     def write_metrics(self) -> dict:
+        """Log the run's metrics, then write them to ``metrics_file`` (if set).
+
+        :class:`MetricsNotWritten` if that fails (its parent was checked at start-up, but may have gone
+        since); the metrics are in the log either way.
+        """
         if self.sim is not None and self.metrics.odometer_start is not None:
             self.metrics.odometer_end = self.sim.scene().ego.s
         summary = self.metrics.summary()
+        self.get_logger().info("metrics: " + json.dumps(summary))
         path = self.p["metrics_file"]
         if path:
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
-            write_text_atomically(path, json.dumps(summary, indent=2))
-        self.get_logger().info("metrics: " + json.dumps(summary))
+            try:
+                Path(path).parent.mkdir(parents=True, exist_ok=True)
+                write_text_atomically(path, json.dumps(summary, indent=2))
+            except OSError as exc:
+                raise MetricsNotWritten(f"could not write metrics_file {path!r}: {exc.strerror or exc} "
+                                        f"({type(exc).__name__}); the metrics are in the log line above") from None
         return summary
 
     def destroy_node(self):
@@ -445,20 +460,31 @@ class SumoBridge(Node):
             super().destroy_node()
 
 
+class MetricsNotWritten(RuntimeError):
+    """``metrics_file`` could not be written at the end of the run."""
+
+
 def drive(node: SumoBridge, spin) -> None:
-    """The bridge's main loop (``common.run`` body): start, run until ``duration``, write the metrics."""
+    """The bridge's main loop (``common.run`` body): start, run until ``duration``, write the metrics.
+
+    A ``metrics_file`` that cannot be written at the end is one error line and exit status 1.
+    """
     try:
-        node.start(spin)
-        if node.p["mode"] == "sync":
-            node.run_sync(spin)
-        else:
-            node.run_realtime(spin)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        if node.p.get("metrics_file"):
+        try:
+            node.start(spin)
+            if node.p["mode"] == "sync":
+                node.run_sync(spin)
+            else:
+                node.run_realtime(spin)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            if node.p.get("metrics_file"):
+                node.write_metrics()
+            raise
+        if node.done:
             node.write_metrics()
-        raise
-    if node.done:
-        node.write_metrics()
+    except MetricsNotWritten as exc:
+        node.get_logger().error(str(exc))
+        raise SystemExit(1) from None
 
 
 def main(args=None) -> int:

@@ -234,3 +234,33 @@ def test_a_sensor_range_that_would_state_unknown_is_refused(ros_env, sensor_rang
     assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
     assert f"parameter sensor_range must be a floating-point number in [8.0, 1000.0] [m], got {sensor_range}" \
         in res.stderr and "0 means 'unknown'" in res.stderr, res.stderr
+
+
+def test_an_unwritable_metrics_file_is_refused_before_the_run(ros_env, tmp_path):
+    """It was found only after the whole run: a traceback, exit 1 and the metrics lost (review s9/install F4)."""
+    (tmp_path / "a_file").write_text("")
+    for path, why in ((tmp_path / "a_file" / "m.json", "cannot be created: "), (tmp_path, "is a directory")):
+        res = subprocess.run([sys.executable, "-m", "sumo_bridge.node", "--ros-args", "-p", f"metrics_file:={path}",
+                              "-p", "duration:=1.0"], env=ros_env, capture_output=True, text=True, timeout=120)
+        assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+        assert f"parameter metrics_file '{path}' {why}" in res.stderr, res.stderr
+
+
+def test_metrics_that_cannot_be_written_at_the_end_are_logged_and_exit_1(bridge, tmp_path, caplog):
+    """The parent checked at start-up may be gone by the end: the metrics are logged first, then one error line."""
+    from sumo_bridge.node import drive
+
+    blocker = tmp_path / "gone"
+    blocker.write_text("")  # a file where the metrics' directory should be
+    bridge.p["metrics_file"] = str(blocker / "m.json")
+    bridge.sim = None
+    bridge.start = lambda spin: None
+    bridge.run_realtime = lambda spin: setattr(bridge, "done", True)
+    logged = []
+    bridge.get_logger().info = lambda text, **kw: logged.append(("info", text))
+    bridge.get_logger().error = lambda text, **kw: logged.append(("error", text))
+    with pytest.raises(SystemExit) as exit_info:
+        drive(bridge, lambda timeout: None)
+    assert exit_info.value.code == 1
+    assert [level for level, _ in logged] == ["info", "error"] and logged[0][1].startswith("metrics: {"), logged
+    assert f"could not write metrics_file '{blocker / 'm.json'}'" in logged[1][1], logged
