@@ -134,8 +134,13 @@ def _open_reader(path: Path):
 
     if path.is_file() and (path.parent / "metadata.yaml").exists():
         path = path.parent
+    if not path.exists():
+        raise BagError(f"{path}: no such bag directory")
     if not (path / "metadata.yaml").exists():
-        raise BagError(f"{path}: not a rosbag2 bag directory (no metadata.yaml)")
+        mcap = [path] if path.suffix == ".mcap" and path.is_file() else sorted(path.glob("*.mcap")) if path.is_dir() else []
+        hint = (f"; an MCAP file without one (a recorder that was killed, or another writer): "
+                f"'scene-decider recover-bag {path} NEW_BAG' writes a finalized bag of it" if mcap else "")
+        raise BagError(f"{path}: not a rosbag2 bag directory (no metadata.yaml){hint}")
     try:
         reader = Reader(path)
         reader.open()

@@ -168,6 +168,12 @@ def test_bags_without_the_needed_topics_are_refused(tmp_path):
         episodes_from_bag(bag)
     with pytest.raises(BagError, match="not a rosbag2 bag directory"):
         episodes_from_bag(tmp_path)
+    with pytest.raises(BagError, match="nope: no such bag directory"):
+        episodes_from_bag(tmp_path / "nope")
+    (tmp_path / "killed").mkdir()  # what a killed recorder leaves: an .mcap, no metadata.yaml
+    (tmp_path / "killed" / "killed.mcap").write_bytes((bag / "no_lanes.mcap").read_bytes()[:500])
+    with pytest.raises(BagError, match=r"no metadata.yaml\); an MCAP file without one .*'scene-decider recover-bag "):
+        episodes_from_bag(tmp_path / "killed")
     assert main([str(bag), "--out", str(tmp_path / "x"), "--quiet"]) == 2
     # commands required but absent; a too short bag
     bag2 = tmp_path / "short"

@@ -214,7 +214,7 @@ def test_bag_mode_refuses_an_unreadable_bag_with_one_line(tmp_path, capsys):
     data = f.read_bytes()
     (tmp_path / "afile").write_text("x")
     f.write_bytes(data[:len(data) // 2])
-    for path, text in ((tmp_path / "nope", "nope: not a rosbag2 bag directory"),
+    for path, text in ((tmp_path / "nope", "nope: no such bag directory"),
                        (tmp_path / "afile", "afile: not a rosbag2 bag directory"),
                        (bag, "cut: cannot open bag")):
         rc, out, err = _view_main(capsys, "--bag", str(path))

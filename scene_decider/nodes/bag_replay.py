@@ -443,7 +443,7 @@ def main(argv=None) -> int:
         return 2
     rc = 0
     try:
-        _wait_for_peers(replay.node, replay.spin, replay.pubs, args)
+        _wait_for_peers(replay.node, replay.spin, replay.pubs, args, replay.clock_pub)
         replay.play(units)
     except (KeyboardInterrupt, ExternalShutdownException):
         rc = 130
@@ -455,13 +455,17 @@ def main(argv=None) -> int:
     return rc
 
 
-def _wait_for_peers(node, spin, pubs: dict, args) -> None:
-    """Wait (at most ``--wait-timeout``) for subscribers on every output and a publisher on ``--await``."""
+def _wait_for_peers(node, spin, pubs: dict, args, clock_pub=None) -> None:
+    """Wait (at most ``--wait-timeout``) for subscribers on every output (``/clock`` too with ``--clock``) and a
+    publisher on ``--await``."""
     deadline = time.monotonic() + args.wait_timeout
     said = False
 
     def missing() -> list[str]:
-        out = [p.topic_name for p in pubs.values() if p.get_subscription_count() < args.wait_for_subscribers]
+        out = [f"a subscriber of {p.topic_name}" for p in pubs.values()
+               if p.get_subscription_count() < args.wait_for_subscribers]
+        if clock_pub is not None and args.wait_for_subscribers and clock_pub.get_subscription_count() == 0:
+            out.append("a subscriber of /clock (a node with use_sim_time:=true)")  # else its first ticks are lost
         if args.await_topic and node.count_publishers(args.await_topic) == 0:
             out.append(f"a publisher of {args.await_topic}")
         return out
@@ -473,7 +477,7 @@ def _wait_for_peers(node, spin, pubs: dict, args) -> None:
             print(f"bag_replay: waiting up to {args.wait_timeout:g} s for {', '.join(missing())}", flush=True)
         spin(0.05)
     if missing():
-        print(f"bag_replay: after {args.wait_timeout:g} s still no {', '.join(missing())}; replaying anyway",
+        print(f"bag_replay: after {args.wait_timeout:g} s still missing: {', '.join(missing())}; replaying anyway",
               file=sys.stderr, flush=True)
     end = time.monotonic() + args.delay
     while time.monotonic() < end:
