@@ -596,3 +596,31 @@ def test_a_bag_record_process_killed_with_sigkill_is_recovered(ros_env, ros_cont
     assert recover_main([str(bag), str(tmp_path / "back")]) == 0, log_text(proc)
     got = [deserialize_message(m[3], EgoState) for m in read_bag(tmp_path / "back")]
     assert [(m.header.stamp.sec, m.lane_index) for m in got] == [(k, k % 3) for k in range(60)]
+
+
+def test_the_replay_waits_for_a_clock_subscriber_with_clock():
+    """With --clock the first /clock ticks went to nobody when the sim-time node subscribed late (review F10)."""
+    import argparse
+
+    from scene_decider.nodes.bag_replay import _wait_for_peers
+
+    class Pub:
+        def __init__(self, topic, ready_after):
+            self.topic_name, self.ready_after, self.calls = topic, ready_after, 0
+
+        def get_subscription_count(self):
+            self.calls += 1
+            return int(self.calls > self.ready_after)
+
+    class Node:
+        def count_publishers(self, topic):
+            return 1
+
+    spins = []
+    args = argparse.Namespace(wait_timeout=30.0, wait_for_subscribers=1, await_topic=None, delay=0.0)
+    clock = Pub("/clock", 5)
+    _wait_for_peers(Node(), spins.append, {"/x": Pub("/x", 0)}, args, clock)
+    assert clock.calls > 5 and len(spins) >= 5  # it waited until /clock had its subscriber
+    spins.clear()
+    _wait_for_peers(Node(), spins.append, {"/x": Pub("/x", 0)}, args, None)  # no --clock: no wait
+    assert spins == []
