@@ -17,10 +17,12 @@ names to ``ros__parameters``::
 :func:`node_parameters` returns the flat ``{dotted.name: value}`` that node ``/safety_gate`` gets,
 as rcl applies it (checked against rclpy in test/test_param_files.py): every section that matches
 the node (``/**``; ``/*`` for a node in the root namespace; its fully qualified name, the leading
-``/`` optional) contributes, a later section overrides an earlier one *per parameter* whatever
+``/`` optional, also nested under namespaces such as ``/:`` or ``/ns:``) contributes, a later section overrides an earlier one *per parameter* whatever
 its kind, and files given later override earlier files. Values are YAML scalars (bool, int,
 float, string) or lists of one such type, as rcl accepts them. Errors are :class:`ParamFileError`
-naming the file, the section and the parameter.
+naming the file, the section and the parameter; names rcl refuses (a nested name beginning with
+``/``, ``//``, a section name ending in ``/`` such as ``/:`` itself) are errors here too. Wildcards
+other than a whole ``/**`` or ``/*`` section (``/**/safety_gate``) are refused, though rcl takes them.
 """
 from __future__ import annotations
 
@@ -58,11 +60,21 @@ def read_sections(path: str | Path) -> list[tuple[str, dict[str, Any]]]:
 
     def walk(node: dict, prefix: str) -> None:
         for key, value in node.items():
-            name = f"{prefix}/{str(key).strip('/')}" if prefix else _fqn(str(key))
+            key = str(key)
+            if prefix and key.startswith("/"):  # rcl: "Couldn't parse params file"
+                raise ParamFileError(f"{path}: {prefix}: the nested name {key!r} must not begin with '/' "
+                                     "(rcl refuses the file)")
+            # rcl joins a namespace and a nested name with one '/': "/" + "safety_gate" is "/safety_gate"
+            name = f"{prefix.rstrip('/')}/{key}" if prefix else _fqn(key)
+            if "//" in name:
+                raise ParamFileError(f"{path}: {name}: '//' in a node name (rcl refuses the file)")
             if not isinstance(value, dict):
                 raise ParamFileError(f"{path}: {name}: expected a mapping with {PARAMS_KEY!r}, got "
                                      f"{type(value).__name__}")
             if PARAMS_KEY in value:
+                if name.endswith("/"):  # "/:" itself, "/safety_gate/:"
+                    raise ParamFileError(f"{path}: {name}: a node name must not end with '/' (rcl refuses the "
+                                         f"file; for every node write '/**')")
                 extra = [k for k in value if k != PARAMS_KEY]
                 if extra:
                     raise ParamFileError(f"{path}: {name}: unexpected key(s) {extra} next to {PARAMS_KEY!r}")

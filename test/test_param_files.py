@@ -50,6 +50,26 @@ FILES = {
 }
 
 
+#: node-name forms, each against rcl for several nodes (review s9/install F5: "/: safety_gate:" was dropped)
+NAME_FORMS = {
+    "root_then_node": "/:\n  safety_gate:\n    ros__parameters:\n      a: 3.7\n",
+    "root_then_ns_then_node": "/:\n  ns:\n    safety_gate:\n      ros__parameters:\n        a: 4.5\n",
+    "root_then_name": "/:\n  ns:\n    ros__parameters:\n      a: 1.0\n",
+    "ns_with_slash_then_node": "/ns/:\n  safety_gate:\n    ros__parameters:\n      a: 5.5\n",
+    "ns_then_sub_then_node": "/ns:\n  sub:\n    safety_gate:\n      ros__parameters:\n        a: 1.0\n",
+    "root_over_wildcard": "/**:\n  ros__parameters:\n    a: 1.0\n    b: 2\n/:\n  safety_gate:\n"
+                          "    ros__parameters:\n      a: 2.0\n",
+    # refused by rcl: the file does not load
+    "root_itself": "/:\n  ros__parameters:\n    a: 1.5\n",
+    "root_then_slash_node": "/:\n  /safety_gate:\n    ros__parameters:\n      a: 2.5\n",
+    "ns_then_slash_node": "ns:\n  /safety_gate:\n    ros__parameters:\n      a: 1.0\n",
+    "double_slash": "//safety_gate:\n  ros__parameters:\n    a: 1.0\n",
+    "trailing_slash": "/safety_gate/:\n  ros__parameters:\n    a: 1.0\n",
+    "root_root": "/:\n  /:\n    safety_gate:\n      ros__parameters:\n        a: 1.0\n",
+}
+NODES = [("safety_gate", "/"), ("safety_gate", "/ns"), ("safety_gate", "/ns/sub"), ("ns", "/")]
+
+
 def rcl_parameters(path, name: str, namespace: str, ros_context_args) -> dict:
     """What rclpy (rcl's parser and its section precedence) gives a node from ``--params-file path``."""
     import rclpy
@@ -80,6 +100,26 @@ def test_the_parameters_a_node_gets_are_those_rcl_gives_it(file_key, name, names
     path.write_text(textwrap.dedent(FILES[file_key]))
     fqn = f"{namespace.rstrip('/')}/{name}"
     assert node_parameters(path, fqn) == _plain(rcl_parameters(path, name, namespace, ros_domain))
+
+
+@pytest.mark.parametrize("form", sorted(NAME_FORMS))
+def test_node_name_forms_apply_as_rcl_applies_them_or_fail_as_rcl_does(form, tmp_path, ros_domain):
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+
+    RCLError = rclpy_implementation.RCLError
+    path = tmp_path / "params.yaml"
+    path.write_text(NAME_FORMS[form])
+    for name, namespace in NODES:
+        try:
+            expected = _plain(rcl_parameters(path, name, namespace, ros_domain))
+        except RCLError:
+            expected = None  # rcl cannot parse the file
+        fqn = f"{namespace.rstrip('/')}/{name}"
+        if expected is None:
+            with pytest.raises(ParamFileError, match="rcl refuses the file"):
+                node_parameters(path, fqn)
+        else:
+            assert node_parameters(path, fqn) == expected, (form, fqn)
 
 
 def test_the_safety_gate_section_overrides_the_wildcard_per_parameter(tmp_path):
@@ -173,3 +213,36 @@ def test_offline_gate_params_refuse_what_the_node_refuses(body, message, tmp_pat
     with pytest.raises(ValueError) as exc:
         gate_params(path)
     assert str(exc.value).startswith(str(path)) and message in str(exc.value), str(exc.value)
+
+
+@pytest.mark.parametrize("value", ["3.7", "3"])
+def test_a_root_namespace_section_counts_offline_as_for_the_real_gate(value, tmp_path, ros_domain):
+    """'/: safety_gate:' was dropped offline (review s9/install F5): the node used brake_min 3.7, evaluate
+    --gate-params and the decider's action mask 4.0; with 3 (an integer) the node refused, offline said nothing."""
+    import rclpy
+
+    from scene_decider.evaluation.runner import gate_params
+    from scene_decider.nodes.safety_gate import SafetyGate
+
+    path = tmp_path / "gate.yaml"
+    path.write_text(f"/:\n  safety_gate:\n    ros__parameters:\n      rss:\n        ego: {{brake_min: {value}}}\n")
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, args=["test", "--ros-args", "--params-file", str(path)], domain_id=ros_domain)
+    try:
+        try:
+            node = SafetyGate(context=ctx)
+        except ValueError as exc:
+            node_error = str(exc)
+        else:
+            node_error = None
+            node_params = node.params
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    if value == "3":
+        assert node_error is not None and "rss.ego.brake_min" in node_error, node_error
+        with pytest.raises(ValueError, match="parameter rss.ego.brake_min must be a floating-point number"):
+            gate_params(path)
+    else:
+        assert node_error is None and node_params.ego.brake_min == 3.7
+        assert gate_params(path) == node_params
