@@ -10,7 +10,8 @@ format of :mod:`scene_decider.dataset`, so what a car recorded trains a policy l
 
 Per bag (one bag = one episode, split where the recording has a gap longer than ``--max-gap``):
 
-* **scenes**: the four topics are matched by :class:`scene_decider.nodes.sync.SceneSynchronizer`
+* **scenes** (``--without-signs``: three topics, for a bag without TrafficSignArray; every scene
+  then has no signs, which the features do not read): the four topics are matched by :class:`scene_decider.nodes.sync.SceneSynchronizer`
   (``--sync-policy exact`` or ``latest_map``, as in the nodes), converted and validated by
   :func:`scene_decider.nodes.convert.scene_from_messages`; malformed scenes are skipped and counted.
 * **decision stamps**: the first scene, then each first scene at least ``--decision-period`` (2 s,
@@ -59,6 +60,7 @@ import math
 import sys
 import time
 from collections.abc import Iterator, Sequence
+from types import SimpleNamespace
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -103,6 +105,7 @@ class BagConversionConfig:
     bag_end: str = "truncated"  # truncated (not terminal) or terminal
     max_gap: float = 3.0  # [s] longer gaps between decision scenes split a bag into episodes
     frame_id: str = ""  # road frame every message must carry; empty: any (all four equal)
+    without_signs: bool = False  # the bag has no TrafficSignArray topic: scenes get none (features read none)
     feature_config: FeatureConfig = field(default_factory=FeatureConfig)
 
     def __post_init__(self) -> None:
@@ -292,6 +295,8 @@ def choose_topics(path: Path, available: dict[str, str], config: BagConversionCo
     roles: dict[str, str] = {}
     problems = []
     for role, msgtype in INPUT_TYPES.items():
+        if role == "signs" and config.without_signs:
+            continue  # read_bag gives every scene an empty TrafficSignArray
         if role in overrides:
             topic = overrides[role]
             if available.get(topic) != msgtype:
@@ -303,7 +308,8 @@ def choose_topics(path: Path, available: dict[str, str], config: BagConversionCo
         if len(cands) == 1:
             roles[role] = cands[0]
         elif not cands:
-            problems.append(f"{role}: no {msgtype} topic")
+            problems.append(f"{role}: no {msgtype} topic" + (
+                " (--without-signs for a bag without signs: the features read none)" if role == "signs" else ""))
         else:
             problems.append(f"{role}: several {msgtype} topics {cands}, choose one with --topic {role}=TOPIC")
     if problems:
@@ -394,6 +400,8 @@ def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig
                 commands.setdefault(stamp_to_ns(msg.header.stamp), int(msg.action))
                 continue
             role = by_topic[conn.topic]
+            if role == "vehicles" and config.without_signs:  # no signs recorded: none, stamped as the vehicles
+                sync.add("signs", SimpleNamespace(header=msg.header, signs=[]), log_ns)
             if role == "ego":
                 egos.append((stamp_to_ns(msg.header.stamp), int(msg.lane_index), bool(msg.lane_change_in_progress),
                              int(msg.lane_change_direction)))
@@ -660,6 +668,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--bag-end", default=d.bag_end, choices=BAG_ENDS, help="what the end of a bag is")
     p.add_argument("--max-gap", type=float, default=d.max_gap, help="[s] a longer gap starts a new episode")
     p.add_argument("--frame-id", default="", help="required road frame of every message (empty: any)")
+    p.add_argument("--without-signs", action="store_true",
+                   help="the bags have no TrafficSignArray topic: every scene has no signs (the features read none; "
+                        "the lanes carry the map)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
 
@@ -671,7 +682,7 @@ def main(argv: list[str] | None = None) -> int:
                                      sync_tolerance=ns.sync_tolerance, map_max_age=ns.map_max_age,
                                      action_source=ns.action_source, command_topic=ns.command_topic,
                                      topics=tuple(ns.topic), bag_end=ns.bag_end, max_gap=ns.max_gap,
-                                     frame_id=ns.frame_id)
+                                     frame_id=ns.frame_id, without_signs=ns.without_signs)
         manifest = convert_bags(ns.bags, ns.out, config, progress=not ns.quiet)
     except (BagError, ValueError) as exc:
         print(f"scene-decider dataset-from-bag: error: {exc}", file=sys.stderr)

@@ -401,3 +401,20 @@ def test_the_summary_line_says_what_was_dropped_or_unused(tmp_path, capsys):
     assert "(13 scenes" not in line and "9 scenes, 0 invalid, 4 dropped as out of stamp order" in line, line
     assert "2 recorded command(s) stamped at no decision, unused" in line, line
     assert manifest["bags"][0]["reordered_scenes"] == 4 and manifest["bags"][0]["commands_unused"] == 2
+
+
+def test_a_bag_without_signs_converts_with_without_signs(tmp_path, capsys):
+    """A car that publishes no TrafficSignArray (was: refused with no way round; review s9/bags F10)."""
+    from scene_decider.scene import EgoState, Lane, Scene
+
+    bag = tmp_path / "nosigns"
+    rec = BagRecorder(bag, topics={k: v for k, v in TOPICS.items() if k != "signs"}, command=None)
+    for k, lane in enumerate((0, 0, 1, 1)):
+        rec.scene(Scene(stamp=2.0 * k, ego=EgoState(16.0 * k, lane, 8.0, 10.0), lanes=(Lane(0, True), Lane(1, True))))
+    rec.close()
+    with pytest.raises(BagError, match=r"signs: no scene_decider_msgs/msg/TrafficSignArray topic \(--without-signs"):
+        episodes_from_bag(bag)
+    (ep,), summary = episodes_from_bag(bag, BagConversionConfig(without_signs=True))
+    assert ep.actions == [0, 1, 0] and ep.executed == [False, True, False] and summary["scenes"] == 4
+    assert main([str(bag), "--out", str(tmp_path / "ds"), "--without-signs", "--quiet"]) == 0
+    assert load_dataset(tmp_path / "ds").num_transitions == 3
