@@ -469,6 +469,8 @@ def drive(node: SumoBridge, spin) -> None:
 
     A ``metrics_file`` that cannot be written at the end is one error line and exit status 1.
     """
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+
     try:
         try:
             node.start(spin)
@@ -476,10 +478,20 @@ def drive(node: SumoBridge, spin) -> None:
                 node.run_sync(spin)
             else:
                 node.run_realtime(spin)
-        except (KeyboardInterrupt, ExternalShutdownException):
+        except rclpy_implementation.RCLError:
+            if node.context.ok():
+                raise
+            # SIGINT/SIGTERM shut the context down while the loop published ("publisher's context is
+            # invalid"): a shutdown like the others, not a traceback
+            interrupted = ExternalShutdownException()
+        except (KeyboardInterrupt, ExternalShutdownException) as exc:
+            interrupted = exc
+        else:
+            interrupted = None
+        if interrupted is not None:
             if node.p.get("metrics_file"):
                 node.write_metrics()
-            raise
+            raise interrupted
         if node.done:
             node.write_metrics()
     except MetricsNotWritten as exc:

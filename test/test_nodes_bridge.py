@@ -264,3 +264,29 @@ def test_metrics_that_cannot_be_written_at_the_end_are_logged_and_exit_1(bridge,
     assert exit_info.value.code == 1
     assert [level for level, _ in logged] == ["info", "error"] and logged[0][1].startswith("metrics: {"), logged
     assert f"could not write metrics_file '{blocker / 'm.json'}'" in logged[1][1], logged
+
+
+def test_a_publish_after_a_signal_shut_the_context_down_is_a_clean_shutdown(ros_context, tmp_path, caplog):
+    """SIGINT/SIGTERM between the loop's rclpy.ok() check and a publish gave "RCLError: Failed to publish:
+    publisher's context is invalid" with a traceback, exit 1 (review s9/install F10): now it ends as any
+    shutdown does, with the metrics written."""
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.parameter import Parameter
+
+    from sumo_bridge.node import SumoBridge, drive
+
+    node = SumoBridge(context=ros_context, parameter_overrides=[
+        Parameter("mode", value="realtime"), Parameter("metrics_file", value=str(tmp_path / "m.json"))])
+    node.start = lambda spin: None
+
+    def signal_then_publish(spin):
+        ros_context.shutdown()  # what rclpy's SIGINT/SIGTERM handler does
+        node.publish_diagnostics(force=True)  # the loop's next publish
+
+    node.run_realtime = signal_then_publish
+    try:
+        with pytest.raises(ExternalShutdownException):
+            drive(node, lambda timeout: None)
+    finally:
+        node.destroy_node()
+    assert json.loads((tmp_path / "m.json").read_text())["decisions"] == 0
