@@ -13,7 +13,7 @@ with the Fast DDS profile config/fastdds_localhost.xml (fast discovery), unless
 FASTRTPS_DEFAULT_PROFILES_FILE is already set or ``fastdds_profile:=...`` names another file.
 """
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, SetEnvironmentVariable
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
 from launch.conditions import IfCondition
 from launch.substitutions import EnvironmentVariable, LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
@@ -21,6 +21,17 @@ from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import FindPackageShare
 
 INPUTS = ("vehicles", "lanes", "signs", "ego")
+
+
+def decider_policy(scenario: str, policy_path: str) -> str:
+    """The decider's policy: ``policy_path``, or if empty the scenario's shipped one (as ``closed_loop`` picks)."""
+    from scene_decider.deployed_policy import SCENARIO_POLICIES, shipped_policy
+
+    if policy_path:
+        return policy_path
+    if scenario not in SCENARIO_POLICIES:
+        raise ValueError(f"launch argument scenario must be one of {', '.join(SCENARIO_POLICIES)}, got {scenario!r}")
+    return str(shipped_policy(SCENARIO_POLICIES[scenario]))
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -36,7 +47,8 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("seed", default_value="0", description="scenario seed"),
         DeclareLaunchArgument("mode", default_value="realtime", description="bridge mode: realtime or sync"),
         DeclareLaunchArgument("policy_path", default_value="",
-                              description="policy directory; empty: the shipped DeepScene-Q Fast Lanes policy"),
+                              description="policy directory; empty: the scenario's shipped policy (DeepScene-Q "
+                                          "for fast_lanes, Graph-Q for highway, as closed_loop)"),
         *[DeclareLaunchArgument(f"{t}_topic", default_value=f"/sumo_bridge/output/{t}",
                                 description=f"{t} input of decider and gate") for t in INPUTS],
         DeclareLaunchArgument("command_topic", default_value="/safety_gate/output/command",
@@ -58,16 +70,20 @@ def generate_launch_description() -> LaunchDescription:
                      "mode": arg("mode"), "wait_for_nodes": "decider,safety_gate"}],
         remappings=[("~/input/command", arg("command_topic"))],
     )
-    decider = Node(
-        package="scene_decider", executable="decider", name="decider", output="screen",
-        parameters=[PathJoinSubstitution([config, "decider.param.yaml"]),
-                    {"policy_path": arg("policy_path"), "autostart": True, "use_sim_time": use_sim_time}],
-        remappings=inputs,
-    )
+
+    def decider(context):
+        policy = decider_policy(arg("scenario").perform(context), arg("policy_path").perform(context))
+        return [Node(
+            package="scene_decider", executable="decider", name="decider", output="screen",
+            parameters=[PathJoinSubstitution([config, "decider.param.yaml"]),
+                        {"policy_path": policy, "autostart": True, "use_sim_time": use_sim_time}],
+            remappings=inputs,
+        )]
+
     gate = Node(
         package="scene_decider", executable="safety_gate", name="safety_gate", output="screen",
         parameters=[PathJoinSubstitution([config, "safety_gate.param.yaml"]), {"use_sim_time": use_sim_time}],
         remappings=[*inputs, ("~/input/proposal", "/decider/output/proposal"),
                     ("~/output/command", arg("command_topic"))],
     )
-    return LaunchDescription([*declared, dds_profile, bridge, decider, gate])
+    return LaunchDescription([*declared, dds_profile, bridge, OpaqueFunction(function=decider), gate])

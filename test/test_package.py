@@ -185,3 +185,30 @@ def test_the_fastdds_profile_is_installed_and_the_launch_file_uses_it():
     assert '"config/fastdds_localhost.xml"' in setup or "config/*.xml" in setup
     launch = (REPO / "launch" / "scene_decider.launch.py").read_text()
     assert "fastdds_localhost.xml" in launch and "FASTRTPS_DEFAULT_PROFILES_FILE" in launch
+
+
+def _load_launch_file(monkeypatch):
+    """launch/scene_decider.launch.py as a module, with launch and launch_ros (not installable here) mocked."""
+    import importlib.util
+    from unittest import mock
+
+    for name in ("launch", "launch.actions", "launch.conditions", "launch.substitutions", "launch_ros",
+                 "launch_ros.actions", "launch_ros.parameter_descriptions", "launch_ros.substitutions"):
+        monkeypatch.setitem(sys.modules, name, mock.MagicMock(name=name))
+    spec = importlib.util.spec_from_file_location("scene_decider_launch", REPO / "launch" / "scene_decider.launch.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_launch_file_runs_each_scenarios_shipped_policy_unless_told(monkeypatch):
+    """scenario:=highway started the Fast Lanes policy on Highway (review s9/install F9); closed_loop picks Graph-Q."""
+    from scene_decider.deployed_policy import SCENARIO_POLICIES, shipped_policy
+
+    launch = _load_launch_file(monkeypatch)
+    assert launch.decider_policy("highway", "") == str(shipped_policy(SCENARIO_POLICIES["highway"]))
+    assert launch.decider_policy("fast_lanes", "") == str(shipped_policy(SCENARIO_POLICIES["fast_lanes"]))
+    assert launch.decider_policy("highway", "/my/policy") == "/my/policy"
+    with pytest.raises(ValueError, match="launch argument scenario must be one of fast_lanes, highway"):
+        launch.decider_policy("Highway", "")
+    launch.generate_launch_description()  # builds with the mocked actions: no name errors
