@@ -335,17 +335,24 @@ def choose_topics(path: Path, available: dict[str, str], config: BagConversionCo
     return roles, command
 
 
-def input_topics(path: str | Path, topics: Sequence[tuple[str, str]] = ()) -> dict[str, str]:
-    """role -> topic of a bag's four inputs, found as dataset-from-bag finds them: by message type,
-    ``topics`` ((role, topic) pairs, ``--topic ROLE=TOPIC``) naming the topic of a role where the bag
-    has several of its type. :class:`BagError` naming the bag otherwise."""
+def no_signs(vehicles) -> SimpleNamespace:
+    """The empty TrafficSignArray of a stack that publishes none (``--without-signs``), stamped as ``vehicles``."""
+    return SimpleNamespace(header=vehicles.header, signs=[])
+
+
+def input_topics(path: str | Path, topics: Sequence[tuple[str, str]] = (), without_signs: bool = False
+                 ) -> dict[str, str]:
+    """role -> topic of a bag's four inputs (three ``without_signs``), found as dataset-from-bag finds them:
+    by message type, ``topics`` ((role, topic) pairs, ``--topic ROLE=TOPIC``) naming the topic of a role
+    where the bag has several of its type. :class:`BagError` naming the bag otherwise."""
     path = Path(path)
     reader = _open_reader(path)
     try:
         available = {c.topic: c.msgtype for c in reader.connections}
     finally:
         reader.close()
-    roles, _ = choose_topics(path, available, BagConversionConfig(topics=tuple(topics), action_source="lane"))
+    roles, _ = choose_topics(path, available, BagConversionConfig(topics=tuple(topics), action_source="lane",
+                                                                  without_signs=without_signs))
     return roles
 
 
@@ -401,7 +408,7 @@ def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig
                 continue
             role = by_topic[conn.topic]
             if role == "vehicles" and config.without_signs:  # no signs recorded: none, stamped as the vehicles
-                sync.add("signs", SimpleNamespace(header=msg.header, signs=[]), log_ns)
+                sync.add("signs", no_signs(msg), log_ns)
             if role == "ego":
                 egos.append((stamp_to_ns(msg.header.stamp), int(msg.lane_index), bool(msg.lane_change_in_progress),
                              int(msg.lane_change_direction)))

@@ -201,6 +201,16 @@ def test_bag_mode_finds_the_inputs_by_type_as_dataset_from_bag(tmp_path, capsys)
     assert rc == 0 and "'scenes': 3" in out, out
     rc, _, err = _view_main(capsys, "--bag", str(bag2), "--inputs", "/sumo_bridge/output")  # a prefix for all four
     assert rc == 2 and "vehicles: topic /sumo_bridge/output/vehicles is absent" in err, err
+    # a stack without signs: the same option as dataset-from-bag
+    bag3 = tmp_path / "nosigns"
+    rec = BagRecorder(bag3, topics={k: v for k, v in DOCS_LAYOUT.items() if k != "signs"}, command=None)
+    for k in range(3):
+        rec.scene(scene(2.0 * k))
+    rec.close()
+    rc, _, err = _view_main(capsys, "--bag", str(bag3))
+    assert rc == 2 and "(--without-signs" in err, err
+    rc, out, _ = _view_main(capsys, "--bag", str(bag3), "--without-signs")
+    assert rc == 0 and "'scenes': 3" in out, out
 
 
 def test_bag_mode_refuses_an_unreadable_bag_with_one_line(tmp_path, capsys):

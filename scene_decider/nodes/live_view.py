@@ -41,7 +41,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from scene_decider.nodes.input_topics import INPUT_TOPICS
-from scene_decider.recorded_dataset import topic_override
+from scene_decider.recorded_dataset import no_signs, topic_override
 from scene_decider.scene import Scene
 
 DEFAULT_INPUTS = "/sumo_bridge/output"  # ROS mode: prefix of the four scene topics
@@ -225,8 +225,11 @@ class LiveView:
 class SceneFeed:
     """Input messages -> scenes for the view: the nodes' synchronizer and conversion (invalid scenes skipped)."""
 
-    def __init__(self, sync_policy: str = "exact", tolerance_s: float = 0.01, map_max_age_s: float = 1.0) -> None:
+    def __init__(self, sync_policy: str = "exact", tolerance_s: float = 0.01, map_max_age_s: float = 1.0,
+                 without_signs: bool = False) -> None:
         from scene_decider.nodes.sync import SceneSynchronizer
+
+        self.without_signs = without_signs  # no signs topic: each vehicles message brings an empty one
 
         self.sync = SceneSynchronizer(tolerance_ns=round(tolerance_s * 1e9), policy=sync_policy,
                                       map_max_age_ns=round(map_max_age_s * 1e9))
@@ -236,6 +239,8 @@ class SceneFeed:
         from scene_decider.nodes.convert import scene_from_messages
         from scene_decider.scene import SceneValidationError
 
+        if role == "vehicles" and self.without_signs:
+            self.sync.add("signs", no_signs(msg), receive_ns)
         matched = self.sync.add(role, msg, receive_ns)
         if matched is None or matched.reordered:
             return None
@@ -247,7 +252,8 @@ class SceneFeed:
 
 
 def serve_bag(view: LiveView, bag: str, topics: Sequence[tuple[str, str]], proposal: str, command: str,
-              rate: float = 1.0, sleep=time.sleep, clock=time.monotonic, sync_policy: str = "exact") -> dict:
+              rate: float = 1.0, sleep=time.sleep, clock=time.monotonic, sync_policy: str = "exact",
+              without_signs: bool = False) -> dict:
     """Replay a bag into the view at ``rate`` x its recorded speed (``rate`` <= 0: as fast as possible).
 
     The inputs are found by :func:`scene_decider.recorded_dataset.input_topics` (``topics``: its
@@ -255,8 +261,8 @@ def serve_bag(view: LiveView, bag: str, topics: Sequence[tuple[str, str]], propo
     """
     from scene_decider.recorded_dataset import input_topics, iter_bag_messages
 
-    roles = {topic: role for role, topic in input_topics(bag, topics).items()}
-    feed = SceneFeed(sync_policy)
+    roles = {topic: role for role, topic in input_topics(bag, topics, without_signs).items()}
+    feed = SceneFeed(sync_policy, without_signs=without_signs)
     t0_bag = t0_wall = None
     for topic, _, log_ns, msg in iter_bag_messages(bag, [*roles, proposal, command]):
         if rate > 0:
@@ -276,7 +282,8 @@ def serve_bag(view: LiveView, bag: str, topics: Sequence[tuple[str, str]], propo
     return dict(view.counts, invalid_scenes=feed.invalid)
 
 
-def _make_node(view: LiveView, inputs: dict[str, str], proposal: str, command: str, sync_policy: str):
+def _make_node(view: LiveView, inputs: dict[str, str], proposal: str, command: str, sync_policy: str,
+               without_signs: bool = False):
     """The ROS node feeding the view (rclpy imported only here)."""
     from rclpy.node import Node
     from scene_decider_msgs.msg import LaneChangeCommand
@@ -288,8 +295,10 @@ def _make_node(view: LiveView, inputs: dict[str, str], proposal: str, command: s
     class LiveViewNode(Node):
         def __init__(self) -> None:
             super().__init__("live_view")
-            self.feed = SceneFeed(sync_policy)
+            self.feed = SceneFeed(sync_policy, without_signs=without_signs)
             for role, msg_type in INPUT_TYPES.items():
+                if role == "signs" and without_signs:
+                    continue
                 self.create_subscription(msg_type, inputs[role], self._on_input(role),
                                          input_sub_qos(role, sync_policy))
             self.create_subscription(LaneChangeCommand, proposal, view.show_proposal, common.command_qos())
@@ -320,6 +329,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--proposal", default="/decider/output/proposal", help="the decider's proposals")
     p.add_argument("--command", default="/safety_gate/output/command", help="the gate's commands")
     p.add_argument("--sync-policy", default="exact", choices=("exact", "latest_map"))
+    p.add_argument("--without-signs", action="store_true",
+                   help="no TrafficSignArray topic: every scene has no signs (as dataset-from-bag --without-signs)")
     p.add_argument("--bag", help="serve this rosbag2 bag instead of live ROS topics (no ROS needed)")
     p.add_argument("--rate", type=float, default=1.0, help="bag mode: replay speed (0: as fast as possible)")
     p.add_argument("--linger", type=float, default=0.0, help="bag mode: keep serving this long [s] after the bag")
@@ -337,7 +348,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from scene_decider.recorded_dataset import BagError, input_topics
 
         try:
-            input_topics(ns.bag, tuple(hints.items()))  # before the server starts: a bad bag is one line
+            input_topics(ns.bag, tuple(hints.items()), ns.without_signs)  # before the server: a bad bag is one line
         except BagError as exc:
             print(f"live_view: error: {exc}", file=sys.stderr)
             return 2
@@ -347,7 +358,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if ns.bag:
             try:
                 counts = serve_bag(view, ns.bag, tuple(hints.items()), ns.proposal, ns.command, ns.rate,
-                                   sync_policy=ns.sync_policy)
+                                   sync_policy=ns.sync_policy, without_signs=ns.without_signs)
             except BagError as exc:  # found while reading (a damaged message)
                 print(f"live_view: error: {exc}", file=sys.stderr)
                 return 2
@@ -358,7 +369,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from rclpy.executors import ExternalShutdownException
 
         rclpy.init(args=["live_view", *ros_args])
-        node = _make_node(view, hints, ns.proposal, ns.command, ns.sync_policy)
+        node = _make_node(view, hints, ns.proposal, ns.command, ns.sync_policy, ns.without_signs)
         try:
             rclpy.spin(node)
         except (KeyboardInterrupt, ExternalShutdownException):
