@@ -280,7 +280,8 @@ def test_subcommand_is_registered(capsys):
     assert exc.value.code == 0 and "--out" in capsys.readouterr().out
     with pytest.raises(SystemExit) as exc:
         cli_main(["--help"])
-    assert "dataset-from-bag" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "dataset-from-bag" in out and "recover-bag" in out
 
 
 def test_epoch_stamps_keep_nanosecond_exactness(tmp_path):

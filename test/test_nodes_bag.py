@@ -553,6 +553,10 @@ def test_a_killed_recorder_loses_only_its_last_chunk_and_recover_bag_finalizes_t
     from scene_decider.recorded_dataset import iter_bag_messages
 
     assert sum(1 for _ in iter_bag_messages(out)) == len(got)  # the rosbags reader and its definitions too
+    # a complete bag: all of it, and it says so
+    assert cli_main(["recover-bag", str(_small_bag(tmp_path / "whole", 5)), str(tmp_path / "whole2")]) == 0
+    assert "was complete: nothing was lost" in capsys.readouterr().out
+    assert len(list(read_bag(tmp_path / "whole2"))) == 5
     # nothing to recover; an existing output
     (tmp_path / "empty").mkdir()
     (tmp_path / "empty" / "e.mcap").write_bytes(b"")
