@@ -34,8 +34,8 @@ Exit status: 0; 1 when nobody subscribed to any replayed topic, or when ``--awai
 at all; 2 for a bag that cannot be read (missing, truncated or corrupted MCAP (also one the
 reader stops in early: fewer messages than its summary statistics state), malformed
 metadata.yaml, a type not installed here or recorded with another definition of it: the RIHS01
-hash of the stored definition differs from the installed type's) or an option that cannot work (a ``--topics`` or
-``--remap`` topic the bag lacks, nothing to replay, a non-finite or non-positive ``--rate``), with
+hash of the stored definition differs from the installed type's) or an option that cannot work
+(a ``--topics`` or ``--remap`` topic the bag lacks, nothing to replay, a non-finite or non-positive ``--rate``), with
 one line naming the path or option; 130 on Ctrl-C.
 
 Accepts a bag directory (``metadata.yaml`` + MCAP) or a single ``.mcap`` file.
@@ -117,11 +117,6 @@ def bag_schemas(path: str | Path) -> dict[str, tuple[str, str, str]]:
         out[c.topic] = ("", "", "") if schema is None else (
             schema.name, schema.encoding, schema.data.decode("utf-8", errors="replace"))
     return out
-
-
-def bag_topics(path: str | Path) -> dict[str, str]:
-    """topic -> type name of every channel in the bag's MCAP summary (channels without messages included)."""
-    return {t: v[0] for t, v in bag_schemas(path).items()}
 
 
 def definition_problem(topic: str, type_name: str, encoding: str, text: str) -> str | None:
