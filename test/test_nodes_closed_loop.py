@@ -210,3 +210,18 @@ def test_sigterm_stops_every_node(ros_env, ros_domain, tmp_path):
     assert not leftover, f"nodes still running after SIGTERM: {leftover}"
     assert proc.returncode == 128 + signal.SIGTERM, out[-2000:] + err[-2000:]
     assert "[closed_loop] terminated by SIGTERM; the nodes are stopped" in err and "Traceback" not in err, err
+
+
+def test_no_baseline_prints_one_run_and_one_column(capsys):
+    from scene_decider.nodes.closed_loop import print_table
+
+    learned = {"mean_speed_mps": 8.0, "fast_lane_share": 0.1, "lane_changes": 3, "proposed_changes": 4,
+               "approved_changes": 4, "gate_rejections": 0, "sumo_refused": 0, "watchdog_keeps": 0,
+               "fallback_keeps": 0, "sync_timeouts": 0, "decisions": 10, "latency_p50_ms": 1.0,
+               "latency_p99_ms": 2.0, "ego_collisions": 0, "scenario": "fast_lanes", "n_vehicles": 5, "seed": 0,
+               "sim_time_s": 20.0}
+    print_table(learned, {}, "p", "DeepScene-Q")
+    out = capsys.readouterr().out
+    assert "rule-based (LC2013)" not in out and "DeepScene-Q + gate" in out
+    print_table(learned, dict(learned), "p", "DeepScene-Q")
+    assert "rule-based (LC2013)" in capsys.readouterr().out

@@ -25,6 +25,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -148,6 +149,20 @@ def run_bridge(args, env: dict, logs: Path, controller: str, metrics_file: Path,
         _stop(bridge)
 
 
+def viewer_port(log: Path, proc: subprocess.Popen, timeout: float) -> int | None:
+    """The WebSocket port live_view states in its log (with ``--foxglove 0``, the one the system chose)."""
+    import re
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        found = re.search(r"Foxglove WebSocket server on port (\d+)", log.read_text(errors="replace")
+                          if log.exists() else "")
+        if found:
+            return int(found.group(1))
+        time.sleep(0.1)
+    return None
+
+
 def _progress(log: Path) -> str:
     lines = [ln for ln in log.read_text(errors="replace").splitlines() if "progress" in ln] if log.exists() else []
     return lines[-1].split("]: ")[-1] if lines else "starting"
@@ -160,6 +175,7 @@ def _fmt(v, spec: str) -> str:
 
 
 def print_table(learned: dict, rule: dict, policy: str, name: str = "learned policy") -> None:
+    """Both runs side by side; without a rule-based run (``--no-baseline``, ``rule`` empty) the learned one alone."""
     rows = [
         ("mean speed [m/s]", "mean_speed_mps", ".3f"),
         ("time on fast lanes [%]", "fast_lane_share", ".1%"),
@@ -176,7 +192,7 @@ def print_table(learned: dict, rule: dict, policy: str, name: str = "learned pol
         ("ego collisions", "ego_collisions", "d"),
     ]
     print()
-    print(f"{'':34}{name + ' + gate':>22}{'rule-based (LC2013)':>22}")
+    print(f"{'':34}{name + ' + gate':>22}" + (f"{'rule-based (LC2013)':>22}" if rule else ""))
     for label, key, spec in rows:
         if key is None:
             a = f"{learned['watchdog_keeps']} / {learned['fallback_keeps']}"
@@ -186,7 +202,7 @@ def print_table(learned: dict, rule: dict, policy: str, name: str = "learned pol
             b = _fmt(rule.get(key), spec) if key not in ("proposed_changes", "approved_changes", "gate_rejections",
                                                          "sumo_refused", "sync_timeouts", "latency_p50_ms",
                                                          "latency_p99_ms") else "-"
-        print(f"{label:34}{a:>22}{b:>22}")
+        print(f"{label:34}{a:>22}" + (f"{b:>22}" if rule else ""))
     if learned.get("gate_rejections_by_reason"):
         print(f"{'  rejections by reason':34}{json.dumps(learned['gate_rejections_by_reason'])}")
     print(f"\nscenario {learned['scenario']}, {learned['n_vehicles']} vehicles, seed {learned['seed']}, "
@@ -354,11 +370,13 @@ def _main(argv=None) -> int:
         print(f"closed_loop: {exc}", file=sys.stderr)
         return 2
     domain = args.domain_id if args.domain_id is not None else 1 + (os.getpid() * 7919) % 100
+    temp_logs = args.keep_logs is None  # removed after a successful run, kept (and named) after a failure
     logs = args.keep_logs or Path(tempfile.mkdtemp(prefix="closed_loop-"))
     logs.mkdir(parents=True, exist_ok=True)
     env = ros_environment(domain)
     env.setdefault("ROS_LOG_DIR", str(logs / "ros"))
-    print(f"[closed_loop] ROS_DOMAIN_ID={domain}, logs in {logs}", flush=True)
+    print(f"[closed_loop] ROS_DOMAIN_ID={domain}, logs in {logs}"
+          + (" (removed after a successful run; --keep-logs DIR keeps them)" if temp_logs else ""), flush=True)
     print(f"[closed_loop] policy {args.policy} ({pol!r})", flush=True)
     from scene_decider.evaluation.groups import policy_name
 
@@ -382,7 +400,13 @@ def _main(argv=None) -> int:
                                config_file("safety_gate.param.yaml"), {"use_sim_time": "true"},
                                input_remaps("safety_gate") + ["-r", f"safety_gate:~/input/proposal:={PROPOSAL}"]),
                       env, logs / "safety_gate.log")
-        print(f"[closed_loop] run 1/2: {args.scenario}, {args.n_vehicles} vehicles, seed {args.seed}, "
+        if viewer is not None:
+            port = viewer_port(logs / "live_view.log", viewer, 30.0)
+            print(f"[closed_loop] live view: ws://localhost:{port} (Foxglove: Open connection -> Foxglove WebSocket; "
+                  "layout config/foxglove_layout.json)" if port is not None else
+                  f"[closed_loop] live view: port not known yet, see {logs / 'live_view.log'}", flush=True)
+        runs = 1 if args.no_baseline else 2
+        print(f"[closed_loop] run 1/{runs}: {args.scenario}, {args.n_vehicles} vehicles, seed {args.seed}, "
               f"{args.duration:.0f} s simulated, learned policy through the safety gate ({args.mode} mode)", flush=True)
         peers = [("decider", decider), ("safety_gate", gate)] + ([("bag_record", recorder)] if recorder else [])
         peers += [("live_view", viewer)] if viewer else []
@@ -417,6 +441,8 @@ def _main(argv=None) -> int:
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"learned": learned, "rule_based": rule}, indent=2))
+    if temp_logs:
+        shutil.rmtree(logs, ignore_errors=True)
     return 0
 
 
