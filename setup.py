@@ -13,7 +13,9 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", [*glob("config/*.yaml"), "config/fastdds_localhost.xml"]),
+        # parameter files, the Fast DDS profile, the Foxglove layout users import (docs/integration.md)
+        (f"share/{PACKAGE}/config", [*glob("config/*.yaml"), "config/fastdds_localhost.xml",
+                                     "config/foxglove_layout.json"]),
         (f"share/{PACKAGE}/launch", glob("launch/*.py")),
     ],
     zip_safe=True,

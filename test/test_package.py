@@ -88,6 +88,7 @@ def test_colcon_builds_both_packages(tmp_path):
     assert (install / "scene_decider" / "share" / "ament_index" / "resource_index" / "packages" / "scene_decider").exists()
     share = install / "scene_decider" / "share" / "scene_decider"
     assert (share / "config" / "fastdds_localhost.xml").is_file() and (share / "launch" / "scene_decider.launch.py").is_file()
+    assert {p.name for p in (share / "config").iterdir()} >= {p.name for p in (REPO / "config").iterdir()}
     site = install / "scene_decider_msgs" / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages"
     probe = subprocess.run(
         [sys.executable, "-c", "import scene_decider_msgs.msg as m; print(m.__file__); m.LaneChangeCommand()"],
@@ -212,3 +213,37 @@ def test_the_launch_file_runs_each_scenarios_shipped_policy_unless_told(monkeypa
     with pytest.raises(ValueError, match="launch argument scenario must be one of fast_lanes, highway"):
         launch.decider_policy("Highway", "")
     launch.generate_launch_description()  # builds with the mocked actions: no name errors
+
+
+def _setup_data_files() -> dict[str, list[str]]:
+    """setup.py's data_files (install directory -> files), read by running it with setuptools.setup mocked."""
+    import runpy
+    from unittest import mock
+
+    old = Path.cwd()
+    os.chdir(REPO)  # setup.py globs relative paths, as setuptools runs it
+    try:
+        with mock.patch("setuptools.setup") as setup:
+            runpy.run_path(str(REPO / "setup.py"), run_name="__main__")
+    finally:
+        os.chdir(old)
+    return {d: list(f) for d, f in setup.call_args.kwargs["data_files"]}
+
+
+def test_every_config_file_is_installed_into_share():
+    """config/foxglove_layout.json, which the docs tell users to import, was missing from the install space
+    (review s9/install F8)."""
+    tracked = subprocess.run(["git", "ls-files", "config"], cwd=REPO, capture_output=True, text=True,
+                             check=True).stdout.split()
+    assert "config/foxglove_layout.json" in tracked
+    assert sorted(_setup_data_files()["share/scene_decider/config"]) == sorted(tracked)
+
+
+def test_the_msgs_stamp_hashes_only_the_sources_of_msg_defs():
+    """The first build writes msg_defs/scene_decider_msgs.egg-info/, which was in the hash: the first rerun of
+    .ci/setup rebuilt the messages with nothing changed (review s9/install F7)."""
+    listed = subprocess.run(["bash", str(REPO / ".ci" / "setup"), "--msgs-inputs"], cwd=REPO, capture_output=True,
+                            text=True, timeout=60, check=True).stdout.split()
+    tracked = subprocess.run(["git", "ls-files", "msg_defs"], cwd=REPO, capture_output=True, text=True,
+                             check=True).stdout.split()
+    assert sorted(listed) == sorted(tracked)
