@@ -368,7 +368,7 @@ class SumoBridge(Node):
         duration = float(self.p["duration"])
         if duration <= 0:
             return
-        pct = int(10 * (self.sim.time - self._t_start) / duration) * 10
+        pct = min(100, int(10 * (self.sim.time - self._t_start) / duration) * 10)  # whole periods may overshoot
         if pct > getattr(self, "_last_pct", 0):
             self._last_pct = pct
             self.get_logger().info(f"progress {pct}% ({self.sim.time - self._t_start:.0f} / {duration:.0f} s "
