@@ -20,7 +20,8 @@ bridge never published (from the future, or ``nanosec`` outside [0, 1e9)) is ign
 A command for the newest scene that is malformed (an action or proposed action other than
 KEEP/LEFT/RIGHT, a change without approval or other than the proposed one, an approved change with a
 non-finite Q-value or confidence) answers the scene as KEEP, counted and logged: the bridge never
-changes lanes on it and never fails on it. The counts are in the metrics (``ignored_commands``,
+changes lanes on it and never fails on it. With ``controller: rule_based`` every command is ignored
+and counted as ``rule_based_controller``. The counts are in the metrics (``ignored_commands``,
 ``invalid_commands``) and on /diagnostics.
 
 Stamps are simulation time [s], published on /clock, so decider and gate (``use_sim_time:=true``)
@@ -78,7 +79,7 @@ _ACTION_NAMES = {LaneChangeCommand.KEEP: "KEEP", LaneChangeCommand.LEFT: "LEFT",
 SENSOR_RANGE_MIN = 8.0
 DIAGNOSTICS_PERIOD = 1.0  # [s] wall time between /diagnostics summaries
 #: why a command was ignored (not an answer to the newest scene); logged (throttled) unless quiet
-IGNORED_QUIET = ("late", "duplicate", "before_first_scene")
+IGNORED_QUIET = ("late", "duplicate", "before_first_scene", "rule_based_controller")
 
 
 def command_problem(msg: LaneChangeCommand) -> str | None:
@@ -256,7 +257,9 @@ class SumoBridge(Node):
             self._ignore("malformed_stamp", f"stamp nanosec {stamp.nanosec} is not in [0, 1e9)", msg)
             return
         stamp_ns = stamp_to_ns(stamp)
-        if self._scene_stamp_ns is None:
+        if self.rule_based:
+            self._ignore("rule_based_controller", "SUMO's LC2013 drives the ego (controller rule_based)", msg)
+        elif self._scene_stamp_ns is None:
             self._ignore("before_first_scene", "no scene published yet", msg)
         elif stamp_ns < self._scene_stamp_ns:
             self._ignore("late", "for an older scene", msg)

@@ -290,3 +290,22 @@ def test_a_publish_after_a_signal_shut_the_context_down_is_a_clean_shutdown(ros_
     finally:
         node.destroy_node()
     assert json.loads((tmp_path / "m.json").read_text())["decisions"] == 0
+
+
+def test_commands_while_sumo_drives_are_counted_as_such_not_as_late(ros_context):
+    """With controller rule_based a peer's commands were ignored (right) but counted as 'late' (review s9/install)."""
+    from rclpy.parameter import Parameter
+
+    from sumo_bridge.node import SumoBridge
+
+    node = SumoBridge(context=ros_context, parameter_overrides=[Parameter("controller", value="rule_based")])
+    node.sim = FakeSim()
+    try:
+        new_scene(node)
+        node._on_command(cmd(Cmd.LEFT))
+        new_scene(node, S + 2_000_000_000)
+        node._on_command(cmd(Cmd.LEFT))  # for the previous scene
+        assert node.sim.requests == [] and node.metrics.ignored_commands == {"rule_based_controller": 2}
+    finally:
+        node.sim = None
+        node.destroy_node()
