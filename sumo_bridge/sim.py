@@ -26,7 +26,9 @@ odometer (ring position of its departure plus the distance driven along the road
 SUMO settings (method.md, platform-notes.md): ``--step-length 0.5 --lanechange.duration 2
 --time-to-teleport -1 --collision.action warn --seed <from the scenario seed>``. The ego has lane
 change mode 768 (no own lane changes, TraCI requests respect the gaps of others); the traffic uses
-LC2013 with SUMO's default mode. libsumo holds one simulation per process: a second
+LC2013 with SUMO's default mode. Every vehicle's looping route is renewed every ~7,190 s of
+simulated time (:meth:`SumoSimulation._renew_routes_if_due`), so none ever ends; episodes shorter
+than that never see a renewal. libsumo holds one simulation per process: a second
 ``SumoSimulation`` on libsumo takes it over and the first one then refuses every call.
 """
 from __future__ import annotations
