@@ -44,11 +44,11 @@ Per bag (one bag = one episode, split where the recording has a gap longer than 
   data's convention); ``--bag-end terminal`` marks the last transition of every bag terminal.
 
 Bags are rosbag2 directories (``metadata.yaml`` + MCAP or SQLite files: what ``bag_record`` and
-``ros2 bag record`` write), read with ``rosbags`` and the message definitions stored in the bag
-(the installed ``scene_decider_msgs`` definitions for bags that store none). A stored
-``scene_decider_msgs`` definition must be the installed one (same RIHS01 hash, computed from the
-text): a bag recorded by another version of the messages is refused, naming the topic and type,
-rather than read with fields missing. No rclpy.
+``ros2 bag record`` write), read with ``rosbags`` (:mod:`scene_decider.bag_reading`) and the
+message definitions stored in the bag (the installed ``scene_decider_msgs`` definitions for bags
+that store none). A stored ``scene_decider_msgs`` definition must be the installed one (same
+RIHS01 hash, computed from the text): a bag recorded by another version of the messages is
+refused, naming the topic and type, rather than read with fields missing. No rclpy.
 """
 from __future__ import annotations
 
@@ -59,13 +59,14 @@ import itertools
 import math
 import sys
 import time
-from collections.abc import Iterator, Sequence
-from types import SimpleNamespace
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
+from scene_decider.bag_reading import PKG, BagError, bag_typestore, open_reader, short_read, stated_counts
 from scene_decider.dataset import FORMAT_VERSION, Episode, write_manifest, write_shard
 from scene_decider.features import (
     LANE_FEATURES,
@@ -77,7 +78,6 @@ from scene_decider.features import (
 )
 from scene_decider.scene import Action, Scene, SceneValidationError
 
-PKG = "scene_decider_msgs"
 INPUT_TYPES = {"vehicles": f"{PKG}/msg/VehicleArray", "lanes": f"{PKG}/msg/LaneArray",
                "signs": f"{PKG}/msg/TrafficSignArray", "ego": f"{PKG}/msg/EgoState"}
 COMMAND_TYPE = f"{PKG}/msg/LaneChangeCommand"
@@ -85,10 +85,6 @@ DEFAULT_COMMAND_TOPIC = "/safety_gate/output/command"
 ACTION_SOURCES = ("auto", "command", "lane")
 BAG_ENDS = ("truncated", "terminal")
 EPISODES_PER_SHARD = 10
-
-
-class BagError(ValueError):
-    """A bag cannot be converted (missing topics, unreadable, too short); the message names the bag."""
 
 
 @dataclass(frozen=True)
@@ -130,164 +126,7 @@ class BagConversionConfig:
                 raise ValueError(f"--topic {role}=...: role must be one of {sorted(INPUT_TYPES)}")
 
 
-# ------------------------------------------------------------------------------ reading bags
-
-def _open_reader(path: Path):
-    from rosbags.rosbag2 import Reader
-
-    if path.is_file() and (path.parent / "metadata.yaml").exists():
-        path = path.parent
-    if not path.exists():
-        raise BagError(f"{path}: no such bag directory")
-    if not (path / "metadata.yaml").exists():
-        mcap = [path] if path.suffix == ".mcap" and path.is_file() else sorted(path.glob("*.mcap")) if path.is_dir() else []
-        hint = (f"; an MCAP file without one (a recorder that was killed, or another writer): "
-                f"'scene-decider recover-bag {path} NEW_BAG' writes a finalized bag of it" if mcap else "")
-        raise BagError(f"{path}: not a rosbag2 bag directory (no metadata.yaml){hint}")
-    try:
-        reader = Reader(path)
-        reader.open()
-    except Exception as exc:  # rosbags raises its own ReaderError and OSErrors
-        raise BagError(f"{path}: cannot open bag: {' '.join(str(exc).split())}") from exc
-    return reader
-
-
-def summary_counts(summary) -> dict[str, int] | None:
-    """topic -> number of messages an MCAP summary's statistics state; None without statistics."""
-    if summary is None or summary.statistics is None:
-        return None
-    counts: dict[str, int] = {}
-    for cid, n in summary.statistics.channel_message_counts.items():
-        channel = summary.channels.get(cid)
-        if channel is not None:
-            counts[channel.topic] = counts.get(channel.topic, 0) + n
-    return counts
-
-
-def short_read(stated: dict[str, int] | None, read: dict[str, int], topics: Sequence[str]) -> str | None:
-    """Why the messages ``read`` per topic (of ``topics``) are fewer than ``stated``; None when they are not.
-
-    A reader that meets a damaged record inside an MCAP chunk stops there without an error, so what
-    it read is compared with the file's own statistics (None: nothing to compare with).
-    """
-    if stated is None:
-        return None
-    short = [(t, read.get(t, 0), stated[t]) for t in sorted(set(topics) & set(stated)) if read.get(t, 0) < stated[t]]
-    if not short:
-        return None
-    return (f"truncated or corrupted: read {sum(g for _, g, _ in short)} of the {sum(n for _, _, n in short)} "
-            f"messages its MCAP summary states on {', '.join(t for t, _, _ in short)} (the reader stopped at a "
-            f"damaged record)")
-
-
-def _stated_counts(bag: Path) -> dict[str, int] | None:
-    """topic -> message count the summaries of a bag directory's MCAP files state (None: not MCAP, or no statistics)."""
-    import yaml
-    from mcap.reader import make_reader
-
-    try:
-        info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-        files = [bag / Path(f).name for f in info["relative_file_paths"]]
-    except (OSError, KeyError, TypeError, yaml.YAMLError):
-        return None
-    total: dict[str, int] = {}
-    for f in files:
-        if f.suffix != ".mcap":
-            return None
-        try:
-            with open(f, "rb") as fh:
-                counts = summary_counts(make_reader(fh).get_summary())
-        except Exception:  # noqa: BLE001 - an unreadable summary: the reader reports the file itself
-            return None
-        if counts is None:
-            return None
-        for t, n in counts.items():
-            total[t] = total.get(t, 0) + n
-    return total
-
-
-def definition_hash(type_name: str, text: str) -> str:
-    """RIHS01 hash of the ros2msg definition ``text`` (dependencies after ``MSG:`` lines) of ``type_name``.
-
-    Types of the text that a Jazzy typestore already has (std_msgs/Header, ...) keep the store's
-    definition. Raises rosbags' errors for text it cannot parse.
-    """
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    store.register({k: v for k, v in get_types_from_msg(text, type_name).items() if k not in store.types})
-    return store.hash_rihs01(type_name)
-
-
-def definition_problem(topic: str, type_name: str, text: str, installed) -> str | None:
-    """Why the ros2msg definition ``text`` a bag stores for ``type_name`` is not the installed one; None if it is.
-
-    Compares RIHS01 hashes: of the stored definition (computed from its text, not the hash the bag
-    states) and of the type in the typestore ``installed``. Types ``installed`` does not know, and
-    bags that store no definition, are not checked here.
-    """
-    if not text or type_name not in installed.types:
-        return None
-    want = installed.hash_rihs01(type_name)
-    try:
-        got = definition_hash(type_name, text)
-    except Exception as exc:  # noqa: BLE001 - rosbags' TypesysError for text it cannot parse
-        return (f"the message definition of {type_name} stored in the bag cannot be parsed (corrupted?): "
-                f"{' '.join(str(exc).split())[:120]}")
-    if got == want:
-        return None
-    return (f"topic {topic} ({type_name}) was recorded with another definition of that message than the installed "
-            f"one (RIHS01 {got[7:19]}... in the bag, {want[7:19]}... installed): recorded by another version of "
-            f"{type_name.split('/')[0]}; use that version to read it")
-
-
-def _installed_store():
-    """A Jazzy typestore with the installed scene_decider_msgs definitions."""
-    from rosbags.typesys import Stores, get_typestore
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    store.register(_installed_types())
-    return store
-
-
-def _typestore(connections, path: Path | str = "") -> object:
-    """A Jazzy typestore with the bag's own message definitions (installed ones as a fallback)."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    types = {}
-    installed = None
-    for c in connections:
-        text = getattr(c.msgdef, "data", "") if c.msgdef is not None else ""
-        if text and c.msgtype.startswith(PKG + "/"):
-            installed = installed or _installed_store()
-            problem = definition_problem(c.topic, c.msgtype, text, installed)
-            if problem is not None:
-                raise BagError(f"{path}: {problem}")
-        if c.msgtype in store.types or c.msgtype in types:
-            continue
-        if text:
-            try:
-                types.update(get_types_from_msg(text, c.msgtype))
-            except Exception as exc:  # noqa: BLE001 - rosbags' TypesysError for text it cannot parse
-                raise BagError(f"{path}: the message definition of {c.msgtype} stored in the bag cannot be parsed "
-                               f"(corrupted?): {' '.join(str(exc).split())[:120]}") from None
-        elif c.msgtype.startswith(PKG + "/"):
-            types.update(_installed_types())
-    store.register(types)
-    return store
-
-
-def _installed_types() -> dict:
-    """Every installed scene_decider_msgs definition, for bags that store no message definitions."""
-    from rosbags.typesys import get_types_from_msg
-
-    types = {}
-    for share in (Path(sys.prefix) / "share" / PKG / "msg",):
-        for f in sorted(share.glob("*.msg")):
-            types.update(get_types_from_msg(f.read_text(), f"{PKG}/msg/{f.stem}"))
-    return types
-
+# ------------------------------------------------------------------------------ topics
 
 def choose_topics(path: Path, available: dict[str, str], config: BagConversionConfig) -> tuple[dict[str, str], str]:
     """(role -> topic of the four inputs, command topic or '') of a bag whose topics are ``available``."""
@@ -346,7 +185,7 @@ def input_topics(path: str | Path, topics: Sequence[tuple[str, str]] = (), witho
     by message type, ``topics`` ((role, topic) pairs, ``--topic ROLE=TOPIC``) naming the topic of a role
     where the bag has several of its type. :class:`BagError` naming the bag otherwise."""
     path = Path(path)
-    reader = _open_reader(path)
+    reader = open_reader(path)
     try:
         available = {c.topic: c.msgtype for c in reader.connections}
     finally:
@@ -381,13 +220,13 @@ def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig
     from scene_decider.nodes.sync import SceneSynchronizer
 
     path = Path(path)
-    reader = _open_reader(path)
+    reader = open_reader(path)
     try:
         available = {c.topic: c.msgtype for c in reader.connections}
         roles, command_topic = choose_topics(path, available, config)
         by_topic = {topic: role for role, topic in roles.items()}
         wanted = [c for c in reader.connections if c.topic in by_topic or c.topic == command_topic]
-        store = _typestore(wanted, path)
+        store = bag_typestore(wanted, path)
         sync = SceneSynchronizer(tolerance_ns=round(config.sync_tolerance * 1e9), queue_size=16,
                                  policy=config.sync_policy, map_max_age_ns=round(config.map_max_age * 1e9))
         scenes, egos, commands, ego_stamps = [], [], {}, {}
@@ -427,7 +266,7 @@ def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig
             scenes.append((matched.stamp_ns, scene))
             ego_stamps[matched.stamp_ns] = stamp_to_ns(matched.messages.ego.header.stamp)
             counts["scenes"] += 1
-        problem = short_read(_stated_counts(reader.path), read, [c.topic for c in wanted])
+        problem = short_read(stated_counts(reader.path), read, [c.topic for c in wanted])
         if problem is not None:
             raise BagError(f"{path}: {problem}")
     finally:
@@ -698,26 +537,3 @@ def main(argv: list[str] | None = None) -> int:
     print(f"wrote {ns.out}: {t['transitions']} transitions, {t['episodes']} episodes, actions keep/left/right "
           f"{t['actions']} ({manifest['wall_s']} s)")
     return 0
-
-
-def iter_bag_messages(path: str | Path, topics: Sequence[str] = ()) -> Iterator[tuple[str, str, int, object]]:
-    """(topic, type, log time ns, decoded message) of a bag, in log-time order (all topics when empty)."""
-    path = Path(path)
-    reader = _open_reader(path)
-    try:
-        conns = [c for c in reader.connections if not topics or c.topic in topics]
-        store = _typestore(conns, path)
-        read: dict[str, int] = {}
-        for conn, log_ns, raw in reader.messages(connections=conns):
-            try:
-                msg = store.deserialize_cdr(raw, conn.msgtype)
-            except Exception as exc:
-                raise BagError(f"{path}: cannot decode a {conn.msgtype} message on {conn.topic} at log time "
-                               f"{log_ns} ns: {exc}") from exc
-            read[conn.topic] = read.get(conn.topic, 0) + 1
-            yield conn.topic, conn.msgtype, log_ns, msg
-        problem = short_read(_stated_counts(reader.path), read, [c.topic for c in conns])
-        if problem is not None:
-            raise BagError(f"{path}: {problem}")
-    finally:
-        reader.close()

@@ -85,7 +85,7 @@ def recover(src: str | Path, out: str | Path) -> dict:
     """Write what :func:`read_stream` gets from ``src`` into the new bag directory ``out``; a summary dict."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from scene_decider.recorded_dataset import definition_hash
+    from scene_decider.bag_reading import definition_hash
 
     out = Path(out)
     if out.exists():

@@ -16,10 +16,10 @@ class BagRecorder:
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.typesys import Stores, get_typestore
 
-        from scene_decider.recorded_dataset import _installed_types
+        from scene_decider.bag_reading import installed_types
 
         self.store = get_typestore(Stores.ROS2_JAZZY)
-        self.store.register(_installed_types())
+        self.store.register(installed_types())
         plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
         self.writer = Writer(path, version=8, storage_plugin=plugin)
         self.writer.open()
@@ -72,11 +72,11 @@ def old_definition_bag(path: Path, topic: str = "/perception/vehicles", n: int =
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    from scene_decider.recorded_dataset import _installed_types
+    from scene_decider.bag_reading import installed_types
 
     name = "scene_decider_msgs/msg/VehicleArray"
     store = get_typestore(Stores.ROS2_JAZZY)
-    types = _installed_types()
+    types = installed_types()
     types.update(get_types_from_msg("std_msgs/Header header\nscene_decider_msgs/Vehicle[] vehicles\n", name))
     store.register(types)
     header = store.types["std_msgs/msg/Header"]

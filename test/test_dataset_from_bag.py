@@ -243,7 +243,7 @@ def test_a_bag_of_closed_loop_record_converts(ros_env, ros_domain, tmp_path):
     import sys
 
     from scene_decider.nodes.live_view import LiveView, serve_bag
-    from scene_decider.recorded_dataset import iter_bag_messages
+    from scene_decider.bag_reading import iter_bag_messages
 
     bag = tmp_path / "bag"
     run = subprocess.run([sys.executable, "-m", "scene_decider.nodes.closed_loop", "--duration", "30", "--no-baseline",
@@ -354,7 +354,7 @@ def _corrupted_bag(path: Path, offset: int) -> Path:
 def test_a_bag_the_reader_stops_in_silently_is_refused(tmp_path, capsys):
     """A damaged record inside a chunk: the reader stops there without an error (was: converted part of the
     bag, exit 0); its count falls short of the MCAP summary's statistics. A damaged stored definition: one line."""
-    from scene_decider.recorded_dataset import iter_bag_messages
+    from scene_decider.bag_reading import iter_bag_messages
 
     bag = _corrupted_bag(tmp_path / "cut", 10000)
     with pytest.raises(BagError, match=r"cut: truncated or corrupted: read \d+ of the 160 messages its MCAP summary"):
@@ -371,7 +371,7 @@ def test_a_bag_the_reader_stops_in_silently_is_refused(tmp_path, capsys):
 
 def test_a_bag_of_an_earlier_message_definition_is_one_line(tmp_path, capsys):
     """VehicleArray recorded before perception_range existed (was: an AttributeError traceback)."""
-    from scene_decider.recorded_dataset import iter_bag_messages
+    from scene_decider.bag_reading import iter_bag_messages
 
     bag = old_definition_bag(tmp_path / "old")
     assert main([str(bag), "--out", str(tmp_path / "o"), "--quiet"]) == 2

@@ -550,7 +550,7 @@ def test_a_killed_recorder_loses_only_its_last_chunk_and_recover_bag_finalizes_t
     assert len(sent) - len(got) < CHUNK_BYTES / 50 and got == sent[:len(got)], (len(got), len(sent))
     assert f"recovered {len(got)} messages on 1 topics into {out}" in text and "the tail after it is lost" in text
     assert (out / "metadata.yaml").is_file()
-    from scene_decider.recorded_dataset import iter_bag_messages
+    from scene_decider.bag_reading import iter_bag_messages
 
     assert sum(1 for _ in iter_bag_messages(out)) == len(got)  # the rosbags reader and its definitions too
     # a complete bag: all of it, and it says so

@@ -122,7 +122,7 @@ def bag_schemas(path: str | Path) -> dict[str, tuple[str, str, str]]:
 def definition_problem(topic: str, type_name: str, encoding: str, text: str) -> str | None:
     """Why the recorded definition of ``type_name`` is not the installed one (RIHS01 hashes); None if it is."""
     from scene_decider.nodes.bag_record import typestore_for
-    from scene_decider.recorded_dataset import definition_problem as problem
+    from scene_decider.bag_reading import definition_problem as problem
 
     if encoding != "ros2msg" or not text:
         return None
@@ -144,7 +144,7 @@ def read_bag(path: str | Path, topics: list[str] | None = None):
     """
     from mcap.reader import make_reader
 
-    from scene_decider.recorded_dataset import short_read, summary_counts
+    from scene_decider.bag_reading import short_read, summary_counts
 
     f = mcap_file(path)
     try:

@@ -24,7 +24,7 @@ Inputs (ROS mode): the four scene topics (``--inputs PREFIX``/{vehicles,lanes,si
 ``/sumo_bridge/output``; ``--topic ROLE=TOPIC`` for one role), matched by
 :class:`scene_decider.nodes.sync.SceneSynchronizer`, the proposal and the gated command
 (``--proposal``, ``--command``). Bag mode reads a rosbag2 bag with
-:func:`scene_decider.recorded_dataset.iter_bag_messages` (no rclpy) and finds its four inputs as
+:func:`scene_decider.bag_reading.iter_bag_messages` (no rclpy) and finds its four inputs as
 ``dataset-from-bag`` does (:func:`scene_decider.recorded_dataset.input_topics`: by message type,
 ``--topic ROLE=TOPIC`` where the bag has several topics of a type, ``--inputs PREFIX`` for all four),
 so a recording of ``closed_loop --record`` or of a car's own topics replays here; ``bag_replay`` into
@@ -259,7 +259,8 @@ def serve_bag(view: LiveView, bag: str, topics: Sequence[tuple[str, str]], propo
     The inputs are found by :func:`scene_decider.recorded_dataset.input_topics` (``topics``: its
     (role, topic) hints); a bag that cannot be read raises its ``BagError``.
     """
-    from scene_decider.recorded_dataset import input_topics, iter_bag_messages
+    from scene_decider.bag_reading import iter_bag_messages
+    from scene_decider.recorded_dataset import input_topics
 
     roles = {topic: role for role, topic in input_topics(bag, topics, without_signs).items()}
     feed = SceneFeed(sync_policy, without_signs=without_signs)
@@ -345,7 +346,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if ns.inputs is not None or not ns.bag:
         hints = {role: hints.get(role, f"{ns.inputs or DEFAULT_INPUTS}/{role}") for role in INPUT_TOPICS}
     if ns.bag:
-        from scene_decider.recorded_dataset import BagError, input_topics
+        from scene_decider.bag_reading import BagError
+        from scene_decider.recorded_dataset import input_topics
 
         try:
             input_topics(ns.bag, tuple(hints.items()), ns.without_signs)  # before the server: a bad bag is one line

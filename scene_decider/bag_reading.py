@@ -1,0 +1,206 @@
+"""Reading rosbag2 bags without ROS (``rosbags``): open a bag, decode it with the message definitions
+it stores, and refuse what would be a silent wrong answer.
+
+* :func:`open_reader`: a bag directory (``metadata.yaml`` + MCAP or SQLite files), or a file of one.
+* :func:`bag_typestore`: the bag's own definitions; a stored ``scene_decider_msgs`` definition must
+  be the installed one (:func:`definition_problem`: RIHS01 of the text, not the hash the bag states).
+* :func:`short_read`: an MCAP reader that meets a damaged record inside a chunk stops there
+  without an error; what it read is compared with the file's summary statistics.
+* :func:`iter_bag_messages`: (topic, type, log time, decoded message) with all of these checks.
+
+Used by ``dataset-from-bag`` (:mod:`scene_decider.recorded_dataset`), ``live_view --bag``,
+``bag_replay`` (its definition and count checks) and ``recover-bag``. No rclpy.
+"""
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+PKG = "scene_decider_msgs"
+
+
+class BagError(ValueError):
+    """A bag cannot be read or converted (unreadable, missing topics, too short); the message names the bag."""
+
+
+def open_reader(path: Path):
+    """An open ``rosbags`` Reader of the bag directory ``path`` (or of the directory of its file); close it."""
+    from rosbags.rosbag2 import Reader
+
+    if path.is_file() and (path.parent / "metadata.yaml").exists():
+        path = path.parent
+    if not path.exists():
+        raise BagError(f"{path}: no such bag directory")
+    if not (path / "metadata.yaml").exists():
+        mcap = [path] if path.suffix == ".mcap" and path.is_file() else (
+            sorted(path.glob("*.mcap")) if path.is_dir() else [])
+        hint = (f"; an MCAP file without one (a recorder that was killed, or another writer): "
+                f"'scene-decider recover-bag {path} NEW_BAG' writes a finalized bag of it" if mcap else "")
+        raise BagError(f"{path}: not a rosbag2 bag directory (no metadata.yaml){hint}")
+    try:
+        reader = Reader(path)
+        reader.open()
+    except Exception as exc:  # rosbags raises its own ReaderError and OSErrors
+        raise BagError(f"{path}: cannot open bag: {' '.join(str(exc).split())}") from exc
+    return reader
+
+
+def summary_counts(summary) -> dict[str, int] | None:
+    """topic -> number of messages an MCAP summary's statistics state; None without statistics."""
+    if summary is None or summary.statistics is None:
+        return None
+    counts: dict[str, int] = {}
+    for cid, n in summary.statistics.channel_message_counts.items():
+        channel = summary.channels.get(cid)
+        if channel is not None:
+            counts[channel.topic] = counts.get(channel.topic, 0) + n
+    return counts
+
+
+def short_read(stated: dict[str, int] | None, read: dict[str, int], topics: Sequence[str]) -> str | None:
+    """Why the messages ``read`` per topic (of ``topics``) are fewer than ``stated``; None when they are not.
+
+    A reader that meets a damaged record inside an MCAP chunk stops there without an error, so what
+    it read is compared with the file's own statistics (None: nothing to compare with).
+    """
+    if stated is None:
+        return None
+    short = [(t, read.get(t, 0), stated[t]) for t in sorted(set(topics) & set(stated)) if read.get(t, 0) < stated[t]]
+    if not short:
+        return None
+    return (f"truncated or corrupted: read {sum(g for _, g, _ in short)} of the {sum(n for _, _, n in short)} "
+            f"messages its MCAP summary states on {', '.join(t for t, _, _ in short)} (the reader stopped at a "
+            f"damaged record)")
+
+
+def stated_counts(bag: Path) -> dict[str, int] | None:
+    """topic -> message count the summaries of a bag directory's MCAP files state (None: not MCAP, or no statistics)."""
+    import yaml
+    from mcap.reader import make_reader
+
+    try:
+        info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        files = [bag / Path(f).name for f in info["relative_file_paths"]]
+    except (OSError, KeyError, TypeError, yaml.YAMLError):
+        return None
+    total: dict[str, int] = {}
+    for f in files:
+        if f.suffix != ".mcap":
+            return None
+        try:
+            with open(f, "rb") as fh:
+                counts = summary_counts(make_reader(fh).get_summary())
+        except Exception:  # noqa: BLE001 - an unreadable summary: the reader reports the file itself
+            return None
+        if counts is None:
+            return None
+        for t, n in counts.items():
+            total[t] = total.get(t, 0) + n
+    return total
+
+
+def definition_hash(type_name: str, text: str) -> str:
+    """RIHS01 hash of the ros2msg definition ``text`` (dependencies after ``MSG:`` lines) of ``type_name``.
+
+    Types of the text that a Jazzy typestore already has (std_msgs/Header, ...) keep the store's
+    definition. Raises rosbags' errors for text it cannot parse.
+    """
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register({k: v for k, v in get_types_from_msg(text, type_name).items() if k not in store.types})
+    return store.hash_rihs01(type_name)
+
+
+def definition_problem(topic: str, type_name: str, text: str, installed) -> str | None:
+    """Why the ros2msg definition ``text`` a bag stores for ``type_name`` is not the installed one; None if it is.
+
+    Compares RIHS01 hashes: of the stored definition (computed from its text, not the hash the bag
+    states) and of the type in the typestore ``installed``. Types ``installed`` does not know, and
+    bags that store no definition, are not checked here.
+    """
+    if not text or type_name not in installed.types:
+        return None
+    want = installed.hash_rihs01(type_name)
+    try:
+        got = definition_hash(type_name, text)
+    except Exception as exc:  # noqa: BLE001 - rosbags' TypesysError for text it cannot parse
+        return (f"the message definition of {type_name} stored in the bag cannot be parsed (corrupted?): "
+                f"{' '.join(str(exc).split())[:120]}")
+    if got == want:
+        return None
+    return (f"topic {topic} ({type_name}) was recorded with another definition of that message than the installed "
+            f"one (RIHS01 {got[7:19]}... in the bag, {want[7:19]}... installed): recorded by another version of "
+            f"{type_name.split('/')[0]}; use that version to read it")
+
+
+def installed_store():
+    """A Jazzy typestore with the installed scene_decider_msgs definitions."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(installed_types())
+    return store
+
+
+def bag_typestore(connections, path: Path | str = "") -> object:
+    """A Jazzy typestore with the bag's own message definitions (installed ones as a fallback)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types = {}
+    installed = None
+    for c in connections:
+        text = getattr(c.msgdef, "data", "") if c.msgdef is not None else ""
+        if text and c.msgtype.startswith(PKG + "/"):
+            installed = installed or installed_store()
+            problem = definition_problem(c.topic, c.msgtype, text, installed)
+            if problem is not None:
+                raise BagError(f"{path}: {problem}")
+        if c.msgtype in store.types or c.msgtype in types:
+            continue
+        if text:
+            try:
+                types.update(get_types_from_msg(text, c.msgtype))
+            except Exception as exc:  # noqa: BLE001 - rosbags' TypesysError for text it cannot parse
+                raise BagError(f"{path}: the message definition of {c.msgtype} stored in the bag cannot be parsed "
+                               f"(corrupted?): {' '.join(str(exc).split())[:120]}") from None
+        elif c.msgtype.startswith(PKG + "/"):
+            types.update(installed_types())
+    store.register(types)
+    return store
+
+
+def installed_types() -> dict:
+    """Every installed scene_decider_msgs definition, for bags that store no message definitions."""
+    from rosbags.typesys import get_types_from_msg
+
+    types = {}
+    for share in (Path(sys.prefix) / "share" / PKG / "msg",):
+        for f in sorted(share.glob("*.msg")):
+            types.update(get_types_from_msg(f.read_text(), f"{PKG}/msg/{f.stem}"))
+    return types
+
+
+def iter_bag_messages(path: str | Path, topics: Sequence[str] = ()) -> Iterator[tuple[str, str, int, object]]:
+    """(topic, type, log time ns, decoded message) of a bag, in log-time order (all topics when empty)."""
+    path = Path(path)
+    reader = open_reader(path)
+    try:
+        conns = [c for c in reader.connections if not topics or c.topic in topics]
+        store = bag_typestore(conns, path)
+        read: dict[str, int] = {}
+        for conn, log_ns, raw in reader.messages(connections=conns):
+            try:
+                msg = store.deserialize_cdr(raw, conn.msgtype)
+            except Exception as exc:
+                raise BagError(f"{path}: cannot decode a {conn.msgtype} message on {conn.topic} at log time "
+                               f"{log_ns} ns: {exc}") from exc
+            read[conn.topic] = read.get(conn.topic, 0) + 1
+            yield conn.topic, conn.msgtype, log_ns, msg
+        problem = short_read(stated_counts(reader.path), read, [c.topic for c in conns])
+        if problem is not None:
+            raise BagError(f"{path}: {problem}")
+    finally:
+        reader.close()
