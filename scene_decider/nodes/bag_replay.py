@@ -230,8 +230,10 @@ def parse_args(argv):
                         "with that stamp on TOPIC")
     p.add_argument("--await-timeout", type=float, default=5.0, help="[s] longest wait per group (default 5)")
     p.add_argument("--wait-for-subscribers", type=int, default=1,
-                   help="before starting, wait until every output topic has this many subscribers (default 1)")
-    p.add_argument("--wait-timeout", type=float, default=60.0, help="[s] longest such wait (default 60)")
+                   help="before starting, wait until every output topic (and /clock with --clock) has this many "
+                        "subscribers (default 1), and the --await topic a publisher")
+    p.add_argument("--wait-timeout", type=float, default=60.0,
+                   help="[s] longest such wait (default 60); then the replay starts anyway and says what was missing")
     p.add_argument("--delay", type=float, default=0.5,
                    help="[s] pause after the subscribers are found, before the first message (default 0.5): "
                         "discovery completes at both ends at slightly different times")
