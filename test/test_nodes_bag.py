@@ -567,7 +567,7 @@ def test_a_killed_recorder_loses_only_its_last_chunk_and_recover_bag_finalizes_t
 
 
 def test_a_bag_record_process_killed_with_sigkill_is_recovered(ros_env, ros_context, tmp_path):
-    """The real recorder, SIGKILL-ed 2 s after the last of 60 messages (its 1 s flush has run): all 60 come back."""
+    """The real recorder, SIGKILL-ed once its 1 s flush has put the 60 messages on disk: all 60 come back."""
     import signal
 
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -575,6 +575,7 @@ def test_a_bag_record_process_killed_with_sigkill_is_recovered(ros_env, ros_cont
 
     from scene_decider.nodes.bag_replay import read_bag
     from scene_decider.recover_bag import main as recover_main
+    from scene_decider.recover_bag import read_stream
 
     bag = tmp_path / "rec"
     proc = start(module("scene_decider.nodes.bag_record", "-o", str(bag), "--topics", "/x/ego"), ros_env,
@@ -590,7 +591,10 @@ def test_a_bag_record_process_killed_with_sigkill_is_recovered(ros_env, ros_cont
             msg.header.stamp.sec, msg.lane_index = k, k % 3
             pub.publish(msg)
             peer.spin(0.02)
-        peer.spin(2.0)
+        # the recorder's 1 s flush puts them on disk while it runs (polled: a loaded machine may be slow)
+        on_disk = tmp_path / "rec" / "rec.mcap"
+        peer.wait_for("all 60 on disk", lambda: on_disk.exists() and len(read_stream(on_disk).messages) == 60,
+                      60.0, (proc,))
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
     finally:
