@@ -31,6 +31,7 @@ SEED_RANGE = (0, 2 ** 31 - 1)
 DURATION_MAX = 1e7  # [s] simulated
 REALTIME_FACTOR_RANGE = (0.01, 100.0)
 WAIT_TIMEOUT_MAX = 3600.0  # [s] wall, the bridge's wait_timeout (closed_loop --startup-timeout)
+SYNC_TIMEOUT_RANGE = (0.001, 600.0)  # [s] wall, the bridge's sync_timeout (closed_loop --sync-timeout)
 
 
 @dataclass

@@ -65,6 +65,7 @@ from sumo_bridge.drive_metrics import (
     N_VEHICLES_RANGE,
     REALTIME_FACTOR_RANGE,
     SEED_RANGE,
+    SYNC_TIMEOUT_RANGE,
     WAIT_TIMEOUT_MAX,
     DriveMetrics,
 )
@@ -132,7 +133,7 @@ class SumoBridge(Node):
                                         f"sensor_range - {MAX_VEHICLE_LENGTH / 2:g} m completely, and it must state "
                                         "a positive perception_range (0 means 'unknown' to the gate)") from None
         d("sync_timeout", 1.0, "[s] wall time a sync-mode period waits for the command, then KEEP",
-          min_value=0.001, max_value=600.0)
+          min_value=SYNC_TIMEOUT_RANGE[0], max_value=SYNC_TIMEOUT_RANGE[1])
         d("realtime_factor", 1.0, "realtime mode: simulated seconds per wall second",
           min_value=REALTIME_FACTOR_RANGE[0], max_value=REALTIME_FACTOR_RANGE[1], read_only=True)
         d("wait_for_nodes", "", "comma-separated node names (e.g. decider,safety_gate): before starting, wait "

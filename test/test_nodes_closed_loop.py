@@ -19,7 +19,8 @@ def test_closed_loop_runs_and_the_ego_changes_lanes(ros_env, ros_domain, tmp_pat
     out = tmp_path / "metrics.json"
     proc = subprocess.run([sys.executable, "-m", "scene_decider.nodes.closed_loop", "--duration", str(DURATION),
                            "--n-vehicles", "40", "--seed", "2", "--policy", str(policy), "--domain-id",
-                           str(ros_domain), "--keep-logs", str(tmp_path / "logs"), "--json", str(out)],
+                           str(ros_domain), "--keep-logs", str(tmp_path / "logs"), "--json", str(out),
+                           "--sync-timeout", "20"],  # the property is "every period answered", not 1 s under load
                           env=ros_env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     for label in ("mean speed [m/s]", "time on fast lanes [%]", "lane changes", "gate rejections",
@@ -119,6 +120,8 @@ BAD_OPTIONS = [  # each refused before anything starts, with the option named (b
     (["--realtime-factor", "nan"], "--realtime-factor must be in [0.01, 100], got nan"),
     (["--domain-id", "500"], "--domain-id must be in [0, 101] (ROS_DOMAIN_ID), got 500"),
     (["--startup-timeout", "-1"], "--startup-timeout must be in [0, 3600] s, got -1"),
+    (["--sync-timeout", "0"], "--sync-timeout must be in [0.001, 600] s, got 0"),
+    (["--sync-timeout", "inf"], "--sync-timeout must be in [0.001, 600] s, got inf"),
     (["--startup-timeout", "7200"], "--startup-timeout must be in [0, 3600] s, got 7200"),
     (["--timeout", "nan"], "--timeout must be a finite number of seconds > 0, got nan"),
     (["--foxglove", "70000"], "--foxglove port must be in [0, 65535] (0: any free port), got 70000"),

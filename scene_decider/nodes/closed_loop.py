@@ -41,6 +41,7 @@ from sumo_bridge.drive_metrics import (
     N_VEHICLES_RANGE,
     REALTIME_FACTOR_RANGE,
     SEED_RANGE,
+    SYNC_TIMEOUT_RANGE,
     WAIT_TIMEOUT_MAX,
 )
 
@@ -125,6 +126,8 @@ def run_bridge(args, env: dict, logs: Path, controller: str, metrics_file: Path,
               "controller": controller, "duration": float(args.duration), "metrics_file": str(metrics_file),
               "wait_for_nodes": ",".join(name for name, _ in peers) or "''", "wait_timeout": args.startup_timeout,
               "markers": "true", "realtime_factor": float(args.realtime_factor)}
+    if args.sync_timeout is not None:
+        params["sync_timeout"] = float(args.sync_timeout)
     remaps = [] if controller == "rule_based" else ["-r", f"sumo_bridge:~/input/command:={COMMAND}"]
     log = logs / f"sumo_bridge_{controller}.log"
     bridge = _start(node_cmd("sumo_bridge.node", "sumo_bridge", config_file("sumo_bridge.param.yaml"), params,
@@ -254,6 +257,10 @@ def parse_args(argv):
                    help="serve a live Foxglove view of the learned run on this WebSocket port (default 8765; "
                         "live_view, layout config/foxglove_layout.json); with --mode realtime to watch at real speed")
     p.add_argument("--startup-timeout", type=float, default=120.0, help="[s] for the nodes to come up")
+    p.add_argument("--sync-timeout", type=float, default=None,
+                   help="[s] sync mode: wall time the bridge waits for each period's command before it applies KEEP "
+                        "and counts a sync timeout (default: config/sumo_bridge.param.yaml's, 1 s; raise it on a "
+                        "loaded machine so that every period is answered)")
     p.add_argument("--timeout", type=float, default=900.0, help="[s] wall-time limit of one run")
     args = p.parse_args(argv)
     if args.policy is None:
@@ -303,6 +310,9 @@ def option_problem(args) -> str | None:
     if not _in(args.realtime_factor, *REALTIME_FACTOR_RANGE):
         return (f"--realtime-factor must be in [{REALTIME_FACTOR_RANGE[0]:g}, {REALTIME_FACTOR_RANGE[1]:g}], "
                 f"got {args.realtime_factor:g}")
+    if args.sync_timeout is not None and not _in(args.sync_timeout, *SYNC_TIMEOUT_RANGE):
+        return (f"--sync-timeout must be in [{SYNC_TIMEOUT_RANGE[0]:g}, {SYNC_TIMEOUT_RANGE[1]:g}] s, "
+                f"got {args.sync_timeout:g}")
     if not _in(args.startup_timeout, 0.0, WAIT_TIMEOUT_MAX):
         return f"--startup-timeout must be in [0, {WAIT_TIMEOUT_MAX:g}] s, got {args.startup_timeout:g}"
     if not (math.isfinite(args.timeout) and args.timeout > 0):
