@@ -189,30 +189,69 @@ def test_the_fastdds_profile_is_installed_and_the_launch_file_uses_it():
 
 
 def _load_launch_file(monkeypatch):
-    """launch/scene_decider.launch.py as a module, with launch and launch_ros (not installable here) mocked."""
+    """launch/scene_decider.launch.py as a module, with launch and launch_ros (not installable here) replaced by
+    stand-ins that keep what they are given: actions record their keyword arguments, ``LaunchConfiguration(name)``
+    performs to ``context[name]``, ``LaunchDescription`` keeps its entities (``.entities``)."""
     import importlib.util
-    from unittest import mock
+    import types
 
-    for name in ("launch", "launch.actions", "launch.conditions", "launch.substitutions", "launch_ros",
-                 "launch_ros.actions", "launch_ros.parameter_descriptions", "launch_ros.substitutions"):
-        monkeypatch.setitem(sys.modules, name, mock.MagicMock(name=name))
+    class Recorded:
+        def __init__(self, *args, **kwargs):
+            self.args, self.kwargs = args, kwargs
+
+    class LaunchConfiguration(Recorded):
+        def perform(self, context):
+            return context[self.args[0]]
+
+    class LaunchDescription:
+        def __init__(self, entities):
+            self.entities = list(entities)
+
+    names = {"launch": {"LaunchDescription": LaunchDescription},
+             "launch.actions": {"DeclareLaunchArgument": Recorded, "OpaqueFunction": Recorded,
+                                "SetEnvironmentVariable": Recorded},
+             "launch.conditions": {"IfCondition": Recorded},
+             "launch.substitutions": {"EnvironmentVariable": Recorded, "LaunchConfiguration": LaunchConfiguration,
+                                      "PathJoinSubstitution": Recorded},
+             "launch_ros": {}, "launch_ros.actions": {"Node": Recorded},
+             "launch_ros.parameter_descriptions": {"ParameterValue": Recorded},
+             "launch_ros.substitutions": {"FindPackageShare": Recorded}}
+    for name, attrs in names.items():
+        monkeypatch.setitem(sys.modules, name, types.SimpleNamespace(**attrs))
     spec = importlib.util.spec_from_file_location("scene_decider_launch", REPO / "launch" / "scene_decider.launch.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
+def _nodes(entities) -> dict[str, dict]:
+    """executable -> the keyword arguments of the launch_ros Node that starts it."""
+    return {e.kwargs["executable"]: e.kwargs for e in entities if "executable" in getattr(e, "kwargs", {})}
+
+
 def test_the_launch_file_runs_each_scenarios_shipped_policy_unless_told(monkeypatch):
-    """scenario:=highway started the Fast Lanes policy on Highway (review s9/install F9); closed_loop picks Graph-Q."""
+    """scenario:=highway started the Fast Lanes policy on Highway (review s9/install F9); closed_loop picks Graph-Q.
+    Runs the launch file's own decider OpaqueFunction with the launch arguments (review s9/diff L3: the test
+    passed with the old static decider Node)."""
     from scene_decider.deployed_policy import SCENARIO_POLICIES, shipped_policy
 
     launch = _load_launch_file(monkeypatch)
-    assert launch.decider_policy("highway", "") == str(shipped_policy(SCENARIO_POLICIES["highway"]))
-    assert launch.decider_policy("fast_lanes", "") == str(shipped_policy(SCENARIO_POLICIES["fast_lanes"]))
-    assert launch.decider_policy("highway", "/my/policy") == "/my/policy"
+    description = launch.generate_launch_description()
+    assert sorted(_nodes(description.entities)) == ["safety_gate", "sumo_bridge"]  # the decider: once args are known
+    [opaque] = [e for e in description.entities if "function" in getattr(e, "kwargs", {})]
+
+    def decider_policy(**arguments):
+        [node] = opaque.kwargs["function"](arguments)
+        params = [p for p in node.kwargs["parameters"] if isinstance(p, dict)]
+        assert node.kwargs["executable"] == "decider" and len(params) == 1
+        return params[0]["policy_path"]
+
+    assert decider_policy(scenario="highway", policy_path="") == str(shipped_policy(SCENARIO_POLICIES["highway"]))
+    assert decider_policy(scenario="fast_lanes", policy_path="") == str(shipped_policy(SCENARIO_POLICIES["fast_lanes"]))
+    assert SCENARIO_POLICIES["highway"] != SCENARIO_POLICIES["fast_lanes"]
+    assert decider_policy(scenario="highway", policy_path="/my/policy") == "/my/policy"
     with pytest.raises(ValueError, match="launch argument scenario must be one of fast_lanes, highway"):
-        launch.decider_policy("Highway", "")
-    launch.generate_launch_description()  # builds with the mocked actions: no name errors
+        decider_policy(scenario="Highway", policy_path="")
 
 
 def _setup_data_files() -> dict[str, list[str]]:
