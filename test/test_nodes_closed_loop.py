@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from scene_decider_msgs.msg import LaneChangeCommand as Cmd
 
 from node_harness import make_policy
@@ -215,14 +217,87 @@ def test_sigterm_stops_every_node(ros_env, ros_domain, tmp_path):
     assert "[closed_loop] terminated by SIGTERM; the nodes are stopped" in err and "Traceback" not in err, err
 
 
+#: stand-in node for the stop-sequence tests: says it is ready, then takes 1.5 s to handle SIGINT (a node that finalizes)
+_SLOW_STOPPER = ("import signal, sys, time\n"
+                 "signal.signal(signal.SIGINT, lambda *a: (time.sleep(1.5), sys.exit(0)))\n"
+                 "print('ready', flush=True)\ntime.sleep(600)")
+
+
+@pytest.mark.parametrize("case", ["sigterm_during_the_stop_after_a_run", "sigint_during_the_stop_after_sigterm"])
+def test_a_signal_while_the_nodes_are_being_stopped_stops_them_all(case, monkeypatch, tmp_path, capsys):
+    """A SIGTERM (or Ctrl-C) that arrived while closed_loop stopped the nodes aborted the stop sequence: the
+    nodes after the one being stopped kept running, and closed_loop still said "the nodes are stopped"
+    (review s9/diff M1). closed_loop's own main, _start and _stop; stand-in nodes, no ROS."""
+    import os
+    import signal
+    import threading
+    import time
+
+    import scene_decider.nodes.closed_loop as cl
+
+    real_start, started = cl._start, []
+
+    def fake_start(cmd, env, log):
+        started.append(real_start([sys.executable, "-c", _SLOW_STOPPER], env, log))
+        return started[-1]
+
+    def fake_run_bridge(args, env, logs, controller, metrics_file, peers):
+        deadline = time.monotonic() + 60.0  # until every stand-in has its SIGINT handler
+        while not all(p.log_path.exists() and "ready" in p.log_path.read_text() for p in started):
+            assert time.monotonic() < deadline, "stand-in nodes did not start"
+            time.sleep(0.05)
+        # the stop sequence takes 2 x 1.5 s; the signal comes 0.5 s in, while the first node is being stopped
+        later = signal.SIGTERM if case == "sigterm_during_the_stop_after_a_run" else signal.SIGINT
+        threading.Timer(0.5, os.kill, (os.getpid(), later)).start()
+        if case == "sigint_during_the_stop_after_sigterm":
+            os.kill(os.getpid(), signal.SIGTERM)  # mid-run: raises Terminated here
+            time.sleep(30.0)
+            raise AssertionError("SIGTERM did not end the run")
+        return dict(_METRICS)
+
+    monkeypatch.setattr(cl, "_start", fake_start)
+    monkeypatch.setattr(cl, "run_bridge", fake_run_bridge)
+    try:
+        rc = cl.main(["--no-baseline", "--duration", "10", "--keep-logs", str(tmp_path / "logs"), "--domain-id", "7"])
+        left = [p.pid for p in started if p.poll() is None]
+    finally:
+        for p in started:  # never leave a stand-in behind, even when the test fails
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+    err = capsys.readouterr().err
+    assert len(started) == 2 and not left, f"still running after closed_loop ended: {left}"  # decider, safety_gate
+    if case == "sigterm_during_the_stop_after_a_run":
+        assert rc == 128 + signal.SIGTERM and "[closed_loop] terminated by SIGTERM; the nodes are stopped" in err, err
+    else:  # the later signal is the one closed_loop ends with
+        assert rc == 130 and "[closed_loop] interrupted; the nodes are stopped" in err, err
+
+
+def test_the_end_line_names_the_nodes_still_running(monkeypatch, tmp_path):
+    """ "the nodes are stopped" is checked, not assumed: a process that outlived its stop is named with its pid."""
+    import scene_decider.nodes.closed_loop as cl
+
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])
+    proc.log_path = tmp_path / "decider.log"
+    monkeypatch.setattr(cl, "_STARTED", [proc])
+    try:
+        assert cl._stopped_state() == f"still running (stop them by hand): decider (pid {proc.pid})"
+    finally:
+        proc.kill()
+        proc.wait()
+    assert cl._stopped_state() == "the nodes are stopped"
+
+
+_METRICS = {"mean_speed_mps": 8.0, "fast_lane_share": 0.1, "lane_changes": 3, "proposed_changes": 4,
+            "approved_changes": 4, "gate_rejections": 0, "sumo_refused": 0, "watchdog_keeps": 0,
+            "fallback_keeps": 0, "sync_timeouts": 0, "decisions": 10, "latency_p50_ms": 1.0,
+            "latency_p99_ms": 2.0, "ego_collisions": 0, "scenario": "fast_lanes", "n_vehicles": 5, "seed": 0,
+            "sim_time_s": 20.0}
+
+
 def test_no_baseline_prints_one_run_and_one_column(capsys):
     from scene_decider.nodes.closed_loop import print_table
 
-    learned = {"mean_speed_mps": 8.0, "fast_lane_share": 0.1, "lane_changes": 3, "proposed_changes": 4,
-               "approved_changes": 4, "gate_rejections": 0, "sumo_refused": 0, "watchdog_keeps": 0,
-               "fallback_keeps": 0, "sync_timeouts": 0, "decisions": 10, "latency_p50_ms": 1.0,
-               "latency_p99_ms": 2.0, "ego_collisions": 0, "scenario": "fast_lanes", "n_vehicles": 5, "seed": 0,
-               "sim_time_s": 20.0}
+    learned = dict(_METRICS)
     print_table(learned, {}, "p", "DeepScene-Q")
     out = capsys.readouterr().out
     assert "rule-based (LC2013)" not in out and "DeepScene-Q + gate" in out

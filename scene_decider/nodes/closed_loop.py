@@ -22,6 +22,7 @@ Exit status 0 when both runs finished, 1 when a node failed (its log is printed)
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -30,6 +31,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -88,6 +90,7 @@ def _start(cmd: list[str], env: dict, log: Path | None) -> subprocess.Popen:
                             text=True, start_new_session=True)
     proc.log_handle = out  # type: ignore[attr-defined]
     proc.log_path = log  # type: ignore[attr-defined]
+    _STARTED.append(proc)
     return proc
 
 
@@ -104,6 +107,52 @@ def _stop(proc: subprocess.Popen | None) -> None:
             continue
     if getattr(proc, "log_handle", None):
         proc.log_handle.close()
+
+
+#: every node process this closed_loop started (``_start``): what "the nodes are stopped" is checked against
+_STARTED: list[subprocess.Popen] = []
+
+
+def still_running() -> list[str]:
+    """The processes closed_loop started that have not ended: their log name (or program) and pid."""
+    return [f"{Path(p.log_path).stem if p.log_path else p.args[0]} (pid {p.pid})" for p in _STARTED
+            if p.poll() is None]
+
+
+@contextlib.contextmanager
+def _signals_deferred():
+    """Holds back SIGINT, SIGTERM and SIGHUP while the nodes are stopped, then raises what arrived.
+
+    A signal that arrived while the nodes were being stopped used to raise inside ``proc.wait()`` and
+    cut the stop sequence short, leaving the remaining nodes running (review s9/diff M1). In here each
+    such signal is only noted; once the block is done, the first one is raised as it would have been
+    (``KeyboardInterrupt`` for SIGINT, ``Terminated`` for SIGTERM and SIGHUP). A recording handler
+    rather than ``pthread_sigmask``: a signal sent to the process can be delivered to any thread.
+    Only the main thread can set handlers; elsewhere (no handler of ours there) it changes nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    arrived: list[int] = []
+    previous = {sig: signal.signal(sig, lambda signum, frame: arrived.append(signum))
+                for sig in (signal.SIGINT, *TERMINATION_SIGNALS)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        for sig in arrived:  # in order, each through the handler it would have met (ours raise)
+            if callable(previous[sig]):
+                previous[sig](sig, None)
+            elif previous[sig] == signal.SIG_DFL:
+                signal.raise_signal(sig)
+
+
+def stop_all(*procs: subprocess.Popen | None) -> None:
+    """Stops each process in turn (``_stop``); a SIGINT, SIGTERM or SIGHUP meanwhile is raised only after the last."""
+    with _signals_deferred():
+        for proc in procs:
+            _stop(proc)
 
 
 def _tail(path: Path | None, n: int = 40) -> str:
@@ -149,7 +198,7 @@ def run_bridge(args, env: dict, logs: Path, controller: str, metrics_file: Path,
             raise NodeFailed(f"sumo_bridge exited with {bridge.returncode}\n{_tail(log)}")
         return json.loads(metrics_file.read_text())
     finally:
-        _stop(bridge)
+        stop_all(bridge)
 
 
 def viewer_port(log: Path, proc: subprocess.Popen, timeout: float) -> int | None:
@@ -353,20 +402,27 @@ def _on_termination(signum, frame) -> None:
 
 def main(argv=None) -> int:
     """The nodes run in sessions of their own (a terminal's Ctrl-C or a group kill reaches only us), so
-    every way closed_loop ends stops them: Ctrl-C, SIGTERM (timeout, CI, docker stop, systemd), SIGHUP."""
+    every way closed_loop ends stops them: Ctrl-C, SIGTERM (timeout, CI, docker stop, systemd), SIGHUP;
+    also when one of these arrives while the nodes are being stopped (``stop_all``)."""
+    _STARTED.clear()
     previous = {sig: signal.signal(sig, _on_termination) for sig in TERMINATION_SIGNALS}
     try:
         return _main(argv)
     except KeyboardInterrupt:  # the nodes were stopped in the finally blocks
-        print("[closed_loop] interrupted", file=sys.stderr)
+        print(f"[closed_loop] interrupted; {_stopped_state()}", file=sys.stderr)
         return 130
     except Terminated as exc:
-        print(f"[closed_loop] terminated by {signal.Signals(exc.signum).name}; the nodes are stopped",
-              file=sys.stderr)
+        print(f"[closed_loop] terminated by {signal.Signals(exc.signum).name}; {_stopped_state()}", file=sys.stderr)
         return 128 + exc.signum
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def _stopped_state() -> str:
+    """'the nodes are stopped', checked: or which of them are still running."""
+    left = still_running()
+    return "the nodes are stopped" if not left else f"still running (stop them by hand): {', '.join(left)}"
 
 
 def _main(argv=None) -> int:
@@ -425,10 +481,7 @@ def _main(argv=None) -> int:
         print(f"[closed_loop] error: {exc}", file=sys.stderr)
         return 1
     finally:
-        _stop(recorder)  # SIGINT: the recorder finalizes the bag
-        _stop(viewer)
-        _stop(decider)
-        _stop(gate)
+        stop_all(recorder, viewer, decider, gate)  # recorder first: on SIGINT it finalizes the bag
     if recorder is not None:
         if recorder.returncode != 0:
             print(f"[closed_loop] error: bag_record exited with {recorder.returncode}\n{_tail(recorder.log_path)}",
