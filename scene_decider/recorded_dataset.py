@@ -23,7 +23,10 @@ Per bag (one bag = one episode, split where the recording has a gap longer than 
   command for that decision) the ego's own lane change: the direction of the first lane change
   that *starts* in the period, see :func:`lane_changes`.
   ``executed``: that change goes in the commanded direction and completed (the lane index changed).
-* **lane changes** (:func:`lane_changes`, from every EgoState message in stamp order): one change
+* **lane changes** (:func:`lane_changes`, from the EgoState messages in the order received, each one
+  only if its stamp is after that of the last one used: the rule of the scenes, so after a clock
+  that jumped back the ego messages of the dropped scenes are dropped too, and of several messages
+  with one stamp the first received is used): one change
   is one manoeuvre, however long it takes. It starts at the first message that sets
   ``lane_change_in_progress`` (with a direction: newly, or in the other direction), or at a change of
   ``lane_index`` that no change in progress explains; it completes when the lane index moves in its
@@ -208,7 +211,8 @@ class BagContents:
     """What one bag holds for the conversion, in stamp order."""
 
     scenes: list[tuple[int, Scene]]  # (stamp ns of the set, scene): complete, valid scenes in stamp order
-    egos: list[tuple[int, int, bool, int]]  # every ego message: (stamp ns, lane, lc in progress, lc direction)
+    egos: list[tuple[int, int, bool, int]]  # ego messages in receive order whose stamp is after the last kept one:
+    #                                         (stamp ns, lane, lc in progress, lc direction), strictly increasing
     commands: dict[int, int]  # scene stamp ns -> commanded action (first command received for it)
     counts: dict[str, int]
     ego_stamps: dict[int, int] = field(default_factory=dict)  # scene stamp ns -> stamp ns of the scene's ego
@@ -248,9 +252,11 @@ def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig
             role = by_topic[conn.topic]
             if role == "vehicles" and config.without_signs:  # no signs recorded: none, stamped as the vehicles
                 sync.add("signs", no_signs(msg), log_ns)
-            if role == "ego":
-                egos.append((stamp_to_ns(msg.header.stamp), int(msg.lane_index), bool(msg.lane_change_in_progress),
-                             int(msg.lane_change_direction)))
+            if role == "ego":  # the monotonic rule of the scenes: only a stamp after the last kept one
+                ego_ns = stamp_to_ns(msg.header.stamp)
+                if not egos or ego_ns > egos[-1][0]:
+                    egos.append((ego_ns, int(msg.lane_index), bool(msg.lane_change_in_progress),
+                                 int(msg.lane_change_direction)))
             matched = sync.add(role, msg, log_ns)
             if matched is None:
                 continue
@@ -271,8 +277,6 @@ def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig
             raise BagError(f"{path}: {problem}")
     finally:
         reader.close()
-    egos.sort(key=lambda e: e[0])  # stable: of several messages with one stamp the first received comes first
-    egos = [e for k, e in enumerate(egos) if k == 0 or e[0] != egos[k - 1][0]]  # and is used, as for scenes
     return BagContents(scenes, egos, commands, counts, ego_stamps)
 
 

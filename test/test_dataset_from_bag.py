@@ -419,3 +419,23 @@ def test_a_bag_without_signs_converts_with_without_signs(tmp_path, capsys):
     assert ep.actions == [0, 1, 0] and ep.executed == [False, True, False] and summary["scenes"] == 4
     assert main([str(bag), "--out", str(tmp_path / "ds"), "--without-signs", "--quiet"]) == 0
     assert load_dataset(tmp_path / "ds").num_transitions == 3
+
+
+@pytest.mark.parametrize("shift", [10.0, 10.25])
+def test_ego_messages_of_a_clock_reset_make_no_lane_change(tmp_path, shift):
+    """Header stamps jump back ``shift`` s halfway (log times monotonic); the ego is on lane 0 before the jump and
+    on lane 1 after it. The scenes after the jump are dropped as out of stamp order, and so must their EgoState
+    messages be: the kept half holds no lane change (was: with 10.25 s they fed the lane-change detection,
+    interleaved by stamp, and gave four executed LEFTs; review s9/diff M2)."""
+    from scene_decider.scene import EgoState, Lane, Scene
+
+    bag = tmp_path / "reset"
+    rec = BagRecorder(bag, command=None)
+    for k in range(40):
+        t = 100.0 + 0.5 * k - (shift if k >= 20 else 0.0)
+        rec.scene(Scene(stamp=t, ego=EgoState(5.0 * k, 0 if k < 20 else 1, 9.0, 10.0),
+                        lanes=(Lane(0, True), Lane(1, True))), log_ns=10 ** 11 + 5 * 10 ** 8 * k)
+    rec.close()
+    (ep,), summary = episodes_from_bag(bag, BagConversionConfig(action_source="lane"))
+    assert summary["scenes"] == 20 and summary["reordered_scenes"] == 20
+    assert ep.actions == [0, 0, 0, 0] and ep.executed == [False] * 4
