@@ -41,8 +41,9 @@ Per bag (one bag = one episode, split where the recording has a gap longer than 
   speed at t_k+1 (the trainer subtracts the lane-change penalty, as for SUMO data).
 * **what is left out** is counted in the manifest's ``bags`` and in the line printed per bag:
   invalid scenes, scenes dropped as out of stamp order (``reordered_scenes``: a clock that jumped
-  back), and recorded commands stamped at no decision (``commands_unused``: an invalid scene at a
-  decision stamp shifts every later decision, so commands recorded once per period go unused).
+  back), and recorded commands that label no transition (``commands_unused``: stamped at no decision,
+  or at an episode's last decision scene, which has no next state; an invalid scene at a decision
+  stamp shifts every later decision, so commands recorded once per period go unused).
 * **terminal**: a bag's end is a time limit, not a terminal state (``terminal`` False, the SUMO
   data's convention); ``--bag-end terminal`` marks the last transition of every bag terminal.
 
@@ -414,7 +415,8 @@ def episodes_from_bag(path: str | Path, config: BagConversionConfig = BagConvers
         except BagError as exc:
             raise BagError(f"{path}: {exc}") from exc
         episodes.append(ep)
-    counts["commands_unused"] = unused_commands(contents.commands, [t for seg in segments for t, _ in seg],
+    # a segment's last decision scene has no transition: its command is used by no action
+    counts["commands_unused"] = unused_commands(contents.commands, [t for seg in segments for t, _ in seg[:-1]],
                                                 _ns(config.sync_tolerance))
     summary = {"bag": str(path), "episodes": [ep.episode for ep in episodes],
                "transitions": sum(len(ep.actions) for ep in episodes), **counts}
@@ -422,10 +424,12 @@ def episodes_from_bag(path: str | Path, config: BagConversionConfig = BagConvers
 
 
 def unused_commands(commands: dict[int, int], decisions: Sequence[int], tol: int) -> int:
-    """How many recorded command stamps [ns] are no decision stamp (within ``tol``): commands never used.
+    """How many recorded command stamps [ns] are at none of ``decisions`` (within ``tol``): commands never used.
 
-    A decision grid that moved (an invalid scene at a decision stamp shifts every later decision)
-    strands commands recorded once per period; the summary says how many.
+    ``decisions`` are the stamps of the decisions that label a transition (every decision scene but
+    the last of each episode, which has no next state). A decision grid that moved (an invalid scene
+    at a decision stamp shifts every later decision) strands commands recorded once per period; the
+    summary says how many.
     """
     decisions = sorted(decisions)
     unused = 0
@@ -446,7 +450,7 @@ def progress_line(i: int, n: int, bag, summary: dict, episodes: int) -> str:
     line += (f"; {summary['actions_from_command']} actions from commands, {summary['actions_from_lane']} "
              f"from lane changes")
     if summary["commands_unused"]:
-        line += f"; {summary['commands_unused']} recorded command(s) stamped at no decision, unused"
+        line += f"; {summary['commands_unused']} recorded command(s) label no transition, unused"
     return line + ")"
 
 

@@ -394,14 +394,14 @@ def test_the_summary_line_says_what_was_dropped_or_unused(tmp_path, capsys):
     for k, t in enumerate(stamps):  # logged in order, 0.5 s apart
         rec.scene(Scene(stamp=t, ego=EgoState(10.0 * t, 0, 9.0, 10.0), lanes=(Lane(0, True),)),
                   log_ns=10 ** 10 + 5 * 10 ** 8 * k)
-    for t in (10.0, 11.0, 13.0, 14.0):  # 11 and 13 s are no decision stamps (decisions at 10, 12, 14 s)
-        rec.command(0, t)
+    for t in (10.0, 11.0, 13.0, 14.0):  # 11 and 13 s are no decision stamps (decisions at 10, 12, 14 s), and the
+        rec.command(0, t)                # last decision (14 s) has no transition (was: counted as used; s9/diff L6)
     rec.close()
     manifest = convert_bags([bag], tmp_path / "ds", progress=True)
     line = capsys.readouterr().out
     assert "(13 scenes" not in line and "9 scenes, 0 invalid, 4 dropped as out of stamp order" in line, line
-    assert "2 recorded command(s) stamped at no decision, unused" in line, line
-    assert manifest["bags"][0]["reordered_scenes"] == 4 and manifest["bags"][0]["commands_unused"] == 2
+    assert "3 recorded command(s) label no transition, unused" in line, line
+    assert manifest["bags"][0]["reordered_scenes"] == 4 and manifest["bags"][0]["commands_unused"] == 3
 
 
 def test_a_bag_without_signs_converts_with_without_signs(tmp_path, capsys):
