@@ -71,13 +71,12 @@ from sumo_bridge.drive_metrics import (
 )
 from sumo_bridge.scenarios import SCENARIOS
 from sumo_bridge.markers import scene_markers
+from sumo_bridge.observe import SENSOR_RANGE_MIN
 
 _REASON_NAMES = {getattr(LaneChangeCommand, n): n[len("REASON_"):].lower()
                  for n in dir(LaneChangeCommand) if n.startswith("REASON_")}
 _ACTIONS = (LaneChangeCommand.KEEP, LaneChangeCommand.LEFT, LaneChangeCommand.RIGHT)
 _ACTION_NAMES = {LaneChangeCommand.KEEP: "KEEP", LaneChangeCommand.LEFT: "LEFT", LaneChangeCommand.RIGHT: "RIGHT"}
-#: [m] the smallest sensor_range: above half the longest vehicle (7.25 m), so perception_range > 0 (0: unknown)
-SENSOR_RANGE_MIN = 8.0
 DIAGNOSTICS_PERIOD = 1.0  # [s] wall time between /diagnostics summaries
 #: why a command was ignored (not an answer to the newest scene); logged (throttled) unless quiet
 IGNORED_QUIET = ("late", "duplicate", "before_first_scene", "rule_based_controller")

@@ -52,18 +52,27 @@ class EgoReading:
     desired_speed: float  # [m/s]
 
 
+#: [m] the shortest ``sensor_range`` (SimConfig, the Gymnasium envs and the bridge's parameter alike): above half
+#: the longest vehicle type (7.25 m) with a margin, so that the stated perception_range is >= 0.75 m, never the
+#: 0 that means "unknown"; inclusive, as a ROS parameter range is
+SENSOR_RANGE_MIN = 8.0
+assert SENSOR_RANGE_MIN > MAX_VEHICLE_LENGTH / 2.0, "SENSOR_RANGE_MIN must exceed half the longest vehicle type"
+
+
 def perception_range(sensor_range: float) -> float:
     """[m] the range in which every vehicle any part of which lies is listed.
 
     Vehicles are listed by their centre within ``sensor_range``, so the guarantee is
-    ``sensor_range`` minus half the longest vehicle type. A ``sensor_range`` at or below that half
-    length guarantees nothing and is refused (ValueError): the Scene's 0 means "unknown", and the
-    gate would then assume its own horizon for space nobody saw.
+    ``sensor_range`` minus half the longest vehicle type. A ``sensor_range`` below
+    :data:`SENSOR_RANGE_MIN` is refused (ValueError): at or below that half length it would guarantee
+    nothing, the Scene's 0 means "unknown", and the gate would then assume its own horizon for space
+    nobody saw.
     """
-    if not sensor_range > MAX_VEHICLE_LENGTH / 2.0:
-        raise ValueError(f"sensor_range must be > {MAX_VEHICLE_LENGTH / 2.0:g} m (half the longest vehicle type): "
-                         f"vehicles are listed by their centre, so {sensor_range!r} m guarantees no range, and a "
-                         "perception_range of 0 would mean 'unknown'")
+    if not sensor_range >= SENSOR_RANGE_MIN:
+        raise ValueError(f"sensor_range must be >= {SENSOR_RANGE_MIN:g} m (half the longest vehicle type, "
+                         f"{MAX_VEHICLE_LENGTH / 2.0:g} m, and a margin): vehicles are listed by their centre, so "
+                         f"{sensor_range!r} m guarantees (almost) no range, and a perception_range of 0 would mean "
+                         "'unknown'")
     return sensor_range - MAX_VEHICLE_LENGTH / 2.0
 
 

@@ -236,6 +236,16 @@ def test_a_sensor_range_that_would_state_unknown_is_refused(ros_env, sensor_rang
         in res.stderr and "0 means 'unknown'" in res.stderr, res.stderr
 
 
+def test_the_bridge_and_simconfig_accept_the_same_sensor_ranges():
+    """SimConfig took 7.25 m < sensor_range < 8 m, the bridge's parameter only >= 8 m (review s9/diff L8): one bound."""
+    from sumo_bridge.node import SENSOR_RANGE_MIN
+    from sumo_bridge.sim import SimConfig
+
+    assert SimConfig(sensor_range=SENSOR_RANGE_MIN).sensor_range == 8.0  # the parameter's min_value, inclusive
+    with pytest.raises(ValueError, match="SimConfig.sensor_range must be a finite number >= 8"):
+        SimConfig(sensor_range=math.nextafter(SENSOR_RANGE_MIN, 0.0))
+
+
 def test_an_unwritable_metrics_file_is_refused_before_the_run(ros_env, tmp_path):
     """It was found only after the whole run: a traceback, exit 1 and the metrics lost (review s9/install F4)."""
     (tmp_path / "a_file").write_text("")

@@ -126,9 +126,10 @@ def test_ego_lane_change_in_progress(lat, lat_speed, requested, expected):
 
 def test_perception_range_is_the_sensor_range_less_half_the_longest_vehicle():
     assert perception_range(80.0) == 80.0 - 14.5 / 2  # the longest driver type is 14.5 m
-    for blind in (5.0, 14.5 / 2, math.nan):  # would state 0 = "unknown" (review s9/install F1)
-        with pytest.raises(ValueError, match="sensor_range must be > 7.25 m"):
+    for blind in (5.0, 14.5 / 2, 7.5, 7.99, math.nan):  # (almost) no range, or 0 = "unknown" (review s9/install F1)
+        with pytest.raises(ValueError, match="sensor_range must be >= 8 m"):  # the bridge's bound (review s9/diff L8)
             perception_range(blind)
+    assert perception_range(8.0) == 0.75
     assert observe({"ego": r("e0", 100.0)}).perception_range == 72.75
 
 

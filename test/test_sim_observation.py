@@ -31,18 +31,19 @@ def test_perception_range_and_lateral_state_of_other_vehicles(sim):
     assert changing > 0  # SUMO's drivers change lanes in 60 s of dense traffic
 
 
-@pytest.mark.parametrize("sensor_range", [1.0, 7.0, MAX_VEHICLE_LENGTH / 2])
+@pytest.mark.parametrize("sensor_range", [1.0, 7.0, MAX_VEHICLE_LENGTH / 2, 7.5, 7.99])
 def test_a_sensor_range_that_guarantees_no_range_is_refused(sensor_range):
-    """perception_range would be 0 = 'unknown', and the gate would assume its 80 m horizon (review s9/install F1)."""
+    """perception_range would be 0 = 'unknown', and the gate would assume its 80 m horizon (review s9/install F1);
+    SimConfig took 7.25 < sensor_range < 8 m, which the bridge's parameter refuses: one bound, 8 m (review s9/diff L8)."""
     from sumo_bridge.sim import SimConfig
 
-    with pytest.raises(ValueError, match=r"SimConfig.sensor_range must be a finite number > 7.25 \(half the longest"):
+    with pytest.raises(ValueError, match=r"SimConfig.sensor_range must be a finite number >= 8 \(half the longest"):
         SimConfig(sensor_range=sensor_range)
 
 
 def test_the_shortest_accepted_sensor_range_states_a_positive_range(sumo_cache):
     from sumo_bridge.sim import SimConfig
 
-    with SumoSimulation("fast_lanes", SimConfig(sensor_range=7.5)) as s:
+    with SumoSimulation("fast_lanes", SimConfig(sensor_range=8.0)) as s:
         s.reset(seed=1, n_vehicles=20)
-        assert s.scene().perception_range == pytest.approx(0.25)
+        assert s.scene().perception_range == pytest.approx(0.75)
