@@ -54,6 +54,7 @@ from scene_decider_msgs.msg import LaneChangeCommand
 from visualization_msgs.msg import MarkerArray
 
 from scene_decider.atomic_write import write_text_atomically
+from scene_decider.output_paths import path_problem
 from scene_decider.nodes import common
 from scene_decider.nodes.qos import MAP_PUB_QOS
 from scene_decider.nodes.sync import MAP_TOPICS
@@ -155,8 +156,6 @@ class SumoBridge(Node):
         if self.p["scenario"] not in SCENARIOS:
             raise ValueError(f"parameter scenario must be one of {', '.join(SCENARIOS)}, got {self.p['scenario']!r}")
         if self.p["metrics_file"]:  # found out now, not after a run of hours
-            from scene_decider.nodes.closed_loop import path_problem
-
             problem = path_problem(Path(self.p["metrics_file"]), "file")
             if problem is not None:
                 raise common.ParameterError(f"parameter metrics_file {self.p['metrics_file']!r} {problem}")

@@ -246,6 +246,21 @@ def test_the_bridge_and_simconfig_accept_the_same_sensor_ranges():
         SimConfig(sensor_range=math.nextafter(SENSOR_RANGE_MIN, 0.0))
 
 
+def test_the_bridge_does_not_import_the_closed_loop_launcher():
+    """sumo_bridge/node.py took path_problem from scene_decider.nodes.closed_loop, the launcher script (review s9/diff
+    L9): it lives in the ROS-free scene_decider.output_paths, one definition for both."""
+    import ast
+    from pathlib import Path
+
+    import scene_decider.nodes.closed_loop as closed_loop
+    import scene_decider.output_paths as output_paths
+    import sumo_bridge.node as node
+
+    imported = {n.module for n in ast.walk(ast.parse(Path(node.__file__).read_text())) if isinstance(n, ast.ImportFrom)}
+    assert "scene_decider.nodes.closed_loop" not in imported and "scene_decider.output_paths" in imported
+    assert node.path_problem is closed_loop.path_problem is output_paths.path_problem
+
+
 def test_an_unwritable_metrics_file_is_refused_before_the_run(ros_env, tmp_path):
     """It was found only after the whole run: a traceback, exit 1 and the metrics lost (review s9/install F4)."""
     (tmp_path / "a_file").write_text("")

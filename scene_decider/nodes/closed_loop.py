@@ -36,6 +36,7 @@ import time
 from pathlib import Path
 
 from scene_decider.nodes.input_topics import INPUT_TOPICS
+from scene_decider.output_paths import path_problem
 from scene_decider.ros_env import ros_environment
 from scene_decider.safety.action_mask import DEFAULT_MASK, MASK_MODES
 from sumo_bridge.drive_metrics import (
@@ -323,28 +324,6 @@ def parse_args(argv):
 def _in(value, lo, hi) -> bool:
     """lo <= value <= hi for a finite value (NaN and inf are in no range)."""
     return math.isfinite(value) and lo <= value <= hi
-
-
-def path_problem(path: Path, what: str) -> str | None:
-    """Why ``path`` cannot become a ``what`` ('directory' or 'file') this run writes; None when it can.
-
-    Checked before anything starts: an existing path of the other kind, or a nearest existing
-    ancestor that is not a writable directory.
-    """
-    if path.exists():
-        if what == "directory" and not path.is_dir():
-            return "exists and is not a directory"
-        if what == "file" and path.is_dir():
-            return "is a directory"
-        return None if os.access(path if what == "directory" else path.parent, os.W_OK) else "is not writable"
-    parent = path.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        return f"cannot be created: {parent} is not a directory"
-    if not os.access(parent, os.W_OK | os.X_OK):
-        return f"cannot be created: {parent} is not writable"
-    return None
 
 
 def option_problem(args) -> str | None:
