@@ -10,11 +10,17 @@ channels and messages read so far into a new bag directory ``OUT`` (rosbag2 + MC
 summary, statistics and ``metadata.yaml``), which the tools then read. What the recorder still
 held in memory, and everything after a damaged record, is lost: the message says how many
 messages were recovered and where the file stopped being readable. ``bag_record`` closes a chunk
-every 64 KiB and at least every second, so that is about the last second of the recording.
+every 64 KiB and at least every second, so that is about the last second of the recording. A file
+cut or damaged only after its data section (in the summary: indexes, statistics, footer) gives back
+every message, and the message says so.
 
 Messages keep their recorded CDR bytes and log times; each channel keeps its topic, type,
 message definition (its RIHS01 hash is computed from it) and serialization format; the offered
-QoS profiles are not carried over. Exit status 0; 2 with one line when ``IN`` holds no readable
+QoS profiles are not carried over. Channels with one topic, type and serialization format (two
+publishers, or a writer that registered a topic twice) become one connection when their
+definitions agree; with different definitions the file is refused (one line). Memory: the messages
+read are held in memory (uncompressed) before the new bag is written, so recovering needs RAM for
+all of them: at least the file's size (a 1 GB recording: 1 GB or more). Exit status 0; 2 with one line when ``IN`` holds no readable
 MCAP start or no message, or ``OUT`` exists. No rclpy.
 """
 from __future__ import annotations
@@ -38,6 +44,7 @@ class Recovered:
     messages: list[tuple[int, int, bytes]] = field(default_factory=list)  # (channel id, log time ns, data)
     stopped: str = ""  # why reading stopped before the footer ('' : the file is complete)
     offset: int = 0  # [bytes] the end of the last complete record
+    data_end: bool = False  # the DataEnd record was read: every message of the file is in ``messages``
 
 
 def source_file(path: str | Path) -> Path:
@@ -55,7 +62,7 @@ def source_file(path: str | Path) -> Path:
 
 def read_stream(file: Path) -> Recovered:
     """Schemas, channels and messages of ``file`` up to its first incomplete or damaged record."""
-    from mcap.records import Channel, Footer, Message, Schema
+    from mcap.records import Channel, DataEnd, Footer, Message, Schema
     from mcap.stream_reader import StreamReader
 
     out = Recovered()
@@ -69,6 +76,8 @@ def read_stream(file: Path) -> Recovered:
                     out.channels[record.id] = (record.topic, record.schema_id, record.message_encoding)
                 elif isinstance(record, Message):
                     out.messages.append((record.channel_id, record.log_time, bytes(record.data)))
+                elif isinstance(record, DataEnd):
+                    out.data_end = True
                 elif isinstance(record, Footer):
                     break
                 out.offset = fh.tell()
@@ -76,8 +85,9 @@ def read_stream(file: Path) -> Recovered:
                 out.stopped = "no footer"
         except Exception as exc:  # noqa: BLE001 - a cut or damaged record: what came before is kept
             detail = " ".join(str(exc).split())
-            out.stopped = ("the file ends inside a record" if type(exc).__name__ == "EndOfFile" and not detail
-                           else f"{type(exc).__name__}: {detail or 'no detail'}"[:200])
+            kind = type(exc).__name__ if type(exc).__name__ != "error" else f"{type(exc).__module__}.error"
+            out.stopped = ("the file ends inside a record" if kind == "EndOfFile" and not detail
+                           else f"{kind}: {detail or 'no detail'}"[:200])
     return out
 
 
@@ -97,10 +107,24 @@ def recover(src: str | Path, out: str | Path) -> dict:
     if not messages:
         raise RecoverError(f"{file}: no complete message before {got.stopped or 'the end'} (at byte "
                            f"{got.offset}): nothing to recover")
+    # one rosbag2 connection per (topic, type, encoding): channels that share them (two publishers, or a writer
+    # that registered a topic twice) are merged when their definitions agree
+    merged: dict[tuple[str, str, str], tuple[int, str]] = {}  # key -> (first channel id, definition text)
+    first_of = {}
+    for cid, (topic, sid, encoding) in sorted(usable.items()):
+        name, _, text = got.schemas[sid]
+        key = (topic, name, encoding or "cdr")
+        if key in merged and merged[key][1] != text:
+            raise RecoverError(f"{file}: channels {merged[key][0]} and {cid} both carry {topic} ({name}) with "
+                               f"different message definitions: they cannot be one rosbag2 connection")
+        merged.setdefault(key, (cid, text))
+        first_of[cid] = merged[key][0]
     counts: dict[str, int] = {}
     with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         conns = {}
         for cid, (topic, sid, encoding) in sorted(usable.items()):
+            if first_of[cid] != cid:
+                continue
             name, _, text = got.schemas[sid]
             try:
                 rihs01 = definition_hash(name, text)
@@ -108,11 +132,13 @@ def recover(src: str | Path, out: str | Path) -> dict:
                 rihs01 = "RIHS01_" + "0" * 64
             conns[cid] = writer.add_connection(topic, name, msgdef=text, rihs01=rihs01,
                                                serialization_format=encoding or "cdr")
+        conns = {cid: conns[first] for cid, first in first_of.items()}
         for cid, log_ns, data in messages:
             writer.write(conns[cid], log_ns, data)
             counts[usable[cid][0]] = counts.get(usable[cid][0], 0) + 1
     return {"source": str(file), "out": str(out), "messages": len(messages), "topics": counts,
-            "complete": not got.stopped, "stopped": got.stopped, "readable_bytes": got.offset,
+            "complete": not got.stopped, "data_complete": got.data_end, "stopped": got.stopped,
+            "readable_bytes": got.offset,
             "file_bytes": file.stat().st_size}
 
 
@@ -130,6 +156,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"recovered {s['messages']} messages on {len(s['topics'])} topics into {s['out']}", flush=True)
     if s["complete"]:
         print(f"{s['source']} was complete: nothing was lost", flush=True)
+    elif s["data_complete"]:
+        print(f"{s['source']}: every message came back; the file is cut or damaged after its data section, in "
+              f"its summary (readable up to byte {s['readable_bytes']} of {s['file_bytes']}: {s['stopped']}), "
+              f"which the new bag has anew", flush=True)
     else:
         print(f"{s['source']}: readable up to byte {s['readable_bytes']} of {s['file_bytes']} ({s['stopped']}); "
               f"the tail after it is lost", flush=True)

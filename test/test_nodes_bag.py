@@ -633,3 +633,63 @@ def test_the_replay_waits_for_a_clock_subscriber_with_clock():
     spins.clear()
     _wait_for_peers(Node(), spins.append, {"/x": Pub("/x", 0)}, args, None)  # no --clock: no wait
     assert spins == []
+
+
+def test_recover_bag_of_a_file_cut_in_its_summary_says_every_message_came_back(tmp_path, capsys):
+    """A cut after the data section (in the summary): nothing was lost (was: 'the tail after it is lost';
+    review s9/diff L5)."""
+    from scene_decider.cli import main as cli_main
+    from scene_decider.nodes.bag_replay import read_bag
+
+    whole = _small_bag(tmp_path / "whole", 5)
+    (file,) = whole.glob("*.mcap")
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    (cut / "cut.mcap").write_bytes(file.read_bytes()[:-40])  # into the footer / summary offsets
+    assert cli_main(["recover-bag", str(cut), str(tmp_path / "back")]) == 0
+    out = capsys.readouterr().out
+    assert "every message came back" in out and "lost" not in out, out
+    assert len(list(read_bag(tmp_path / "back"))) == 5
+
+
+def _two_channel_mcap(path: Path, second_text: str | None = None) -> list[bytes]:
+    """An MCAP file with two channels of /x/ego (EgoState), one message on each; the second channel's schema
+    text is ``second_text`` when given (else the same schema). Returns the messages in log order."""
+    from mcap.writer import Writer
+    from rclpy.serialization import serialize_message
+    from scene_decider_msgs.msg import EgoState
+
+    from scene_decider.nodes.bag_record import typestore_for
+
+    name = "scene_decider_msgs/msg/EgoState"
+    text, _ = typestore_for([name]).generate_msgdef(name, ros_version=2)
+    sent = []
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros2")
+        s1 = w.register_schema(name, "ros2msg", text.encode())
+        s2 = s1 if second_text is None else w.register_schema(name, "ros2msg", second_text.encode())
+        channels = [w.register_channel("/x/ego", "cdr", s1), w.register_channel("/x/ego", "cdr", s2)]
+        for k, ch in enumerate(channels):
+            msg = EgoState()
+            msg.header.stamp.sec = k
+            sent.append(bytes(serialize_message(msg)))
+            w.add_message(ch, log_time=10 ** 9 * (k + 1), data=sent[-1], publish_time=10 ** 9 * (k + 1))
+        w.finish()
+    return sent
+
+
+def test_recover_bag_merges_two_channels_of_one_topic_and_type(tmp_path, capsys):
+    """Two channels with one topic, type and definition become one connection; different definitions are a
+    one-line error (was: rosbags' WriterError traceback; review s9/diff L5)."""
+    from scene_decider.nodes.bag_replay import read_bag
+    from scene_decider.recover_bag import main as recover_main
+
+    sent = _two_channel_mcap(tmp_path / "two.mcap")
+    assert recover_main([str(tmp_path / "two.mcap"), str(tmp_path / "back")]) == 0
+    assert [m[3] for m in read_bag(tmp_path / "back")] == sent
+    _two_channel_mcap(tmp_path / "other.mcap", second_text="std_msgs/Header header\nint32 lane_index\n")
+    assert recover_main([str(tmp_path / "other.mcap"), str(tmp_path / "back2")]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "/x/ego" in err[0] and "different message definitions" in err[0], err
+    assert not (tmp_path / "back2").exists()
