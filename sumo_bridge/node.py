@@ -469,7 +469,8 @@ class MetricsNotWritten(RuntimeError):
 def drive(node: SumoBridge, spin) -> None:
     """The bridge's main loop (``common.run`` body): start, run until ``duration``, write the metrics.
 
-    A ``metrics_file`` that cannot be written at the end is one error line and exit status 1.
+    A ``metrics_file`` that cannot be written at the end is one error line and exit status 1; after a
+    SIGINT/SIGTERM it is the same error line, and the exit status is the interrupt's.
     """
     from rclpy.impl.implementation_singleton import rclpy_implementation
 
@@ -492,7 +493,10 @@ def drive(node: SumoBridge, spin) -> None:
             interrupted = None
         if interrupted is not None:
             if node.p.get("metrics_file"):
-                node.write_metrics()
+                try:
+                    node.write_metrics()
+                except MetricsNotWritten as exc:  # the interrupt's exit status stands (review s9/diff L11)
+                    node.get_logger().error(str(exc))
             raise interrupted
         if node.done:
             node.write_metrics()

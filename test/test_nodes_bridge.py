@@ -291,6 +291,30 @@ def test_metrics_that_cannot_be_written_at_the_end_are_logged_and_exit_1(bridge,
     assert f"could not write metrics_file '{blocker / 'm.json'}'" in logged[1][1], logged
 
 
+def test_metrics_that_cannot_be_written_after_an_interrupt_keep_the_interrupts_exit(bridge, tmp_path):
+    """After SIGINT the failed write turned the interrupt into SystemExit(1) (review s9/diff L11): now the error is
+    logged and the interrupt goes on to common.run, which ends the node as on any interrupt."""
+    from sumo_bridge.node import drive
+
+    blocker = tmp_path / "gone"
+    blocker.write_text("")
+    bridge.p["metrics_file"] = str(blocker / "m.json")
+    bridge.sim = None
+    bridge.start = lambda spin: None
+
+    def interrupted(spin):
+        raise KeyboardInterrupt
+
+    bridge.run_realtime = interrupted
+    logged = []
+    bridge.get_logger().info = lambda text, **kw: logged.append(("info", text))
+    bridge.get_logger().error = lambda text, **kw: logged.append(("error", text))
+    with pytest.raises(KeyboardInterrupt):
+        drive(bridge, lambda timeout: None)
+    assert [level for level, _ in logged] == ["info", "error"], logged
+    assert f"could not write metrics_file '{blocker / 'm.json'}'" in logged[1][1], logged
+
+
 def test_a_publish_after_a_signal_shut_the_context_down_is_a_clean_shutdown(ros_context, tmp_path, caplog):
     """SIGINT/SIGTERM between the loop's rclpy.ok() check and a publish gave "RCLError: Failed to publish:
     publisher's context is invalid" with a traceback, exit 1 (review s9/install F10): now it ends as any
