@@ -1,18 +1,24 @@
 """Reading rosbag2 bags without ROS (``rosbags``): open a bag, decode it with the message definitions
 it stores, and refuse what would be a silent wrong answer.
 
-* :func:`open_reader`: a bag directory (``metadata.yaml`` + MCAP or SQLite files), or a file of one.
+* :func:`open_reader`: a bag directory (``metadata.yaml`` + MCAP or SQLite files), or a file of one;
+  :func:`mcap_file`: the one ``.mcap`` a path means (bag_replay, recover-bag).
+* :func:`installed_types` / :func:`typestore_for`: the installed message definitions, found one way
+  (:func:`share_dirs`: ``AMENT_PREFIX_PATH``, then the venv) by every tool (bag_record, bag_replay,
+  dataset-from-bag, live_view).
 * :func:`bag_typestore`: the bag's own definitions; a stored ``scene_decider_msgs`` definition must
   be the installed one (:func:`definition_problem`: RIHS01 of the text, not the hash the bag states).
 * :func:`short_read`: an MCAP reader that meets a damaged record inside a chunk stops there
   without an error; what it read is compared with the file's summary statistics.
-* :func:`iter_bag_messages`: (topic, type, log time, decoded message) with all of these checks.
+* :func:`decoded_messages` (of an open reader) and :func:`iter_bag_messages` (of a path): the
+  decoded messages, with all of these checks.
 
 Used by ``dataset-from-bag`` (:mod:`scene_decider.recorded_dataset`), ``live_view --bag``,
 ``bag_replay`` (its definition and count checks) and ``recover-bag``. No rclpy.
 """
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -24,6 +30,55 @@ class BagError(ValueError):
     """A bag cannot be read or converted (unreadable, missing topics, too short); the message names the bag."""
 
 
+def _metadata_files(meta: Path) -> list[Path]:
+    """The storage files metadata.yaml names (checked: storage mcap, exactly one file, which exists)."""
+    import yaml
+
+    try:
+        doc = yaml.safe_load(meta.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise BagError(f"{meta}: not readable as YAML ({' '.join(str(exc).split())})") from None
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+    if not isinstance(info, dict):
+        raise BagError(f"{meta}: no rosbag2_bagfile_information mapping (not a rosbag2 metadata file)")
+    if info.get("storage_identifier") != "mcap":
+        raise BagError(f"{meta}: storage {info.get('storage_identifier')!r} is not mcap")
+    paths = info.get("relative_file_paths")
+    if not isinstance(paths, list) or not all(isinstance(f, str) and f for f in paths):
+        raise BagError(f"{meta}: relative_file_paths must be a list of file names, got {paths!r}")
+    if len(paths) != 1:
+        raise BagError(f"{meta}: {len(paths)} storage files; this tool reads bags with one")
+    f = meta.parent / Path(paths[0]).name
+    if not f.is_file():
+        raise BagError(f"{meta}: names the storage file {paths[0]!r}, but {f} does not exist")
+    return [f]
+
+
+def mcap_file(path: str | Path, metadata: bool = True) -> Path:
+    """The one MCAP file ``path`` means (bag_replay, recover-bag and the hint of :func:`open_reader`).
+
+    ``path`` itself when it is a ``.mcap`` file; of a directory, the storage file its
+    ``metadata.yaml`` names (checked: storage mcap, one file, which exists), and without one, or with
+    ``metadata`` False (recovering a bag: its metadata may be what is broken), its only ``*.mcap``.
+    :class:`BagError` naming the path otherwise.
+    """
+    path = Path(path)
+    if path.is_dir():
+        meta = path / "metadata.yaml"
+        if metadata and meta.is_file():
+            return _metadata_files(meta)[0]
+        found = sorted(path.glob("*.mcap"))
+        if len(found) == 1:
+            return found[0]
+        no_meta = "" if meta.is_file() else "no metadata.yaml and "
+        raise BagError(f"{path}: {no_meta}{len(found)} .mcap files (need exactly one)")
+    if not path.exists():
+        raise BagError(f"{path}: no such bag directory or .mcap file")
+    if path.suffix == ".mcap" and path.is_file():
+        return path
+    raise BagError(f"{path}: not a bag directory or .mcap file")
+
+
 def open_reader(path: Path):
     """An open ``rosbags`` Reader of the bag directory ``path`` (or of the directory of its file); close it."""
     from rosbags.rosbag2 import Reader
@@ -33,10 +88,12 @@ def open_reader(path: Path):
     if not path.exists():
         raise BagError(f"{path}: no such bag directory")
     if not (path / "metadata.yaml").exists():
-        mcap = [path] if path.suffix == ".mcap" and path.is_file() else (
-            sorted(path.glob("*.mcap")) if path.is_dir() else [])
-        hint = (f"; an MCAP file without one (a recorder that was killed, or another writer): "
-                f"'scene-decider recover-bag {path} NEW_BAG' writes a finalized bag of it" if mcap else "")
+        try:
+            mcap_file(path, metadata=False)
+            hint = (f"; an MCAP file without one (a recorder that was killed, or another writer): "
+                    f"'scene-decider recover-bag {path} NEW_BAG' writes a finalized bag of it")
+        except BagError:
+            hint = ""
         raise BagError(f"{path}: not a rosbag2 bag directory (no metadata.yaml){hint}")
     try:
         reader = Reader(path)
@@ -172,15 +229,73 @@ def bag_typestore(connections, path: Path | str = "") -> object:
     return store
 
 
-def installed_types() -> dict:
-    """Every installed scene_decider_msgs definition, for bags that store no message definitions."""
+def share_dirs() -> list[Path]:
+    """Where installed message definitions are looked for, in order: ``share/`` of every
+    ``AMENT_PREFIX_PATH`` entry (a sourced ROS / colcon install), then of ``sys.prefix`` (the venv)."""
+    dirs = [Path(p) / "share" for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    dirs.append(Path(sys.prefix) / "share")
+    return dirs
+
+
+def package_types(pkg: str) -> dict:
+    """rosbags types of every ``.msg`` of ``pkg`` in the first of :func:`share_dirs` that has ``pkg/msg/``
+    (FileNotFoundError when none has)."""
     from rosbags.typesys import get_types_from_msg
 
+    msg_dir = next((d / pkg / "msg" for d in share_dirs() if (d / pkg / "msg").is_dir()), None)
+    if msg_dir is None:
+        raise FileNotFoundError(f"no {pkg}/msg/ under {', '.join(str(d) for d in share_dirs())}")
     types = {}
-    for share in (Path(sys.prefix) / "share" / PKG / "msg",):
-        for f in sorted(share.glob("*.msg")):
-            types.update(get_types_from_msg(f.read_text(), f"{PKG}/msg/{f.stem}"))
+    for f in sorted(msg_dir.glob("*.msg")):
+        types.update(get_types_from_msg(f.read_text(), f"{pkg}/msg/{f.stem}"))
     return types
+
+
+def installed_types() -> dict:
+    """Every installed scene_decider_msgs definition (:func:`package_types`; empty when not installed): the
+    definitions of bags that store none, and the reference of the RIHS01 check of those that do."""
+    try:
+        return package_types(PKG)
+    except FileNotFoundError:
+        return {}
+
+
+def typestore_for(type_names, store=None) -> object:
+    """A ``rosbags`` Jazzy typestore (or ``store``) that also knows ``type_names``' packages (installed .msg files,
+    :func:`package_types`: FileNotFoundError for a package not installed)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = store if store is not None else get_typestore(Stores.ROS2_JAZZY)
+    bad = [t for t in type_names if len(t.split("/")) not in (2, 3)]
+    if bad:
+        raise ValueError(f"not a ROS message type name: {bad[0]!r}")
+    for pkg in sorted({t.split("/")[0] for t in type_names}):
+        if any(name.startswith(f"{pkg}/") for name in store.types):
+            continue  # a package rosbags ships (std_msgs, diagnostic_msgs, ...)
+        store.register(package_types(pkg))
+    return store
+
+
+def decoded_messages(reader, connections, path: str | Path) -> Iterator[tuple[object, int, object]]:
+    """(connection, log time ns, decoded message) of ``connections`` of the open rosbags ``reader``, in log-time order.
+
+    Decoded with the bag's own definitions (:func:`bag_typestore`); after the last message the
+    counts read are compared with the MCAP summaries (:func:`short_read`). :class:`BagError` naming
+    ``path`` for a message that does not decode or a read that stopped early.
+    """
+    store = bag_typestore(connections, path)
+    read: dict[str, int] = {}
+    for conn, log_ns, raw in reader.messages(connections=connections):
+        try:
+            msg = store.deserialize_cdr(raw, conn.msgtype)
+        except Exception as exc:
+            raise BagError(f"{path}: cannot decode a {conn.msgtype} message on {conn.topic} at log time "
+                           f"{log_ns} ns: {exc}") from exc
+        read[conn.topic] = read.get(conn.topic, 0) + 1
+        yield conn, log_ns, msg
+    problem = short_read(stated_counts(reader.path), read, [c.topic for c in connections])
+    if problem is not None:
+        raise BagError(f"{path}: {problem}")
 
 
 def iter_bag_messages(path: str | Path, topics: Sequence[str] = ()) -> Iterator[tuple[str, str, int, object]]:
@@ -189,18 +304,7 @@ def iter_bag_messages(path: str | Path, topics: Sequence[str] = ()) -> Iterator[
     reader = open_reader(path)
     try:
         conns = [c for c in reader.connections if not topics or c.topic in topics]
-        store = bag_typestore(conns, path)
-        read: dict[str, int] = {}
-        for conn, log_ns, raw in reader.messages(connections=conns):
-            try:
-                msg = store.deserialize_cdr(raw, conn.msgtype)
-            except Exception as exc:
-                raise BagError(f"{path}: cannot decode a {conn.msgtype} message on {conn.topic} at log time "
-                               f"{log_ns} ns: {exc}") from exc
-            read[conn.topic] = read.get(conn.topic, 0) + 1
+        for conn, log_ns, msg in decoded_messages(reader, conns, path):
             yield conn.topic, conn.msgtype, log_ns, msg
-        problem = short_read(stated_counts(reader.path), read, [c.topic for c in conns])
-        if problem is not None:
-            raise BagError(f"{path}: {problem}")
     finally:
         reader.close()

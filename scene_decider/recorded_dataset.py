@@ -70,7 +70,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from scene_decider.bag_reading import PKG, BagError, bag_typestore, open_reader, short_read, stated_counts
+from scene_decider.bag_reading import PKG, BagError, decoded_messages, open_reader
 from scene_decider.dataset import FORMAT_VERSION, Episode, write_manifest, write_shard
 from scene_decider.features import (
     LANE_FEATURES,
@@ -231,21 +231,13 @@ def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig
         roles, command_topic = choose_topics(path, available, config)
         by_topic = {topic: role for role, topic in roles.items()}
         wanted = [c for c in reader.connections if c.topic in by_topic or c.topic == command_topic]
-        store = bag_typestore(wanted, path)
         sync = SceneSynchronizer(tolerance_ns=round(config.sync_tolerance * 1e9), queue_size=16,
                                  policy=config.sync_policy, map_max_age_ns=round(config.map_max_age * 1e9))
         scenes, egos, commands, ego_stamps = [], [], {}, {}
         counts = {"messages": 0, "scenes": 0, "invalid_scenes": 0, "reordered_scenes": 0, "commands": 0}
         last_stamp = None
-        read: dict[str, int] = {}
-        for conn, log_ns, raw in reader.messages(connections=wanted):
-            try:
-                msg = store.deserialize_cdr(raw, conn.msgtype)
-            except Exception as exc:
-                raise BagError(f"{path}: cannot decode a {conn.msgtype} message on {conn.topic} at log time "
-                               f"{log_ns} ns: {exc}") from exc
+        for conn, log_ns, msg in decoded_messages(reader, wanted, path):
             counts["messages"] += 1
-            read[conn.topic] = read.get(conn.topic, 0) + 1
             if conn.topic == command_topic:
                 counts["commands"] += 1
                 commands.setdefault(stamp_to_ns(msg.header.stamp), int(msg.action))
@@ -273,9 +265,6 @@ def read_bag(path: str | Path, config: BagConversionConfig = BagConversionConfig
             scenes.append((matched.stamp_ns, scene))
             ego_stamps[matched.stamp_ns] = stamp_to_ns(matched.messages.ego.header.stamp)
             counts["scenes"] += 1
-        problem = short_read(stated_counts(reader.path), read, [c.topic for c in wanted])
-        if problem is not None:
-            raise BagError(f"{path}: {problem}")
     finally:
         reader.close()
     return BagContents(scenes, egos, commands, counts, ego_stamps)

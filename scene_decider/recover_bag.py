@@ -48,16 +48,14 @@ class Recovered:
 
 
 def source_file(path: str | Path) -> Path:
-    """The MCAP file of ``path``: the file itself or the one ``*.mcap`` of a directory."""
-    path = Path(path)
-    if path.is_dir():
-        found = sorted(path.glob("*.mcap"))
-        if len(found) != 1:
-            raise RecoverError(f"{path}: {len(found)} .mcap files (need exactly one)")
-        return found[0]
-    if not path.is_file():
-        raise RecoverError(f"{path}: no such bag directory or .mcap file")
-    return path
+    """The MCAP file of ``path``: a ``.mcap`` file itself or the one ``*.mcap`` of a directory (its metadata.yaml,
+    if any, is not read: :func:`scene_decider.bag_reading.mcap_file`)."""
+    from scene_decider.bag_reading import BagError, mcap_file
+
+    try:
+        return mcap_file(path, metadata=False)
+    except BagError as exc:
+        raise RecoverError(str(exc)) from None
 
 
 def read_stream(file: Path) -> Recovered:

@@ -439,3 +439,31 @@ def test_ego_messages_of_a_clock_reset_make_no_lane_change(tmp_path, shift):
     (ep,), summary = episodes_from_bag(bag, BagConversionConfig(action_source="lane"))
     assert summary["scenes"] == 20 and summary["reordered_scenes"] == 20
     assert ep.actions == [0, 0, 0, 0] and ep.executed == [False] * 4
+
+
+def test_the_installed_definitions_are_found_one_way_by_every_tool(tmp_path, monkeypatch):
+    """bag_replay and dataset-from-bag check a bag against the same installed definitions: those of the first
+    AMENT_PREFIX_PATH entry that has the package, then the venv's (was: dataset-from-bag read only the venv's;
+    review s9/diff L9)."""
+    import shutil
+    import sys
+
+    from scene_decider.bag_reading import PKG
+    from scene_decider.nodes.bag_replay import bag_schemas, definition_problem
+    from scene_decider.scene import EgoState, Lane, Scene
+
+    bag = tmp_path / "bag"
+    rec = BagRecorder(bag, command=None)
+    for k in range(3):
+        rec.scene(Scene(stamp=2.0 * k, ego=EgoState(16.0 * k, 0, 8.0, 10.0), lanes=(Lane(0, True),)))
+    rec.close()
+    assert episodes_from_bag(bag)[1]["scenes"] == 3
+    other = tmp_path / "prefix" / "share" / PKG / "msg"  # another install, whose EgoState has one more field
+    shutil.copytree(Path(sys.prefix) / "share" / PKG / "msg", other)
+    (other / "EgoState.msg").write_text((other / "EgoState.msg").read_text() + "\nfloat64 extra\n")
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(tmp_path / "prefix"))
+    name, encoding, text = bag_schemas(bag)[TOPICS["ego"]]
+    assert "another definition" in definition_problem(TOPICS["ego"], name, encoding, text)
+    with pytest.raises(BagError, match=r"/sumo_bridge/output/ego \(scene_decider_msgs/msg/EgoState\) was recorded "
+                                       r"with another definition"):
+        episodes_from_bag(bag)

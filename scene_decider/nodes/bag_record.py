@@ -31,6 +31,8 @@ import sys
 import time
 from pathlib import Path
 
+from scene_decider.bag_reading import typestore_for
+
 CHUNK_BYTES = 64 * 1024  # close an MCAP chunk (a unit a killed recorder's file keeps whole) at this size
 FLUSH_PERIOD_S = 1.0  # [s] and at least this often, flushed to the OS (and fsync-ed)
 DEFAULT_TOPICS = ("/sumo_bridge/output/vehicles", "/sumo_bridge/output/lanes", "/sumo_bridge/output/signs",
@@ -53,34 +55,6 @@ def import_type(type_name: str):
     """``pkg/msg/Type`` (or ``pkg/Type``) -> the Python message class."""
     pkg, sub, name = _split(type_name)
     return getattr(importlib.import_module(f"{pkg}.{sub}"), name)
-
-
-def _share_dirs() -> list[Path]:
-    dirs = [Path(p) / "share" for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    dirs.append(Path(sys.prefix) / "share")
-    return dirs
-
-
-def _package_msg_dir(pkg: str) -> Path:
-    for share in _share_dirs():
-        if (share / pkg / "msg").is_dir():
-            return share / pkg / "msg"
-    raise FileNotFoundError(f"no {pkg}/msg/ under {', '.join(str(d) for d in _share_dirs())}")
-
-
-def typestore_for(type_names, store=None) -> object:
-    """A ``rosbags`` Jazzy typestore (or ``store``) that also knows ``type_names``' packages (installed .msg files)."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-    store = store if store is not None else get_typestore(Stores.ROS2_JAZZY)
-    for pkg in sorted({_split(t)[0] for t in type_names}):
-        if any(name.startswith(f"{pkg}/") for name in store.types):
-            continue  # a package rosbags ships (std_msgs, diagnostic_msgs, ...)
-        types = {}
-        for f in sorted(_package_msg_dir(pkg).glob("*.msg")):
-            types.update(get_types_from_msg(f.read_text(), f"{pkg}/msg/{f.stem}"))
-        store.register(types)
-    return store
 
 
 def rosbags_qos(profiles) -> list:

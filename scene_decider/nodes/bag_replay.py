@@ -48,54 +48,10 @@ import sys
 import time
 from pathlib import Path
 
-import yaml
+from scene_decider.bag_reading import BagError, mcap_file  # BagError: the one bag_replay raises and reports
 
 #: message types published transient-local (the map topics of the "latest_map" sync policy)
 MAP_TYPES = ("LaneArray", "TrafficSignArray")
-
-
-class BagError(ValueError):
-    """A bag this tool cannot replay (unreadable, unknown type, bytes that do not match their type)."""
-
-
-def _metadata_files(meta: Path) -> list[Path]:
-    """The storage files metadata.yaml names (checked: storage mcap, exactly one file, which exists)."""
-    try:
-        doc = yaml.safe_load(meta.read_text())
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise BagError(f"{meta}: not readable as YAML ({' '.join(str(exc).split())})") from None
-    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
-    if not isinstance(info, dict):
-        raise BagError(f"{meta}: no rosbag2_bagfile_information mapping (not a rosbag2 metadata file)")
-    if info.get("storage_identifier") != "mcap":
-        raise BagError(f"{meta}: storage {info.get('storage_identifier')!r} is not mcap")
-    paths = info.get("relative_file_paths")
-    if not isinstance(paths, list) or not all(isinstance(f, str) and f for f in paths):
-        raise BagError(f"{meta}: relative_file_paths must be a list of file names, got {paths!r}")
-    if len(paths) != 1:
-        raise BagError(f"{meta}: {len(paths)} storage files; this tool reads bags with one")
-    f = meta.parent / Path(paths[0]).name
-    if not f.is_file():
-        raise BagError(f"{meta}: names the storage file {paths[0]!r}, but {f} does not exist")
-    return [f]
-
-
-def mcap_file(path: str | Path) -> Path:
-    """The MCAP file of a bag directory (from metadata.yaml) or the file itself; :class:`BagError` otherwise."""
-    path = Path(path)
-    if path.is_dir():
-        meta = path / "metadata.yaml"
-        if meta.is_file():
-            return _metadata_files(meta)[0]
-        found = sorted(path.glob("*.mcap"))
-        if len(found) == 1:
-            return found[0]
-        raise BagError(f"{path}: no metadata.yaml and {len(found)} .mcap files")
-    if not path.exists():
-        raise BagError(f"{path}: no such bag directory or .mcap file")
-    if path.suffix == ".mcap" and path.is_file():
-        return path
-    raise BagError(f"{path}: not a bag directory or .mcap file")
 
 
 def bag_schemas(path: str | Path) -> dict[str, tuple[str, str, str]]:
@@ -121,8 +77,8 @@ def bag_schemas(path: str | Path) -> dict[str, tuple[str, str, str]]:
 
 def definition_problem(topic: str, type_name: str, encoding: str, text: str) -> str | None:
     """Why the recorded definition of ``type_name`` is not the installed one (RIHS01 hashes); None if it is."""
-    from scene_decider.nodes.bag_record import typestore_for
     from scene_decider.bag_reading import definition_problem as problem
+    from scene_decider.bag_reading import typestore_for
 
     if encoding != "ros2msg" or not text:
         return None
