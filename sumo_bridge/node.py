@@ -41,7 +41,6 @@ metrics (:class:`DriveMetrics`) to ``metrics_file`` (JSON) if set, and exits.
 from __future__ import annotations
 
 import json
-import math
 import time
 from pathlib import Path
 
@@ -71,44 +70,50 @@ from sumo_bridge.drive_metrics import (
     DriveMetrics,
 )
 from sumo_bridge.scenarios import SCENARIOS
+from sumo_bridge.command_check import command_problem
 from sumo_bridge.markers import scene_markers
 from sumo_bridge.observe import SENSOR_RANGE_MIN
 
 _REASON_NAMES = {getattr(LaneChangeCommand, n): n[len("REASON_"):].lower()
                  for n in dir(LaneChangeCommand) if n.startswith("REASON_")}
-_ACTIONS = (LaneChangeCommand.KEEP, LaneChangeCommand.LEFT, LaneChangeCommand.RIGHT)
-_ACTION_NAMES = {LaneChangeCommand.KEEP: "KEEP", LaneChangeCommand.LEFT: "LEFT", LaneChangeCommand.RIGHT: "RIGHT"}
 DIAGNOSTICS_PERIOD = 1.0  # [s] wall time between /diagnostics summaries
 #: why a command was ignored (not an answer to the newest scene); logged (throttled) unless quiet
 IGNORED_QUIET = ("late", "duplicate", "before_first_scene", "rule_based_controller")
 
 
-def command_problem(msg: LaneChangeCommand) -> str | None:
-    """Why ``msg`` (stamped for the newest scene) must not be executed as it says; None: well-formed.
-
-    A malformed command answers its scene as KEEP. Q-values and confidence are only informational,
-    so they matter only for an approved change (a gate approves no proposal with non-finite values).
-    """
-    if msg.action not in _ACTIONS:
-        return f"action {msg.action} is not KEEP (0), LEFT (1) or RIGHT (2)"
-    if msg.proposed_action not in _ACTIONS:
-        return f"proposed_action {msg.proposed_action} is not KEEP (0), LEFT (1) or RIGHT (2)"
-    if not msg.approved and msg.action != LaneChangeCommand.KEEP:
-        return f"action {_ACTION_NAMES[msg.action]} without approval"
-    if msg.approved and msg.action != msg.proposed_action:
-        return (f"approved action {_ACTION_NAMES[msg.action]} differs from the proposed "
-                f"{_ACTION_NAMES[msg.proposed_action]}")
-    if msg.approved and msg.action != LaneChangeCommand.KEEP:
-        if not all(math.isfinite(q) for q in msg.q_values):
-            return "approved change with a non-finite Q-value"
-        if not (math.isfinite(msg.confidence) and 0.0 <= msg.confidence <= 1.0):
-            return f"approved change with confidence {msg.confidence} outside [0, 1]"
-    return None
-
-
 class SumoBridge(Node):
     def __init__(self, node_name: str = "sumo_bridge", **kwargs) -> None:
         super().__init__(node_name, **kwargs)
+        self.p = self._declare_parameters()
+        self.wait_for = tuple(n.strip() for n in self.p["wait_for_nodes"].split(",") if n.strip())
+        self.sim = None  # the SUMO simulation, started by start() (not by --help)
+        self.rule_based = self.p["controller"] == "rule_based"
+        self.metrics = DriveMetrics(scenario=self.p["scenario"], controller=self.p["controller"],
+                                    seed=int(self.p["seed"]), n_vehicles=int(self.p["n_vehicles"]))
+
+        # lanes and signs latched (reliable, transient-local, depth 1): serves the latest_map sync policy's
+        # transient-local subscriptions and the exact policy's sensor-data ones alike
+        self.pubs = {t: self.create_publisher(msg_type, f"~/output/{t}",
+                                              MAP_PUB_QOS if t in MAP_TOPICS else common.INPUT_PUB_QOS)
+                     for t, msg_type in INPUT_TYPES.items()}
+        self.marker_pub = self.create_publisher(MarkerArray, "~/output/markers", 1)
+        self.clock_pub = self.create_publisher(Clock, "/clock", 10)
+        self.cmd_sub = self.create_subscription(LaneChangeCommand, "~/input/command", self._on_command,
+                                                common.command_qos())
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._commands: list[tuple[LaneChangeCommand, float, str | None]] = []
+        self._last_diag = 0.0
+        self._diag_problems = 0  # ignored (not quiet), invalid commands and sync timeouts at the last summary
+        self.last_event = "none"
+        self._scene_stamp_ns: int | None = None
+        self._published_at = 0.0
+        self._answered = True
+        self.done = False
+        self._t_start = 0.0
+        self._base_lanes = SCENARIOS[self.p["scenario"]].base_lanes
+
+    def _declare_parameters(self) -> dict:
+        """Declares the parameters (refusing unknown and out-of-range ones), returns name -> value."""
         d = lambda *a, **k: common.declare(self, *a, **k)  # noqa: E731
         d("scenario", "fast_lanes", "SUMO scenario: fast_lanes or highway", read_only=True)
         d("n_vehicles", 60, "traffic vehicles (the ego not counted)", min_value=N_VEHICLES_RANGE[0],
@@ -145,46 +150,21 @@ class SumoBridge(Node):
         d("markers", True, "publish ~/output/markers", read_only=True)
         d("metrics_file", "", "write the metrics as JSON here at the end (duration > 0)", read_only=True)
         common.refuse_unknown_overrides(self)
-        self.p = {name: self.get_parameter(name).value for name in (
+        p = {name: self.get_parameter(name).value for name in (
             "scenario", "n_vehicles", "seed", "mode", "controller", "duration", "warmup", "decision_steps",
             "sensor_range", "realtime_factor", "wait_for_nodes", "wait_timeout", "frame_id", "markers",
             "metrics_file")}
-        if self.p["mode"] not in ("sync", "realtime"):
-            raise ValueError(f"parameter mode must be 'sync' or 'realtime', got {self.p['mode']!r}")
-        if self.p["controller"] not in ("external", "rule_based"):
-            raise ValueError(f"parameter controller must be 'external' or 'rule_based', got {self.p['controller']!r}")
-        if self.p["scenario"] not in SCENARIOS:
-            raise ValueError(f"parameter scenario must be one of {', '.join(SCENARIOS)}, got {self.p['scenario']!r}")
-        if self.p["metrics_file"]:  # found out now, not after a run of hours
-            problem = path_problem(Path(self.p["metrics_file"]), "file")
+        if p["mode"] not in ("sync", "realtime"):
+            raise ValueError(f"parameter mode must be 'sync' or 'realtime', got {p['mode']!r}")
+        if p["controller"] not in ("external", "rule_based"):
+            raise ValueError(f"parameter controller must be 'external' or 'rule_based', got {p['controller']!r}")
+        if p["scenario"] not in SCENARIOS:
+            raise ValueError(f"parameter scenario must be one of {', '.join(SCENARIOS)}, got {p['scenario']!r}")
+        if p["metrics_file"]:  # found out now, not after a run of hours
+            problem = path_problem(Path(p["metrics_file"]), "file")
             if problem is not None:
-                raise common.ParameterError(f"parameter metrics_file {self.p['metrics_file']!r} {problem}")
-        self.wait_for = tuple(n.strip() for n in self.p["wait_for_nodes"].split(",") if n.strip())
-        self.sim = None  # the SUMO simulation, started by start() (not by --help)
-        self.rule_based = self.p["controller"] == "rule_based"
-        self.metrics = DriveMetrics(scenario=self.p["scenario"], controller=self.p["controller"],
-                                    seed=int(self.p["seed"]), n_vehicles=int(self.p["n_vehicles"]))
-
-        # lanes and signs latched (reliable, transient-local, depth 1): serves the latest_map sync policy's
-        # transient-local subscriptions and the exact policy's sensor-data ones alike
-        self.pubs = {t: self.create_publisher(msg_type, f"~/output/{t}",
-                                              MAP_PUB_QOS if t in MAP_TOPICS else common.INPUT_PUB_QOS)
-                     for t, msg_type in INPUT_TYPES.items()}
-        self.marker_pub = self.create_publisher(MarkerArray, "~/output/markers", 1)
-        self.clock_pub = self.create_publisher(Clock, "/clock", 10)
-        self.cmd_sub = self.create_subscription(LaneChangeCommand, "~/input/command", self._on_command,
-                                                common.command_qos())
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._commands: list[tuple[LaneChangeCommand, float, str | None]] = []
-        self._last_diag = 0.0
-        self._diag_problems = 0  # ignored (not quiet), invalid commands and sync timeouts at the last summary
-        self.last_event = "none"
-        self._scene_stamp_ns: int | None = None
-        self._published_at = 0.0
-        self._answered = True
-        self.done = False
-        self._t_start = 0.0
-        self._base_lanes = SCENARIOS[self.p["scenario"]].base_lanes
+                raise common.ParameterError(f"parameter metrics_file {p['metrics_file']!r} {problem}")
+        return p
 
     # ------------------------------------------------------------------ set-up
     def start(self, spin) -> None:

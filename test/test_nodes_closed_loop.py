@@ -227,15 +227,16 @@ _SLOW_STOPPER = ("import signal, sys, time\n"
 def test_a_signal_while_the_nodes_are_being_stopped_stops_them_all(case, monkeypatch, tmp_path, capsys):
     """A SIGTERM (or Ctrl-C) that arrived while closed_loop stopped the nodes aborted the stop sequence: the
     nodes after the one being stopped kept running, and closed_loop still said "the nodes are stopped"
-    (review s9/diff M1). closed_loop's own main, _start and _stop; stand-in nodes, no ROS."""
+    (review s9/diff M1). closed_loop's own main and node_processes.start/stop; stand-in nodes, no ROS."""
     import os
     import signal
     import threading
     import time
 
     import scene_decider.nodes.closed_loop as cl
+    from scene_decider.nodes import node_processes
 
-    real_start, started = cl._start, []
+    real_start, started = node_processes.start, []
 
     def fake_start(cmd, env, log):
         started.append(real_start([sys.executable, "-c", _SLOW_STOPPER], env, log))
@@ -255,7 +256,7 @@ def test_a_signal_while_the_nodes_are_being_stopped_stops_them_all(case, monkeyp
             raise AssertionError("SIGTERM did not end the run")
         return dict(_METRICS)
 
-    monkeypatch.setattr(cl, "_start", fake_start)
+    monkeypatch.setattr(node_processes, "start", fake_start)
     monkeypatch.setattr(cl, "run_bridge", fake_run_bridge)
     try:
         rc = cl.main(["--no-baseline", "--duration", "10", "--keep-logs", str(tmp_path / "logs"), "--domain-id", "7"])
@@ -274,17 +275,17 @@ def test_a_signal_while_the_nodes_are_being_stopped_stops_them_all(case, monkeyp
 
 def test_the_end_line_names_the_nodes_still_running(monkeypatch, tmp_path):
     """ "the nodes are stopped" is checked, not assumed: a process that outlived its stop is named with its pid."""
-    import scene_decider.nodes.closed_loop as cl
+    from scene_decider.nodes import node_processes as cl
 
     proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])
     proc.log_path = tmp_path / "decider.log"
-    monkeypatch.setattr(cl, "_STARTED", [proc])
+    monkeypatch.setattr(cl, "STARTED", [proc])
     try:
-        assert cl._stopped_state() == f"still running (stop them by hand): decider (pid {proc.pid})"
+        assert cl.stopped_state() == f"still running (stop them by hand): decider (pid {proc.pid})"
     finally:
         proc.kill()
         proc.wait()
-    assert cl._stopped_state() == "the nodes are stopped"
+    assert cl.stopped_state() == "the nodes are stopped"
 
 
 _METRICS = {"mean_speed_mps": 8.0, "fast_lane_share": 0.1, "lane_changes": 3, "proposed_changes": 4,

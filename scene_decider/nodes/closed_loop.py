@@ -22,7 +22,6 @@ Exit status 0 when both runs finished, 1 when a node failed (its log is printed)
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
@@ -31,10 +30,10 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
+from scene_decider.nodes import node_processes
 from scene_decider.nodes.input_topics import INPUT_TOPICS
 from scene_decider.output_paths import path_problem
 from scene_decider.ros_env import ros_environment
@@ -85,77 +84,6 @@ def node_cmd(module: str, node: str, params_file: Path | None, params: dict, rem
     return cmd + remaps
 
 
-def _start(cmd: list[str], env: dict, log: Path | None) -> subprocess.Popen:
-    out = open(log, "w") if log is not None else None  # noqa: SIM115 - closed in _stop
-    proc = subprocess.Popen(cmd, env=env, stdout=out if out else None, stderr=subprocess.STDOUT if out else None,
-                            text=True, start_new_session=True)
-    proc.log_handle = out  # type: ignore[attr-defined]
-    proc.log_path = log  # type: ignore[attr-defined]
-    _STARTED.append(proc)
-    return proc
-
-
-def _stop(proc: subprocess.Popen | None) -> None:
-    if proc is None:
-        return
-    for sig, wait in ((signal.SIGINT, 10.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-        if proc.poll() is not None:
-            break
-        try:
-            os.killpg(proc.pid, sig)
-            proc.wait(timeout=wait)
-        except (subprocess.TimeoutExpired, ProcessLookupError, PermissionError):
-            continue
-    if getattr(proc, "log_handle", None):
-        proc.log_handle.close()
-
-
-#: every node process this closed_loop started (``_start``): what "the nodes are stopped" is checked against
-_STARTED: list[subprocess.Popen] = []
-
-
-def still_running() -> list[str]:
-    """The processes closed_loop started that have not ended: their log name (or program) and pid."""
-    return [f"{Path(p.log_path).stem if p.log_path else p.args[0]} (pid {p.pid})" for p in _STARTED
-            if p.poll() is None]
-
-
-@contextlib.contextmanager
-def _signals_deferred():
-    """Holds back SIGINT, SIGTERM and SIGHUP while the nodes are stopped, then raises what arrived.
-
-    A signal that arrived while the nodes were being stopped used to raise inside ``proc.wait()`` and
-    cut the stop sequence short, leaving the remaining nodes running (review s9/diff M1). In here each
-    such signal is only noted; once the block is done, the first one is raised as it would have been
-    (``KeyboardInterrupt`` for SIGINT, ``Terminated`` for SIGTERM and SIGHUP). A recording handler
-    rather than ``pthread_sigmask``: a signal sent to the process can be delivered to any thread.
-    Only the main thread can set handlers; elsewhere (no handler of ours there) it changes nothing.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    arrived: list[int] = []
-    previous = {sig: signal.signal(sig, lambda signum, frame: arrived.append(signum))
-                for sig in (signal.SIGINT, *TERMINATION_SIGNALS)}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        for sig in arrived:  # in order, each through the handler it would have met (ours raise)
-            if callable(previous[sig]):
-                previous[sig](sig, None)
-            elif previous[sig] == signal.SIG_DFL:
-                signal.raise_signal(sig)
-
-
-def stop_all(*procs: subprocess.Popen | None) -> None:
-    """Stops each process in turn (``_stop``); a SIGINT, SIGTERM or SIGHUP meanwhile is raised only after the last."""
-    with _signals_deferred():
-        for proc in procs:
-            _stop(proc)
-
-
 def _tail(path: Path | None, n: int = 40) -> str:
     if path is None or not path.exists():
         return ""
@@ -180,8 +108,8 @@ def run_bridge(args, env: dict, logs: Path, controller: str, metrics_file: Path,
         params["sync_timeout"] = float(args.sync_timeout)
     remaps = [] if controller == "rule_based" else ["-r", f"sumo_bridge:~/input/command:={COMMAND}"]
     log = logs / f"sumo_bridge_{controller}.log"
-    bridge = _start(node_cmd("sumo_bridge.node", "sumo_bridge", config_file("sumo_bridge.param.yaml"), params,
-                             remaps), env, log)
+    bridge = node_processes.start(node_cmd("sumo_bridge.node", "sumo_bridge", config_file("sumo_bridge.param.yaml"),
+                                           params, remaps), env, log)
     try:
         deadline = time.monotonic() + args.timeout
         last_report = time.monotonic()
@@ -199,7 +127,7 @@ def run_bridge(args, env: dict, logs: Path, controller: str, metrics_file: Path,
             raise NodeFailed(f"sumo_bridge exited with {bridge.returncode}\n{_tail(log)}")
         return json.loads(metrics_file.read_text())
     finally:
-        stop_all(bridge)
+        node_processes.stop_all(bridge)
 
 
 def viewer_port(log: Path, proc: subprocess.Popen, timeout: float) -> int | None:
@@ -361,47 +289,54 @@ def option_problem(args) -> str | None:
     return None
 
 
-class Terminated(BaseException):
-    """SIGTERM or SIGHUP arrived: unwinds like Ctrl-C, so the ``finally`` blocks stop every node."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signum)
-        self.signum = signum
-
-
-#: signals that end closed_loop and its nodes; SIGINT (Ctrl-C) is Python's KeyboardInterrupt
-TERMINATION_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
-
-
-def _on_termination(signum, frame) -> None:
-    for sig in TERMINATION_SIGNALS:  # a second signal must not cut the shutdown of the nodes short
-        signal.signal(sig, signal.SIG_IGN)
-    raise Terminated(signum)
-
-
 def main(argv=None) -> int:
     """The nodes run in sessions of their own (a terminal's Ctrl-C or a group kill reaches only us), so
     every way closed_loop ends stops them: Ctrl-C, SIGTERM (timeout, CI, docker stop, systemd), SIGHUP;
-    also when one of these arrives while the nodes are being stopped (``stop_all``)."""
-    _STARTED.clear()
-    previous = {sig: signal.signal(sig, _on_termination) for sig in TERMINATION_SIGNALS}
+    also when one of these arrives while the nodes are being stopped (``node_processes.stop_all``)."""
+    node_processes.STARTED.clear()
+    previous = {sig: signal.signal(sig, node_processes.on_termination)
+                for sig in node_processes.TERMINATION_SIGNALS}
     try:
         return _main(argv)
     except KeyboardInterrupt:  # the nodes were stopped in the finally blocks
-        print(f"[closed_loop] interrupted; {_stopped_state()}", file=sys.stderr)
+        print(f"[closed_loop] interrupted; {node_processes.stopped_state()}", file=sys.stderr)
         return 130
-    except Terminated as exc:
-        print(f"[closed_loop] terminated by {signal.Signals(exc.signum).name}; {_stopped_state()}", file=sys.stderr)
+    except node_processes.Terminated as exc:
+        print(f"[closed_loop] terminated by {signal.Signals(exc.signum).name}; {node_processes.stopped_state()}",
+              file=sys.stderr)
         return 128 + exc.signum
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
 
 
-def _stopped_state() -> str:
-    """'the nodes are stopped', checked: or which of them are still running."""
-    left = still_running()
-    return "the nodes are stopped" if not left else f"still running (stop them by hand): {', '.join(left)}"
+def start_nodes(args, env: dict, logs: Path, nodes: dict) -> None:
+    """Starts live_view (``--foxglove``), bag_record (``--record``), decider and safety_gate, in that order.
+
+    Each goes into ``nodes`` (name -> process) as soon as it runs, so that the caller stops every one
+    that started, also when a later start fails or a signal comes in between.
+    """
+    start = node_processes.start
+    if args.foxglove is not None:
+        nodes["live_view"] = start([sys.executable, "-m", "scene_decider.nodes.live_view", "--port", str(args.foxglove),
+                                    "--ros-args", "-p", "use_sim_time:=true"], env, logs / "live_view.log")
+    if args.record is not None:  # --all-at-once: once the bridge sees it subscribed, it records all topics
+        nodes["bag_record"] = start([sys.executable, "-m", "scene_decider.nodes.bag_record", "-o", str(args.record),
+                                     "--topics", *RECORDED_TOPICS, "--all-at-once", "--ros-args", "-p",
+                                     "use_sim_time:=true"], env, logs / "bag_record.log")
+    nodes["decider"] = start(node_cmd("scene_decider.nodes.decider", "decider", config_file("decider.param.yaml"),
+                                      {"policy_path": args.policy, "use_sim_time": "true", "autostart": "true",
+                                       "action_mask": args.action_mask},
+                                      input_remaps("decider")), env, logs / "decider.log")
+    nodes["safety_gate"] = start(node_cmd("scene_decider.nodes.safety_gate", "safety_gate",
+                                          config_file("safety_gate.param.yaml"), {"use_sim_time": "true"},
+                                          input_remaps("safety_gate") + ["-r", f"safety_gate:~/input/proposal:={PROPOSAL}"]),
+                                 env, logs / "safety_gate.log")
+    if "live_view" in nodes:
+        port = viewer_port(logs / "live_view.log", nodes["live_view"], 30.0)
+        print(f"[closed_loop] live view: ws://localhost:{port} (Foxglove: Open connection -> Foxglove WebSocket; "
+              "layout config/foxglove_layout.json)" if port is not None else
+              f"[closed_loop] live view: port not known yet, see {logs / 'live_view.log'}", flush=True)
 
 
 def _main(argv=None) -> int:
@@ -427,40 +362,20 @@ def _main(argv=None) -> int:
 
     name = policy_name(pol.model_config)
     del pol
-    decider = gate = recorder = viewer = None
+    nodes: dict[str, subprocess.Popen] = {}
     try:
-        if args.foxglove is not None:
-            viewer = _start([sys.executable, "-m", "scene_decider.nodes.live_view", "--port", str(args.foxglove),
-                             "--ros-args", "-p", "use_sim_time:=true"], env, logs / "live_view.log")
-        if args.record is not None:  # --all-at-once: once the bridge sees it subscribed, it records all topics
-            recorder = _start([sys.executable, "-m", "scene_decider.nodes.bag_record", "-o", str(args.record),
-                               "--topics", *RECORDED_TOPICS, "--all-at-once", "--ros-args", "-p",
-                               "use_sim_time:=true"],
-                              env, logs / "bag_record.log")
-        decider = _start(node_cmd("scene_decider.nodes.decider", "decider", config_file("decider.param.yaml"),
-                                  {"policy_path": args.policy, "use_sim_time": "true", "autostart": "true",
-                                   "action_mask": args.action_mask},
-                                  input_remaps("decider")), env, logs / "decider.log")
-        gate = _start(node_cmd("scene_decider.nodes.safety_gate", "safety_gate",
-                               config_file("safety_gate.param.yaml"), {"use_sim_time": "true"},
-                               input_remaps("safety_gate") + ["-r", f"safety_gate:~/input/proposal:={PROPOSAL}"]),
-                      env, logs / "safety_gate.log")
-        if viewer is not None:
-            port = viewer_port(logs / "live_view.log", viewer, 30.0)
-            print(f"[closed_loop] live view: ws://localhost:{port} (Foxglove: Open connection -> Foxglove WebSocket; "
-                  "layout config/foxglove_layout.json)" if port is not None else
-                  f"[closed_loop] live view: port not known yet, see {logs / 'live_view.log'}", flush=True)
+        start_nodes(args, env, logs, nodes)
         runs = 1 if args.no_baseline else 2
         print(f"[closed_loop] run 1/{runs}: {args.scenario}, {args.n_vehicles} vehicles, seed {args.seed}, "
               f"{args.duration:.0f} s simulated, learned policy through the safety gate ({args.mode} mode)", flush=True)
-        peers = [("decider", decider), ("safety_gate", gate)] + ([("bag_record", recorder)] if recorder else [])
-        peers += [("live_view", viewer)] if viewer else []
+        peers = [(n, nodes[n]) for n in ("decider", "safety_gate", "bag_record", "live_view") if n in nodes]
         learned = run_bridge(args, env, logs, "external", logs / "metrics_learned.json", peers)
     except NodeFailed as exc:
         print(f"[closed_loop] error: {exc}", file=sys.stderr)
         return 1
-    finally:
-        stop_all(recorder, viewer, decider, gate)  # recorder first: on SIGINT it finalizes the bag
+    finally:  # bag_record first: on SIGINT it finalizes the bag
+        node_processes.stop_all(*(nodes.get(n) for n in ("bag_record", "live_view", "decider", "safety_gate")))
+    recorder = nodes.get("bag_record")
     if recorder is not None:
         if recorder.returncode != 0:
             print(f"[closed_loop] error: bag_record exited with {recorder.returncode}\n{_tail(recorder.log_path)}",
