@@ -157,38 +157,67 @@ def stated_counts(bag: Path) -> dict[str, int] | None:
     return total
 
 
-def definition_hash(type_name: str, text: str) -> str:
-    """RIHS01 hash of the ros2msg definition ``text`` (dependencies after ``MSG:`` lines) of ``type_name``.
+def is_idl(fmt) -> bool:
+    """Whether a stored definition's format (rosbags' MessageDefinitionFormat, or an MCAP schema encoding) is IDL."""
+    return getattr(fmt, "name", fmt) in ("IDL", "ros2idl", "omgidl")
+
+
+def stored_types(type_name: str, text: str, fmt="ros2msg") -> dict:
+    """rosbags types of a definition ``text`` a bag stores for ``type_name``: ``ros2msg`` (dependencies after
+    ``MSG:`` lines) or ``ros2idl`` (sections after ``IDL:`` lines). Raises rosbags' errors for text it cannot parse
+    (rosbags' IDL parser does not read the annotations rosidl's generated .idl files carry)."""
+    from rosbags.typesys import get_types_from_idl, get_types_from_msg
+
+    if not is_idl(fmt):
+        return get_types_from_msg(text, type_name)
+    sep = "=" * 80 + "\n"
+    sections = [part.split("\n", 1)[1] for part in text.split(sep)[1:]] if text.startswith(sep + "IDL: ") else [text]
+    types: dict = {}
+    for idl in sections:
+        types.update(get_types_from_idl(idl))
+    return types
+
+
+def definition_hash(type_name: str, text: str, fmt="ros2msg") -> str:
+    """RIHS01 hash of the stored definition ``text`` (:func:`stored_types`) of ``type_name``.
 
     Types of the text that a Jazzy typestore already has (std_msgs/Header, ...) keep the store's
     definition. Raises rosbags' errors for text it cannot parse.
     """
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_JAZZY)
-    store.register({k: v for k, v in get_types_from_msg(text, type_name).items() if k not in store.types})
+    store.register({k: v for k, v in stored_types(type_name, text, fmt).items() if k not in store.types})
     return store.hash_rihs01(type_name)
 
 
-def definition_problem(topic: str, type_name: str, text: str, installed) -> str | None:
-    """Why the ros2msg definition ``text`` a bag stores for ``type_name`` is not the installed one; None if it is.
+def definition_problem(topic: str, type_name: str, text: str, installed, fmt="ros2msg", stated: str = ""
+                       ) -> str | None:
+    """Why the definition ``text`` a bag stores for ``type_name`` is not the installed one; None if it is.
 
     Compares RIHS01 hashes: of the stored definition (computed from its text, not the hash the bag
-    states) and of the type in the typestore ``installed``. Types ``installed`` does not know, and
-    bags that store no definition, are not checked here.
+    states) and of the type in the typestore ``installed``. A ``ros2idl`` text that rosbags cannot
+    parse is checked by the hash the bag states (``stated``), the only one there is. Types
+    ``installed`` does not know, and bags that store no definition, are not checked here.
     """
     if not text or type_name not in installed.types:
         return None
     want = installed.hash_rihs01(type_name)
+    source = "in the bag"
     try:
-        got = definition_hash(type_name, text)
+        got = definition_hash(type_name, text, fmt)
     except Exception as exc:  # noqa: BLE001 - rosbags' TypesysError for text it cannot parse
-        return (f"the message definition of {type_name} stored in the bag cannot be parsed (corrupted?): "
-                f"{' '.join(str(exc).split())[:120]}")
+        if not is_idl(fmt):
+            return (f"the message definition of {type_name} stored in the bag cannot be parsed (corrupted?): "
+                    f"{' '.join(str(exc).split())[:120]}")
+        if not stated.startswith("RIHS01_"):
+            return (f"the ros2idl definition of {type_name} stored in the bag is one rosbags cannot parse, and the "
+                    f"bag states no RIHS01 hash for it: it cannot be checked against the installed one")
+        got, source = stated, "stated in the bag"
     if got == want:
         return None
     return (f"topic {topic} ({type_name}) was recorded with another definition of that message than the installed "
-            f"one (RIHS01 {got[7:19]}... in the bag, {want[7:19]}... installed): recorded by another version of "
+            f"one (RIHS01 {got[7:19]}... {source}, {want[7:19]}... installed): recorded by another version of "
             f"{type_name.split('/')[0]}; use that version to read it")
 
 
@@ -203,27 +232,33 @@ def installed_store():
 
 def bag_typestore(connections, path: Path | str = "") -> object:
     """A Jazzy typestore with the bag's own message definitions (installed ones as a fallback)."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_JAZZY)
     types = {}
     installed = None
     for c in connections:
         text = getattr(c.msgdef, "data", "") if c.msgdef is not None else ""
-        if text and c.msgtype.startswith(PKG + "/"):
+        fmt = getattr(c.msgdef, "format", "ros2msg")
+        ours = c.msgtype.startswith(PKG + "/")
+        if text and ours:
             installed = installed or installed_store()
-            problem = definition_problem(c.topic, c.msgtype, text, installed)
+            problem = definition_problem(c.topic, c.msgtype, text, installed, fmt, getattr(c, "digest", "") or "")
             if problem is not None:
                 raise BagError(f"{path}: {problem}")
         if c.msgtype in store.types or c.msgtype in types:
             continue
         if text:
             try:
-                types.update(get_types_from_msg(text, c.msgtype))
+                types.update(stored_types(c.msgtype, text, fmt))
             except Exception as exc:  # noqa: BLE001 - rosbags' TypesysError for text it cannot parse
-                raise BagError(f"{path}: the message definition of {c.msgtype} stored in the bag cannot be parsed "
-                               f"(corrupted?): {' '.join(str(exc).split())[:120]}") from None
-        elif c.msgtype.startswith(PKG + "/"):
+                if is_idl(fmt) and ours:  # checked above by its stated hash: the installed definitions
+                    types.update(installed_types())
+                    continue
+                what = ("is ros2idl that rosbags cannot parse" if is_idl(fmt) else "cannot be parsed (corrupted?)")
+                raise BagError(f"{path}: the message definition of {c.msgtype} stored in the bag {what}: "
+                               f"{' '.join(str(exc).split())[:120]}") from None
+        elif ours:
             types.update(installed_types())
     store.register(types)
     return store

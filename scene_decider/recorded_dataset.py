@@ -52,7 +52,9 @@ Bags are rosbag2 directories (``metadata.yaml`` + MCAP or SQLite files: what ``b
 message definitions stored in the bag (the installed ``scene_decider_msgs`` definitions for bags
 that store none). A stored ``scene_decider_msgs`` definition must be the installed one (same
 RIHS01 hash, computed from the text): a bag recorded by another version of the messages is
-refused, naming the topic and type, rather than read with fields missing. No rclpy.
+refused, naming the topic and type, rather than read with fields missing (a definition stored as
+``ros2idl``, which rosbags cannot parse when it carries rosidl's annotations, is checked by the
+hash the bag states and read with the installed definition). No rclpy.
 """
 from __future__ import annotations
 

@@ -123,9 +123,9 @@ def recover(src: str | Path, out: str | Path) -> dict:
         for cid, (topic, sid, encoding) in sorted(usable.items()):
             if first_of[cid] != cid:
                 continue
-            name, _, text = got.schemas[sid]
+            name, schema_encoding, text = got.schemas[sid]
             try:
-                rihs01 = definition_hash(name, text)
+                rihs01 = definition_hash(name, text, schema_encoding)
             except Exception:  # noqa: BLE001 - a definition rosbags cannot parse: no hash (the readers say so)
                 rihs01 = "RIHS01_" + "0" * 64
             conns[cid] = writer.add_connection(topic, name, msgdef=text, rihs01=rihs01,

@@ -9,10 +9,20 @@ TYPES = {"vehicles": "VehicleArray", "lanes": "LaneArray", "signs": "TrafficSign
 COMMAND = "/safety_gate/output/command"
 
 
+def installed_idl(type_name: str) -> str:
+    """The installed ``scene_decider_msgs/msg/<type_name>.idl`` (what rosidl generated from the .msg)."""
+    import sys
+
+    return (Path(sys.prefix) / "share" / "scene_decider_msgs" / "msg" / f"{type_name}.idl").read_text()
+
+
 class BagRecorder:
     """Writes scenes and commands into a rosbag2 MCAP bag as the recorder stores them (CDR bytes)."""
 
-    def __init__(self, path: Path, topics=TOPICS, command: str | None = COMMAND, storage: str = "mcap") -> None:
+    def __init__(self, path: Path, topics=TOPICS, command: str | None = COMMAND, storage: str = "mcap",
+                 idl: dict[str, str] | None = None) -> None:
+        """``idl``: role -> RIHS01 hash to state, for roles whose definition is stored as ``ros2idl`` (the installed
+        ``.idl`` file, as rosbag2 stores a type that ships only one) instead of ``ros2msg``."""
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.typesys import Stores, get_typestore
 
@@ -23,8 +33,14 @@ class BagRecorder:
         plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
         self.writer = Writer(path, version=8, storage_plugin=plugin)
         self.writer.open()
-        self.conns = {role: self.writer.add_connection(t, f"scene_decider_msgs/msg/{TYPES[role]}", typestore=self.store)
-                      for role, t in topics.items()}
+        self.conns = {}
+        for role, t in topics.items():
+            name = f"scene_decider_msgs/msg/{TYPES[role]}"
+            if role in (idl or {}):
+                text = "=" * 80 + f"\nIDL: {name}\n" + installed_idl(TYPES[role])
+                self.conns[role] = self.writer.add_connection(t, name, msgdef=text, rihs01=idl[role])
+            else:
+                self.conns[role] = self.writer.add_connection(t, name, typestore=self.store)
         if command:
             self.conns["command"] = self.writer.add_connection(command, "scene_decider_msgs/msg/LaneChangeCommand",
                                                                typestore=self.store)

@@ -467,3 +467,24 @@ def test_the_installed_definitions_are_found_one_way_by_every_tool(tmp_path, mon
     with pytest.raises(BagError, match=r"/sumo_bridge/output/ego \(scene_decider_msgs/msg/EgoState\) was recorded "
                                        r"with another definition"):
         episodes_from_bag(bag)
+
+
+def test_a_bag_storing_ros2idl_definitions_is_checked_by_its_stated_hash(tmp_path):
+    """rosbag2 stores ``ros2idl`` for a type that ships only an .idl; rosbags cannot parse rosidl's IDL (its
+    annotations), so the RIHS01 check uses the hash the bag states (was: 'cannot be parsed (corrupted?)';
+    review s9/diff L11)."""
+    from scene_decider.bag_reading import installed_store
+    from scene_decider.scene import EgoState, Lane, Scene
+
+    good = installed_store().hash_rihs01("scene_decider_msgs/msg/EgoState")
+    for name, stated in (("same", good), ("other", "RIHS01_" + "ab" * 32)):
+        rec = BagRecorder(tmp_path / name, command=None, idl={"ego": stated})
+        for k in range(3):
+            rec.scene(Scene(stamp=2.0 * k, ego=EgoState(16.0 * k, k // 2, 8.0, 10.0), lanes=(Lane(0, True),
+                                                                                             Lane(1, True))))
+        rec.close()
+    (ep,), summary = episodes_from_bag(tmp_path / "same")
+    assert summary["scenes"] == 3 and ep.actions == [0, 1] and ep.executed == [False, True]
+    with pytest.raises(BagError, match=r"/sumo_bridge/output/ego \(scene_decider_msgs/msg/EgoState\) was recorded "
+                                       r"with another definition .*RIHS01 abababababab\.\.\. stated in the bag"):
+        episodes_from_bag(tmp_path / "other")
