@@ -449,7 +449,7 @@ def test_the_installed_definitions_are_found_one_way_by_every_tool(tmp_path, mon
     import sys
 
     from scene_decider.bag_reading import PKG
-    from scene_decider.nodes.bag_replay import bag_schemas, definition_problem
+    from scene_decider.nodes.bag_replay import bag_schemas, schema_problem
     from scene_decider.scene import EgoState, Lane, Scene
 
     bag = tmp_path / "bag"
@@ -463,7 +463,7 @@ def test_the_installed_definitions_are_found_one_way_by_every_tool(tmp_path, mon
     (other / "EgoState.msg").write_text((other / "EgoState.msg").read_text() + "\nfloat64 extra\n")
     monkeypatch.setenv("AMENT_PREFIX_PATH", str(tmp_path / "prefix"))
     name, encoding, text = bag_schemas(bag)[TOPICS["ego"]]
-    assert "another definition" in definition_problem(TOPICS["ego"], name, encoding, text)
+    assert "another definition" in schema_problem(TOPICS["ego"], name, encoding, text)
     with pytest.raises(BagError, match=r"/sumo_bridge/output/ego \(scene_decider_msgs/msg/EgoState\) was recorded "
                                        r"with another definition"):
         episodes_from_bag(bag)

@@ -75,8 +75,10 @@ def bag_schemas(path: str | Path) -> dict[str, tuple[str, str, str]]:
     return out
 
 
-def definition_problem(topic: str, type_name: str, encoding: str, text: str) -> str | None:
-    """Why the recorded definition of ``type_name`` is not the installed one (RIHS01 hashes); None if it is."""
+def schema_problem(topic: str, type_name: str, encoding: str, text: str) -> str | None:
+    """Why the definition of ``type_name`` in an MCAP schema (``encoding``, ``text``) is not the installed one
+    (:func:`scene_decider.bag_reading.definition_problem`, RIHS01 hashes); None if it is. Only ``ros2msg`` schemas
+    are checked (the summary of the file carries no stated hash for an IDL text rosbags cannot parse)."""
     from scene_decider.bag_reading import definition_problem as problem
     from scene_decider.bag_reading import typestore_for
 
@@ -248,7 +250,7 @@ def load_units(args) -> tuple[dict, list[tuple[int | None, list[tuple]]], int]:
             raise BagError(f"{args.bag}: topic {topic} has message type {type_name!r}, which is not installed here "
                            f"({type(exc).__name__}: {exc})") from None
         _, encoding, text = schemas.get(topic, ("", "", ""))
-        problem = definition_problem(topic, type_name, encoding, text)
+        problem = schema_problem(topic, type_name, encoding, text)
         if problem is not None:  # its bytes would reach no typed subscriber of the installed type
             raise BagError(f"{args.bag}: {problem}")
     if args.await_topic in classes:  # our own publications must not count as answers
