@@ -77,6 +77,7 @@ from sumo_bridge.observe import SENSOR_RANGE_MIN
 _REASON_NAMES = {getattr(LaneChangeCommand, n): n[len("REASON_"):].lower()
                  for n in dir(LaneChangeCommand) if n.startswith("REASON_")}
 DIAGNOSTICS_PERIOD = 1.0  # [s] wall time between /diagnostics summaries
+CLOCK_LEAD = 1e-6  # [s] the clock stands this far before the next scene's stamp while the bridge waits (start, realtime)
 #: why a command was ignored (not an answer to the newest scene); logged (throttled) unless quiet
 IGNORED_QUIET = ("late", "duplicate", "before_first_scene", "rule_based_controller")
 
@@ -180,7 +181,11 @@ class SumoBridge(Node):
         self.sim.reset(seed=int(self.p["seed"]), n_vehicles=int(self.p["n_vehicles"]))
         self._t_start = self.sim.time
         self.metrics.last_lane = self.sim.ego_lane_index
-        self._publish_clock(self._t_start)
+        # the clock stands just before the first scene while the bridge waits for its peers: a gate's watchdog
+        # KEEP in that wait carries the clock time, and were that the first scene's stamp the gate would count
+        # the scene as answered (no stamp gets two commands) and never answer it (one sync timeout per run
+        # whenever the peers took longer than the gate's watchdog_timeout to come up)
+        self._publish_clock(self._t_start - CLOCK_LEAD)
         if self.wait_for:
             deadline = time.monotonic() + float(self.p["wait_timeout"])
             while time.monotonic() < deadline and self._missing_peers():
@@ -397,7 +402,7 @@ class SumoBridge(Node):
                 spin(min(0.01, next_wall - now))
                 if now - last_clock >= 0.02:  # interpolated /clock between SUMO steps
                     last_clock = now
-                    self._publish_clock(min(sim0 + (now - wall0) * factor, sim0 + (k + 1) * step - 1e-6))
+                    self._publish_clock(min(sim0 + (now - wall0) * factor, sim0 + (k + 1) * step - CLOCK_LEAD))
             if not self._answered and not self.rule_based and \
                     time.perf_counter() - self._published_at > float(self.get_parameter("sync_timeout").value):
                 self._sync_timeout()

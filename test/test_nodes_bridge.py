@@ -358,3 +358,30 @@ def test_commands_while_sumo_drives_are_counted_as_such_not_as_late(ros_context)
     finally:
         node.sim = None
         node.destroy_node()
+
+
+def test_the_clock_stands_before_the_first_scene_while_the_bridge_waits(ros_context):
+    """While the bridge waits for its peers the clock stood at the first scene's stamp: the gate's watchdog
+    KEEP of that wait (after watchdog_timeout without inputs, stamped with the clock) then carried the first
+    scene's stamp, the gate counted that scene as answered (no stamp gets two commands) and never answered
+    it: one sync timeout in every closed loop whose decider took longer than 3 s to come up (seen at load 4+).
+    Now the clock stands just before it (and the KEEP is ignored as before_first_scene)."""
+    from rclpy.parameter import Parameter
+
+    from sumo_bridge.node import CLOCK_LEAD, SumoBridge
+
+    node = SumoBridge(context=ros_context, parameter_overrides=[
+        Parameter("n_vehicles", value=10), Parameter("wait_for_nodes", value="nobody"),
+        Parameter("wait_timeout", value=0.1)])
+    clocks = []
+    node._publish_clock = clocks.append
+    try:
+        node.start(lambda timeout: time.sleep(timeout))
+        waiting = list(clocks)
+        scene = node.publish_scene()
+    finally:
+        if node.sim is not None:
+            node.sim.close()
+        node.destroy_node()
+    assert waiting == [scene.stamp - CLOCK_LEAD] and 0 < CLOCK_LEAD < 1e-3, (waiting, scene.stamp)
+    assert clocks[-1] == scene.stamp  # the scene goes out with its own time on the clock
