@@ -45,14 +45,13 @@ def test_record_then_replay_twice_gives_identical_decisions(ros_env, ros_context
     res = subprocess.run(module("scene_decider.nodes.closed_loop", "--record", str(bag), "--no-baseline",
                                 "--duration", str(DURATION), "--n-vehicles", "40", "--seed", "1", "--policy",
                                 str(policy), "--domain-id", ros_env["ROS_DOMAIN_ID"], "--keep-logs",
-                                str(tmp_path / "logs"), "--json", str(metrics), "--sync-timeout", "20"),
+                                str(tmp_path / "logs"), "--json", str(metrics)),
                          env=ros_env, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     recorded = re.search(rf"recorded (\d+) messages to {re.escape(str(bag))}", res.stdout)
     assert recorded, res.stdout
     learned = json.loads(metrics.read_text())["learned"]
-    # recording did not perturb the run: every period answered by a decider that was up (a 20 s sync timeout:
-    # the 1 s default is a product setting a loaded 2-core machine can miss once in a run, not the property)
+    # recording did not perturb the run: every period answered in time by a decider that was up
     assert learned["decisions"] == DURATION / 2 and learned["sync_timeouts"] == 0, learned
     assert learned["watchdog_keeps"] == 0 and learned["fallback_keeps"] == 0, learned
     assert "sync timeouts (no command in time)" in res.stdout

@@ -21,8 +21,7 @@ def test_closed_loop_runs_and_the_ego_changes_lanes(ros_env, ros_domain, tmp_pat
     out = tmp_path / "metrics.json"
     proc = subprocess.run([sys.executable, "-m", "scene_decider.nodes.closed_loop", "--duration", str(DURATION),
                            "--n-vehicles", "40", "--seed", "2", "--policy", str(policy), "--domain-id",
-                           str(ros_domain), "--keep-logs", str(tmp_path / "logs"), "--json", str(out),
-                           "--sync-timeout", "20"],  # the property is "every period answered", not 1 s under load
+                           str(ros_domain), "--keep-logs", str(tmp_path / "logs"), "--json", str(out)],
                           env=ros_env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     for label in ("mean speed [m/s]", "time on fast lanes [%]", "lane changes", "gate rejections",
