@@ -216,9 +216,22 @@ def test_sigterm_stops_every_node(ros_env, ros_domain, tmp_path):
     assert "[closed_loop] terminated by SIGTERM; the nodes are stopped" in err and "Traceback" not in err, err
 
 
-#: stand-in node for the stop-sequence tests: says it is ready, then takes 1.5 s to handle SIGINT (a node that finalizes)
-_SLOW_STOPPER = ("import signal, sys, time\n"
-                 "signal.signal(signal.SIGINT, lambda *a: (time.sleep(1.5), sys.exit(0)))\n"
+#: stand-in node for the stop-sequence tests: says it is ready, then takes 1.5 s to handle SIGINT (a node that
+#: finalizes); the first stand-in being stopped sends signal argv[1] to closed_loop (argv[2]: the marker that makes
+#: it the first), so that signal arrives exactly while a node is being stopped, however loaded the machine
+_SLOW_STOPPER = ("import os, signal, sys, time\n"
+                 "def first():\n"
+                 "    try:\n"
+                 "        os.close(os.open(sys.argv[2], os.O_CREAT | os.O_EXCL))\n"
+                 "        return True\n"
+                 "    except FileExistsError:\n"
+                 "        return False\n"
+                 "def on_sigint(*a):\n"
+                 "    if first():\n"
+                 "        os.kill(os.getppid(), int(sys.argv[1]))\n"
+                 "    time.sleep(1.5)\n"
+                 "    sys.exit(0)\n"
+                 "signal.signal(signal.SIGINT, on_sigint)\n"
                  "print('ready', flush=True)\ntime.sleep(600)")
 
 
@@ -229,16 +242,18 @@ def test_a_signal_while_the_nodes_are_being_stopped_stops_them_all(case, monkeyp
     (review s9/diff M1). closed_loop's own main and node_processes.start/stop; stand-in nodes, no ROS."""
     import os
     import signal
-    import threading
     import time
 
     import scene_decider.nodes.closed_loop as cl
     from scene_decider.nodes import node_processes
 
     real_start, started = node_processes.start, []
+    # the later signal: sent by the first stand-in node closed_loop stops, from its SIGINT handler
+    later = signal.SIGTERM if case == "sigterm_during_the_stop_after_a_run" else signal.SIGINT
 
     def fake_start(cmd, env, log):
-        started.append(real_start([sys.executable, "-c", _SLOW_STOPPER], env, log))
+        started.append(real_start([sys.executable, "-c", _SLOW_STOPPER, str(int(later)), str(tmp_path / "first")],
+                                  env, log))
         return started[-1]
 
     def fake_run_bridge(args, env, logs, controller, metrics_file, peers):
@@ -246,9 +261,6 @@ def test_a_signal_while_the_nodes_are_being_stopped_stops_them_all(case, monkeyp
         while not all(p.log_path.exists() and "ready" in p.log_path.read_text() for p in started):
             assert time.monotonic() < deadline, "stand-in nodes did not start"
             time.sleep(0.05)
-        # the stop sequence takes 2 x 1.5 s; the signal comes 0.5 s in, while the first node is being stopped
-        later = signal.SIGTERM if case == "sigterm_during_the_stop_after_a_run" else signal.SIGINT
-        threading.Timer(0.5, os.kill, (os.getpid(), later)).start()
         if case == "sigint_during_the_stop_after_sigterm":
             os.kill(os.getpid(), signal.SIGTERM)  # mid-run: raises Terminated here
             time.sleep(30.0)
