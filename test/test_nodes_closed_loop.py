@@ -269,10 +269,14 @@ def test_a_signal_while_the_nodes_are_being_stopped_stops_them_all(case, monkeyp
 
     monkeypatch.setattr(node_processes, "start", fake_start)
     monkeypatch.setattr(cl, "run_bridge", fake_run_bridge)
+    # Ctrl-C as in a fresh closed_loop process (Python's KeyboardInterrupt): earlier tests of this pytest
+    # process may have left rclpy's SIGINT handler installed, which shuts contexts down instead of raising
+    sigint_before = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         rc = cl.main(["--no-baseline", "--duration", "10", "--keep-logs", str(tmp_path / "logs"), "--domain-id", "7"])
         left = [p.pid for p in started if p.poll() is None]
     finally:
+        signal.signal(signal.SIGINT, sigint_before)
         for p in started:  # never leave a stand-in behind, even when the test fails
             if p.poll() is None:
                 os.killpg(p.pid, signal.SIGKILL)
