@@ -72,7 +72,7 @@ from sumo_bridge.drive_metrics import (
 from sumo_bridge.scenarios import SCENARIOS
 from sumo_bridge.command_check import command_problem
 from sumo_bridge.markers import scene_markers
-from sumo_bridge.observe import SENSOR_RANGE_MIN
+from sumo_bridge.observe import SENSOR_RANGE_MIN, SENSOR_RANGE_REASON
 
 _REASON_NAMES = {getattr(LaneChangeCommand, n): n[len("REASON_"):].lower()
                  for n in dir(LaneChangeCommand) if n.startswith("REASON_")}
@@ -135,9 +135,7 @@ class SumoBridge(Node):
                                     f"perception_range = sensor_range - {MAX_VEHICLE_LENGTH / 2:g} (half the longest "
                                     "vehicle)", min_value=SENSOR_RANGE_MIN, max_value=1000.0, read_only=True)
         except common.ParameterError as exc:
-            raise common.ParameterError(f"{exc}: vehicles are listed by their centre, so the bridge covers "
-                                        f"sensor_range - {MAX_VEHICLE_LENGTH / 2:g} m completely, and it must state "
-                                        "a positive perception_range (0 means 'unknown' to the gate)") from None
+            raise common.ParameterError(f"{exc}: {SENSOR_RANGE_REASON}") from None
         d("sync_timeout", 1.0, "[s] wall time a sync-mode period waits for the command, then KEEP",
           min_value=SYNC_TIMEOUT_RANGE[0], max_value=SYNC_TIMEOUT_RANGE[1])
         d("realtime_factor", 1.0, "realtime mode: simulated seconds per wall second",

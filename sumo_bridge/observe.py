@@ -57,6 +57,10 @@ class EgoReading:
 #: 0 that means "unknown"; inclusive, as a ROS parameter range is
 SENSOR_RANGE_MIN = 8.0
 assert SENSOR_RANGE_MIN > MAX_VEHICLE_LENGTH / 2.0, "SENSOR_RANGE_MIN must exceed half the longest vehicle type"
+#: why (one text for perception_range, SimConfig and the bridge's parameter)
+SENSOR_RANGE_REASON = (f"half the longest vehicle type, {MAX_VEHICLE_LENGTH / 2.0:g} m, and a margin: vehicles are "
+                       "listed by their centre, so a shorter range guarantees (almost) none, and a stated "
+                       "perception_range of 0 means 'unknown' to the gate")
 
 
 def perception_range(sensor_range: float) -> float:
@@ -69,10 +73,8 @@ def perception_range(sensor_range: float) -> float:
     nobody saw.
     """
     if not sensor_range >= SENSOR_RANGE_MIN:
-        raise ValueError(f"sensor_range must be >= {SENSOR_RANGE_MIN:g} m (half the longest vehicle type, "
-                         f"{MAX_VEHICLE_LENGTH / 2.0:g} m, and a margin): vehicles are listed by their centre, so "
-                         f"{sensor_range!r} m guarantees (almost) no range, and a perception_range of 0 would mean "
-                         "'unknown'")
+        raise ValueError(f"sensor_range must be >= {SENSOR_RANGE_MIN:g} m ({SENSOR_RANGE_REASON}), "
+                         f"got {sensor_range!r}")
     return sensor_range - MAX_VEHICLE_LENGTH / 2.0
 
 

@@ -47,18 +47,14 @@ from typing import Any
 from traci.constants import CMD_GET_VEHICLE_VARIABLE
 
 from scene_decider.scene import Action, Scene
-from sumo_bridge.driver_types import MAX_VEHICLE_LENGTH
-from sumo_bridge.observe import CONTEXT_VARS, SENSOR_RANGE_MIN, EgoReading, RingSensor, VehicleInfo
+from sumo_bridge.observe import (CONTEXT_VARS, SENSOR_RANGE_MIN, SENSOR_RANGE_REASON, EgoReading, RingSensor,
+                                 VehicleInfo)
 from sumo_bridge import scenarios
 from sumo_bridge.scenarios import (EGO_ID, Placement, ScenarioSpec, build_scenario, get_scenario, sample_placement,
                                    sumo_binary, vehicles_xml)
 
 LANE_CHANGE_MODE_AGENT = 768  # no autonomous changes; TraCI requests respect others' gaps
 LANE_CHANGE_MODE_SUMO = 1621  # SUMO's default: LC2013 decides (rule-based controller)
-#: why sensor_range must be at least SENSOR_RANGE_MIN (sumo_bridge.observe.perception_range)
-SENSOR_RANGE_WHY = (f" (half the longest vehicle type, {MAX_VEHICLE_LENGTH / 2:g} m, and a margin: vehicles are "
-                    "listed by their centre, so a shorter range guarantees (almost) no range, and perception_range "
-                    "0 would tell the gate 'unknown')")
 
 
 @dataclass(frozen=True)
@@ -80,7 +76,7 @@ class SimConfig:
             raise ValueError(f"SimConfig.backend must be 'libsumo' or 'traci', got {self.backend!r}")
         for name, lowest, strict, why in (
                 ("step_length", 0.0, True, ""), ("lane_change_duration", 0.0, True, ""), ("warmup", 0.0, False, ""),
-                ("sensor_range", SENSOR_RANGE_MIN, False, SENSOR_RANGE_WHY), ("context_radius", 0.0, True, "")):
+                ("sensor_range", SENSOR_RANGE_MIN, False, f" ({SENSOR_RANGE_REASON})"), ("context_radius", 0.0, True, "")):
             value = getattr(self, name)  # NaN fails every comparison, so test for the good range
             number = isinstance(value, numbers.Real) and not isinstance(value, bool)
             if not (number and math.isfinite(value) and (value > lowest if strict else value >= lowest)):
