@@ -340,6 +340,13 @@ def lane_changes(egos: Sequence[tuple[int, int, bool, int]]) -> list[LaneChange]
     return changes
 
 
+def first_within(stamps: Sequence[int], t: int, tol: int) -> int | None:
+    """The first of the sorted ``stamps`` [ns] in [t - tol, t + tol]; None when none is: how a recorded
+    command and a decision scene are matched (both ways: the command of a decision, the decision of a command)."""
+    j = bisect.bisect_left(stamps, t - tol)
+    return stamps[j] if j < len(stamps) and stamps[j] <= t + tol else None
+
+
 def change_in_period(changes: Sequence[LaneChange], b0: int, b1: int) -> LaneChange | None:
     """The first of ``changes`` (in start order) that starts in (b0, b1] [ns]; None when none does."""
     i = bisect.bisect_right([c.start_ns for c in changes], b0)
@@ -363,10 +370,9 @@ def episode_from_scenes(segment: Sequence[Stamped], contents: BagContents, confi
         change = change_in_period(changes, contents.ego_stamps.get(t0, t0), contents.ego_stamps.get(t1, t1))
         direction = 0 if change is None else change.direction
         commanded = None
-        if config.action_source != "lane" and stamps:
-            j = bisect.bisect_left(stamps, t0 - tol)
-            if j < len(stamps) and stamps[j] <= t0 + tol:
-                commanded = contents.commands[stamps[j]]
+        if config.action_source != "lane":
+            stamp = first_within(stamps, t0, tol)
+            commanded = None if stamp is None else contents.commands[stamp]
         if commanded is None:
             if config.action_source == "command":
                 raise BagError(f"no recorded command for the decision at {s0.stamp:.3f} s "
@@ -423,11 +429,7 @@ def unused_commands(commands: dict[int, int], decisions: Sequence[int], tol: int
     summary says how many.
     """
     decisions = sorted(decisions)
-    unused = 0
-    for stamp in commands:
-        j = bisect.bisect_left(decisions, stamp - tol)
-        unused += not (j < len(decisions) and decisions[j] <= stamp + tol)
-    return unused
+    return sum(first_within(decisions, stamp, tol) is None for stamp in commands)
 
 
 # ------------------------------------------------------------------------------ the dataset
