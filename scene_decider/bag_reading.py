@@ -131,10 +131,20 @@ def short_read(stated: dict[str, int] | None, read: dict[str, int], topics: Sequ
             f"damaged record)")
 
 
+def mcap_summary(f: Path):
+    """The summary section of the MCAP file ``f`` (None when it has none); :class:`BagError` when unreadable."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(f, "rb") as fh:
+            return make_reader(fh).get_summary()
+    except Exception as exc:  # noqa: BLE001 - untrusted bytes: any failure is an unreadable file
+        raise BagError(f"{f}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
+
+
 def stated_counts(bag: Path) -> dict[str, int] | None:
     """topic -> message count the summaries of a bag directory's MCAP files state (None: not MCAP, or no statistics)."""
     import yaml
-    from mcap.reader import make_reader
 
     try:
         info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
@@ -146,9 +156,8 @@ def stated_counts(bag: Path) -> dict[str, int] | None:
         if f.suffix != ".mcap":
             return None
         try:
-            with open(f, "rb") as fh:
-                counts = summary_counts(make_reader(fh).get_summary())
-        except Exception:  # noqa: BLE001 - an unreadable summary: the reader reports the file itself
+            counts = summary_counts(mcap_summary(f))
+        except BagError:  # an unreadable summary: the reader reports the file itself
             return None
         if counts is None:
             return None

@@ -57,14 +57,9 @@ MAP_TYPES = ("LaneArray", "TrafficSignArray")
 def bag_schemas(path: str | Path) -> dict[str, tuple[str, str, str]]:
     """topic -> (type name, schema encoding, schema text) of every channel in the bag's MCAP summary
     (channels without messages included)."""
-    from mcap.reader import make_reader
+    from scene_decider.bag_reading import mcap_summary
 
-    f = mcap_file(path)
-    try:
-        with open(f, "rb") as fh:
-            summary = make_reader(fh).get_summary()
-    except Exception as exc:  # noqa: BLE001 - untrusted bytes: any failure is an unreadable file
-        raise BagError(f"{f}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
+    summary = mcap_summary(mcap_file(path))
     if summary is None:
         return {}
     out = {}
