@@ -1,7 +1,9 @@
 """Shared pytest fixtures.
 
-ROS tests: every test that talks DDS gets its own ROS_DOMAIN_ID (``ros_domain``) and localhost-only
-discovery, so concurrent tests and other processes on the machine never see each other. Use
+ROS tests: every test that talks DDS gets its own ROS_DOMAIN_ID (``ros_domain``, held by a lock file
+for the test's lifetime so no other process using test/domain_lock.py gets it: concurrent pytest
+runs on one machine never share a domain) and localhost-only discovery, so concurrent tests and
+other processes on the machine never see each other. Use
 ``ros_env`` as the ``env=`` of subprocesses, and ``ros_context`` for an rclpy context inside the
 test process on the same domain.
 """
@@ -14,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from domain_lock import lease_domain
 from scene_decider.ros_env import ros_environment
 
 REPO = Path(__file__).resolve().parent.parent
@@ -27,9 +30,17 @@ _domains = itertools.count()
 
 
 @pytest.fixture
-def ros_domain() -> int:
-    """A domain id unique within this pytest run (and unlikely to clash with other runs)."""
-    return 1 + (os.getpid() * 7 + next(_domains)) % 100
+def ros_domain():
+    """A domain id no other test, in this or any concurrent run on the machine, holds meanwhile.
+
+    Successive tests start the search at successive ids, so a test does not reuse the domain of the
+    test just before it (whose children may still be shutting down).
+    """
+    lease = lease_domain(start=os.getpid() * 7 + next(_domains))
+    try:
+        yield lease.domain
+    finally:
+        lease.release()
 
 
 @pytest.fixture
