@@ -20,13 +20,18 @@ QoS profiles are not carried over. Channels with one topic, type and serializati
 publishers, or a writer that registered a topic twice) become one connection when their
 definitions agree; with different definitions the file is refused (one line). Memory: the messages
 read are held in memory (uncompressed) before the new bag is written, so recovering needs RAM for
-all of them: at least the file's size (a 1 GB recording: 1 GB or more). Exit status 0; 2 with one line when ``IN`` holds no readable
-MCAP start or no message, or ``OUT`` exists. No rclpy.
+all of them: at least the file's size (a 1 GB recording: 1 GB or more). The new bag is written into a
+temporary sibling directory (``.OUT.recovering-*``) and renamed to ``OUT`` only once complete, so a
+failure while writing (disk full, permissions) leaves nothing at ``OUT``. Exit status 0; 2 with one
+line when ``IN`` holds no readable MCAP start or no message, ``OUT`` exists, or writing fails. No rclpy.
 """
 from __future__ import annotations
 
 import argparse
+import os
+import shutil
 import sys
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -91,10 +96,6 @@ def read_stream(file: Path) -> Recovered:
 
 def recover(src: str | Path, out: str | Path) -> dict:
     """Write what :func:`read_stream` gets from ``src`` into the new bag directory ``out``; a summary dict."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-
-    from scene_decider.bag_reading import definition_hash
-
     out = Path(out)
     if out.exists():
         raise RecoverError(f"{out}: exists (the recovered bag goes into a new directory)")
@@ -117,6 +118,30 @@ def recover(src: str | Path, out: str | Path) -> dict:
                                f"different message definitions: they cannot be one rosbag2 connection")
         merged.setdefault(key, (cid, text))
         first_of[cid] = merged[key][0]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # written under a temporary sibling directory, renamed to ``out`` once complete (same file system)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.recovering-", dir=out.parent))
+    try:
+        counts = _write_bag(staging / out.name, got, usable, messages, first_of)  # the bag's file is named after it
+        os.rename(staging / out.name, out)
+    except Exception as exc:  # noqa: BLE001 - any writer failure: nothing at out, one line naming it
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else " ".join(str(exc).split())
+        raise RecoverError(f"{out}: cannot write the recovered bag ({type(exc).__name__}: {reason}); nothing "
+                           f"was written there") from exc
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return {"source": str(file), "out": str(out), "messages": len(messages), "topics": counts,
+            "complete": not got.stopped, "data_complete": got.data_end, "stopped": got.stopped,
+            "readable_bytes": got.offset,
+            "file_bytes": file.stat().st_size}
+
+
+def _write_bag(out: Path, got: Recovered, usable: dict, messages: list, first_of: dict) -> dict[str, int]:
+    """Write the finalized rosbag2 + MCAP bag directory ``out``; messages per topic."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from scene_decider.bag_reading import definition_hash
+
     counts: dict[str, int] = {}
     with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         conns = {}
@@ -134,10 +159,7 @@ def recover(src: str | Path, out: str | Path) -> dict:
         for cid, log_ns, data in messages:
             writer.write(conns[cid], log_ns, data)
             counts[usable[cid][0]] = counts.get(usable[cid][0], 0) + 1
-    return {"source": str(file), "out": str(out), "messages": len(messages), "topics": counts,
-            "complete": not got.stopped, "data_complete": got.data_end, "stopped": got.stopped,
-            "readable_bytes": got.offset,
-            "file_bytes": file.stat().st_size}
+    return counts
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -566,6 +566,36 @@ def test_a_killed_recorder_loses_only_its_last_chunk_and_recover_bag_finalizes_t
     assert len(err) == 2 and "nothing to recover" in err[0] and "exists" in err[1], err
 
 
+def test_recover_bag_that_fails_while_writing_leaves_nothing_at_out(tmp_path, capsys, monkeypatch):
+    """A write failing midway (here the disk filling up after 2 messages) left a partial OUT directory that
+    the next run refused as existing; now OUT is renamed into place only once complete."""
+    import errno
+
+    from rosbags.rosbag2 import Writer
+
+    from scene_decider.cli import main as cli_main
+
+    bag = _small_bag(tmp_path / "whole", 5)
+    real_write, written = Writer.write, []
+
+    def write_until_full(self, *args, **kwargs):
+        if len(written) == 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        written.append(args)
+        return real_write(self, *args, **kwargs)
+
+    monkeypatch.setattr(Writer, "write", write_until_full)
+    out = tmp_path / "out" / "recovered"
+    assert cli_main(["recover-bag", str(bag), str(out)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and f"{out}: cannot write the recovered bag" in err[0] and "No space left" in err[0], err
+    assert len(written) == 2 and not out.exists() and list(out.parent.iterdir()) == []  # no staging dir left
+    monkeypatch.setattr(Writer, "write", real_write)  # the disk has room again: the same command works
+    assert cli_main(["recover-bag", str(bag), str(out)]) == 0
+    assert sorted(p.name for p in out.parent.iterdir()) == ["recovered"]
+    assert sorted(p.name for p in out.iterdir()) == ["metadata.yaml", "recovered.mcap"]
+
+
 def test_a_bag_record_process_killed_with_sigkill_is_recovered(ros_env, ros_context, tmp_path):
     """The real recorder, SIGKILL-ed once its 1 s flush has put the 60 messages on disk: all 60 come back."""
     import signal
