@@ -288,6 +288,73 @@ def test_a_signal_while_the_nodes_are_being_stopped_stops_them_all(case, monkeyp
         assert rc == 130 and "[closed_loop] interrupted; the nodes are stopped" in err, err
 
 
+#: closed_loop's own main with stand-in nodes (they say whether they inherited SIGINT ignored, then wait) and a
+#: stand-in bridge run that says "running" once both stand-ins are up, then waits for the signal; no ROS
+_CLOSED_LOOP_WITH_STAND_INS = """
+import signal, sys, time
+import scene_decider.nodes.closed_loop as cl
+from scene_decider.nodes import node_processes
+real_start, started = node_processes.start, []
+STAND_IN = ("import signal, time\\n"
+            "print('ready, SIGINT ignored:', signal.getsignal(signal.SIGINT) is signal.SIG_IGN, flush=True)\\n"
+            "time.sleep(600)")
+def fake_start(cmd, env, log):
+    started.append(real_start([sys.executable, "-c", STAND_IN], env, log))
+    print("pid", started[-1].pid, flush=True)
+    return started[-1]
+def fake_run_bridge(*args):
+    deadline = time.monotonic() + 60.0
+    while not all(p.log_path.exists() and "ready" in p.log_path.read_text() for p in started):
+        if time.monotonic() > deadline:
+            raise SystemExit("the stand-in nodes did not start")
+        time.sleep(0.05)
+    print("running", flush=True)
+    time.sleep(120.0)
+    raise SystemExit("SIGINT did not end the run")
+node_processes.start, cl.run_bridge = fake_start, fake_run_bridge
+sys.exit(cl.main(["--no-baseline", "--duration", "10", "--keep-logs", sys.argv[1], "--domain-id", "7"]))
+"""
+
+
+def test_sigint_stops_closed_loop_started_with_sigint_ignored(tmp_path):
+    """`closed_loop ... &` from a non-interactive shell starts it with SIGINT ignored (bash does that to
+    background jobs), and Python then installs no KeyboardInterrupt handler: SIGINT did nothing, and the nodes
+    inherited the SIG_IGN. Now SIGINT stops it as Ctrl-C does: the nodes stopped, exit 130."""
+    import os
+    import signal
+
+    logs = tmp_path / "logs"
+    kids = []
+    proc = subprocess.Popen([sys.executable, "-c", _CLOSED_LOOP_WITH_STAND_INS, str(logs)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        for line in proc.stdout:  # until both stand-in nodes run
+            if line.startswith("pid "):
+                kids.append(int(line.split()[1]))
+            if line.strip() == "running":
+                break
+        assert proc.poll() is None, proc.stderr.read()
+        proc.send_signal(signal.SIGINT)
+        try:
+            out, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            raise AssertionError("SIGINT did not stop closed_loop started with SIGINT ignored") from None
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        leftover = [k for k in kids if _alive(k)]
+        for kid in leftover:  # never leave a stand-in behind, even when the test fails
+            os.killpg(kid, signal.SIGKILL)
+    stand_ins = {log: (logs / f"{log}.log").read_text() for log in ("decider", "safety_gate")}
+    assert len(kids) == 2 and not leftover, f"still running after closed_loop ended: {leftover}"
+    assert proc.returncode == 130, (proc.returncode, err[-2000:])
+    assert "[closed_loop] interrupted; the nodes are stopped" in err and "Traceback" not in err, err
+    for log, text in stand_ins.items():  # the nodes got the default SIGINT, as from an interactive start
+        assert "ready, SIGINT ignored: False" in text, (log, text)
+
+
 def test_the_end_line_names_the_nodes_still_running(monkeypatch, tmp_path):
     """ "the nodes are stopped" is checked, not assumed: a process that outlived its stop is named with its pid."""
     from scene_decider.nodes import node_processes as cl

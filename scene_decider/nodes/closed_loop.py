@@ -296,6 +296,11 @@ def main(argv=None) -> int:
     node_processes.STARTED.clear()
     previous = {sig: signal.signal(sig, node_processes.on_termination)
                 for sig in node_processes.TERMINATION_SIGNALS}
+    # SIGINT is Ctrl-C (KeyboardInterrupt) also when closed_loop was started ignoring it: `closed_loop &` from a
+    # non-interactive shell sets SIGINT to SIG_IGN, and Python then installs no handler of its own. Installed
+    # before the nodes start, so they do not inherit the SIG_IGN either (exec resets a handled signal, not an
+    # ignored one).
+    previous[signal.SIGINT] = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return _main(argv)
     except KeyboardInterrupt:  # the nodes were stopped in the finally blocks
