@@ -424,29 +424,3 @@ def test_a_stored_spec_from_before_a_new_config_field_still_resumes(tmp_path):
     spec.write_text(json.dumps(stored))
     with pytest.raises(experiment.ExperimentError, match="different trial list"):
         experiment.write_spec(cfg)
-
-
-def test_summary_for_docs_results_carries_the_verdicts_over_training_runs(tmp_path, monkeypatch):
-    run_mod = _paper_run_module()
-    progress = tmp_path / "progress.md"
-    progress.write_text("# Results\n\n## Agreement with the paper's findings\n\nVerdicts from t-tests.\n\n"
-                        "| comparison | paper's claim | n | p | ours |\n|---|---|---|---|---|\n| A | a > b | 90 | 0.25 | x |\n\n"
-                        "## Budget behind the numbers\n\nCompute behind this page: 3 training run(s).\n\n## Other\n\n"
-                        "## Not evaluated\n\nThese need runs:\n\n- C: missing D\n")
-    monkeypatch.setattr(run_mod, "STORAGE", tmp_path / "absent")
-    run_mod.write_summary(progress, tmp_path / "summary.md")
-    text = (tmp_path / "summary.md").read_text()
-    assert text.startswith("## The paper's experiment over training runs (interim)\n")
-    assert "| A | a > b | 90 | 0.25 | x |" in text and "Budget behind" not in text and "## Other" not in text
-    assert "Compute behind these verdicts: 3 training run(s)." in text
-    assert "- C: missing D" in text and "not found" in text  # the state, even without the storage
-
-
-def test_summary_without_a_testable_comparison_says_so(tmp_path, monkeypatch):
-    run_mod = _paper_run_module()
-    progress = tmp_path / "progress.md"
-    progress.write_text("# Results\n\n## Budget behind the numbers\n\nCompute behind this page: 1 training run(s).\n")
-    monkeypatch.setattr(run_mod, "STORAGE", tmp_path / "absent")
-    run_mod.write_summary(progress, tmp_path / "summary.md")
-    text = (tmp_path / "summary.md").read_text()
-    assert "No comparison of the paper can be tested" in text and "Compute behind these verdicts: 1" in text

@@ -108,6 +108,23 @@ def check_table(df: pd.DataFrame, source: str = "results table") -> pd.DataFrame
     return df
 
 
+def table_paths(paths: Iterable[str | Path]) -> list[str]:
+    """The results tables ``paths`` name: a results directory or a .csv/.parquet file as given, and a
+    directory without a results table (e.g. an experiment's stash) as every results directory below it,
+    in sorted order; ResultsError for such a directory that holds none."""
+    out: list[str] = []
+    for p in paths:
+        path = Path(p)
+        if path.is_dir() and not (path / RESULTS_FILE).is_file():
+            found = sorted(d.parent for d in path.rglob(RESULTS_FILE))
+            if not found:
+                raise ResultsError(f"{path}: no {RESULTS_FILE} in it or in any directory below it")
+            out += [str(d) for d in found]
+        else:
+            out.append(str(p))
+    return out
+
+
 def read_table(path: str | Path) -> pd.DataFrame:
     """Read a results table: a results directory, a .csv or a .parquet file."""
     path = Path(path)

@@ -20,7 +20,7 @@ a running one restarts from its trainer checkpoint, every 10,000 steps):
 
 Recipe: the learning curves' (docs/results/learning_curves/run.py: batch 64, Adam 1e-4, gamma 0.99,
 lane-change penalty 0.05, tau 1e-3) and STEPS steps per run, the budget chosen from the learning
-curves (docs/results.md, "Learning curves"). Evaluation: the full protocol (n = 30..90 in steps of 5,
+curves (docs/results.md, "Learning curves (validation protocol)"). Evaluation: the full protocol (n = 30..90 in steps of 5,
 20 scenarios each, 150 decisions, seeds 900000 + 100 n + k), the paper's setting (plain argmax, the
 offline gate in shadow mode). Output: runs/experiments/<name>/ (experiment.json, runs/<trial>/ with
 checkpoint, policy/, eval/, trial.json; trials.csv, results_all.csv and results.csv when an experiment
@@ -29,11 +29,10 @@ finishes). `scene-decider report runs/experiments/<name> ...` turns the results 
 `--stash` copies every finished evaluation of a run (eval/results.csv, eval/manifest.json; the run's
 trial.json once the experiment has finished it; a manifest written before the evaluation recorded
 seeds_in_process gets it from the run's policy metadata) into docs/results/paper_experiment/<name>/<run>/ (runs/ is not committed), `--report`
-writes docs/results/paper_experiment/progress.md (and summary.md, its verdicts over training runs, then
-rebuilds docs/results.md, which includes summary.md) from the stashed runs and the rule-based baselines
-(lc2013, keep, random rows of the committed full-protocol tables docs/results/<scenario>/, same
-seeds): mean ± std over training runs per n and Welch t-tests over training runs, for the runs
-finished so far.
+writes the rule-based baselines (lc2013, keep, random rows of the committed full-protocol tables
+docs/results/<scenario>/, same seeds) into baselines/ and the runs' training outcomes into runs.md, then
+rebuilds docs/results.md from the stashed runs and the baselines (`bash docs/results/run.sh report`):
+mean ± std over training runs per n and Welch t-tests over training runs, for the runs finished so far.
 """
 from __future__ import annotations
 
@@ -200,15 +199,13 @@ def posthoc_without_diverged(per_variant: dict[tuple[str, str], list[tuple[float
 
 
 def report() -> int:
-    """docs/results/paper_experiment/progress.md from the stashed runs and the baselines' rows."""
+    """The rule-based baselines' tables and runs.md, then both results pages (docs/results/run.sh report):
+    docs/results.md is the report over the stashed runs and the baselines."""
     import pandas as pd
 
-    tables = [str(d.relative_to(REPO)) for d in stashed_runs()]
-    if not tables:
+    if not stashed_runs():
         raise SystemExit("run.py --report: nothing stashed yet (run.py --stash)")
     for scenario in ("highway", "fast_lanes"):
-        if not any(f"/{scenario}-" in t for t in tables):
-            continue
         src = REPO / "docs" / "results" / scenario
         df = pd.read_csv(src / "results.csv")
         manifest = json.loads((src / "manifest.json").read_text())
@@ -218,47 +215,9 @@ def report() -> int:
         out.mkdir(parents=True, exist_ok=True)
         df[df["group"].isin(BASELINES)].to_csv(out / "results.csv", index=False)
         (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
-        tables.append(str(out.relative_to(REPO)))
-    runs_md = HERE / "runs.md"
-    runs_md.write_text(runs_table())
-    cmd = [str(REPO / ".venv" / "bin" / "scene-decider"), "report", *tables,
-           "--section", str(runs_md.relative_to(REPO)), "--out", str((HERE / "progress.md").relative_to(REPO)),
-           "--figures", str((HERE / "figures").relative_to(REPO))]
-    log(" ".join(cmd[1:]))
-    rc = subprocess.call(cmd, cwd=REPO)
-    if rc == 0:  # docs/results.md includes the summary: rebuild it with this one
-        write_summary(HERE / "progress.md", HERE / "summary.md")
-        log("docs/results/run.sh report (docs/results.md includes summary.md)")
-        rc = subprocess.call(["bash", str(REPO / "docs" / "results" / "run.sh"), "report"], cwd=REPO)
-    return rc
-
-
-def write_summary(progress: Path, out: Path) -> None:
-    """docs/results/paper_experiment/summary.md: progress.md's agreement table and compute line with the
-    experiment's state, for docs/results.md (docs/results/run.sh includes it as a section)."""
-    text = progress.read_text()
-    head = "## Agreement with the paper's findings"
-    if head in text:
-        start = text.index(head)
-        end = text.find("\n## ", start + 1)
-        agreement = text[start:end if end >= 0 else len(text)].split("\n")[1:]
-    else:  # the report writes the section only once a claim of the paper can be tested
-        agreement = ["No comparison of the paper can be tested with the runs stashed so far.", ""]
-    compute = next((ln for ln in text.splitlines() if ln.startswith("Compute behind this page")), "")
-    missing = [ln for ln in text[text.index("## Not evaluated"):].splitlines()[1:] if ln.startswith("- ")] \
-        if "## Not evaluated" in text else []
-    lines = ["## The paper's experiment over training runs (interim)", "",
-             "<!-- generated by docs/results/paper_experiment/run.py --report -->",
-             "The verdicts over **training runs** (10 per variant for the main comparisons, 5 for the others, "
-             "200,000 steps each, every run on the full protocol), from "
-             "[paper_experiment/progress.md](results/paper_experiment/progress.md), which has the per-n tables, "
-             "the figures and the per-run table (divergences). The sections above compare the shipped single runs "
-             "over episodes; where the two disagree, these are the paper's protocol.", "",
-             *[ln.replace("Read them with the training budgets", "Read them with the training budgets (in "
-                          "progress.md)") for ln in agreement], compute.replace("Compute behind this page", "Compute behind these verdicts", 1), "",
-             *(["### Comparisons with a variant not finished yet", "", *missing, ""] if missing else []),
-             *experiment_state()]
-    out.write_text("\n".join(lines).rstrip("\n") + "\n")
+    (HERE / "runs.md").write_text(runs_table())
+    log("docs/results/run.sh report (docs/results.md: the stashed runs and the baselines)")
+    return subprocess.call(["bash", str(REPO / "docs" / "results" / "run.sh"), "report"], cwd=REPO)
 
 
 def run_ahead(spec: str) -> int:
@@ -359,7 +318,7 @@ def main(argv=None) -> int:
     p.add_argument("--ahead", metavar="NAME:VARIANT[:N]",
                    help="train + evaluate that variant's runs now, outside Ray, ahead of the experiment's queue")
     p.add_argument("--stash", action="store_true", help="copy finished runs' evaluations into the repository")
-    p.add_argument("--report", action="store_true", help="write progress.md from the stashed runs")
+    p.add_argument("--report", action="store_true", help="rebuild docs/results.md from the stashed runs")
     ns = p.parse_args(argv)
     STORAGE = ns.storage.resolve()
     if ns.status:
