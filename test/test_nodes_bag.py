@@ -308,6 +308,31 @@ def _small_bag(path: Path, n: int = 3) -> Path:
     return path
 
 
+def test_load_units_reads_the_bag_summary_once(tmp_path, monkeypatch):
+    """bag_replay read the MCAP summary twice (read_bag's complete-read check, then bag_schemas on a second open
+    of the file); now read_bag hands on the schemas of its one read. The schemas are those bag_schemas gives."""
+    import mcap.reader
+
+    from scene_decider.nodes.bag_replay import bag_schemas, load_units, parse_args
+
+    bag = _small_bag(tmp_path / "bag", 3)
+    real, reads = mcap.reader._read_summary_from_stream_reader, []
+
+    def counted(stream_reader):
+        reads.append(1)
+        return real(stream_reader)
+
+    monkeypatch.setattr(mcap.reader, "_read_summary_from_stream_reader", counted)
+    classes, units, n = load_units(parse_args([str(bag)]))
+    assert len(reads) == 1 and n == 3 and list(classes) == ["/x/ego"]
+    from scene_decider.nodes.bag_replay import read_bag
+
+    schemas: dict = {}
+    assert len(list(read_bag(bag, ["/x/ego"], schemas))) == 3
+    assert schemas == bag_schemas(bag) and sorted(schemas) == ["/x/ego", "/x/silent"]  # every channel, as before
+    assert schemas["/x/ego"][:2] == ("scene_decider_msgs/msg/EgoState", "ros2msg")
+
+
 def _foreign_bag(path: Path, topic: str = "/x/thing", type_name: str = "nope_msgs/msg/Thing") -> Path:
     """A bag with one message on ``topic`` (default: of a type this machine has no Python package for)."""
     from rosbags.rosbag2 import StoragePlugin, Writer

@@ -59,7 +59,11 @@ def bag_schemas(path: str | Path) -> dict[str, tuple[str, str, str]]:
     (channels without messages included)."""
     from scene_decider.bag_reading import mcap_summary
 
-    summary = mcap_summary(mcap_file(path))
+    return summary_schemas(mcap_summary(mcap_file(path)))
+
+
+def summary_schemas(summary) -> dict[str, tuple[str, str, str]]:
+    """:func:`bag_schemas` of an MCAP summary (None: a file without one, {})."""
     if summary is None:
         return {}
     out = {}
@@ -88,12 +92,13 @@ def schema_problem(topic: str, type_name: str, encoding: str, text: str) -> str 
     return problem(topic, full, text, installed)
 
 
-def read_bag(path: str | Path, topics: list[str] | None = None):
+def read_bag(path: str | Path, topics: list[str] | None = None, schemas: dict | None = None):
     """(topic, type name, log time [ns], CDR bytes) of every message, in log-time order.
 
     A truncated or corrupted file raises :class:`BagError` naming it, also when the reader stops
     early without an error (a damaged record inside a chunk): after the last message the counts
-    read are compared with the message counts of the file's summary statistics.
+    read are compared with the message counts of the file's summary statistics. ``schemas``, a dict,
+    gets :func:`bag_schemas` from that same read of the summary, once every message is read.
     """
     from mcap.reader import make_reader
 
@@ -111,7 +116,9 @@ def read_bag(path: str | Path, topics: list[str] | None = None):
                     raise BagError(f"{f}: channel {channel.topic} has no schema (no message type)")
                 read[channel.topic] = read.get(channel.topic, 0) + 1
                 yield channel.topic, schema.name, message.log_time, message.data
-            summary = reader.get_summary()
+            summary = reader.get_summary()  # read once by iter_messages, kept by the reader
+            if schemas is not None:
+                schemas.update(summary_schemas(summary))
             if summary is not None:
                 wanted = [c.topic for c in summary.channels.values() if topics is None or c.topic in topics]
                 problem = short_read(summary_counts(summary), read, wanted)
@@ -221,8 +228,8 @@ def load_units(args) -> tuple[dict, list[tuple[int | None, list[tuple]]], int]:
     from scene_decider.nodes.bag_record import import_type
 
     try:
-        messages = list(read_bag(args.bag, args.topics))
-        schemas = bag_schemas(args.bag)
+        schemas: dict[str, tuple[str, str, str]] = {}
+        messages = list(read_bag(args.bag, args.topics, schemas))
         recorded = {t: v[0] for t, v in schemas.items()}
     except OSError as exc:
         raise BagError(f"{args.bag}: {exc.strerror or exc}") from None
