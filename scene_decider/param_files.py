@@ -15,22 +15,37 @@ names to ``ros__parameters``::
             brake_min: 3.0
 
 :func:`node_parameters` returns the flat ``{dotted.name: value}`` that node ``/safety_gate`` gets,
-as rcl applies it (checked against rclpy in test/test_param_files.py): every section that matches
-the node (``/**``; ``/*`` for a node in the root namespace; its fully qualified name, the leading
-``/`` optional, also nested under namespaces such as ``/:`` or ``/ns:``) contributes, a later section overrides an earlier one *per parameter* whatever
-its kind, and files given later override earlier files. Values are YAML scalars (bool, int,
-float, string) or lists of one such type, as rcl accepts them. Errors are :class:`ParamFileError`
-naming the file, the section and the parameter; names rcl refuses (a nested name beginning with
-``/``, ``//``, a section name ending in ``/`` such as ``/:`` itself) are errors here too. Wildcards
-other than a whole ``/**`` or ``/*`` section (``/**/safety_gate``) are refused, though rcl takes them.
+as rclpy (Jazzy: rcl's YAML parser, then rclpy's matching) applies it, checked against rclpy and the
+real safety_gate node in test/test_param_files.py:
+
+* rcl keeps one *entry* per section name as written (nested names joined with one ``/``:
+  ``/ns: safety_gate:`` is ``/ns/safety_gate``; ``safety_gate`` and ``/safety_gate`` are two
+  entries), in the order each name first appears over all files; a name seen again (a later file)
+  updates its entry's parameters in place, keeping the entry's place.
+* An entry applies to the node when its name, with a leading ``/`` added if missing, matches the
+  node's fully qualified name with each ``/*`` read as one namespace level or the node name and
+  ``/**`` as any number of them (zero included): ``/**``, ``/**/safety_gate``, ``/**: safety_gate:``
+  (the same), ``/*`` (a node in the root namespace), ``/*/safety_gate`` (not ``/safety_gate``).
+* Every entry that applies contributes, in entry order, a later one overriding an earlier one *per
+  parameter*, whatever its kind: specificity counts for nothing (``/**`` written after
+  ``/safety_gate`` wins; a ``/safety_gate`` section in a later file does not beat a ``/**`` that an
+  earlier file put after its own ``/safety_gate``).
+
+Values are YAML scalars (bool, int, float, string) or lists of one such type, as rcl accepts them.
+Errors are :class:`ParamFileError` naming the file, the section and the parameter; names rcl
+refuses are errors here too: a nested name beginning with ``/``, ``//``, a name ending in ``/``
+(``/:`` itself), and a namespace or node name other than ``*``, ``**`` or letters, digits and ``_``
+not beginning with a digit (``/safety_*``, ``/1ns/safety_gate``).
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
 PARAMS_KEY = "ros__parameters"
 _SCALARS = (bool, int, float, str)
+_NAME_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*", re.ASCII)  # rmw's node name / namespace token rules
 
 
 class ParamFileError(ValueError):
@@ -42,7 +57,11 @@ def _fqn(name: str) -> str:
 
 
 def read_sections(path: str | Path) -> list[tuple[str, dict[str, Any]]]:
-    """(node name pattern, flat parameters) of every section of the file, in file order."""
+    """(node name as rcl keeps it, flat parameters) of every section of the file, in file order.
+
+    The name is the section's key, nested keys joined with one ``/`` (``/ns: safety_gate:`` gives
+    ``/ns/safety_gate``); a top-level key keeps its leading ``/`` or its lack of one, as rcl does.
+    """
     import yaml
 
     path = Path(path)
@@ -65,7 +84,7 @@ def read_sections(path: str | Path) -> list[tuple[str, dict[str, Any]]]:
                 raise ParamFileError(f"{path}: {prefix}: the nested name {key!r} must not begin with '/' "
                                      "(rcl refuses the file)")
             # rcl joins a namespace and a nested name with one '/': "/" + "safety_gate" is "/safety_gate"
-            name = f"{prefix.rstrip('/')}/{key}" if prefix else _fqn(key)
+            name = f"{prefix.rstrip('/')}/{key}" if prefix else key
             if "//" in name:
                 raise ParamFileError(f"{path}: {name}: '//' in a node name (rcl refuses the file)")
             if not isinstance(value, dict):
@@ -76,6 +95,9 @@ def read_sections(path: str | Path) -> list[tuple[str, dict[str, Any]]]:
                     raise ParamFileError(f"{path}: {name}: a node name must not end with '/' (rcl refuses the "
                                          f"file; for every node write '/**')")
                 extra = [k for k in value if k != PARAMS_KEY]
+                problem = _name_problem(name)
+                if problem is not None:
+                    raise ParamFileError(f"{path}: {name}: {problem} (rcl refuses the file)")
                 if extra:
                     raise ParamFileError(f"{path}: {name}: unexpected key(s) {extra} next to {PARAMS_KEY!r}")
                 params = value[PARAMS_KEY]
@@ -127,28 +149,38 @@ def _check_value(value, path: Path, section: str, name: str):
                          f"{'null' if value is None else type(value).__name__}")
 
 
-def _matches(pattern: str, node_fqn: str) -> bool:
-    """Whether a section applies to a node."""
-    if pattern == "/**":
-        return True
-    if pattern == "/*":
-        return node_fqn.count("/") == 1
-    if "*" in pattern:
-        raise ParamFileError(f"section {pattern!r}: only the wildcards '/**' and '/*' are supported here")
-    return pattern == node_fqn
+def _name_problem(name: str) -> str | None:
+    """Why rcl refuses the section name ``name`` (its ``_validate_name``); None when it takes it."""
+    if name in ("/**", "/*"):
+        return None
+    namespace, _, node = name.rpartition("/")
+    for token in _fqn(namespace).split("/")[1:] if namespace else ():
+        if token not in ("*", "**") and not _NAME_TOKEN.fullmatch(token):
+            return (f"the namespace {token!r} is not '*', '**' or letters, digits and '_' not beginning with a "
+                    "digit")
+    if node not in ("*", "**") and not _NAME_TOKEN.fullmatch(node):
+        return f"the node name {node!r} is not '*', '**' or letters, digits and '_' not beginning with a digit"
+    return None
+
+
+def _matches(name: str, node_fqn: str) -> bool:
+    """Whether the entry ``name`` applies to the node ``node_fqn``: rclpy's rule, a leading '/' added, then
+    each '/*' read as the regular expression '(/\\w+)' (so '/**' is '(/\\w+)*'), matched against the whole
+    fully qualified node name. ``name`` holds only letters, digits, '_', '/' and whole '*' or '**' levels (:func:`_name_problem`)."""
+    return re.fullmatch(_fqn(name).replace("/*", r"(/\w+)"), node_fqn, re.ASCII) is not None
 
 
 def node_parameters(paths: str | Path | list[str | Path], node: str) -> dict[str, Any]:
     """The flat parameters that node ``node`` (e.g. ``/safety_gate``) gets from the parameter file(s)."""
     node_fqn = _fqn(node)
-    out: dict[str, Any] = {}
+    entries: dict[str, dict[str, Any]] = {}  # rcl's: name -> parameters, in order of first appearance
     for path in [paths] if isinstance(paths, (str, Path)) else list(paths):
-        for pattern, params in read_sections(path):  # in file order: later sections win, per parameter
-            try:
-                if _matches(pattern, node_fqn):
-                    out.update(params)
-            except ParamFileError as exc:
-                raise ParamFileError(f"{path}: {exc}") from None
+        for name, params in read_sections(path):
+            entries.setdefault(name, {}).update(params)  # a name seen again keeps its entry's place
+    out: dict[str, Any] = {}
+    for name, params in entries.items():  # in entry order: a later entry wins, per parameter
+        if _matches(name, node_fqn):
+            out.update(params)
     return out
 
 

@@ -66,16 +66,55 @@ NAME_FORMS = {
     "double_slash": "//safety_gate:\n  ros__parameters:\n    a: 1.0\n",
     "trailing_slash": "/safety_gate/:\n  ros__parameters:\n    a: 1.0\n",
     "root_root": "/:\n  /:\n    safety_gate:\n      ros__parameters:\n        a: 1.0\n",
+    # refused by rcl: a namespace or node name other than '*', '**' or letters, digits and '_' (not first a digit)
+    "partial_wildcard": "/safety_*:\n  ros__parameters:\n    a: 1.0\n",
+    "question_mark": "/safety_gat?:\n  ros__parameters:\n    a: 1.0\n",
+    "digit_namespace": "/1ns/safety_gate:\n  ros__parameters:\n    a: 1.0\n",
+    "dash_namespace": "/ns-x/safety_gate:\n  ros__parameters:\n    a: 1.0\n",
+    "partial_wildcard_namespace": "/**x/safety_gate:\n  ros__parameters:\n    a: 1.0\n",
+    "triple_star": "/***:\n  ros__parameters:\n    a: 1.0\n",
+}
+
+
+def _section(name: str, **params) -> str:
+    return f"{name}:\n  ros__parameters:\n" + "".join(f"    {k}: {v}\n" for k, v in params.items())
+
+
+#: wildcard sections (rcl takes them; they were refused here) alone and against /**, /safety_gate, safety_gate and
+#: each other in both orders: rcl applies every matching entry in order of first appearance, later ones winning
+WILDCARD_FORMS = {
+    "any_ns_node": _section("/**/safety_gate", a=1.0, b=1),
+    "nested_any_ns_node": "/**:\n  safety_gate:\n    ros__parameters:\n      a: 1.5\n",
+    "any_ns_node_then_node": _section("/**/safety_gate", a=1.0, b=1) + _section("/safety_gate", a=2.0),
+    "node_then_any_ns_node": _section("/safety_gate", a=2.0, c=3) + _section("/**/safety_gate", a=1.0),
+    "all_then_any_ns_node": _section("/**", a=0.5, b=0) + _section("/**/safety_gate", a=1.0),
+    "any_ns_node_then_all": _section("/**/safety_gate", a=1.0, b=1) + _section("/**", a=0.5),
+    "nested_then_slashless": "/**:\n  safety_gate:\n    ros__parameters:\n      a: 5.0\n" + _section("safety_gate", a=6.0),
+    "slash_all_slashless": _section("/safety_gate", a=1.0) + _section("/**", a=2.0) + _section("safety_gate", a=3.0),
+    "same_entry_nested_later": (_section("/safety_gate", a=1.0, b=1) + _section("/**", a=2.0)
+                                + "/:\n  safety_gate:\n    ros__parameters:\n      a: 3.0\n      b: 4\n"),
+    "one_level_node": _section("/*/safety_gate", a=3.0),
+    "one_level_then_all": _section("/*", a=3.0) + _section("/**", b=1),
+    "node_then_any": _section("/safety_gate/**", a=3.0),
+    "ns_then_any": _section("/ns/**", a=3.0),
+    "ns_then_one": _section("/ns/*", a=3.0),
+    "ns_any_node": _section("/ns/**/safety_gate", a=3.0),
+    "any_any": _section("/**/**", a=4.0),
+    "any_node_any": _section("/**/safety_gate/**", a=4.0),
+    "ns_nested_any": "/ns:\n  '**':\n    ros__parameters:\n      a: 1.0\n",
+    "slashless_any": _section("'**'", a=1.0) + _section("safety_gate", a=2.0),
 }
 NODES = [("safety_gate", "/"), ("safety_gate", "/ns"), ("safety_gate", "/ns/sub"), ("ns", "/")]
 
 
 def rcl_parameters(path, name: str, namespace: str, ros_context_args) -> dict:
-    """What rclpy (rcl's parser and its section precedence) gives a node from ``--params-file path``."""
+    """What rclpy (rcl's parser and its section precedence) gives a node from ``--params-file path`` (a list:
+    one ``--params-file`` each, in order)."""
     import rclpy
 
+    files = [a for p in (path if isinstance(path, list) else [path]) for a in ("--params-file", str(p))]
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, args=["test", "--ros-args", "--params-file", str(path)], domain_id=ros_context_args)
+    rclpy.init(context=ctx, args=["test", "--ros-args", *files], domain_id=ros_context_args)
     try:
         node = rclpy.create_node(name, namespace=namespace, context=ctx, allow_undeclared_parameters=True,
                                  automatically_declare_parameters_from_overrides=True)
@@ -102,13 +141,13 @@ def test_the_parameters_a_node_gets_are_those_rcl_gives_it(file_key, name, names
     assert node_parameters(path, fqn) == _plain(rcl_parameters(path, name, namespace, ros_domain))
 
 
-@pytest.mark.parametrize("form", sorted(NAME_FORMS))
+@pytest.mark.parametrize("form", sorted(NAME_FORMS) + sorted(WILDCARD_FORMS))
 def test_node_name_forms_apply_as_rcl_applies_them_or_fail_as_rcl_does(form, tmp_path, ros_domain):
     from rclpy.impl.implementation_singleton import rclpy_implementation
 
     RCLError = rclpy_implementation.RCLError
     path = tmp_path / "params.yaml"
-    path.write_text(NAME_FORMS[form])
+    path.write_text(NAME_FORMS[form] if form in NAME_FORMS else WILDCARD_FORMS[form])
     for name, namespace in NODES:
         try:
             expected = _plain(rcl_parameters(path, name, namespace, ros_domain))
@@ -120,6 +159,50 @@ def test_node_name_forms_apply_as_rcl_applies_them_or_fail_as_rcl_does(form, tmp
                 node_parameters(path, fqn)
         else:
             assert node_parameters(path, fqn) == expected, (form, fqn)
+
+
+#: several --params-file: rcl keeps one entry per section name over all files, in order of first appearance
+MULTI_FILE_FORMS = {
+    "node_all_then_node": [_section("/safety_gate", a=1.0) + _section("/**", a=2.0), _section("/safety_gate", a=3.0)],
+    "any_ns_node_then_node": [_section("/**/safety_gate", a=1.0), _section("/safety_gate", a=3.0, b=1)],
+    "node_then_any_ns_node": [_section("/safety_gate", a=3.0), _section("/**/safety_gate", a=1.0)],
+    "all_then_any_ns_node_then_all": [_section("/**", a=0.5) + _section("/**/safety_gate", a=1.0),
+                                      _section("/**", a=2.0, b=2)],
+}
+
+
+@pytest.mark.parametrize("form", sorted(MULTI_FILE_FORMS))
+def test_several_files_apply_as_rcl_applies_them(form, tmp_path, ros_domain):
+    paths = []
+    for k, text in enumerate(MULTI_FILE_FORMS[form]):
+        paths.append(tmp_path / f"p{k}.yaml")
+        paths[-1].write_text(text)
+    for name, namespace in NODES:
+        fqn = f"{namespace.rstrip('/')}/{name}"
+        assert node_parameters(paths, fqn) == _plain(rcl_parameters(paths, name, namespace, ros_domain)), (form, fqn)
+
+
+def test_wildcard_sections_and_precedence_as_written_out(tmp_path):
+    """The rule itself (the rcl comparisons above are the oracle; this pins what they found): entries in order of
+    first appearance over all files, every matching one applied, a later one winning per parameter."""
+    import itertools
+
+    count = itertools.count()
+
+    def params(*texts, node="/safety_gate"):
+        paths = [tmp_path / f"{next(count)}.yaml" for _ in texts]
+        for path, text in zip(paths, texts):
+            path.write_text(text)
+        return node_parameters(paths, node)
+
+    assert params(WILDCARD_FORMS["any_ns_node_then_node"]) == {"a": 2.0, "b": 1}
+    assert params(WILDCARD_FORMS["node_then_any_ns_node"]) == {"a": 1.0, "c": 3}  # specificity counts for nothing
+    assert params(WILDCARD_FORMS["slash_all_slashless"]) == {"a": 3.0}  # 'safety_gate' is an entry of its own
+    assert params(WILDCARD_FORMS["same_entry_nested_later"]) == {"a": 2.0, "b": 4}  # '/: safety_gate:' updates
+    assert params(*MULTI_FILE_FORMS["node_all_then_node"]) == {"a": 2.0}  # the first '/safety_gate', in its place
+    assert params(WILDCARD_FORMS["one_level_node"]) == {}
+    assert params(WILDCARD_FORMS["one_level_node"], node="/ns/safety_gate") == {"a": 3.0}
+    assert params(WILDCARD_FORMS["ns_then_any"], node="/ns") == {"a": 3.0}  # '/**' also matches no level
 
 
 def test_the_safety_gate_section_overrides_the_wildcard_per_parameter(tmp_path):
@@ -140,7 +223,8 @@ def test_the_safety_gate_section_overrides_the_wildcard_per_parameter(tmp_path):
     ("/**: 3\n", "/**: expected a mapping"),
     ("- a\n", "not a ROS parameter file"),
     ("/**:\n  ros__parameters:\n    a: [\n", "not YAML"),
-    ("/safety_*:\n  ros__parameters:\n    a: 1\n", "only the wildcards"),
+    ("/safety_*:\n  ros__parameters:\n    a: 1\n", "/safety_*: the node name 'safety_*' is not '*', '**' or "),
+    ("/1ns/safety_gate:\n  ros__parameters:\n    a: 1\n", "the namespace '1ns' is not '*', '**' or letters"),
 ])
 def test_errors_name_the_file_and_the_parameter(text, message, tmp_path):
     path = tmp_path / "bad.yaml"
@@ -215,30 +299,74 @@ def test_offline_gate_params_refuse_what_the_node_refuses(body, message, tmp_pat
     assert str(exc.value).startswith(str(path)) and message in str(exc.value), str(exc.value)
 
 
-@pytest.mark.parametrize("value", ["3.7", "3"])
-def test_a_root_namespace_section_counts_offline_as_for_the_real_gate(value, tmp_path, ros_domain):
-    """'/: safety_gate:' was dropped offline (review s9/install F5): the node used brake_min 3.7, evaluate
-    --gate-params and the decider's action mask 4.0; with 3 (an integer) the node refused, offline said nothing."""
+def _real_gate(path, domain: int):
+    """(RssParams, None) of the real safety_gate node started with ``--params-file path``, or (None, its error)."""
     import rclpy
 
-    from scene_decider.evaluation.runner import gate_params
     from scene_decider.nodes.safety_gate import SafetyGate
 
-    path = tmp_path / "gate.yaml"
-    path.write_text(f"/:\n  safety_gate:\n    ros__parameters:\n      rss:\n        ego: {{brake_min: {value}}}\n")
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, args=["test", "--ros-args", "--params-file", str(path)], domain_id=ros_domain)
+    rclpy.init(context=ctx, args=["test", "--ros-args", "--params-file", str(path)], domain_id=domain)
     try:
         try:
             node = SafetyGate(context=ctx)
         except ValueError as exc:
-            node_error = str(exc)
-        else:
-            node_error = None
-            node_params = node.params
+            return None, str(exc)
+        try:
+            return node.params, None
+        finally:
             node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def _rss(name: str, **ego) -> str:
+    return f"{name}:\n  ros__parameters:\n    rss:\n      ego:\n" + "".join(f"        {k}: {v}\n" for k, v in ego.items())
+
+
+#: wildcard sections for the real gate: the value each file gives brake_min / accel_max, worked out by hand from
+#: rcl's rule (every matching section in order of first appearance, later ones winning per parameter)
+GATE_WILDCARDS = {
+    "any_ns_gate": (_rss("/**/safety_gate", brake_min=3.5), 3.5, None),
+    "nested_any_ns_gate": ("/**:\n  safety_gate:\n    ros__parameters:\n      rss:\n        ego: {brake_min: 3.25}\n",
+                           3.25, None),
+    "all_then_any_ns_gate": (_rss("/**", brake_min=4.5, accel_max=2.5) + _rss("/**/safety_gate", brake_min=3.5),
+                             3.5, 2.5),
+    "gate_then_any_ns_gate": (_rss("/safety_gate", brake_min=3.0) + _rss("/**/safety_gate", brake_min=3.5), 3.5, None),
+    "any_ns_gate_then_gate": (_rss("/**/safety_gate", brake_min=3.5, accel_max=2.25) + _rss("safety_gate", brake_min=3.0),
+                              3.0, 2.25),
+    "gate_then_all": (_rss("/safety_gate", brake_min=3.0, accel_max=2.25) + _rss("/**", brake_min=4.5), 4.5, 2.25),
+    "one_level_gate": (_rss("/*/safety_gate", brake_min=3.5), None, None),  # /ns/safety_gate, not /safety_gate
+}
+
+
+@pytest.mark.parametrize("form", sorted(GATE_WILDCARDS))
+def test_wildcard_sections_count_offline_as_for_the_real_gate(form, tmp_path, ros_domain):
+    """`/**/safety_gate:` and `/**: safety_gate:` were refused offline (evaluate --gate-params, the decider's action
+    mask) though the gate node applies them; now gate_params gives the node's RssParams."""
+    from scene_decider.evaluation.runner import gate_params
+    from scene_decider.safety.rss import RssParams
+
+    text, brake_min, accel_max = GATE_WILDCARDS[form]
+    path = tmp_path / "gate.yaml"
+    path.write_text(text)
+    node_params, node_error = _real_gate(path, ros_domain)
+    assert node_error is None, node_error
+    default = RssParams().ego
+    assert node_params.ego.brake_min == (default.brake_min if brake_min is None else brake_min)
+    assert node_params.ego.accel_max == (default.accel_max if accel_max is None else accel_max)
+    assert gate_params(path) == node_params
+
+
+@pytest.mark.parametrize("value", ["3.7", "3"])
+def test_a_root_namespace_section_counts_offline_as_for_the_real_gate(value, tmp_path, ros_domain):
+    """'/: safety_gate:' was dropped offline (review s9/install F5): the node used brake_min 3.7, evaluate
+    --gate-params and the decider's action mask 4.0; with 3 (an integer) the node refused, offline said nothing."""
+    from scene_decider.evaluation.runner import gate_params
+
+    path = tmp_path / "gate.yaml"
+    path.write_text(f"/:\n  safety_gate:\n    ros__parameters:\n      rss:\n        ego: {{brake_min: {value}}}\n")
+    node_params, node_error = _real_gate(path, ros_domain)
     if value == "3":
         assert node_error is not None and "rss.ego.brake_min" in node_error, node_error
         with pytest.raises(ValueError, match="parameter rss.ego.brake_min must be a floating-point number"):

@@ -31,8 +31,9 @@ def gate_params(path: str | Path | None = None, node: str = "/safety_gate"):
 
     ``path`` None: the shipped ``config/safety_gate.param.yaml`` (:func:`default_gate_params_file`), else the
     RssParams defaults (ad-rss-lib reference values). The file is read like the node reads it
-    (:func:`scene_decider.param_files.node_parameters`: ``/**`` and ``node``-specific sections merged
-    per parameter): ``rss.ego.<field>`` / ``rss.other.<field>`` are the LongitudinalDynamics fields,
+    (:func:`scene_decider.param_files.node_parameters`: every section rcl applies to ``node``, ``/**``,
+    wildcards such as ``/**/safety_gate`` and ``node``-specific ones, merged per parameter in rcl's order):
+    ``rss.ego.<field>`` / ``rss.other.<field>`` are the LongitudinalDynamics fields,
     ``rss.<field>`` or ``<field>`` the other RssParams fields; parameters of the node that are not
     RssParams fields are skipped, an unknown ``rss.*`` name is an error. Values must be floats, as
     the node declares them. Raises ValueError naming the file and the parameter.
