@@ -30,6 +30,9 @@ real safety_gate node in test/test_param_files.py:
   parameter*, whatever its kind: specificity counts for nothing (``/**`` written after
   ``/safety_gate`` wins; a ``/safety_gate`` section in a later file does not beat a ``/**`` that an
   earlier file put after its own ``/safety_gate``).
+* Within an entry (a section or parameter given twice, in one file or several), rcl keeps one value
+  per type and rclpy takes the first type set in the order bool, integer, double, string, then
+  arrays of them likewise: an integer and a later string leave the integer. YAML aliases are refused.
 
 Values are YAML scalars (bool, int, float, string) or lists of one such type, as rcl accepts them.
 Errors are :class:`ParamFileError` naming the file, the section and the parameter; names rcl
@@ -56,29 +59,72 @@ def _fqn(name: str) -> str:
     return name if name.startswith("/") else "/" + name
 
 
+class _Pairs:
+    """A YAML mapping as rcl reads it: its (key, value) pairs in order, a key given twice kept twice."""
+
+    def __init__(self, pairs) -> None:
+        self.pairs = list(pairs)
+
+    def keys(self) -> list:
+        return [k for k, _ in self.pairs]
+
+
+def _load(text: str):
+    """The YAML document with every mapping a :class:`_Pairs`; a YAML alias (``*x``) raises, as rcl refuses it."""
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        def compose_node(self, parent, index):
+            if self.check_event(yaml.AliasEvent):
+                mark = self.peek_event().start_mark
+                raise ParamFileError(f"line {mark.line + 1}: a YAML alias (rcl refuses the file: no aliases)")
+            return super().compose_node(parent, index)
+
+    def pairs(loader, node):
+        out = []
+        for k, v in node.value:
+            key = loader.construct_object(k, deep=True)
+            if isinstance(key, (list, _Pairs)):  # as SafeLoader: a list or a mapping is no key
+                raise yaml.constructor.ConstructorError("while constructing a mapping", node.start_mark,
+                                                        "found unhashable key", k.start_mark)
+            out.append((key, loader.construct_object(v, deep=True)))
+        return _Pairs(out)
+
+    Loader.add_constructor("tag:yaml.org,2002:map", pairs)
+    return yaml.load(text, Loader=Loader)  # noqa: S506 - SafeLoader's constructors, mappings as pairs
+
+
 def read_sections(path: str | Path) -> list[tuple[str, dict[str, Any]]]:
     """(node name as rcl keeps it, flat parameters) of every section of the file, in file order.
 
     The name is the section's key, nested keys joined with one ``/`` (``/ns: safety_gate:`` gives
-    ``/ns/safety_gate``); a top-level key keeps its leading ``/`` or its lack of one, as rcl does.
+    ``/ns/safety_gate``); a top-level key keeps its leading ``/`` or its lack of one, as rcl does. A
+    parameter given twice in a section has the value rcl keeps (:func:`_typed_values`).
     """
+    return [(name, _values(_typed_values({}, pairs))) for name, pairs in _sections(path)]
+
+
+def _sections(path: str | Path) -> list[tuple[str, list[tuple[str, Any]]]]:
+    """(node name as rcl keeps it, flat (parameter, value) pairs in file order) of every section of the file."""
     import yaml
 
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = _load(path.read_text())
+    except ParamFileError as exc:
+        raise ParamFileError(f"{path}: {exc}") from None
     except OSError as exc:
         raise ParamFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
     except UnicodeDecodeError as exc:
         raise ParamFileError(f"{path}: not a text file: {exc}") from exc
     except yaml.YAMLError as exc:
         raise ParamFileError(f"{path}: not YAML: {_yaml_problem(exc)}") from exc
-    if not isinstance(doc, dict) or not doc:
+    if not isinstance(doc, _Pairs) or not doc.pairs:
         raise ParamFileError(f"{path}: not a ROS parameter file (expected '<node>: {PARAMS_KEY}: ...')")
-    sections: list[tuple[str, dict[str, Any]]] = []
+    sections: list[tuple[str, list[tuple[str, Any]]]] = []
 
-    def walk(node: dict, prefix: str) -> None:
-        for key, value in node.items():
+    def walk(node: _Pairs, prefix: str) -> None:
+        for key, value in node.pairs:
             key = str(key)
             if prefix and key.startswith("/"):  # rcl: "Couldn't parse params file"
                 raise ParamFileError(f"{path}: {prefix}: the nested name {key!r} must not begin with '/' "
@@ -87,23 +133,25 @@ def read_sections(path: str | Path) -> list[tuple[str, dict[str, Any]]]:
             name = f"{prefix.rstrip('/')}/{key}" if prefix else key
             if "//" in name:
                 raise ParamFileError(f"{path}: {name}: '//' in a node name (rcl refuses the file)")
-            if not isinstance(value, dict):
+            if not isinstance(value, _Pairs):
                 raise ParamFileError(f"{path}: {name}: expected a mapping with {PARAMS_KEY!r}, got "
                                      f"{type(value).__name__}")
-            if PARAMS_KEY in value:
+            if PARAMS_KEY in value.keys():
                 if name.endswith("/"):  # "/:" itself, "/safety_gate/:"
                     raise ParamFileError(f"{path}: {name}: a node name must not end with '/' (rcl refuses the "
                                          f"file; for every node write '/**')")
-                extra = [k for k in value if k != PARAMS_KEY]
+                extra = [k for k in value.keys() if k != PARAMS_KEY]
                 problem = _name_problem(name)
                 if problem is not None:
                     raise ParamFileError(f"{path}: {name}: {problem} (rcl refuses the file)")
                 if extra:
                     raise ParamFileError(f"{path}: {name}: unexpected key(s) {extra} next to {PARAMS_KEY!r}")
-                params = value[PARAMS_KEY]
+                if len(value.pairs) > 1:
+                    raise ParamFileError(f"{path}: {name}: {PARAMS_KEY} given twice (rcl refuses the file)")
+                params = value.pairs[0][1]
                 if params is None:
-                    params = {}
-                if not isinstance(params, dict):
+                    params = _Pairs([])
+                if not isinstance(params, _Pairs):
                     raise ParamFileError(f"{path}: {name}: {PARAMS_KEY} must be a mapping")
                 sections.append((name, _flatten(params, path, name)))
             else:
@@ -122,15 +170,35 @@ def _yaml_problem(exc) -> str:
     return what + (f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else "")
 
 
-def _flatten(params: dict, path: Path, section: str, prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in params.items():
+def _flatten(params: _Pairs, path: Path, section: str, prefix: str = "") -> list[tuple[str, Any]]:
+    out: list[tuple[str, Any]] = []
+    for key, value in params.pairs:
         name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            out.update(_flatten(value, path, section, name + "."))
+        if isinstance(value, _Pairs):
+            out += _flatten(value, path, section, name + ".")
         else:
-            out[name] = _check_value(value, path, section, name)
+            out.append((name, _check_value(value, path, section, name)))
     return out
+
+
+def _kind(value) -> int:
+    """rclpy's order of a parameter's typed slots: bool, integer, double, string, then arrays of them likewise."""
+    if isinstance(value, list):
+        return len(_SCALARS) + _kind(value[0])
+    return next(k for k, t in enumerate(_SCALARS) if isinstance(value, t))  # bool before int: True is an int
+
+
+def _typed_values(entry: dict[str, dict[int, Any]], pairs: list[tuple[str, Any]]) -> dict[str, dict[int, Any]]:
+    """Set ``pairs`` into ``entry`` (parameter -> {kind: value}) as rcl sets them into an entry's variants: a value
+    replaces the one of its own kind only (an integer after a string leaves both)."""
+    for name, value in pairs:
+        entry.setdefault(name, {})[_kind(value)] = value
+    return entry
+
+
+def _values(entry: dict[str, dict[int, Any]]) -> dict[str, Any]:
+    """The value rclpy takes from each variant of an entry: its first kind set, in :func:`_kind`'s order."""
+    return {name: kinds[min(kinds)] for name, kinds in entry.items()}
 
 
 def _check_value(value, path: Path, section: str, name: str):
@@ -173,14 +241,14 @@ def _matches(name: str, node_fqn: str) -> bool:
 def node_parameters(paths: str | Path | list[str | Path], node: str) -> dict[str, Any]:
     """The flat parameters that node ``node`` (e.g. ``/safety_gate``) gets from the parameter file(s)."""
     node_fqn = _fqn(node)
-    entries: dict[str, dict[str, Any]] = {}  # rcl's: name -> parameters, in order of first appearance
+    entries: dict[str, dict[str, dict[int, Any]]] = {}  # rcl's: name -> variants, in order of first appearance
     for path in [paths] if isinstance(paths, (str, Path)) else list(paths):
-        for name, params in read_sections(path):
-            entries.setdefault(name, {}).update(params)  # a name seen again keeps its entry's place
+        for name, pairs in _sections(path):
+            _typed_values(entries.setdefault(name, {}), pairs)  # a name seen again keeps its entry's place
     out: dict[str, Any] = {}
-    for name, params in entries.items():  # in entry order: a later entry wins, per parameter
+    for name, entry in entries.items():  # in entry order: a later entry wins, per parameter
         if _matches(name, node_fqn):
-            out.update(params)
+            out.update(_values(entry))
     return out
 
 

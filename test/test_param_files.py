@@ -141,13 +141,36 @@ def test_the_parameters_a_node_gets_are_those_rcl_gives_it(file_key, name, names
     assert node_parameters(path, fqn) == _plain(rcl_parameters(path, name, namespace, ros_domain))
 
 
-@pytest.mark.parametrize("form", sorted(NAME_FORMS) + sorted(WILDCARD_FORMS))
+#: a section or parameter given twice (PyYAML alone keeps only the last mapping: the first section's other
+#: parameters were lost), and a parameter set with two types in one entry: rcl keeps one value per type and
+#: rclpy takes the first type set in the order bool, integer, double, string, then arrays of them likewise
+DUPLICATE_FORMS = {
+    "section_twice": _section("/**", a=1, b=1) + _section("/**", a=2),
+    "section_twice_around_node": _section("/**", a=1, b=1) + _section("/safety_gate", a=5) + _section("/**", a=2, c=3),
+    "nested_twice": "/**:\n  ros__parameters:\n    rss:\n      x: 1\n      y: 1\n    rss:\n      x: 2\n",
+    "namespace_twice": ("/ns:\n  safety_gate:\n    ros__parameters:\n      a: 1\n"
+                        "/ns:\n  sub:\n    safety_gate:\n      ros__parameters:\n        b: 1\n"),
+    "parameter_twice": "/**:\n  ros__parameters:\n    a: 1\n    a: 2\n",
+    "int_then_string": "/**:\n  ros__parameters:\n    a: 1\n    a: x\n",
+    "double_then_int": _section("/**", a=1.5) + _section("/**", a=2),
+    "int_then_bool": _section("/**", a=1) + _section("/**", a="true"),
+    "array_then_int": _section("/**", a="[1, 2]") + _section("/**", a=3),
+    "strings_then_doubles": _section("/**", a="[x]") + _section("/**", a="[1.5]"),
+    "types_in_two_entries": _section("/**", a=1) + _section("/safety_gate", a="x"),  # entries: the later one
+    # refused by rcl
+    "alias": "/**:\n  ros__parameters:\n    a: &x 1.0\n    b: *x\n",
+    "params_key_twice": "/**:\n  ros__parameters:\n    a: 1\n  ros__parameters:\n    b: 2\n",
+}
+FORMS = {**NAME_FORMS, **WILDCARD_FORMS, **DUPLICATE_FORMS}
+
+
+@pytest.mark.parametrize("form", sorted(FORMS))
 def test_node_name_forms_apply_as_rcl_applies_them_or_fail_as_rcl_does(form, tmp_path, ros_domain):
     from rclpy.impl.implementation_singleton import rclpy_implementation
 
     RCLError = rclpy_implementation.RCLError
     path = tmp_path / "params.yaml"
-    path.write_text(NAME_FORMS[form] if form in NAME_FORMS else WILDCARD_FORMS[form])
+    path.write_text(FORMS[form])
     for name, namespace in NODES:
         try:
             expected = _plain(rcl_parameters(path, name, namespace, ros_domain))
@@ -168,6 +191,9 @@ MULTI_FILE_FORMS = {
     "node_then_any_ns_node": [_section("/safety_gate", a=3.0), _section("/**/safety_gate", a=1.0)],
     "all_then_any_ns_node_then_all": [_section("/**", a=0.5) + _section("/**/safety_gate", a=1.0),
                                       _section("/**", a=2.0, b=2)],
+    "int_then_string": [_section("/**", a=1), _section("/**", a="x")],  # one entry: the integer stays
+    "string_then_int": [_section("/**", a="x"), _section("/**", a=1)],
+    "double_then_int": [_section("/safety_gate", a=1.5), _section("/safety_gate", a=2)],
 }
 
 
@@ -203,6 +229,9 @@ def test_wildcard_sections_and_precedence_as_written_out(tmp_path):
     assert params(WILDCARD_FORMS["one_level_node"]) == {}
     assert params(WILDCARD_FORMS["one_level_node"], node="/ns/safety_gate") == {"a": 3.0}
     assert params(WILDCARD_FORMS["ns_then_any"], node="/ns") == {"a": 3.0}  # '/**' also matches no level
+    assert params(DUPLICATE_FORMS["section_twice"]) == {"a": 2, "b": 1}  # one entry, updated per parameter
+    assert params(*MULTI_FILE_FORMS["int_then_string"]) == {"a": 1}  # both kept, rclpy takes the integer
+    assert params(DUPLICATE_FORMS["types_in_two_entries"]) == {"a": "x"}
 
 
 def test_the_safety_gate_section_overrides_the_wildcard_per_parameter(tmp_path):
