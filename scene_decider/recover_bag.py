@@ -22,7 +22,8 @@ definitions agree; with different definitions the file is refused (one line). Me
 read are held in memory (uncompressed) before the new bag is written, so recovering needs RAM for
 all of them: at least the file's size (a 1 GB recording: 1 GB or more). The new bag is written into a
 temporary sibling directory (``.OUT.recovering-*``) and renamed to ``OUT`` only once complete, so a
-failure while writing (disk full, permissions) leaves nothing at ``OUT``. Exit status 0; 2 with one
+failure while writing (disk full, permissions) leaves nothing at ``OUT`` (only a recover-bag killed
+meanwhile leaves its ``.OUT.recovering-*`` behind, to delete). Exit status 0; 2 with one
 line when ``IN`` holds no readable MCAP start or no message, ``OUT`` exists, or writing fails. No rclpy.
 """
 from __future__ import annotations
