@@ -1,7 +1,7 @@
 """Shared pytest fixtures.
 
 ROS tests: every test that talks DDS gets its own ROS_DOMAIN_ID (``ros_domain``, held by a lock file
-for the test's lifetime so no other process using test/domain_lock.py gets it: concurrent pytest
+for the test's lifetime so no other process using scene_decider/ros_domains.py gets it: concurrent pytest
 runs on one machine never share a domain) and localhost-only discovery, so concurrent tests and
 other processes on the machine never see each other. Use
 ``ros_env`` as the ``env=`` of subprocesses, and ``ros_context`` for an rclpy context inside the
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from domain_lock import lease_domain
+from scene_decider.ros_domains import lease_domain
 from scene_decider.ros_env import ros_environment
 
 REPO = Path(__file__).resolve().parent.parent

@@ -1,4 +1,4 @@
-"""test/domain_lock.py: concurrent processes never get the same ROS_DOMAIN_ID, and a killed holder's id
+"""scene_decider/ros_domains.py: concurrent processes never get the same ROS_DOMAIN_ID, and a killed holder's id
 is free again (flock), checked with real separate processes."""
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from domain_lock import DOMAINS, LOCK_DIR, RESERVED
+from scene_decider.ros_domains import DOMAINS, LOCK_DIR, RESERVED
 
 HERE = Path(__file__).resolve().parent
 
@@ -19,7 +19,7 @@ HERE = Path(__file__).resolve().parent
 HOLDER = """
 import sys
 sys.path.insert(0, sys.argv[1])
-from domain_lock import lease_domain
+from scene_decider.ros_domains import lease_domain
 try:
     lease = lease_domain(0, sys.argv[2], tuple(int(d) for d in sys.argv[3].split(",")))
 except RuntimeError as exc:
@@ -49,7 +49,7 @@ def test_two_processes_get_different_domains_and_a_killed_holders_domain_is_free
     try:
         assert {got_a, got_b} == {"5", "6"}  # both searched from 5: the second got the other one
         c, got_c = _holder(tmp_path, "5,6")
-        assert c.wait(timeout=30) == 3 and got_c.startswith("ERROR all 2 test ROS domain ids are in use")
+        assert c.wait(timeout=30) == 3 and got_c.startswith("ERROR all 2 ROS domain ids are in use")
         assert str(tmp_path) in got_c
         a.send_signal(signal.SIGKILL)  # no cleanup runs: the kernel drops the lock with the process
         a.wait(timeout=10)
@@ -73,7 +73,7 @@ def test_the_ros_domain_fixture_holds_its_domain_for_the_test(ros_domain):
 
 
 def test_a_released_domain_can_be_locked_again(tmp_path):
-    from domain_lock import lease_domain
+    from scene_decider.ros_domains import lease_domain
 
     lease = lease_domain(0, tmp_path, (9,))
     with pytest.raises(RuntimeError, match="in use by other processes"):

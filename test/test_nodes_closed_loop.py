@@ -386,3 +386,39 @@ def test_no_baseline_prints_one_run_and_one_column(capsys):
     assert "rule-based (LC2013)" not in out and "DeepScene-Q + gate" in out
     print_table(learned, dict(learned), "p", "DeepScene-Q")
     assert "rule-based (LC2013)" in capsys.readouterr().out
+
+
+def test_without_domain_id_closed_loop_leases_a_domain_nobody_else_holds(monkeypatch, tmp_path, capsys):
+    """Without --domain-id closed_loop takes its ROS_DOMAIN_ID from scene_decider.ros_domains (an flock held
+    for the run): a domain a test run or another closed loop holds is skipped, and its own is held while
+    the nodes run (it picked ``1 + pid * 7919 % 100``, which a concurrent test run could share)."""
+    import os
+
+    import scene_decider.nodes.closed_loop as cl
+    from scene_decider import ros_domains
+    from scene_decider.nodes import node_processes
+
+    held = ros_domains.lease_domain(start=os.getpid())  # what closed_loop would take first, if free
+    seen, real_start = {}, node_processes.start
+
+    def fake_start(cmd, env, log):
+        seen.setdefault("domains", set()).add(env["ROS_DOMAIN_ID"])
+        return real_start([sys.executable, "-c", "import time; time.sleep(600)"], env, log)
+
+    def fake_run_bridge(args, env, logs, controller, metrics_file, peers):
+        domain = int(env["ROS_DOMAIN_ID"])
+        with pytest.raises(RuntimeError):  # held by closed_loop while its nodes run
+            ros_domains.lease_domain(domains=(domain,))
+        return dict(_METRICS)
+
+    monkeypatch.setattr(node_processes, "start", fake_start)
+    monkeypatch.setattr(cl, "run_bridge", fake_run_bridge)
+    try:
+        assert cl.main(["--no-baseline", "--duration", "10", "--keep-logs", str(tmp_path / "logs")]) == 0
+    finally:
+        held.release()
+    assert len(seen["domains"]) == 1
+    domain = int(next(iter(seen["domains"])))
+    assert domain != held.domain and domain in ros_domains.DOMAINS
+    assert f"ROS_DOMAIN_ID={domain}," in capsys.readouterr().out
+    ros_domains.lease_domain(domains=(domain,)).release()  # and free again once closed_loop is done

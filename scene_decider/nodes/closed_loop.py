@@ -225,7 +225,8 @@ def parse_args(argv):
     p.add_argument("--realtime-factor", type=float, default=1.0,
                    help="realtime mode: simulated seconds per wall second (default 1)")
     p.add_argument("--no-baseline", action="store_true", help="skip the rule-based comparison run")
-    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free-looking one)")
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: one that no other closed_loop or test run on "
+                        "this machine holds, scene_decider/ros_domains.py)")
     p.add_argument("--keep-logs", type=Path, default=None, help="write node logs here (default: a temp dir)")
     p.add_argument("--json", type=Path, default=None, help="also write both runs' metrics to this JSON file")
     p.add_argument("--record", type=Path, default=None, metavar="DIR",
@@ -354,7 +355,24 @@ def _main(argv=None) -> int:
     except ValueError as exc:
         print(f"closed_loop: {exc}", file=sys.stderr)
         return 2
-    domain = args.domain_id if args.domain_id is not None else 1 + (os.getpid() * 7919) % 100
+    lease = None  # without --domain-id: a domain no other closed loop or test run on this machine holds
+    if args.domain_id is None:
+        from scene_decider.ros_domains import lease_domain
+
+        try:
+            lease = lease_domain(start=os.getpid())
+        except (RuntimeError, OSError) as exc:
+            print(f"closed_loop: {exc}; give one with --domain-id", file=sys.stderr)
+            return 2
+    try:
+        return _run(args, args.domain_id if lease is None else lease.domain, pol, t0)
+    finally:
+        if lease is not None:
+            lease.release()
+
+
+def _run(args, domain: int, pol, t0: float) -> int:
+    """The learned run (nodes + bridge) and the rule-based one on ROS_DOMAIN_ID ``domain``; the exit status."""
     temp_logs = args.keep_logs is None  # removed after a successful run, kept (and named) after a failure
     logs = args.keep_logs or Path(tempfile.mkdtemp(prefix="closed_loop-"))
     logs.mkdir(parents=True, exist_ok=True)

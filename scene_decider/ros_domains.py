@@ -1,8 +1,9 @@
-"""ROS_DOMAIN_IDs for tests, unique among all processes on this machine that use this module.
+"""ROS_DOMAIN_IDs unique among all processes on this machine that use this module (ROS-free).
 
-A test's domain is held by an exclusive ``flock(2)`` on ``<tmp>/scene_decider-ros-domains/<id>.lock``
-for as long as the test runs, so two pytest runs at once (two clones' ``.ci/run``, CI beside a
-developer's run) never share a domain and their DDS tests never see each other. The kernel drops the
+The tests' ``ros_domain`` fixture and ``closed_loop`` (without ``--domain-id``) hold their domain by an
+exclusive ``flock(2)`` on ``<tmp>/scene_decider-ros-domains/<id>.lock`` for as long as they run, so two
+pytest runs at once (two clones' ``.ci/run``, CI beside a developer's run) or a closed loop beside a test
+run never share a domain and their nodes never see each other. The kernel drops the
 lock when its file descriptor closes, also when the process dies (SIGKILL included): no stale locks.
 A busy id is skipped, the next is tried, until one is free.
 
@@ -62,5 +63,5 @@ def lease_domain(start: int = 0, lock_dir: Path = LOCK_DIR, domains: tuple[int, 
             os.close(fd)
             continue
         return DomainLease(domain, fd)
-    raise RuntimeError(f"all {len(domains)} test ROS domain ids are in use by other processes "
-                       f"(flock on the files in {lock_dir}); wait for the other test runs to end")
+    raise RuntimeError(f"all {len(domains)} ROS domain ids are in use by other processes "
+                       f"(flock on the files in {lock_dir}); wait for the other runs to end")
