@@ -30,10 +30,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     import rclpy
 
+    from scene_decider.ros_domains import lease_domain
     from scene_decider.ros_env import ros_environment
     from test_nodes_fuzz import DIAGNOSTICS_PERIOD, INPUT_TIMEOUT, run_fuzz
 
-    domain = args.domain_id if args.domain_id is not None else 1 + (os.getpid() * 13) % 100
+    lease = None if args.domain_id is not None else lease_domain(start=os.getpid())  # held until exit
+    domain = args.domain_id if lease is None else lease.domain
     env = ros_environment(domain)
     os.environ.update({k: v for k, v in env.items() if k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION",
                                                              "FASTRTPS_DEFAULT_PROFILES_FILE")})

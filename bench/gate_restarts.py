@@ -45,9 +45,10 @@ def main(argv=None) -> int:
     from node_harness import (STARTUP_TIMEOUT, RosPeer, make_policy, node_command, remaps, simple_scene, start,
                               stamp_of, stop)
     from scene_decider.nodes.closed_loop import config_file
+    from scene_decider.ros_domains import lease_domain
     from scene_decider.ros_env import ros_environment
 
-    domain = 1 + (os.getpid() * 17) % 100
+    domain = lease_domain(start=os.getpid()).domain  # held (flock) until this process exits
     env = ros_environment(domain)
     os.environ.update({k: v for k, v in env.items() if k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION",
                                                              "FASTRTPS_DEFAULT_PROFILES_FILE")})

@@ -256,9 +256,12 @@ def main(argv=None) -> int:
     bench_policy(args.policy, scenes, args.repeat)
     if not args.skip_dds:
         print("== object lists -> decider -> gate, over DDS (3 processes)")
-        domain = args.domain_id if args.domain_id is not None else 1 + (os.getpid() * 13) % 100
-        for i, backend in enumerate(args.backend):
-            bench_dds(args.policy, scenes, args.n, args.rate, (domain + i) % 100 + 1, backend)
+        from scene_decider.ros_domains import lease_domain
+
+        for i, backend in enumerate(args.backend):  # each backend on a domain of its own, held until exit
+            domain = args.domain_id + i if args.domain_id is not None else \
+                lease_domain(start=os.getpid() + i).domain
+            bench_dds(args.policy, scenes, args.n, args.rate, domain, backend)
     print(f"duration {time.monotonic() - t0:.1f} s")
     return 0
 
