@@ -132,7 +132,11 @@ def collect_episode(env: Any, agent: Any, episode: int, seed: int, episode_lengt
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(config: CollectConfig) -> None:
+def _init_worker(config: CollectConfig, parent_pid: int | None = None) -> None:
+    if parent_pid is not None:  # a pool worker: dies with a killed collect (no headless writer goes on)
+        from scene_decider.parent_death import die_with_parent
+
+        die_with_parent(parent_pid)
     from sumo_bridge.agents import RandomLaneChangeAgent
     from sumo_bridge.env import SceneDeciderEnv
     from sumo_bridge.sim import SimConfig
@@ -297,7 +301,7 @@ def _shard_summaries(todo: list[int], out: Path, config: CollectConfig, workers:
             _init_worker(config)
         return (_collect_shard((k, str(out))) for k in todo), pool
     if pool is None:
-        pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(config,))
+        pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(config, os.getpid()))
     return pool.imap_unordered(_collect_shard, [(k, str(out)) for k in todo]), pool
 
 

@@ -116,7 +116,6 @@ def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
     from scene_decider.dataset import DatasetError, check_dataset
     from scene_decider.training.layout import plan_layout
-    from scene_decider.training.parallel import TrainingError, train_many
 
     try:
         seeds = parse_int_list(ns.seeds)
@@ -146,11 +145,26 @@ def main(argv: list[str] | None = None) -> int:
     out_dirs = [out / f"seed-{s}" for s in seeds]
     try:
         out.mkdir(parents=True, exist_ok=True)
+        lock = lock_output(out)  # held (open) until this process exits
         (out / "command.json").write_text(json.dumps({"argv": sys.argv if argv is None else ["scene-decider", "train"] + list(argv),
                                                       "model": model.to_dict(), "layout": layout.describe()}, indent=2))
+    except OutputBusy as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return 2
     except OSError as exc:
         print(f"{PROG}: --out {out}: cannot write: {exc}", file=sys.stderr)
         return 2
+    try:
+        return _train_and_report(ns, seeds, configs, out_dirs, layout)
+    finally:
+        lock.close()
+
+
+def _train_and_report(ns, seeds, configs, out_dirs, layout) -> int:
+    """Train (train_many) and print one line per seed; the exit status."""
+    from scene_decider.dataset import DatasetError
+    from scene_decider.training.parallel import TrainingError, train_many
+
     print(f"{PROG}: {len(seeds)} seed(s) of {ns.arch}, layout {layout.describe()}", file=sys.stderr)
     try:
         results = train_many(ns.dataset, configs, out_dirs, progress=not ns.no_progress, nice=ns.nice,
@@ -176,6 +190,31 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 130
     return 0
+
+
+LOCK_FILE = "train.lock"
+
+
+class OutputBusy(OSError):
+    """Another trainer holds the output directory's lock."""
+
+
+def lock_output(out: Path):
+    """An exclusive ``fcntl.flock`` on ``out/train.lock`` (the open file: the lock lasts while it is open,
+    the kernel drops it when the process dies); OutputBusy naming the directory where another process
+    holds it. Without fcntl (not POSIX) no lock is taken."""
+    try:
+        import fcntl
+    except ImportError:
+        return open(out / LOCK_FILE, "a")
+    f = open(out / LOCK_FILE, "a")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        raise OutputBusy(f"--out {out}: another trainer is running in this directory (it holds {out / LOCK_FILE}); "
+                         f"wait for it to finish or stop it, or use another --out") from None
+    return f
 
 
 if __name__ == "__main__":

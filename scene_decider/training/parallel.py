@@ -23,6 +23,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
+from scene_decider.parent_death import die_with_parent
 from scene_decider.training.config import TrainConfig
 from scene_decider.training.layout import Layout, plan_layout
 
@@ -48,7 +49,9 @@ def _job(job: dict) -> list[dict]:
     return ms
 
 
-def _worker(job: dict, queue, nice: int) -> None:
+def _worker(job: dict, queue, nice: int, parent_pid: int | None = None) -> None:
+    if parent_pid is not None:
+        die_with_parent(parent_pid)
     if nice:
         os.nice(nice)
     try:
@@ -63,13 +66,25 @@ def _worker(job: dict, queue, nice: int) -> None:
 
 
 def _groups(configs: Sequence[TrainConfig], out_dirs: Sequence[Path]) -> list[list[int]]:
-    """Indices of the runs that can share a process: same config but the seed, same checkpoint step."""
-    from scene_decider.training.trainer import read_checkpoint_step
+    """Indices of the runs that can share a process: same config but the seed, same checkpoint step.
 
+    A seed whose checkpoint is ahead of the rest of the set of seeds that wrote it (a kill between
+    their writes, trainer module docstring) counts at that set's last complete step, so the set
+    trains together again."""
+    from scene_decider.training.trainer import read_checkpoint_head
+
+    keys = [json.dumps(replace(c, seed=0).to_dict(), sort_keys=True) for c in configs]
+    heads = [read_checkpoint_head(o) for o in out_dirs]
+    steps = []
+    for i, (step, group, prev) in enumerate(heads):
+        if group and prev is not None and prev < step:
+            partners = [j for j in range(len(configs)) if keys[j] == keys[i] and configs[j].seed in group]
+            if len(partners) == len(group) and min(heads[j][0] for j in partners) == prev:
+                step = prev
+        steps.append(step)
     keyed: dict[str, list[int]] = {}
-    for i, (c, o) in enumerate(zip(configs, out_dirs)):
-        key = json.dumps(replace(c, seed=0).to_dict(), sort_keys=True) + f"@{read_checkpoint_step(o)}"
-        keyed.setdefault(key, []).append(i)
+    for i, (key, step) in enumerate(zip(keys, steps)):
+        keyed.setdefault(f"{key}@{step}", []).append(i)
     return list(keyed.values())
 
 
@@ -137,7 +152,7 @@ def _run_processes(jobs: list[dict], processes: int, nice: int):
     while pending or running:
         while pending and len(running) < processes and not interrupted:
             job = pending.pop(0)
-            p = ctx.Process(target=_worker, args=(job, queue, nice))
+            p = ctx.Process(target=_worker, args=(job, queue, nice, os.getpid()))
             p.start()
             running[job["index"]] = p
         if not running:

@@ -20,6 +20,16 @@ Checkpoints are per seed (``<seed dir>/checkpoint.pt``, written atomically, load
 2)`` saves), its Adam state, the step, the config and the cumulative training wall time. A seed can so
 be resumed alone or beside any other seeds; resuming continues bit-identically.
 
+A process of K stacked seeds writes their K checkpoints one after the other, so a hard kill (SIGKILL,
+OOM, a lost node) can land between two of them. Each seed therefore keeps its previous checkpoint
+(``checkpoint.prev.pt``, a hard link made before the new one replaces ``checkpoint.pt``) until every
+seed of the set is written, and records the set (its seeds and the step of the last complete set,
+entry ``group``). A resume that finds the seeds at different steps falls back, for each seed that is
+ahead and was written by this very set, to its previous checkpoint at the step of the others: the run
+continues exactly as if it had not been killed. The checkpoint also records the dataset it was trained
+on (``dataset``: scenario, base seed, transition and state counts, feature scaling, a hash of its arrays);
+a resume on another dataset is refused. Checkpoints without these entries (older ones) resume as before.
+
 Logged loss: ``train/loss`` at step t (and ``final_loss``) is the mean loss over the steps since the
 last multiple of ``log_every`` before t. The running sum and its step count are part of the
 checkpoint (``loss_sum``, ``loss_steps``) and the last log of a call that ends off that grid does not
@@ -33,6 +43,7 @@ import copy
 import dataclasses
 import json
 import logging
+import math
 import signal
 import threading
 import time
@@ -52,6 +63,8 @@ from scene_decider.training.config import TrainConfig, with_added_fields
 
 log = logging.getLogger(__name__)
 CHECKPOINT = "checkpoint.pt"
+#: a seed's checkpoint of the last complete set of a K-seed process, kept while the next set is written
+PREVIOUS = "checkpoint.prev.pt"
 SNAPSHOTS = "snapshots"
 NETS_PER_SEED = 2  # the clipped double-Q pair
 
@@ -83,10 +96,67 @@ def seed_dirs(out: str | Path, seeds: Sequence[int]) -> list[Path]:
 
 def read_checkpoint_step(out_dir: str | Path) -> int:
     """The step of ``out_dir/checkpoint.pt`` (0 when there is none)."""
+    return read_checkpoint_head(out_dir)[0]
+
+
+def read_checkpoint_head(out_dir: str | Path) -> tuple[int, list[int] | None, int | None]:
+    """(step, seeds of the set that wrote it, step of that set's last complete checkpoint) of
+    ``out_dir/checkpoint.pt``: (0, None, None) when there is none, (step, None, None) for a checkpoint
+    without a ``group`` entry (module docstring)."""
     path = Path(out_dir) / CHECKPOINT
     if not path.exists():
-        return 0
-    return int(_load(path)["step"])
+        return 0, None, None
+    st = _load(path)
+    group = _group_of(st)
+    return int(st["step"]), (group["seeds"] if group else None), (group["prev_step"] if group else None)
+
+
+def _group_of(st: dict) -> dict | None:
+    """A checkpoint's ``group`` entry {"seeds": [int], "prev_step": int}, None where absent or malformed."""
+    try:
+        group = json.loads(st.get("group", "null"))
+    except (TypeError, json.JSONDecodeError):
+        return None
+    ok = (isinstance(group, dict) and isinstance(group.get("seeds"), list)
+          and all(isinstance(x, int) and not isinstance(x, bool) for x in group["seeds"])
+          and isinstance(group.get("prev_step"), int) and not isinstance(group.get("prev_step"), bool))
+    return group if ok else None
+
+
+def dataset_identity(dataset: OfflineDataset, features: FeatureConfig, path: str | Path | None = None) -> dict:
+    """What a checkpoint records of its training dataset: the manifest's scenario and base seed, the
+    transition and state counts, the feature scaling, a hash of the arrays (and the path, which is not
+    compared: a moved or copied dataset is the same dataset)."""
+    m = dataset.manifest if isinstance(dataset.manifest, dict) else {}
+    return {"scenario": m.get("scenario"), "base_seed": m.get("base_seed"), "transitions": dataset.num_transitions,
+            "states": dataset.num_states, "feature_config": dataclasses.asdict(features),
+            "content": dataset_fingerprint(dataset), "path": None if path is None else str(path)}
+
+
+def dataset_fingerprint(dataset: OfflineDataset) -> str:
+    """BLAKE2b (16 bytes, hex) of the dataset's arrays (states, transitions, rewards): two collections with
+    equal manifests but other scenes differ (~0.1 s per 100k states)."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=16)
+    for name in ("veh", "veh_ptr", "lane", "lane_ptr", "static", "state", "next_state", "action", "speed_reward",
+                 "executed", "terminal"):
+        a = np.ascontiguousarray(getattr(dataset, name))
+        h.update(f"{name}:{a.dtype.str}:{a.shape}".encode())
+        h.update(a.data)
+    return h.hexdigest()
+
+
+def _describe_dataset(d: dict) -> str:
+    fc = d.get("feature_config") or {}
+    scaling = ", ".join(f"{k} {v}" for k, v in sorted(fc.items())) if isinstance(fc, dict) else fc
+    where = f"{d['path']}: " if d.get("path") else ""
+    return (f"{where}scenario {d.get('scenario')}, base seed {d.get('base_seed')}, {d.get('transitions')} transitions, "
+            f"{d.get('states')} states, features {scaling}, content {str(d.get('content'))[:8]}")
+
+
+class TrainingDiverged(ValueError):
+    """The training loss or the weights became NaN or infinite: the run stops without writing them."""
 
 
 #: the entries of a checkpoint (Trainer.state_dict); torch_rng, train_wall_s, last_log, loss_sum and
@@ -150,7 +220,7 @@ class Trainer:
     def __init__(self, dataset: OfflineDataset, config: TrainConfig, out_dir: str | Path | None = None,
                  feature_config: FeatureConfig | None = None, resume: bool = True,
                  seeds: Sequence[int] | None = None, out_dirs: Sequence[str | Path] | None = None,
-                 device: str | torch.device = "cpu") -> None:
+                 device: str | torch.device = "cpu", dataset_path: str | Path | None = None) -> None:
         if dataset.num_transitions == 0:
             raise ValueError("Trainer: the dataset holds no transitions")
         self.seeds = tuple(int(s) for s in (seeds if seeds is not None else (config.seed,)))
@@ -171,6 +241,7 @@ class Trainer:
         self.ds = dataset
         self.device = torch.device(device)
         self.features = feature_config or feature_config_of(dataset)
+        self.dataset_identity = dataset_identity(dataset, self.features, dataset_path)
         torch.set_num_threads(config.threads)
         self.online = self._build_stacked().to(self.device)
         self.target = copy.deepcopy(self.online)
@@ -201,6 +272,9 @@ class Trainer:
         self._loss_steps = 0
         self._last_log: list[dict | None] = [None] * self.k  # the last log record before this run's resume
         self.stop_requested = False
+        #: step of each seed's checkpoint.pt on disk (None: none known) and of the last complete set
+        self._disk_steps: list[int | None] = [None] * self.k
+        self._group_step = 0
         if resume and self.out_dirs is not None:
             self._resume()
 
@@ -344,6 +418,7 @@ class Trainer:
                 self.step += 1
                 on_grid = self.step % cfg.log_every == 0
                 if on_grid or self.step == total:
+                    self._check_finite(loss_acc)
                     now = time.perf_counter()
                     n_acc = self._loss_steps
                     self._log(writers, loss_acc / n_acc, q, (self.step - s_log) / max(now - t_log, 1e-9))
@@ -357,6 +432,7 @@ class Trainer:
                     self.save_snapshots()
                 if self.out_dirs is not None and self.step % cfg.checkpoint_every == 0 and self.step < total:
                     t_mark = self._add_wall(t_mark)
+                    self._check_finite(loss_acc, weights=True)
                     self.save_checkpoint()
         except BaseException:  # no checkpoint: the state may be mid-update
             self._add_wall(t_mark)
@@ -364,6 +440,7 @@ class Trainer:
         else:
             self._add_wall(t_mark)
             if self.out_dirs is not None and (self.step > start_step or stopped_early):
+                self._check_finite(loss_acc, weights=True)
                 self.save_checkpoint()  # the end, a time limit or Ctrl-C, with the whole wall time
         finally:
             restore()
@@ -371,6 +448,25 @@ class Trainer:
             for w in writers:
                 w.close()
         return self._metrics(total, start_step, time.perf_counter() - t0, stopped_early)
+
+    def _check_finite(self, loss_sum: torch.Tensor, weights: bool = False) -> None:
+        """TrainingDiverged (one line: the seeds, the step, the last checkpoint kept) where the loss summed
+        since the last log, or with ``weights`` any online or target weight, is NaN or infinite."""
+        bad = ~torch.isfinite(loss_sum.reshape(-1)) if self._loss_steps else torch.zeros(self.k, dtype=torch.bool)
+        what = "training loss"
+        if weights and not bad.any():
+            flags = torch.zeros(self.k, dtype=torch.bool)
+            for t in (*self._oparams, *self._tparams):
+                flags |= ~torch.isfinite(t.detach()).reshape(self.k, -1).all(1).cpu()
+            bad, what = flags, "weights"
+        bad = bad.reshape(-1).cpu()
+        if bad.any():
+            seeds = [s for s, b in zip(self.seeds, bad.tolist()) if b]
+            kept = (f"; the last checkpoint ({self.out_dirs[0] / CHECKPOINT}{' etc.' if self.k > 1 else ''}) is kept"
+                    if self.out_dirs is not None else "")
+            raise TrainingDiverged(f"seed{'s' if len(seeds) > 1 else ''} {_seed_text(seeds)}: the {what} became NaN or "
+                                   f"infinite by step {self.step}; training stopped without writing it{kept} "
+                                   f"(a lower --lr, or check the dataset)")
 
     def _add_wall(self, since: float) -> float:
         """Add the wall time since ``since`` to every seed's cumulative training time; returns now."""
@@ -399,7 +495,9 @@ class Trainer:
         out = []
         for d in self.out_dirs:
             d.mkdir(parents=True, exist_ok=True)
-            out.append(SummaryWriter(str(d / "tb"), purge_step=self.step))
+            # TensorBoard drops what an earlier (killed) call logged from purge_step on; step self.step
+            # itself was logged before its checkpoint and is not logged again
+            out.append(SummaryWriter(str(d / "tb"), purge_step=self.step + 1))
         return out
 
     def _log(self, writers, losses: torch.Tensor, q: torch.Tensor, rate: float) -> None:
@@ -454,31 +552,69 @@ class Trainer:
                 "config": json.dumps(self.configs[k].to_dict(), sort_keys=True),
                 "torch_rng": torch.get_rng_state(), "train_wall_s": float(self.train_wall_s[k]),
                 "last_log": json.dumps(self.histories[k][-1] if self.histories[k] else self._last_log[k]),
-                "loss_sum": self._slice(self._loss_sum.reshape(-1), k).reshape(()), "loss_steps": int(self._loss_steps)}
+                "loss_sum": self._slice(self._loss_sum.reshape(-1), k).reshape(()), "loss_steps": int(self._loss_steps),
+                "group": json.dumps({"seeds": list(self.seeds), "prev_step": int(self._group_step)}),
+                "dataset": json.dumps(self.dataset_identity, sort_keys=True)}
 
     def save_checkpoint(self, path: str | Path | None = None) -> None:
-        """Every seed's checkpoint into its directory (``path``: the file of a one-seed trainer)."""
+        """Every seed's checkpoint into its directory (``path``: the file of a one-seed trainer).
+
+        K seeds: each seed's checkpoint of the last complete set is kept as ``checkpoint.prev.pt``
+        before its new one replaces ``checkpoint.pt`` (module docstring), so a kill between two
+        writes leaves every seed a checkpoint at one common step."""
         paths = [Path(path)] if path is not None else [d / CHECKPOINT for d in self.out_dirs]
         if len(paths) != self.k:
             raise ValueError("save_checkpoint: a path is only accepted for a one-seed trainer")
         for k, p in enumerate(paths):
             p.parent.mkdir(parents=True, exist_ok=True)
-            write_atomically(p, lambda tmp, state=self.state_dict(k): torch.save(state, tmp))
+            state = self.state_dict(k)
+            if self.k > 1 and path is None and self._disk_steps[k] == self._group_step and p.exists():
+                keep_previous(p)  # else checkpoint.pt is ahead of the set and checkpoint.prev.pt holds its step
+            write_atomically(p, lambda tmp, state=state: torch.save(state, tmp))
+            self._disk_steps[k] = self.step
+        self._group_step = self.step
 
     def _resume(self) -> None:
         paths = [d / CHECKPOINT for d in self.out_dirs]
         if not any(p.exists() for p in paths):
             return
         states = [self._check(p, k) if p.exists() else None for k, p in enumerate(paths)]
-        steps = {int(st["step"]) if st is not None else 0 for st in states}
-        if len(steps) > 1:
-            raise ValueError(f"{', '.join(str(p) for p in paths)}: the seeds' checkpoints are at different steps "
-                             f"{sorted(steps)}; train them in separate groups")
+        steps = [int(st["step"]) if st is not None else 0 for st in states]
+        self._disk_steps = [int(st["step"]) if st is not None else None for st in states]
+        target = min(steps)
+        if len(set(steps)) > 1:
+            states = [self._fall_back(paths, k, st, target) if steps[k] > target else st
+                      for k, st in enumerate(states)]
+        self._group_step = target
+        if any(st is None for st in states):  # every seed at step 0: a fresh start
+            return
         try:
             self.load_states(states)
         except (RuntimeError, KeyError, ValueError, TypeError, IndexError) as exc:
             raise ValueError(f"{', '.join(str(p) for p in paths)}: cannot resume from the checkpoint: "
                              f"{_one_line(exc)}") from None
+
+    def _fall_back(self, paths: list[Path], k: int, st: dict, target: int) -> dict | None:
+        """Seed k's state at ``target`` for a checkpoint ahead of the other seeds': its previous checkpoint
+        where this set of seeds wrote it while the set was incomplete (None for step 0), else ValueError."""
+        group = _group_of(st)
+        if not (group and group["seeds"] == list(self.seeds) and group["prev_step"] == target):
+            steps = sorted({s or 0 for s in self._disk_steps})
+            raise ValueError(f"{', '.join(str(p) for p in paths)}: the seeds' checkpoints are at different steps "
+                             f"{steps} and were not written together; train them in separate groups")
+        log.warning("%s: step %d is ahead of the other seeds' (a kill while their checkpoints were written); "
+                    "resuming from step %d", paths[k], st["step"], target)
+        if target == 0:
+            return None
+        prev = paths[k].with_name(PREVIOUS)
+        if not prev.exists():
+            raise ValueError(f"{prev}: missing; it holds the step-{target} checkpoint that {paths[k]} (step "
+                             f"{st['step']}) needs to resume beside the other seeds")
+        prev_st = self._check(prev, k)
+        if int(prev_st["step"]) != target:
+            raise ValueError(f"{prev}: checkpoint at step {prev_st['step']}, need step {target} to resume beside "
+                             f"the other seeds")
+        return prev_st
 
     def _check(self, path: Path, k: int) -> dict:
         st = _load(path)
@@ -492,8 +628,27 @@ class Trainer:
         if saved != mine:
             diff = sorted(key for key in set(saved) | set(mine) if saved.get(key) != mine.get(key))
             raise ValueError(f"{path}: checkpoint was trained with a different config (fields {diff})")
+        self._check_dataset(path, st)
         self._check_tensors(path, st)
+        wall = st.get("train_wall_s", 0.0)
+        if not (isinstance(wall, (int, float)) and not isinstance(wall, bool) and math.isfinite(wall) and wall >= 0):
+            raise ValueError(f"{path}: checkpoint train_wall_s must be a finite number >= 0, got {wall!r}")
         return st
+
+    def _check_dataset(self, path: Path, st: dict) -> None:
+        """The checkpoint's dataset (entry ``dataset``, where it has one) is this one, but for the path."""
+        if "dataset" not in st:
+            return  # written before the entry existed
+        try:
+            saved = json.loads(st["dataset"])
+        except (TypeError, json.JSONDecodeError):
+            saved = None
+        if not isinstance(saved, dict):
+            raise ValueError(f"{path}: checkpoint entry 'dataset' is not a JSON object")
+        mine = json.loads(json.dumps(self.dataset_identity))
+        if {k: v for k, v in saved.items() if k != "path"} != {k: v for k, v in mine.items() if k != "path"}:
+            raise ValueError(f"{path}: checkpoint was trained on another dataset ({_describe_dataset(saved)}), "
+                             f"not on this one ({_describe_dataset(mine)}); train in another --out directory")
 
     def _check_tensors(self, path: Path, st: dict) -> None:
         """The checkpoint's weights and Adam moments have this network's names and shapes and are finite."""
@@ -523,6 +678,9 @@ class Trainer:
                 if name != "step" and (not isinstance(v, torch.Tensor) or tuple(v.shape) != shapes[i]):
                     raise ValueError(f"{path}: checkpoint optimizer state {name} of parameter {i} does not fit the "
                                      f"network (shape {tuple(getattr(v, 'shape', ()))}, need {shapes[i]})")
+                if isinstance(v, torch.Tensor) and v.is_floating_point() and not torch.isfinite(v).all():
+                    raise ValueError(f"{path}: checkpoint optimizer state {name} of parameter {i} holds NaN or "
+                                     f"infinite values (a corrupted file?); train it anew in another --out directory")
 
     def load_checkpoint(self, path: str | Path) -> None:
         """Resume a one-seed trainer from ``path``."""
@@ -596,6 +754,22 @@ class Trainer:
         return [self.save_policy(d / SNAPSHOTS / f"step_{self.step}", metadata, k) for k, d in enumerate(self.out_dirs)]
 
 
+def keep_previous(path: Path) -> None:
+    """Make ``path``'s current file also ``checkpoint.prev.pt`` beside it, atomically (a hard link, a copy
+    where the file system has none), so that replacing ``path`` afterwards keeps the old state."""
+    import os
+    import shutil
+
+    prev = path.with_name(PREVIOUS)
+    tmp = prev.with_name(prev.name + ".tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(path, tmp)
+    except OSError:
+        shutil.copyfile(path, tmp)
+    os.replace(tmp, prev)
+
+
 def _prepared_to(p, device):
     return p._replace(**{f: getattr(p, f).to(device) for f in p._fields if isinstance(getattr(p, f), torch.Tensor)})
 
@@ -617,7 +791,8 @@ def train_seeds(dataset: str | Path | OfflineDataset, config: TrainConfig, seeds
     ds = load_dataset(dataset) if not isinstance(dataset, OfflineDataset) else dataset
     if ds.num_transitions == 0 and not isinstance(dataset, OfflineDataset):
         raise DatasetError(f"{dataset}: the dataset holds no transitions")
-    tr = Trainer(ds, config, seeds=seeds, out_dirs=out_dirs, resume=resume, device=device)
+    tr = Trainer(ds, config, seeds=seeds, out_dirs=out_dirs, resume=resume, device=device,
+                 dataset_path=None if isinstance(dataset, OfflineDataset) else dataset)
     m = tr.train(progress=progress, position=position, max_seconds=max_seconds, snapshot_every=snapshot_every)
     out = []
     for k, seed_metrics in enumerate(m["seeds"]):
