@@ -42,8 +42,29 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     ns = _parser().parse_args(argv[:1] if argv and not argv[0].startswith("-") else argv)
     module_name, _ = SUBCOMMANDS[ns.subcommand]
-    module = importlib.import_module(module_name)
-    return int(module.main(argv[1:]) or 0)
+    try:
+        module = importlib.import_module(module_name)
+        return int(module.main(argv[1:]) or 0)
+    except BaseException as exc:
+        if isinstance(exc, SystemExit) or not _from_ctrl_c(exc):
+            raise
+        # Ctrl-C that the subcommand did not handle itself (during imports and start-up, before a trainer
+        # installs its SIGINT handler): one line and 130 instead of a traceback
+        print(f"scene-decider {ns.subcommand}: interrupted (Ctrl-C); rerun the same command to resume",
+              file=sys.stderr)
+        return 130
+
+
+def _from_ctrl_c(exc: BaseException) -> bool:
+    """``exc`` is a KeyboardInterrupt, or was raised while one propagated (a library import cut short by
+    Ctrl-C can fail with another error, e.g. torch's RecursionError in a half-imported numpy)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__context__
+    return False
 
 
 if __name__ == "__main__":

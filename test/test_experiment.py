@@ -107,6 +107,7 @@ def test_tiny_experiment_runs_on_local_ray_and_resumes_after_interrupt(tmp_path)
     assert _done(exp_dir), (tmp_path / "run1.log").read_text()[-3000:]
     proc.send_signal(signal.SIGINT)
     proc.wait(timeout=60)
+    assert proc.returncode == 130, (tmp_path / "run1.log").read_text()[-3000:]  # interrupted: not 0
     before = _done(exp_dir)
     assert 1 <= len(before) < 4, "the experiment should have been interrupted part-way"
     # 2) the same command continues where it stopped
@@ -424,3 +425,86 @@ def test_a_stored_spec_from_before_a_new_config_field_still_resumes(tmp_path):
     spec.write_text(json.dumps(stored))
     with pytest.raises(experiment.ExperimentError, match="different trial list"):
         experiment.write_spec(cfg)
+
+
+@pytest.mark.timeout(180)
+def test_errored_trials_exit_3_naming_each_and_keep_the_finished_results(tmp_path):
+    """A trial that errors (here: a run whose checkpoint is garbage, the other run is fine) makes the
+    command exit 3 with one line per errored trial naming it and its error; the finished trial's row is
+    in trials.csv. Before 2026-12-15 the command exited 0 (Ray logs the traceback, nothing else)."""
+    data = tiny_dataset(tmp_path / "data")
+    exp_dir = tmp_path / "exp" / "brk"
+    env = dict(os.environ, PYTHONUNBUFFERED="1", RAY_DEDUP_LOGS="0")
+    cmd = [sys.executable, "-m", "scene_decider.cli", "experiment", "--dataset", str(data), "--variants", "vbin",
+           "--configs", "paper", "--seeds", "0,1", "--steps", "50", "--checkpoint-every", "50", "--no-eval",
+           "--num-cpus", "1", "--storage", str(tmp_path / "exp"), "--name", "brk"]
+    dry = subprocess.run(cmd + ["--dry-run"], cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
+    assert dry.returncode == 0 and dry.stdout.splitlines()[:2] == ["vbin-c00-seed0", "vbin-c00-seed1"], dry.stdout
+    bad = exp_dir / "runs" / "vbin-c00-seed1" / "checkpoint.pt"
+    bad.parent.mkdir(parents=True)
+    bad.write_bytes(b"not a checkpoint")
+    out = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=150)
+    assert out.returncode == experiment.EXIT_TRIALS_ERRORED == 3, out.stdout[-3000:] + out.stderr[-3000:]
+    lines = [ln for ln in out.stderr.splitlines() if "errored:" in ln]
+    assert len(lines) == 1, out.stderr[-3000:]
+    assert lines[0].startswith("scene-decider experiment: trial vbin-c00-seed1 errored: ")
+    assert str(bad) in lines[0] and "Traceback" not in lines[0], lines[0]
+    trials = pd.read_csv(exp_dir / "trials.csv")
+    assert list(trials["trial"]) == ["vbin-c00-seed0"] and (trials["steps"] == 50).all()
+    manifest = json.loads((exp_dir / "manifest.json").read_text())
+    assert manifest["trials_finished"] == 1 and len(manifest["errors"]) == 1
+
+
+def test_storage_that_cannot_be_written_is_one_line_exit_2(tmp_path):
+    """--storage on a file, under /proc, or a directory that refuses new files: one line naming the path
+    and the reason, exit 2, before Ray starts (was a 15-line PermissionError traceback)."""
+    data = tiny_dataset(tmp_path / "data")
+    (tmp_path / "file").write_text("x")
+    for storage, says in ((tmp_path / "file", "Not a directory"), (Path("/proc/1/x"), "")):
+        res = subprocess.run([sys.executable, "-m", "scene_decider.cli", "experiment", "--dataset", str(data),
+                              "--variants", "vbin", "--configs", "paper", "--no-eval", "--storage", str(storage),
+                              "--name", "e", "--dry-run"], cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2, res.stderr
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and str(storage) in lines[0] and says in lines[0], res.stderr
+    exp_dir = tmp_path / "exp" / "e"
+    exp_dir.mkdir(parents=True)
+    cfg = _cfg(tmp_path, variants=("vbin",), configs="paper", seeds=(0,), storage=str(tmp_path / "exp"), name="e")
+    (tmp_path / "data2").mkdir()
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(1, "Operation not permitted", str(exp_dir / ".write-test-x"))
+
+    import tempfile
+
+    orig = tempfile.NamedTemporaryFile
+    tempfile.NamedTemporaryFile = refuse  # an immutable directory (chattr +i) refuses even root
+    try:
+        with pytest.raises(experiment.ExperimentError, match=f"cannot write into {exp_dir}: Operation not permitted"):
+            experiment.write_spec(cfg)
+    finally:
+        tempfile.NamedTemporaryFile = orig
+
+
+def test_a_failed_write_in_a_trial_names_the_file_and_the_reason(tmp_path, monkeypatch):
+    """A trial's OSError is 'file: reason'; torch.save's RuntimeError on a full disk ('unexpected pos', no file,
+    no reason) gets the run directories and the free space of their file system."""
+    import errno
+    import shutil
+    from collections import namedtuple
+
+    run = tmp_path / "runs" / "a-seed0"
+    run.mkdir(parents=True)
+    (run / "checkpoint.pt.tmp").write_bytes(b"x" * 4096)
+    full = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(run / "checkpoint.pt.tmp"))
+    assert experiment.write_failure(full, [run]).startswith(f"{run / 'checkpoint.pt.tmp'}: No space left on device")
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(1 << 30, 1 << 30, 1000))
+    torch_says = RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 4160 vs 4096\n  frame #0")
+    line = experiment.write_failure(torch_says, [run])
+    assert line.startswith(f"{run / 'checkpoint.pt.tmp'}: RuntimeError: [enforce fail") and "\n" not in line
+    assert "1000 bytes free: no space left on the device?" in line
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(1 << 30, 0, 1 << 30))
+    assert "free" not in experiment.write_failure(torch_says, [run])
+    (run / "checkpoint.pt.tmp").unlink()  # no file left behind: the run directory is named
+    assert experiment.write_failure(torch_says, [run]).startswith(f"{run}: RuntimeError")

@@ -34,10 +34,15 @@ Resuming: running the same command again restores the Tune experiment
 running when the experiment was interrupted (Ctrl-C, a lost node) restart from their trainer
 checkpoint, errored trials are retried. A command whose trial list differs from the stored one is
 refused (choose a new ``--name``).
+
+Exit status: 0 when every trial finished, 130 when interrupted before (rerun to resume), 2 for a bad
+option, dataset, stored experiment or ``--storage`` path (one line), 3 when trials errored: one line
+per errored trial on stderr (its name and error), after the finished trials' tables are written.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -45,6 +50,7 @@ import logging
 import math
 import os
 import shlex
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -63,10 +69,16 @@ EXPERIMENT_FILE = "experiment.json"
 #: TrainConfig fields the experiment sets itself (Ray gives every trial one CPU thread)
 TRAIN_NOT_OPTIONS = ("threads",)
 TRIAL_DONE = "trial.json"
+#: exit status of ``scene-decider experiment`` when trials errored (the finished ones' tables are written)
+EXIT_TRIALS_ERRORED = 3
 
 
 class ExperimentError(ValueError):
     """The experiment's configuration is invalid or clashes with what is stored on disk."""
+
+
+class TrialError(RuntimeError):
+    """A trial failed for a reason stated in one line (the run directory and why)."""
 
 
 @dataclass(frozen=True)
@@ -207,17 +219,64 @@ def run_trial(config: dict) -> None:
         state_path.write_text(json.dumps(state))
         states.append(state)
     tc = TrainConfig.from_dict(runs[0]["train_config"])
-    trainer = Trainer(load_dataset(exp["dataset"]), tc, seeds=[r["seed"] for r in runs], out_dirs=outs,
-                      resume=True, device=exp.get("device", "cpu"))
+    dataset = load_dataset(exp["dataset"])
+    with failed_writes_named(outs):
+        trainer = Trainer(dataset, tc, seeds=[r["seed"] for r in runs], out_dirs=outs,
+                          resume=True, device=exp.get("device", "cpu"))
     report_every = max(1, int(exp.get("report_every", 5000)))
     while trainer.step < tc.steps:
-        m = trainer.train(steps=min(tc.steps, (trainer.step // report_every + 1) * report_every), progress=False,
-                          catch_sigint=False)
+        with failed_writes_named(outs):
+            m = trainer.train(steps=min(tc.steps, (trainer.step // report_every + 1) * report_every),
+                              progress=False, catch_sigint=False)
         if trainer.step < tc.steps:
             tune.report({"step": trainer.step, "loss": m["final_loss"], "mean_q": m["final_mean_q"]})
-    metrics = [_finish_run(trainer, k, r, out, st["attempts"], exp) for k, (r, out, st) in
-               enumerate(zip(runs, outs, states))]
+    with failed_writes_named(outs):
+        metrics = [_finish_run(trainer, k, r, out, st["attempts"], exp) for k, (r, out, st) in
+                   enumerate(zip(runs, outs, states))]
     tune.report({**metrics[0], "done": True})
+
+
+@contextlib.contextmanager
+def failed_writes_named(outs: Sequence[Path]):
+    """Turn an OSError or RuntimeError of the trainer (a checkpoint or policy write on a full disk or a
+    read-only storage; torch.save's own error) into a TrialError whose one line says where and why."""
+    try:
+        yield
+    except (OSError, RuntimeError) as exc:
+        raise TrialError(write_failure(exc, outs)) from exc
+
+
+def write_failure(exc: BaseException, outs: Sequence[Path]) -> str:
+    """One line for an OSError or RuntimeError raised while a trial trained or saved: the file (or the run
+    directories) and the reason, with the free space of their file system when it is nearly full (torch.save
+    reports a full disk as ``RuntimeError: ... unexpected pos``, naming neither the file nor the reason)."""
+    if isinstance(exc, OSError) and exc.strerror:
+        where = exc.filename if exc.filename is not None else ", ".join(map(str, outs))
+        why = exc.strerror
+    else:  # torch.save names no file: the checkpoint it was writing is the temporary file it left
+        tmps = [str(p) for out in outs for p in Path(out).glob("checkpoint.pt.tmp")]
+        where = ", ".join(tmps or map(str, outs))
+        why = one_line(f"{type(exc).__name__}: {exc}")
+    sizes = [p.stat().st_size for out in outs for p in Path(out).glob("checkpoint.pt*") if p.is_file()]
+    return f"{where}: {why}{free_space_note(outs[0], max([0] + sizes))}"
+
+
+def free_space_note(path: Path, needed: int = 0) -> str:
+    """' (the file system holds N bytes free: ...)' when ``path``'s file system has less than 1 MiB or twice
+    ``needed`` bytes free; '' otherwise (or when that cannot be read)."""
+    try:
+        free = shutil.disk_usage(path).free
+    except OSError:
+        return ""
+    if free < max(1 << 20, 2 * needed):
+        return f" (the file system holds {free} bytes free: no space left on the device?)"
+    return ""
+
+
+def one_line(text: str, limit: int = 400) -> str:
+    """``text`` on one line (whitespace runs collapsed), cut to ``limit`` characters."""
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def _finish_run(trainer, k: int, run: dict, out: Path, attempts: int, exp: dict) -> dict:
@@ -330,15 +389,34 @@ def write_spec(cfg: ExperimentConfig) -> list[dict]:
                 f"{spec_path}: an experiment named {cfg.name!r} with a different trial list or evaluation "
                 "exists; rerun the same command to resume it, or choose another --name")
     else:
-        cfg.path.mkdir(parents=True, exist_ok=True)
-        spec_path.write_text(json.dumps({"config": dataclasses.asdict(cfg), "trials": trials}, indent=2))
+        try:
+            cfg.path.mkdir(parents=True, exist_ok=True)
+            spec_path.write_text(json.dumps({"config": dataclasses.asdict(cfg), "trials": trials}, indent=2))
+        except OSError as exc:
+            raise ExperimentError(f"--storage {cfg.storage}: cannot write {exc.filename or spec_path}: "
+                                  f"{exc.strerror or exc}") from None
+    check_writable(cfg.path)
     return trials
+
+
+def check_writable(path: Path) -> None:
+    """Refuse (ExperimentError naming the path and the reason) an experiment directory that cannot take a
+    new file, before Ray starts: a read-only or immutable directory, a full file system."""
+    import tempfile
+
+    try:
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".write-test-") as f:
+            f.write(b"x")
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as exc:
+        raise ExperimentError(f"--storage: cannot write into {path}: {exc.strerror or exc}") from None
 
 
 def run_experiment(cfg: ExperimentConfig, address: str | None = None, num_cpus: int | None = None,
                    cpus_per_trial: float = 1.0, max_concurrent: int | None = None, verbose: int = 1,
                    device: str = "cpu"):
-    """Run (or resume) the experiment; returns the path of its results table (or trials table).
+    """Run (or resume) the experiment; returns its :class:`Outcome` (results or trials table, errors).
 
     ``device`` (cpu, cuda) is where every trial trains; the seeds of a configuration are grouped into
     Ray trials by the device's layout (:func:`group_trials`)."""
@@ -365,10 +443,45 @@ def run_experiment(cfg: ExperimentConfig, address: str | None = None, num_cpus: 
                                         max_concurrent_trials=max_concurrent),
             run_config=tune.RunConfig(storage_path=cfg.storage, name=cfg.name, verbose=verbose,
                                       failure_config=tune.FailureConfig(max_failures=1)))
-    grid = tuner.fit()
+    try:
+        grid = tuner.fit()
+    except (OSError, EOFError) as exc:  # Tune's own state files: a full or read-only storage (error.pkl left empty)
+        raise ExperimentError(f"--storage {cfg.storage}: Ray Tune cannot write or read its state in {path}: "
+                              f"{one_line(f'{type(exc).__name__}: {exc}')}{free_space_note(path)}") from None
     wall = time.time() - t0
-    errors = [str(e) for e in grid.errors]
-    return collect(cfg, trials, wall, errors)
+    errors = trial_errors(grid)
+    out = collect(cfg, trials, wall, [f"{name}: {why}" for name, why in errors.items()])
+    unfinished = [t["name"] for t in trials if not (path / "runs" / t["name"] / TRIAL_DONE).exists()]
+    return Outcome(out, errors, unfinished)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What :func:`run_experiment` leaves: the results (or trials) table, the errored Ray trials, the unfinished runs."""
+
+    table: Path
+    errors: dict[str, str]  # Ray trial name -> its error in one line (trial_errors)
+    unfinished: list[str]  # runs (trial_list names) without a done marker: errored or interrupted
+
+
+def trial_errors(grid) -> dict[str, str]:
+    """Ray trial name -> its error in one line, for every errored trial of a Tune ResultGrid.
+
+    Ray wraps what the trial raised in a RayTaskError whose text is the whole traceback; its ``cause``
+    is the exception itself (e.g. a DatasetError naming the shard), given as ``Type: message``."""
+    out = {}
+    for k, result in enumerate(grid):
+        err = result.error
+        if err is None:
+            continue
+        config = result.config or {}
+        name = config.get("trial", {}).get("name") if isinstance(config.get("trial"), dict) else None
+        cause = getattr(err, "cause", None)
+        exc = cause if isinstance(cause, BaseException) else err
+        lines = str(exc).strip().splitlines()
+        message = " ".join(lines) if exc is cause else (lines[-1] if lines else "")  # a traceback: its last line
+        out[name or f"trial {k}"] = one_line(f"{type(exc).__name__}: {message}" if message else type(exc).__name__)
+    return out
 
 
 def same_evaluation(stored: dict | None, wanted: dict | None) -> bool:
@@ -456,7 +569,11 @@ def build_parser() -> argparse.ArgumentParser:
     from scene_decider.training.config import add_train_config_arguments
 
     p = argparse.ArgumentParser(prog="scene-decider experiment", description=__doc__.split("\n\n")[0],
-                                epilog="See docs/evaluation.md for the paper-size experiment commands.",
+                                epilog="Exit status: 0 every trial finished; 130 interrupted (rerun to resume); "
+                                       "2 bad option, dataset, stored experiment or --storage path (one line); "
+                                       f"{EXIT_TRIALS_ERRORED} trials errored (one line each on stderr: trial and "
+                                       "error; the finished trials' tables are written). See docs/evaluation.md "
+                                       "for the paper-size experiment commands.",
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--dataset", required=True, help="offline dataset directory (scene-decider collect)")
     p.add_argument("--scenario", choices=("highway", "fast_lanes"),
@@ -485,7 +602,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from scene_decider.dataset import DatasetError, read_manifest
+    from scene_decider.dataset import DatasetError, check_dataset, read_manifest
     from scene_decider.evaluation.cli import protocol_from_args
     from scene_decider.training.cli import check_device
     from scene_decider.training.config import parse_int_list, train_config_kwargs
@@ -505,6 +622,7 @@ def main(argv: list[str] | None = None) -> int:
             evaluation=evaluation, name=args.name or f"{scenario}-{args.configs.split(':')[0]}",
             storage=args.storage)
         check_device(args.device)
+        check_dataset(cfg.dataset)  # manifest vs shard files, as train does (the shards are read by the trials)
         if not cfg.seeds:
             raise ExperimentError("--seeds: no seed given")
         if cfg.configs == "search" and cfg.samples < 1:
@@ -521,13 +639,26 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{len(trials)} runs in {len(group_trials(trials, args.device))} Ray trials; "
                   f"{cfg.resolve().path / EXPERIMENT_FILE}")
             return 0
-        out = run_experiment(cfg, address=args.address, num_cpus=args.num_cpus,
-                             cpus_per_trial=args.cpus_per_trial, max_concurrent=args.max_concurrent,
-                             device=args.device)
+        outcome = run_experiment(cfg, address=args.address, num_cpus=args.num_cpus,
+                                 cpus_per_trial=args.cpus_per_trial, max_concurrent=args.max_concurrent,
+                                 device=args.device)
     except (ExperimentError, DatasetError, ValueError) as exc:
         print(f"scene-decider experiment: {exc}", file=sys.stderr)
         return 2
-    print(f"experiment results: {out}")
+    except OSError as exc:  # what the storage checks cannot foresee (e.g. Ray Tune writing its state)
+        print(f"scene-decider experiment: {exc.filename or args.storage}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    print(f"experiment results: {outcome.table}")
+    if outcome.errors:
+        for name, why in outcome.errors.items():
+            print(f"scene-decider experiment: trial {name} errored: {why}", file=sys.stderr)
+        print(f"scene-decider experiment: {len(outcome.errors)} trial(s) errored (exit {EXIT_TRIALS_ERRORED}); the "
+              "finished trials' results are written; rerun the same command to retry the errored ones", file=sys.stderr)
+        return EXIT_TRIALS_ERRORED
+    if outcome.unfinished:
+        print(f"scene-decider experiment: interrupted, {len(outcome.unfinished)} run(s) not finished; rerun the same "
+              "command to resume", file=sys.stderr)
+        return 130
     return 0
 
 
