@@ -13,8 +13,10 @@ The seeds are laid out automatically (docs/learning.md, "Several runs at once"):
 train stacked in one process and how many processes run side by side (--seeds-per-process and
 --processes override it). Each seed writes ``OUT/seed-<s>/`` (checkpoint.pt, tb/ TensorBoard
 scalars, metrics.json with the cumulative training wall time, policy/, snapshots/step_<N>/).
-Re-running the same command resumes every seed from its checkpoint; raising ``--steps`` continues a
-finished run. Ctrl-C stops every seed with a checkpoint and its policy.
+Re-running the same command resumes every seed from its checkpoint (also after a hard kill, bit-identically;
+a checkpoint of another config or dataset is refused); raising ``--steps`` continues a finished run.
+Ctrl-C stops every seed with a checkpoint and its policy. One trainer at a time per OUT (it holds
+``OUT/train.lock``); a loss that becomes NaN or infinite stops the run (exit 2) without writing it.
 """
 from __future__ import annotations
 
@@ -145,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     out_dirs = [out / f"seed-{s}" for s in seeds]
     try:
         out.mkdir(parents=True, exist_ok=True)
-        lock = lock_output(out)  # held (open) until this process exits
+        lock = lock_output(out)  # held until training ends (closed below, or by the kernel when killed)
         (out / "command.json").write_text(json.dumps({"argv": sys.argv if argv is None else ["scene-decider", "train"] + list(argv),
                                                       "model": model.to_dict(), "layout": layout.describe()}, indent=2))
     except OutputBusy as exc:
