@@ -146,6 +146,7 @@ def test_checkpoint_resume_continues_identically(tmp_path):
     saved = json.loads(st["config"])
     del saved["model"]["all_lanes"]
     st["config"] = json.dumps(saved)
+    del st["digest"], st["dataset"], st["group"]  # entries added later than all_lanes
     torch.save(st, path)
     assert Trainer(ds, cfg, tmp_path / "part").step == 50
     saved["model"]["all_lanes"] = True  # a real difference is still refused
@@ -303,7 +304,7 @@ def test_checkpoint_without_the_loss_window_still_resumes(tmp_path):
     path = tmp_path / "part" / CHECKPOINT
     st = torch.load(path, weights_only=True)
     assert st["loss_steps"] == 3 and st["loss_sum"].dim() == 0  # the window 21..23
-    del st["loss_sum"], st["loss_steps"]
+    del st["loss_sum"], st["loss_steps"], st["digest"], st["dataset"], st["group"]  # entries added later
     torch.save(st, path)
     again = Trainer(ds, cfg, tmp_path / "part")
     assert again.step == 23
@@ -459,3 +460,33 @@ def test_chunk_prepared_in_pieces_gives_the_same_run(tmp_path, monkeypatch):
     pieces.train(progress=False)
     for a, b in zip(whole.online.state_dict().values(), pieces.online.state_dict().values()):
         assert torch.equal(a, b)
+
+
+def test_a_checkpoint_with_changed_tensor_data_is_refused_as_corrupted(tmp_path):
+    """Bytes of a weight changed inside a valid zip (the torch reader does not check tensor data): the
+    checksum entry ``digest`` refuses it naming the file; without the entry (older checkpoints) it loads."""
+    import io
+    import zipfile
+
+    ds = load_dataset(synthetic_dataset(tmp_path / "data"))
+    cfg = TrainConfig(model=ModelConfig.paper("deepsets"), steps=10, batch_size=16, chunk_steps=16, log_every=5)
+    Trainer(ds, cfg, tmp_path / "run").train(progress=False)
+    path = tmp_path / "run" / CHECKPOINT
+    zin = zipfile.ZipFile(path)
+    biggest = max((n for n in zin.namelist() if "/data/" in n), key=lambda n: zin.getinfo(n).file_size)
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as zout:
+        for info in zin.infolist():
+            data = zin.read(info.filename)
+            if info.filename == biggest:
+                a = np.frombuffer(data, np.float32).copy()
+                a[:4] += 0.25  # finite, plausible weights: only the checksum can tell
+                data = a.tobytes()
+            zout.writestr(info, data)
+    path.write_bytes(buf.getvalue())
+    with pytest.raises(ValueError, match=r"checkpoint\.pt: checkpoint is corrupted"):
+        Trainer(ds, dataclasses.replace(cfg, steps=20), tmp_path / "run")
+    st = torch.load(path, weights_only=True)
+    del st["digest"]
+    torch.save(st, path)
+    assert Trainer(ds, dataclasses.replace(cfg, steps=20), tmp_path / "run").step == 10

@@ -75,7 +75,7 @@ def test_a_checkpoint_without_the_dataset_entry_resumes(tmp_path):
     path = tmp_path / "run" / CHECKPOINT
     st = torch.load(path, weights_only=True)
     assert json.loads(st["dataset"])["transitions"] == ds.num_transitions
-    del st["dataset"]
+    del st["dataset"], st["digest"]  # as a checkpoint written before both entries
     torch.save(st, path)
     assert Trainer(ds, _cfg(), tmp_path / "run").step == 10
 

@@ -64,7 +64,7 @@ def _tb(seed_dir):
 
 def _state(path):
     st = torch.load(path, weights_only=True)
-    skip = ("train_wall_s", "group", "dataset", "torch_rng")
+    skip = ("train_wall_s", "group", "dataset", "torch_rng", "digest")
     return {k: v for k, v in st.items() if k not in skip}
 
 
@@ -178,7 +178,7 @@ def test_a_checkpoint_set_of_the_previous_format_resumes(data, reference, tmp_pa
     for s in SEEDS:
         p = out / f"seed-{s}" / CHECKPOINT
         st = torch.load(p, weights_only=True)
-        del st["group"], st["dataset"]
+        del st["group"], st["dataset"], st["digest"]
         torch.save(st, p)
         (out / f"seed-{s}" / PREVIOUS).unlink()
     _run(data, out)

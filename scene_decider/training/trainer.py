@@ -28,7 +28,8 @@ entry ``group``). A resume that finds the seeds at different steps falls back, f
 ahead and was written by this very set, to its previous checkpoint at the step of the others: the run
 continues exactly as if it had not been killed. The checkpoint also records the dataset it was trained
 on (``dataset``: scenario, base seed, transition and state counts, feature scaling, a hash of its arrays);
-a resume on another dataset is refused. Checkpoints without these entries (older ones) resume as before.
+a resume on another dataset is refused. A checksum of the entries (``digest``) finds a corrupted file.
+Checkpoints without these entries (older ones) resume as before.
 
 Logged loss: ``train/loss`` at step t (and ``final_loss``) is the mean loss over the steps since the
 last multiple of ``log_every`` before t. The running sum and its step count are part of the
@@ -153,6 +154,37 @@ def _describe_dataset(d: dict) -> str:
     where = f"{d['path']}: " if d.get("path") else ""
     return (f"{where}scenario {d.get('scenario')}, base seed {d.get('base_seed')}, {d.get('transitions')} transitions, "
             f"{d.get('states')} states, features {scaling}, content {str(d.get('content'))[:8]}")
+
+
+def checkpoint_digest(st: dict) -> str:
+    """BLAKE2b (16 bytes, hex) of a checkpoint's entries but ``digest``: every tensor's dtype, shape and
+    bytes, every other value's repr, in key order. Stored as ``digest``; a mismatch on loading is a
+    corrupted file (the zip reader does not check the tensor data)."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=16)
+
+    def feed(x) -> None:
+        if isinstance(x, torch.Tensor):
+            t = x.detach().cpu().contiguous().reshape(-1)
+            h.update(f"T{x.dtype}{tuple(x.shape)}".encode())
+            h.update(t.view(torch.uint8).numpy().tobytes())
+        elif isinstance(x, dict):
+            h.update(b"{")
+            for k in sorted(x, key=repr):
+                h.update(repr(k).encode())
+                feed(x[k])
+            h.update(b"}")
+        elif isinstance(x, (list, tuple)):
+            h.update(b"[")
+            for v in x:
+                feed(v)
+            h.update(b"]")
+        else:
+            h.update(repr(x).encode())
+
+    feed({k: v for k, v in st.items() if k != "digest"})
+    return h.hexdigest()
 
 
 class TrainingDiverged(ValueError):
@@ -546,8 +578,8 @@ class Trainer:
 
     # ---- checkpoints --------------------------------------------------------------------------
     def state_dict(self, k: int = 0) -> dict:
-        """Seed k's checkpoint (the same format for one seed or K)."""
-        return {"online": self.seed_state(self.online, k), "target": self.seed_state(self.target, k),
+        """Seed k's checkpoint (the same format for one seed or K), with its checksum ``digest``."""
+        st = {"online": self.seed_state(self.online, k), "target": self.seed_state(self.target, k),
                 "opt": self._seed_opt_state(k), "step": self.step,
                 "config": json.dumps(self.configs[k].to_dict(), sort_keys=True),
                 "torch_rng": torch.get_rng_state(), "train_wall_s": float(self.train_wall_s[k]),
@@ -555,6 +587,8 @@ class Trainer:
                 "loss_sum": self._slice(self._loss_sum.reshape(-1), k).reshape(()), "loss_steps": int(self._loss_steps),
                 "group": json.dumps({"seeds": list(self.seeds), "prev_step": int(self._group_step)}),
                 "dataset": json.dumps(self.dataset_identity, sort_keys=True)}
+        st["digest"] = checkpoint_digest(st)
+        return st
 
     def save_checkpoint(self, path: str | Path | None = None) -> None:
         """Every seed's checkpoint into its directory (``path``: the file of a one-seed trainer).
@@ -633,6 +667,10 @@ class Trainer:
         wall = st.get("train_wall_s", 0.0)
         if not (isinstance(wall, (int, float)) and not isinstance(wall, bool) and math.isfinite(wall) and wall >= 0):
             raise ValueError(f"{path}: checkpoint train_wall_s must be a finite number >= 0, got {wall!r}")
+        # last, so that an edited file with a named defect gets that defect's message
+        if "digest" in st and st["digest"] != checkpoint_digest(st):  # older checkpoints have none
+            raise ValueError(f"{path}: checkpoint is corrupted: its content does not match its checksum (entry "
+                             f"'digest'); resume from a copy or train it anew in another --out directory")
         return st
 
     def _check_dataset(self, path: Path, st: dict) -> None:
