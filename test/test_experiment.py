@@ -508,3 +508,27 @@ def test_a_failed_write_in_a_trial_names_the_file_and_the_reason(tmp_path, monke
     assert "free" not in experiment.write_failure(torch_says, [run])
     (run / "checkpoint.pt.tmp").unlink()  # no file left behind: the run directory is named
     assert experiment.write_failure(torch_says, [run]).startswith(f"{run}: RuntimeError")
+
+
+def test_stash_keeps_the_repository_copy_of_an_evaluation_it_already_holds(tmp_path, monkeypatch):
+    """A stashed evaluation may have been recounted in the repository (restate_stopped_at_lane_end.py): a
+    later --stash of the same evaluation (same start and finish) keeps it; a new evaluation replaces it."""
+    run_mod = _paper_run_module()
+    name = run_mod.EXPERIMENTS[0][0]
+    ev = tmp_path / "storage" / name / "runs" / "a-seed0" / "eval"
+    ev.mkdir(parents=True)
+    manifest = {"started": "2026-12-15T10:00:00+0000", "finished": "2026-12-15T10:05:00+0000", "agents": []}
+    (ev / "manifest.json").write_text(json.dumps(manifest))
+    (ev / "results.csv").write_text("as evaluated\n")
+    here = tmp_path / "repo"
+    monkeypatch.setattr(run_mod, "STORAGE", tmp_path / "storage")
+    monkeypatch.setattr(run_mod, "HERE", here)
+    assert run_mod.stash() == 0
+    dst = here / name / "a-seed0"
+    assert (dst / "results.csv").read_text() == "as evaluated\n"
+    (dst / "results.csv").write_text("restated\n")
+    assert run_mod.stash() == 0
+    assert (dst / "results.csv").read_text() == "restated\n"  # the same evaluation: kept
+    (ev / "manifest.json").write_text(json.dumps({**manifest, "finished": "2026-12-15T11:00:00+0000"}))
+    assert run_mod.stash() == 0
+    assert (dst / "results.csv").read_text() == "as evaluated\n"  # evaluated again: replaced

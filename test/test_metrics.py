@@ -38,3 +38,19 @@ def test_decision_quality_metrics_of_hand_built_records():
         DecisionRecord(1.0, 0, False, lane_end_ahead=-1.0)
 
 
+
+
+def test_stopped_at_a_lane_end_counts_the_interval_of_the_merge_out():
+    """An interval that starts within 25 m of the own lane's end and ends on another lane (the ego merged
+    out) is stopped at a lane end: the lane end is tested at the interval's start and at its end (an
+    outside oracle found that the end-only test missed these intervals)."""
+    from scene_decider.evaluation.metrics import DecisionRecord, episode_metrics
+
+    recs = [DecisionRecord(0.1, 2, False, lane_end_ahead=2.0, lane_end_ahead_start=3.0),  # waiting at the end
+            DecisionRecord(0.3, 2, True, lane_end_ahead=None, lane_end_ahead_start=2.0),  # merges out, still slow
+            DecisionRecord(0.2, 0, False, lane_end_ahead=None, lane_end_ahead_start=30.0),  # stopped, not at an end
+            DecisionRecord(0.2, 0, False, lane_end_ahead=24.0, lane_end_ahead_start=None)]  # stops, reaching one
+    m = episode_metrics(recs, gate_applied=False)
+    assert m.stopped_s == 8.0 and m.stopped_at_lane_end_s == 6.0
+    with pytest.raises(ValueError, match="lane_end_ahead_start"):
+        DecisionRecord(1.0, 0, False, lane_end_ahead_start=-1.0)

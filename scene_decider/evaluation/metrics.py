@@ -28,8 +28,11 @@ sumo_refusals               requests the environment received (not turned into K
 stopped_s [s]               time in decision intervals whose odometer mean speed was below
                             STOPPED_SPEED (0.5 m/s)
 stopped_at_lane_end_s [s]   the part of stopped_s in which the ego's own lane ended less than
-                            LANE_END_ZONE (25 m) ahead of its front bumper (e.g. waiting at the end
-                            of a fast lane for a gap to the right)
+                            LANE_END_ZONE (25 m) ahead of its front bumper at the start or at the end of
+                            the interval (e.g. waiting at the end of a fast lane for a gap to the right,
+                            the interval in which it finally merges out included); definition
+                            STOPPED_AT_LANE_END_DEFINITION, recorded in every evaluation's manifest
+                            (tables written before 2026-12-15 21:30 UTC tested the end only; docs/results/restate_stopped_at_lane_end.py recounts them)
 mask_overrides              decisions where the action mask (scene_decider.safety.action_mask)
                             replaced the policy's argmax by the best action the gate approves; 0
                             without a mask
@@ -50,6 +53,9 @@ KEEP = 0
 STOPPED_SPEED = 0.5
 #: [m] stopped "at a lane end": the ego's own lane ends less than this ahead of its front bumper
 LANE_END_ZONE = 25.0
+#: the manifest's name for how stopped_at_lane_end_s is counted (results.METRIC_DEFINITIONS): the lane end is
+#: tested on the scene at the interval's start and at its end ("end": the end only, tables before 2026-12-15 21:30 UTC)
+STOPPED_AT_LANE_END_DEFINITION = "start_or_end"
 
 
 def odometer_mean_speed(distance_m: float, duration_s: float) -> float:
@@ -81,6 +87,7 @@ class DecisionRecord:
     sent_to_env: bool = True  # the request reached the environment (False: an enforcing gate made it KEEP)
     lane_end_ahead: float | None = None  # [m] own lane's end ahead of the ego's front after the interval (None: unknown)
     mask_override: bool = False  # the action mask replaced the policy's argmax
+    lane_end_ahead_start: float | None = None  # [m] the same at the interval's start (None: unknown)
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.speed) or self.speed < 0:
@@ -91,9 +98,14 @@ class DecisionRecord:
             raise ValueError("DecisionRecord: gate_rejected needs a lane-change request")
         if not self.sent_to_env and not self.gate_rejected:
             raise ValueError("DecisionRecord: only a request the gate rejected can be kept from the environment")
-        if self.lane_end_ahead is not None and not (math.isfinite(self.lane_end_ahead) and self.lane_end_ahead >= 0):
-            raise ValueError(f"DecisionRecord.lane_end_ahead must be None or finite and >= 0, "
-                             f"got {self.lane_end_ahead!r}")
+        for name in ("lane_end_ahead", "lane_end_ahead_start"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"DecisionRecord.{name} must be None or finite and >= 0, got {value!r}")
+
+    def near_lane_end(self) -> bool:
+        """The own lane ended less than LANE_END_ZONE ahead at the interval's start or at its end."""
+        return any(d is not None and d < LANE_END_ZONE for d in (self.lane_end_ahead_start, self.lane_end_ahead))
 
 
 @dataclass(frozen=True)
@@ -142,7 +154,7 @@ def episode_metrics(records: Sequence[DecisionRecord], gate_applied: bool) -> Ep
     if rejections and not gate_applied:
         raise ValueError("gate rejections recorded although gate_applied is False")
     stopped = [r for r in records if r.speed < STOPPED_SPEED]
-    at_end = [r for r in stopped if r.lane_end_ahead is not None and r.lane_end_ahead < LANE_END_ZONE]
+    at_end = [r for r in stopped if r.near_lane_end()]
     return EpisodeMetrics(
         steps=n,
         duration_s=n * DECISION_PERIOD_S,

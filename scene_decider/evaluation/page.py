@@ -49,6 +49,7 @@ from scene_decider.evaluation.results import (
     manifest_commands,
     read_manifest_if_any,
     read_table,
+    rows_counted_otherwise,
     table_paths,
 )
 from scene_decider.evaluation.stats import (
@@ -183,6 +184,9 @@ def load_inputs(paths: Sequence[str | Path]) -> ReportInputs:
     for p in paths:
         df = read_table(p)
         manifest = read_manifest_if_any(p)
+        stale = rows_counted_otherwise(df, manifest)
+        if stale.any():  # counted with an earlier definition: not measured by today's ("restate" them)
+            df.loc[stale, "stopped_at_lane_end_s"] = float("nan")
         for scen in sorted(set(df["scenario"])):
             key = protocol_key(manifest, df[df["scenario"] == scen], str(p))
             protocols.setdefault(scen, {}).setdefault(key, []).append(str(p))

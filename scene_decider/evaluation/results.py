@@ -46,7 +46,7 @@ from pathlib import Path
 import pandas as pd
 
 from scene_decider.atomic_write import write_atomically, write_text_atomically
-from scene_decider.evaluation.metrics import METRIC_COLUMNS
+from scene_decider.evaluation.metrics import METRIC_COLUMNS, STOPPED_AT_LANE_END_DEFINITION
 from scene_decider.machine import machine_description, package_versions  # noqa: F401  (re-exported: manifests import them from here)
 
 IDENTITY_COLUMNS: tuple[str, ...] = (
@@ -68,6 +68,29 @@ class ResultsError(ValueError):
 def _sumo_refusals(df: pd.DataFrame) -> pd.Series:
     """Requests SUMO refused, from the counts of a table without the column (see the module docstring)."""
     return df["refused_lane_changes"] - df["gate_rejections"].where(df["gate_mode"] == "enforce", 0)
+
+
+#: how the metrics whose definition changed are counted now; every evaluation's manifest records it
+#: ("metric_definitions"), a manifest without it counted them as before (:func:`metric_definition`)
+METRIC_DEFINITIONS: dict[str, str] = {"stopped_at_lane_end_s": STOPPED_AT_LANE_END_DEFINITION}
+#: the definitions before the manifests recorded them
+EARLIER_DEFINITIONS: dict[str, str] = {"stopped_at_lane_end_s": "end"}
+
+
+def metric_definition(manifest: dict, column: str) -> str:
+    """How ``column`` was counted in the table of ``manifest`` (METRIC_DEFINITIONS' value or an earlier one)."""
+    recorded = manifest.get("metric_definitions") if isinstance(manifest, dict) else None
+    return (recorded or {}).get(column, EARLIER_DEFINITIONS[column])
+
+
+def rows_counted_otherwise(df: pd.DataFrame, manifest: dict) -> pd.Series:
+    """The rows of a table (with ``manifest``) whose stopped_at_lane_end_s today's definition may count
+    differently: those with stopped time, where the manifest's definition is an earlier one (a row
+    without stopped time has none at lane ends under every definition). A table without a manifest
+    (a bare .csv) says nothing about how it was counted and is taken as it stands."""
+    if not manifest or metric_definition(manifest, "stopped_at_lane_end_s") == STOPPED_AT_LANE_END_DEFINITION:
+        return pd.Series(False, index=df.index)
+    return df["stopped_s"].fillna(0) > 0
 
 
 #: columns added after the first tables were committed -> how an older table gets them

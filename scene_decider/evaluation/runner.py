@@ -50,6 +50,7 @@ from scene_decider.evaluation.protocol import (
 )
 from scene_decider.evaluation.results import (
     MANIFEST_FILE,
+    METRIC_DEFINITIONS,
     PARTIAL_FILE,
     RESULT_COLUMNS,
     RESULTS_FILE,
@@ -60,6 +61,7 @@ from scene_decider.evaluation.results import (
     manifest_commands,
     read_partial,
     read_table,
+    rows_counted_otherwise,
     write_manifest,
     write_table,
 )
@@ -315,14 +317,15 @@ def run_episode(agent_spec: AgentSpec, scenario: EvaluationScenario, episode_ste
         proposed, overridden = _decide(agent, scene, info, mask_params, last_change, exit_distance)
         action, rejected, last_change = _offline_gate(gate_fns, gate, scene, proposed, last_change,
                                                       masked=mask_params is not None)
-        s0 = scene.ego.s
+        s0, end_before = scene.ego.s, _lane_end_ahead(scene)
         scene, _, terminated, truncated, info = env.step(action)
         speed = odometer_mean_speed(max(0.0, scene.ego.s - s0), DECISION_PERIOD_S)
         on_fast = None if base_lanes is None else bool(scene.ego.lane_index >= base_lanes)
         records.append(DecisionRecord(speed=speed, requested=proposed, executed=bool(info["executed"]),
                                       collision=bool(info["collision"]), on_fast_lane=on_fast,
                                       gate_rejected=rejected, sent_to_env=action == proposed,
-                                      lane_end_ahead=_lane_end_ahead(scene), mask_override=overridden))
+                                      lane_end_ahead=_lane_end_ahead(scene), mask_override=overridden,
+                                      lane_end_ahead_start=end_before))
         if terminated or truncated:
             break
     m = episode_metrics(records, gate_applied=gate_fns is not None)
@@ -406,6 +409,12 @@ def _done_rows(out: Path, resolved: list[tuple[AgentSpec, dict]], started: dict 
             log.warning("%s: %d masked episodes ran with %s, now %s: they are recomputed", out, len(masked),
                         before_settings, mask_settings)
             done_rows = [r for r in done_rows if r.get("action_mask", "none") == "none"]
+    if started is not None and done_rows:
+        stale = rows_counted_otherwise(complete_older_table(pd.DataFrame(done_rows)), started)
+        if stale.any():
+            log.warning("%s: %d episodes with stopped time were counted with an earlier definition of "
+                        "stopped_at_lane_end_s: they are recomputed", out, int(stale.sum()))
+            done_rows = [r for r, old in zip(done_rows, stale) if not old]
     before = {(a.get("agent"), a.get("training_run")): a for a in (started or {}).get("agents", [])}
     for s, t in resolved:
         old = before.get((s.label or s.group, s.training_run), {}).get("training", {}).get("weights_sha256")
@@ -433,6 +442,7 @@ def _new_manifest(protocol, gate, gate_info, resolved, started, done_rows, worke
                    for s, t in resolved],  # + earlier agents whose rows this directory keeps (below)
         "machine": machine_description(), "workers": workers, "git_commit": git_commit(),
         "versions": package_versions(),
+        "metric_definitions": dict(METRIC_DEFINITIONS),
         "command": this_call,
         "commands": list(dict.fromkeys([*manifest_commands(started or {}), this_call])),  # every call, first first
         "started": (started or {}).get("started", time.strftime("%Y-%m-%dT%H:%M:%S%z")),

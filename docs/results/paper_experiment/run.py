@@ -28,7 +28,10 @@ finishes). `scene-decider report runs/experiments/<name> ...` turns the results 
 
 `--stash` copies every finished evaluation of a run (eval/results.csv, eval/manifest.json; the run's
 trial.json once the experiment has finished it; a manifest written before the evaluation recorded
-seeds_in_process gets it from the run's policy metadata) into docs/results/paper_experiment/<name>/<run>/ (runs/ is not committed), `--report`
+seeds_in_process gets it from the run's policy metadata) into docs/results/paper_experiment/<name>/<run>/ (runs/ is not committed);
+an evaluation the repository already holds (same start and finish) is kept as it is there, since
+docs/results/restate_stopped_at_lane_end.py recounts the repository's copies (run it after a stash of
+runs evaluated before 2026-12-15 21:30 UTC: the report reads their stopped time at lane ends as not measured), `--report`
 writes the rule-based baselines (lc2013, keep, random rows of the committed full-protocol tables
 docs/results/<scenario>/, same seeds) into baselines/ and the runs' training outcomes into runs.md, then
 rebuilds docs/results.md from the stashed runs and the baselines (`bash docs/results/run.sh report`):
@@ -90,6 +93,9 @@ def stash() -> int:
             dst.mkdir(parents=True, exist_ok=True)
             if (run / "trial.json").is_file():  # runs evaluated by --ahead get theirs when the experiment takes over
                 shutil.copy2(run / "trial.json", dst / "trial.json")
+            if _same_evaluation(dst / "manifest.json", manifest):  # kept: the repository's copy may be restated
+                n += 1
+                continue
             shutil.copy2(run / "eval" / "results.csv", dst / "results.csv")
             pol = run / "policy" / "policy.json"
             meta = json.loads(pol.read_text()).get("metadata", {}) if pol.is_file() else {}
@@ -104,6 +110,18 @@ def stash() -> int:
             shutil.copy2(STORAGE / name / "experiment.json", HERE / name / "experiment.json")
     log(f"stashed {n} finished runs into {HERE}")
     return 0
+
+
+def _same_evaluation(stashed_manifest: Path, manifest: dict) -> bool:
+    """The repository already holds this evaluation (same start and finish): its copy is kept, since
+    docs/results/restate_stopped_at_lane_end.py may have recounted it there (and not in runs/)."""
+    if not stashed_manifest.is_file():
+        return False
+    try:
+        have = json.loads(stashed_manifest.read_text())
+    except (OSError, ValueError):
+        return False
+    return all(have.get(k) == manifest.get(k) and manifest.get(k) for k in ("started", "finished"))
 
 
 def stashed_runs() -> list[Path]:
