@@ -164,6 +164,32 @@ def read_checkpoint(path: Path) -> dict:
     return st
 
 
+def checkpoint_bytes(state: dict) -> memoryview:
+    """``state`` as torch.save writes it, in memory: the file is written by :func:`write_checkpoint_bytes`,
+    so that a failed write (a full disk) is an OSError naming its reason, not torch's "unexpected pos"."""
+    import io
+
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    return buf.getbuffer()
+
+
+def write_checkpoint_bytes(path: Path, data: memoryview) -> None:
+    """Write ``data`` to ``path`` (the temporary file of an atomic write)."""
+    with open(path, "wb") as f:
+        f.write(data)
+
+
+def write_failed(path: Path, exc: OSError, suffix: str = ".tmp") -> OSError:
+    """The one-line OSError (errno kept) for a checkpoint ``path`` that could not be written; removes the
+    temporary file ``path + suffix`` of the write. The previous checkpoint, if any, is left as it was."""
+    Path(path).with_name(Path(path).name + suffix).unlink(missing_ok=True)
+    err = OSError(f"{path}: cannot write the checkpoint: {exc.strerror or exc} (the previous checkpoint, if any, "
+                  f"is kept)")
+    err.errno = exc.errno
+    return err
+
+
 def keep_previous(path: Path) -> None:
     """Make ``path``'s current file also ``checkpoint.prev.pt`` beside it, atomically (a hard link, a copy
     where the file system has none), so that replacing ``path`` afterwards keeps the old state."""

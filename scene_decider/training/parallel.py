@@ -19,6 +19,7 @@ import multiprocessing as mp
 import os
 import signal
 import traceback
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
@@ -55,14 +56,36 @@ def _worker(job: dict, queue, nice: int, parent_pid: int | None = None) -> None:
     if nice:
         os.nice(nice)
     try:
+        import torch  # noqa: F401  (imported, like the rest of start-up, with SIGINT blocked: _sigint_blocked)
+
+        import scene_decider.training.trainer  # noqa: F401
+        _set_sigint_blocked(False)  # a Ctrl-C that came during the imports raises KeyboardInterrupt here
         queue.put((job["index"], "ok", _job(job)))
-    except KeyboardInterrupt:  # before training started (loading the data): nothing to save
+    except KeyboardInterrupt:  # before training started (imports, loading the data): nothing to save
         queue.put((job["index"], "interrupted", None))
     except BaseException as exc:  # reported to the parent, which raises it there
         from scene_decider.dataset import DatasetError
 
         one_line = isinstance(exc, (DatasetError, ValueError, OSError))
         queue.put((job["index"], "error", str(exc) if one_line else traceback.format_exc()))
+
+
+def _set_sigint_blocked(blocked: bool) -> None:
+    """Block (or unblock) SIGINT in this thread; a SIGINT that came while blocked is handled on unblocking."""
+    if hasattr(signal, "pthread_sigmask"):  # POSIX
+        signal.pthread_sigmask(signal.SIG_BLOCK if blocked else signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+@contextmanager
+def _sigint_blocked():
+    """SIGINT blocked while a worker is started: the spawned process inherits the blocked mask, so a Ctrl-C
+    during its imports waits until ``_worker`` unblocks it (no traceback from a half-imported torch); the
+    parent's own Ctrl-C of that moment arrives when the block ends (a KeyboardInterrupt there)."""
+    _set_sigint_blocked(True)
+    try:
+        yield
+    finally:
+        _set_sigint_blocked(False)
 
 
 def _groups(configs: Sequence[TrainConfig], out_dirs: Sequence[Path]) -> list[list[int]]:
@@ -141,37 +164,82 @@ def train_many(dataset: str | Path, configs: Sequence[TrainConfig], out_dirs: Se
 
 
 def _run_processes(jobs: list[dict], processes: int, nice: int):
-    """Run ``jobs`` in ``processes`` spawned workers at a time; yields (job, metrics) as they finish."""
+    """Run ``jobs`` in ``processes`` spawned workers at a time; yields (job, metrics) as they finish.
+
+    Ctrl-C (also while workers start) is passed on to the workers, which checkpoint and stop; a worker that
+    exits without a result (killed, crashed) stops the others the same way and is a TrainingError."""
     os.environ.setdefault("GLIBC_TUNABLES", MALLOC_TUNABLES)  # inherited by the spawned workers
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     pending = list(jobs)
     running: dict[int, mp.Process] = {}
-    interrupted = False
+    interrupted = stopping = False
     errors = []
     while pending or running:
-        while pending and len(running) < processes and not interrupted:
-            job = pending.pop(0)
-            p = ctx.Process(target=_worker, args=(job, queue, nice, os.getpid()))
-            p.start()
-            running[job["index"]] = p
-        if not running:
-            break
         try:
-            index, status, payload = queue.get()
+            while pending and len(running) < processes and not stopping:
+                job = pending.pop(0)
+                with _sigint_blocked():
+                    p = ctx.Process(target=_worker, args=(job, queue, nice, os.getpid()))
+                    p.start()
+                    running[job["index"]] = p
+            if not running:
+                break
+            index, status, payload = _next_message(queue, running)
         except KeyboardInterrupt:  # the workers got it too (same process group); make sure, then wait
-            interrupted = True
-            for p in running.values():
-                if p.is_alive():
-                    os.kill(p.pid, signal.SIGINT)
+            if not interrupted:
+                _stop(running)
+            interrupted = stopping = True
             continue
         running.pop(index).join()
         if status == "error":
             errors.append(payload)
         elif status == "ok":
             interrupted |= any(m.get("interrupted") for m in payload)  # a worker got SIGINT alone
+            stopping |= interrupted
             yield jobs[index], payload
+        elif status == "died":
+            if not (interrupted or payload in (130, -signal.SIGINT)):
+                errors.append(_died(jobs[index], payload))
+                if not stopping:
+                    _stop(running)
+            stopping = True
         else:
-            interrupted = True
+            interrupted = stopping = True
     if errors:
         raise TrainingError(errors[0].strip())
+
+
+def _next_message(queue, running: dict[int, mp.Process]) -> tuple:
+    """The next (index, status, payload) a worker sent, or (index, "died", exit code) for a worker in
+    ``running`` that exited without sending one."""
+    import queue as queue_mod
+
+    while True:
+        try:
+            return queue.get(timeout=0.5)
+        except queue_mod.Empty:
+            pass
+        for index, p in running.items():
+            if p.exitcode is not None:  # what it sent is in the pipe before it exits (Queue flushes at exit)
+                try:
+                    return queue.get(timeout=1.0)
+                except queue_mod.Empty:
+                    return index, "died", p.exitcode
+
+
+def _stop(running: dict[int, mp.Process]) -> None:
+    """SIGINT to the running workers: they checkpoint at their next step and stop."""
+    for p in running.values():
+        if p.is_alive():
+            try:
+                os.kill(p.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+
+
+def _died(job: dict, exitcode: int) -> str:
+    how = f"killed by signal {-exitcode}" if exitcode < 0 else f"exit status {exitcode}"
+    seeds = ", ".join(str(s) for s in job["seeds"])
+    return (f"the training process of seed(s) {seeds} ended without a result ({how}: killed, or out of memory?); "
+            f"the other processes were stopped with a checkpoint; rerun the same command to resume")

@@ -61,8 +61,8 @@ from scene_decider.features import FeatureConfig
 from scene_decider.models import build_model, prepare
 from scene_decider.models.grouped import group_seeds
 from scene_decider.training.checkpoint import (  # noqa: F401  (read_checkpoint_*: the trainer's API as before)
-    CHECKPOINT, PREVIOUS, checkpoint_digest, dataset_identity, describe_dataset, first_line, group_of, keep_previous,
-    read_checkpoint, read_checkpoint_head, read_checkpoint_step)
+    CHECKPOINT, PREVIOUS, checkpoint_bytes, checkpoint_digest, dataset_identity, describe_dataset, first_line, group_of,
+    keep_previous, read_checkpoint, read_checkpoint_head, read_checkpoint_step, write_checkpoint_bytes, write_failed)
 from scene_decider.training.config import TrainConfig, with_added_fields
 
 log = logging.getLogger(__name__)
@@ -464,7 +464,11 @@ class Trainer:
             state = self.state_dict(k)
             if self.k > 1 and path is None and self._disk_steps[k] == self._group_step and p.exists():
                 keep_previous(p)  # else checkpoint.pt is ahead of the set and checkpoint.prev.pt holds its step
-            write_atomically(p, lambda tmp, state=state: torch.save(state, tmp))
+            data = checkpoint_bytes(state)
+            try:
+                write_atomically(p, lambda tmp, data=data: write_checkpoint_bytes(tmp, data))
+            except OSError as exc:  # a full disk: one line naming the file, no .tmp left
+                raise write_failed(p, exc) from None
             self._disk_steps[k] = self.step
         self._group_step = self.step
 
