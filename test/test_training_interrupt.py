@@ -158,3 +158,24 @@ def test_a_full_disk_during_a_checkpoint_is_one_line_naming_the_file(data, tmp_p
     assert len(lines) == 1 and "Traceback" not in err, err
     assert str(out / "seed-0" / CHECKPOINT) in lines[0] and "No space left on device" in lines[0], err
     assert not list(out.rglob("*.tmp")), list(out.rglob("*.tmp"))
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_FSIZE")
+def test_a_checkpoint_too_large_to_write_in_a_worker_is_one_line(data, tmp_path):
+    """A real failed write in the worker processes: files are limited to 600 kB (RLIMIT_FSIZE; Python ignores
+    SIGXFSZ, so the write fails with EFBIG), the checkpoint is ~1.1 MB, the policy ~0.3 MB."""
+    import resource
+
+    def limit():
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (600_000, 600_000))
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(_train_cmd(data, out, steps="40"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True, preexec_fn=limit)
+    rc, _, err = _finish(proc)
+    assert rc == 2, err
+    lines = [line for line in err.splitlines() if "checkpoint" in line]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert f"{out}/seed-" in lines[0] and "File too large" in lines[0], err
+    assert not list(out.rglob("*.tmp")), list(out.rglob("*.tmp"))

@@ -8,9 +8,12 @@ seed's result does not depend on what trains beside it: stacked seeds share no p
 data stream (test/test_training.py checks seed k of a K-seed process against the seed alone).
 
 Ctrl-C: every worker checkpoints at its next step and writes its policies (metrics ``"interrupted":
-True``); the parent waits for them and starts no further job (those runs' metrics are None). An
-error in a worker (a bad shard, a bad checkpoint) comes back as a :class:`TrainingError` with the
-worker's one-line message.
+True``); the parent waits for them and starts no further job (those runs' metrics are None). Workers
+start with SIGINT blocked (inherited) and unblock it after their imports, so a Ctrl-C during start-up
+is no traceback from a half-imported torch. An error in a worker (a bad shard, a bad checkpoint, a
+full disk) comes back as a :class:`TrainingError` with the worker's one-line message; a worker that
+exits without a result (killed, out of memory) stops the others the same way as Ctrl-C and is a
+TrainingError naming its seeds and exit status.
 """
 from __future__ import annotations
 
