@@ -116,6 +116,7 @@ PIP_ONLY = {
     "rosbags": "rosbag2 writer / reader", "shapely": "map matching", "foxglove": "foxglove-sdk live view",
     "websockets": "foxglove live view (tests)", "hypothesis": "property tests", "pytest": "tests",
     "catkin_pkg": "package.xml parsing (tests)", "google": "protobuf (foxglove messages, tests)",
+    "tensorboard": "TensorBoard event files (the trainer writes them through torch; read back in tests)",
 }
 OWN = ({"scene_decider", "sumo_bridge"} | {p.stem for p in (REPO / "test").iterdir() if p.suffix == ".py" or p.is_dir()}
        | {p.stem for p in (REPO / "bench").glob("*.py")})  # test_benches.py imports the bench scripts

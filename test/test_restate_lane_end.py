@@ -134,3 +134,48 @@ def test_restate_refuses_a_table_whose_policy_has_other_weights_now(tmp_path):
     assert restate._changed_weights(manifest, {spec}) == []
     (policy / WEIGHTS_FILE).unlink()
     assert restate._changed_weights(manifest, {spec}) == [str(policy)]  # gone: cannot be rerun either
+
+
+def test_an_interrupted_resume_of_an_earlier_table_does_not_claim_todays_count(fresh, tmp_path, monkeypatch):
+    """The manifest says today's definition only once every row is counted by it: a resume interrupted
+    after one recomputed episode keeps the earlier label, and the next resume recomputes the rest
+    (review s10 H1: the old rows had been labelled as new and overwrote the recomputed ones)."""
+    import shutil
+
+    from scene_decider.evaluation import runner
+
+    out = tmp_path / "ev"
+    shutil.copytree(fresh[0], out)
+    _as_earlier(out, zero_at_lane_end=False)
+    df = read_table(out)
+    df.loc[df["stopped_s"] > 0, "stopped_at_lane_end_s"] = 99.0  # a marker no episode can give
+    write_table(df, out / "results.csv")
+    real = runner._task
+    calls = []
+
+    def interrupted(args):
+        if calls:
+            raise KeyboardInterrupt
+        calls.append(args)
+        return real(args)
+
+    monkeypatch.setattr(runner, "_task", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        evaluate([AgentSpec.parse("random")], PROTOCOL, out, workers=1, progress=False)
+    assert "metric_definitions" not in json.loads((out / "manifest.json").read_text())
+    monkeypatch.setattr(runner, "_task", real)
+    again = evaluate([AgentSpec.parse("random")], PROTOCOL, out, workers=1, progress=False)
+    want = fresh[1].set_index("scenario_index")["stopped_at_lane_end_s"].sort_index()
+    assert again.set_index("scenario_index")["stopped_at_lane_end_s"].sort_index().astype(float).tolist() == want.tolist()
+
+
+def test_evaluating_some_agents_of_an_earlier_table_refuses_to_drop_the_others(tmp_path):
+    """Stale episodes of an agent this call does not evaluate cannot be recomputed: one clear error instead of
+    dropping them (review s10 H2: they vanished from the table, which then claimed today's count)."""
+    out = tmp_path / "ev"
+    evaluate([AgentSpec.parse("random"), AgentSpec.parse("keep")], PROTOCOL, out, workers=1, progress=False)
+    _as_earlier(out)
+    rows_before = len(read_table(out))
+    with pytest.raises(ValueError, match=r"episodes of random \(not in this call\).*restate_stopped_at_lane_end"):
+        evaluate([AgentSpec.parse("keep")], PROTOCOL, out, workers=1, progress=False)
+    assert len(read_table(out)) == rows_before

@@ -64,7 +64,11 @@ def tasks_for(directory: Path, df, manifest: dict) -> list[tuple]:
         specs[(a.get("agent"), a.get("training_run"))] = spec
     gate = manifest.get("gate", "shadow")
     params = (manifest.get("gate_params") or {}).get("params_file")
-    params = params if params and Path(params).is_file() else None
+    if params == "RssParams defaults":  # the table ran without a parameter file
+        params = None
+    elif params and not Path(params).is_file():
+        raise Unrepeatable(f"{directory}: its gate parameter file {params} is gone: its episodes cannot be rerun "
+                           "as they ran; left as it is")
     mask_settings = started_mask_settings(manifest)
     tasks = []
     for i in df.index[rows_counted_otherwise(df, manifest)]:
@@ -120,6 +124,9 @@ def restate(directory: Path, pool, command: str) -> str:
         return f"{directory}: already counted by today's definition"
     if manifest.get("derived_from"):  # e.g. the experiment's baselines: rewritten from their source by run.py --report
         return f"{directory}: rows copied from {manifest['derived_from']}, skipped (restate the source)"
+    if (directory / "partial.jsonl").exists():
+        raise Unrepeatable(f"{directory}: holds the partial.jsonl of an interrupted evaluation: finish it with "
+                           "`scene-decider evaluate` first (it recounts as it resumes); left as it is")
     df = read_table(directory)
     tasks = tasks_for(directory, df, manifest)
     changed_weights = _changed_weights(manifest, {t[1][0] for t in tasks})
@@ -140,7 +147,13 @@ def restate(directory: Path, pool, command: str) -> str:
             raise Unrepeatable(f"{directory}: the rerun of {old['agent']} n = {old['n_vehicles']} k = "
                              f"{old['scenario_index']} differs from the table in {diff}: "
                              + ", ".join(f"{c} {old[c]!r} -> {new[c]!r}" for c in diff) + "; nothing written")
-        df.loc[i, "stopped_at_lane_end_s"] = new["stopped_at_lane_end_s"]
+        was, now = old["stopped_at_lane_end_s"], new["stopped_at_lane_end_s"]
+        # today's count tests the end as before and the start besides: never less, never above stopped_s
+        if not (now <= new["stopped_s"] and (math.isnan(was) or now >= was)):
+            raise Unrepeatable(f"{directory}: the rerun of {old['agent']} n = {old['n_vehicles']} k = "
+                               f"{old['scenario_index']} counts {now} s at lane ends against {was} s before and "
+                               f"{new['stopped_s']} s stopped: not a recount; nothing written")
+        df.loc[i, "stopped_at_lane_end_s"] = now
     changed = int((df["stopped_at_lane_end_s"] != before).sum())
     manifest["metric_definitions"] = dict(METRIC_DEFINITIONS)
     manifest.setdefault("restated", []).append({

@@ -502,8 +502,9 @@ def collect(cfg: ExperimentConfig, trials: Sequence[dict], wall_s: float, errors
     """Write trials.csv, results_all.csv and (best configuration per variant) results.csv + manifest."""
     import pandas as pd
 
-    from scene_decider.evaluation.results import (RESULTS_FILE, git_commit, machine_description,
-                                                  package_versions, read_table, write_manifest, write_table)
+    from scene_decider.evaluation.results import (METRIC_DEFINITIONS, RESULTS_FILE, git_commit,
+                                                  machine_description, package_versions, read_manifest_if_any,
+                                                  read_table, rows_counted_otherwise, write_manifest, write_table)
 
     path = cfg.path
     rows, evals = [], []
@@ -521,12 +522,17 @@ def collect(cfg: ExperimentConfig, trials: Sequence[dict], wall_s: float, errors
                      "model_config": json.dumps(t["train_config"]["model"], sort_keys=True)})
         ev = path / "runs" / t["name"] / "eval" / RESULTS_FILE
         if ev.exists():
-            evals.append(read_table(ev))
+            ev_table = read_table(ev)
+            # a trial evaluated before a metric's definition changed: its rows of that metric are not measured
+            stale = rows_counted_otherwise(ev_table, read_manifest_if_any(ev.parent))
+            ev_table.loc[stale, "stopped_at_lane_end_s"] = float("nan")
+            evals.append(ev_table)
     table = pd.DataFrame(rows)
     table.to_csv(path / "trials.csv", index=False)
     manifest = {"kind": "experiment", "experiment": dataclasses.asdict(cfg), "wall_s": wall_s,
                 "trials_total": len(trials), "trials_finished": len(rows), "errors": list(errors),
                 "machine": machine_description(), "git_commit": git_commit(), "versions": package_versions(),
+                "metric_definitions": dict(METRIC_DEFINITIONS),
                 "command": "scene-decider experiment " + " ".join(shlex.quote(a) for a in sys.argv[2:])
                 if sys.argv[1:2] == ["experiment"] else "run_experiment(...)"}
     if cfg.evaluation:

@@ -398,9 +398,8 @@ def _done_rows(out: Path, resolved: list[tuple[AgentSpec, dict]], started: dict 
                mask_settings: MaskSettings) -> list[dict]:
     """Rows already computed in ``out`` (partial.jsonl, results.csv), minus those of policies whose weights
     changed and the masked ones of other mask settings."""
-    done_rows = read_partial(out)
-    if (out / RESULTS_FILE).exists():  # a finished earlier run (partial.jsonl is gone then)
-        done_rows += read_table(out).to_dict("records")
+    done_rows = read_table(out).to_dict("records") if (out / RESULTS_FILE).exists() else []  # a finished earlier run
+    done_rows += read_partial(out)  # an interrupted later one: its rows are newer and win
     done_rows = list({tuple(r[k] for k in ROW_KEY): r for r in done_rows}.values())
     before_settings = None if started is None else started_mask_settings(started)
     if before_settings is not None and before_settings != mask_settings:
@@ -412,6 +411,13 @@ def _done_rows(out: Path, resolved: list[tuple[AgentSpec, dict]], started: dict 
     if started is not None and done_rows:
         stale = rows_counted_otherwise(complete_older_table(pd.DataFrame(done_rows)), started)
         if stale.any():
+            here = {(s.label or s.group, s.training_run) for s, _ in resolved}
+            others = sorted({r["agent"] for r, old in zip(done_rows, stale) if old
+                             and (r["agent"], r["training_run"]) not in here})
+            if others:  # this call cannot recompute them, and the table would claim today's count for them
+                raise ValueError(f"{out}: episodes of {', '.join(others)} (not in this call) were counted with an "
+                                 "earlier definition of stopped_at_lane_end_s: recount them first with "
+                                 f"docs/results/restate_stopped_at_lane_end.py {out}, or evaluate them too")
             log.warning("%s: %d episodes with stopped time were counted with an earlier definition of "
                         "stopped_at_lane_end_s: they are recomputed", out, int(stale.sum()))
             done_rows = [r for r, old in zip(done_rows, stale) if not old]
@@ -442,7 +448,10 @@ def _new_manifest(protocol, gate, gate_info, resolved, started, done_rows, worke
                    for s, t in resolved],  # + earlier agents whose rows this directory keeps (below)
         "machine": machine_description(), "workers": workers, "git_commit": git_commit(),
         "versions": package_versions(),
-        "metric_definitions": dict(METRIC_DEFINITIONS),
+        # today's definitions only once the table is complete (evaluate's last write): until then an
+        # interrupted resume still holds rows counted by the started table's
+        **({"metric_definitions": started["metric_definitions"]} if started and "metric_definitions" in started
+           else {} if started else {"metric_definitions": dict(METRIC_DEFINITIONS)}),
         "command": this_call,
         "commands": list(dict.fromkeys([*manifest_commands(started or {}), this_call])),  # every call, first first
         "started": (started or {}).get("started", time.strftime("%Y-%m-%dT%H:%M:%S%z")),
@@ -543,6 +552,7 @@ def evaluate(agents: Sequence[AgentSpec], protocol: EvaluationProtocol, out_dir:
     write_table(df, out / RESULTS_FILE)
     manifest["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     manifest["episodes"] = len(df)
+    manifest["metric_definitions"] = dict(METRIC_DEFINITIONS)  # every row is counted by today's code now
     write_manifest(out, manifest)
     (out / PARTIAL_FILE).unlink(missing_ok=True)
     return df
