@@ -188,8 +188,11 @@ def _train_and_report(ns, seeds, configs, out_dirs, layout) -> int:
         print(f"seed {s}: {m['steps']}/{m['target_steps']} steps{stop}, {m['steps_per_s']:.0f} steps/s this call, "
               f"{m['train_wall_s'] / 60:.1f} min training in total, loss {loss}, mean Q {q}, policy {m.get('policy_path')}")
     if interrupted:
-        print(f"{PROG}: interrupted; checkpoints and policies are written, rerun the same command to resume",
-              file=sys.stderr)
+        if all(m is None for m in results):  # Ctrl-C while the workers started or loaded the data
+            print(f"{PROG}: interrupted before training started; rerun the same command to start", file=sys.stderr)
+        else:
+            print(f"{PROG}: interrupted; checkpoints and policies are written, rerun the same command to resume",
+                  file=sys.stderr)
         return 130
     return 0
 
