@@ -321,6 +321,7 @@ class Trainer:
                         loss_acc.zero_()
                         self._loss_steps = 0
                 if snapshot_every and self.step % snapshot_every == 0:
+                    self._check_finite(loss_acc, weights=True)  # a snapshot is a policy: never a NaN one
                     self.save_snapshots()
                 if self.out_dirs is not None and self.step % cfg.checkpoint_every == 0 and self.step < total:
                     t_mark = self._add_wall(t_mark)
@@ -355,7 +356,7 @@ class Trainer:
         if bad.any():
             seeds = [s for s, b in zip(self.seeds, bad.tolist()) if b]
             kept = (f"; the last checkpoint ({self.out_dirs[0] / CHECKPOINT}{' etc.' if self.k > 1 else ''}) is kept"
-                    if self.out_dirs is not None else "")
+                    if self.out_dirs is not None and (self.out_dirs[0] / CHECKPOINT).is_file() else "")
             raise TrainingDiverged(f"seed{'s' if len(seeds) > 1 else ''} {_seed_text(seeds)}: the {what} became NaN or "
                                    f"infinite by step {self.step}; training stopped without writing it{kept} "
                                    f"(a lower --lr, or check the dataset)")
