@@ -81,7 +81,7 @@ def save(path: str | Path, model: nn.Module, model_config, feature_config: Featu
     ``metadata['dataset']`` (Fast Lanes when that names none). Files are written atomically
     (temporary name, then rename). Returns the directory.
     """
-    from safetensors.torch import save_file
+    from safetensors.torch import save as safetensors_bytes
 
     cfg_path, w_path = _paths(path)
     cfg_path.parent.mkdir(parents=True, exist_ok=True)
@@ -94,8 +94,14 @@ def save(path: str | Path, model: nn.Module, model_config, feature_config: Featu
     doc = {"format": FORMAT, "version": VERSION, "model": model_config.to_dict(),
            "features": dataclasses.asdict(feature_config), "feature_ranges": feature_ranges.to_dict(),
            "num_nets": n, "q_reduction": "mean", "metadata": metadata or {}}
-    write_atomically(w_path, lambda tmp: save_file(state, str(tmp), metadata={"format": FORMAT}))
-    write_text_atomically(cfg_path, json.dumps(doc, indent=2, sort_keys=True))
+    data = safetensors_bytes(state, metadata={"format": FORMAT})  # in memory: a failed write is an OSError
+    try:
+        write_atomically(w_path, lambda tmp: tmp.write_bytes(data))
+        write_text_atomically(cfg_path, json.dumps(doc, indent=2, sort_keys=True))
+    except OSError as exc:  # e.g. a full disk: one line naming the file, no temporary file left
+        for f in (w_path, cfg_path):
+            f.with_name(f.name + ".tmp").unlink(missing_ok=True)
+        raise OSError(exc.errno, f"{cfg_path.parent}: cannot write the policy: {exc.strerror or exc}") from None
     return cfg_path.parent
 
 

@@ -505,3 +505,28 @@ def test_onnx_feeds_are_the_sessions_inputs_by_name(tmp_path, arch, capsys):
     with pytest.raises(SystemExit):
         main(["--help"])
     assert "onnx_feeds(policy" in " ".join(capsys.readouterr().out.split())
+
+
+def test_a_failed_policy_write_is_one_error_naming_the_directory(tmp_path, monkeypatch):
+    """A full disk while the weights are written: an OSError naming the policy directory and the reason, no
+    temporary file left (safetensors' save_file raised its own SafetensorError traceback, naming no file)."""
+    import errno
+    from pathlib import Path
+
+    cfg = ModelConfig.paper("scene_sets")
+    real = Path.write_bytes
+
+    def full_disk(self, data):
+        if self.name.startswith(policy_mod.WEIGHTS_FILE):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(self, data)
+
+    monkeypatch.setattr(Path, "write_bytes", full_disk)
+    with pytest.raises(OSError) as err:
+        policy_mod.save(tmp_path / "p", build_model(cfg, 2), cfg)
+    assert err.value.errno == errno.ENOSPC
+    assert str(tmp_path / "p") in str(err.value) and "No space left on device" in str(err.value)
+    assert not list((tmp_path / "p").glob("*.tmp")) and not (tmp_path / "p" / policy_mod.WEIGHTS_FILE).exists()
+    monkeypatch.setattr(Path, "write_bytes", real)
+    d = policy_mod.save(tmp_path / "p", build_model(cfg, 2), cfg)  # and the same directory works afterwards
+    assert policy_mod.load(d) is not None
