@@ -504,7 +504,8 @@ def collect(cfg: ExperimentConfig, trials: Sequence[dict], wall_s: float, errors
 
     from scene_decider.evaluation.results import (METRIC_DEFINITIONS, RESULTS_FILE, git_commit,
                                                   machine_description, package_versions, read_manifest_if_any,
-                                                  read_table, rows_counted_otherwise, write_manifest, write_table)
+                                                  read_table, with_stale_counts_unmeasured, write_manifest,
+                                                  write_table)
 
     path = cfg.path
     rows, evals = [], []
@@ -522,11 +523,8 @@ def collect(cfg: ExperimentConfig, trials: Sequence[dict], wall_s: float, errors
                      "model_config": json.dumps(t["train_config"]["model"], sort_keys=True)})
         ev = path / "runs" / t["name"] / "eval" / RESULTS_FILE
         if ev.exists():
-            ev_table = read_table(ev)
             # a trial evaluated before a metric's definition changed: its rows of that metric are not measured
-            stale = rows_counted_otherwise(ev_table, read_manifest_if_any(ev.parent))
-            ev_table.loc[stale, "stopped_at_lane_end_s"] = float("nan")
-            evals.append(ev_table)
+            evals.append(with_stale_counts_unmeasured(read_table(ev), read_manifest_if_any(ev.parent)))
     table = pd.DataFrame(rows)
     table.to_csv(path / "trials.csv", index=False)
     manifest = {"kind": "experiment", "experiment": dataclasses.asdict(cfg), "wall_s": wall_s,

@@ -49,8 +49,8 @@ from scene_decider.evaluation.results import (
     manifest_commands,
     read_manifest_if_any,
     read_table,
-    rows_counted_otherwise,
     table_paths,
+    with_stale_counts_unmeasured,
 )
 from scene_decider.evaluation.stats import (
     SIGNIFICANCE,
@@ -182,11 +182,8 @@ def load_inputs(paths: Sequence[str | Path]) -> ReportInputs:
     paths = table_paths(paths)
     frames, sources, protocols = [], [], {}
     for p in paths:
-        df = read_table(p)
         manifest = read_manifest_if_any(p)
-        stale = rows_counted_otherwise(df, manifest)
-        if stale.any():  # counted with an earlier definition: not measured by today's ("restate" them)
-            df.loc[stale, "stopped_at_lane_end_s"] = float("nan")
+        df = with_stale_counts_unmeasured(read_table(p), manifest)  # an earlier count: restate it
         for scen in sorted(set(df["scenario"])):
             key = protocol_key(manifest, df[df["scenario"] == scen], str(p))
             protocols.setdefault(scen, {}).setdefault(key, []).append(str(p))

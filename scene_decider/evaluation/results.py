@@ -93,6 +93,16 @@ def rows_counted_otherwise(df: pd.DataFrame, manifest: dict) -> pd.Series:
     return df["stopped_s"].fillna(0) > 0
 
 
+def with_stale_counts_unmeasured(df: pd.DataFrame, manifest: dict) -> pd.DataFrame:
+    """``df`` with stopped_at_lane_end_s NaN (not measured) in the rows :func:`rows_counted_otherwise` names:
+    how the report and an experiment's combined table read a table of an earlier count."""
+    stale = rows_counted_otherwise(df, manifest)
+    if stale.any():
+        df = df.copy()
+        df.loc[stale, "stopped_at_lane_end_s"] = float("nan")
+    return df
+
+
 #: columns added after the first tables were committed -> how an older table gets them
 LATER_COLUMNS: dict[str, object] = {
     "action_mask": lambda df: "none",

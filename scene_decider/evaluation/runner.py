@@ -442,16 +442,16 @@ def _gate_info(gate: str, params_path: str | None) -> dict | None:
 
 def _new_manifest(protocol, gate, gate_info, resolved, started, done_rows, workers, command) -> dict:
     this_call = shlex.join(command) if command else "evaluate(...)"
+    # today's definitions only once the table is complete (evaluate's last write): until then a resumed
+    # table still holds rows counted by the started table's (none recorded: the earlier ones)
+    definitions = METRIC_DEFINITIONS if started is None else started.get("metric_definitions")
     manifest = {
         "kind": "evaluation", "protocol": protocol.to_dict(), "gate": gate, "gate_params": gate_info,
         "agents": [{**asdict(s), "agent": s.label or s.group, "agent_kind": s.kind, "spec": s.spec, "training": t}
                    for s, t in resolved],  # + earlier agents whose rows this directory keeps (below)
         "machine": machine_description(), "workers": workers, "git_commit": git_commit(),
         "versions": package_versions(),
-        # today's definitions only once the table is complete (evaluate's last write): until then an
-        # interrupted resume still holds rows counted by the started table's
-        **({"metric_definitions": started["metric_definitions"]} if started and "metric_definitions" in started
-           else {} if started else {"metric_definitions": dict(METRIC_DEFINITIONS)}),
+        **({"metric_definitions": dict(definitions)} if definitions else {}),
         "command": this_call,
         "commands": list(dict.fromkeys([*manifest_commands(started or {}), this_call])),  # every call, first first
         "started": (started or {}).get("started", time.strftime("%Y-%m-%dT%H:%M:%S%z")),
